@@ -1,0 +1,217 @@
+"""The `ded` command line: simulate, prepare, evaluate, demo (DESIGN, "The command line")."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+from ded import __version__
+from ded.errors import DedError
+
+BASELINE_MODELS = ("cv", "cv-kalman")
+
+
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {value}")
+    return value
+
+
+def _positive_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a positive number, got {text!r}") from None
+    if not value > 0:
+        raise argparse.ArgumentTypeError(f"expected a positive number, got {value}")
+    return value
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser of every subcommand."""
+    parser = argparse.ArgumentParser(
+        prog="ded", description="Multi-agent highway trajectory prediction (Denoised Endpoint Distribution)."
+    )
+    parser.add_argument("--version", action="version", version=f"ded {__version__}")
+    commands = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    simulate = commands.add_parser("simulate", help="simulate NGSIM-format highway traffic with SUMO")
+    simulate.add_argument("--out", required=True, type=Path, help="folder for the .txt recordings")
+    simulate.add_argument("--scenario", default="us101-like", help="scenario name or YAML file")
+    simulate.add_argument("--recordings", type=_positive_int, default=1)
+    simulate.add_argument("--minutes", type=_positive_float, default=15.0, help="recorded minutes each")
+    simulate.add_argument("--seed", type=int, default=0)
+    simulate.add_argument(
+        "--noise", action=argparse.BooleanOptionalAction, default=None,
+        help="NGSIM-sized position noise (default: as the scenario says)",
+    )
+
+    prepare = commands.add_parser("prepare", help="raw NGSIM files -> a cache of tracks and scenes")
+    prepare.add_argument("files", nargs="+", type=Path, metavar="FILE")
+    prepare.add_argument("--out", required=True, type=Path, metavar="CACHE")
+    prepare.add_argument("--split-rule", choices=("paper", "cslstm"), default="paper")
+    prepare.add_argument(
+        "--all-locations", action="store_true",
+        help="keep every Location of a modern csv (default: the highway benchmark's us-101 and i-80)",
+    )
+    prepare.add_argument("--force", action="store_true", help="rebuild even if the cache is up to date")
+
+    evaluate = commands.add_parser("evaluate", help="score a model on a partition of a cache")
+    evaluate.add_argument("--data", required=True, type=Path, metavar="CACHE")
+    evaluate.add_argument("--model", required=True, choices=BASELINE_MODELS)
+    evaluate.add_argument("--split", choices=("train", "val", "test", "all"), default="test")
+    evaluate.add_argument("--stride", type=_positive_int, default=1, help="anchor stride (default 1)")
+    evaluate.add_argument("--export", type=Path, metavar="FILE", help="predictions, .csv or .parquet")
+    evaluate.add_argument("--json", type=Path, metavar="FILE", help="write the metrics JSON here")
+    evaluate.add_argument("--batch-size", type=_positive_int, default=16, help="scenes per batch")
+    evaluate.add_argument("--seed", type=int, default=0)
+    evaluate.add_argument("--bootstrap", type=_positive_int, default=1000, help="bootstrap resamples")
+
+    demo = commands.add_parser("demo", help="the whole job on simulated data, in a few minutes")
+    demo.add_argument("--out", type=Path, default=Path("demo-out"), help="working folder")
+    demo.add_argument("--minutes", type=_positive_float, default=15.0, help="simulated minutes")
+    demo.add_argument("--seed", type=int, default=0)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of the `ded` console script; user errors exit with status 2 and no traceback."""
+    args = build_parser().parse_args(argv)
+    try:
+        return COMMANDS[args.command](args)
+    except DedError as error:
+        print(f"ded {args.command}: error: {error}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"ded {args.command}: interrupted", file=sys.stderr)
+        return 130
+
+
+def _simulate(args: argparse.Namespace) -> int:
+    from ded.data.simulator import simulate
+
+    started = time.perf_counter()
+    paths = simulate(
+        args.out, scenario=args.scenario, recordings=args.recordings, minutes=args.minutes,
+        seed=args.seed, noise=args.noise,
+    )
+    for path in paths:
+        print(path)
+    print(f"simulated {len(paths)} recording(s) in {time.perf_counter() - started:.1f} s")
+    return 0
+
+
+def format_counts(meta: dict) -> str:
+    """The counts of a prepared cache as a small table."""
+    counts = meta["counts"]
+    lines = [
+        f"recordings {counts['recordings']} | rows {counts['rows']:,} | vehicles {counts['vehicles']:,} | "
+        f"segments {counts['segments']:,} ({counts['segment_splits']} splits at frame gaps) | "
+        f"split rule {meta['split_rule']}",
+        f"{'partition':<10}{'vehicles':>10}{'segments':>10}{'anchors':>10}{'targets':>12}",
+    ]
+    for name, row in counts["partitions"].items():
+        lines.append(
+            f"{name:<10}{row['vehicles']:>10,}{row['segments']:>10,}{row['anchors']:>10,}{row['targets']:>12,}"
+        )
+    return "\n".join(lines)
+
+
+def _prepare(args: argparse.Namespace) -> int:
+    from ded.data.cache import prepare
+    from ded.data.readers import BENCHMARK_LOCATIONS
+
+    meta = prepare(
+        args.files, args.out, split_rule=args.split_rule,
+        locations=None if args.all_locations else BENCHMARK_LOCATIONS, force=args.force,
+    )
+    state = "up to date, kept" if meta.get("reused") else f"written in {meta['prepare_seconds']:.2f} s"
+    print(f"cache {args.out} ({state})")
+    print(format_counts(meta))
+    return 0
+
+
+def build_baseline(name: str, cache, seed: int = 0):
+    """A baseline model, fitted on the train partition of ``cache`` where it has parameters."""
+    from ded.models.baselines.cv import ConstantVelocity
+
+    if name == "cv":
+        return ConstantVelocity()
+    if name == "cv-kalman":
+        from ded.data.scenes import SceneDataset, scene_loader
+        from ded.models.baselines.cv_kalman import CVKalman
+
+        train = SceneDataset(cache, partition="train", stride=5)
+        if len(train) == 0:
+            raise DedError(f"{cache.root}: the train partition has no targets to fit cv-kalman on.")
+        return CVKalman.fit(scene_loader(train, batch_size=32), partition="train")
+    raise DedError(f"unknown model {name!r}; expected one of {', '.join(BASELINE_MODELS)}.")
+
+
+def _evaluate(args: argparse.Namespace) -> int:
+    from ded.data.cache import TrajectoryCache
+    from ded.evaluation.evaluate import evaluate, format_result, write_result_json
+
+    cache = TrajectoryCache.open(args.data)
+    model = build_baseline(args.model, cache, seed=args.seed)
+    result = evaluate(
+        model, cache, partition=args.split, stride=args.stride, batch_size=args.batch_size,
+        export=args.export, n_boot=args.bootstrap, seed=args.seed, progress=sys.stderr.isatty(),
+    )
+    print(format_result(result))
+    if result["model_details"]:
+        print("model: " + json.dumps(result["model_details"]))
+    if args.export:
+        print(f"predictions: {args.export} ({result['export']['rows']:,} rows)")
+    if args.json:
+        write_result_json(result, args.json)
+        print(f"metrics JSON: {args.json}")
+    return 0
+
+
+def _demo(args: argparse.Namespace) -> int:
+    from ded.data.cache import TrajectoryCache, prepare
+    from ded.data.simulator import simulate
+    from ded.evaluation.evaluate import evaluate, write_result_json
+
+    out: Path = args.out
+    started = time.perf_counter()
+    print(f"[1/3] simulating {args.minutes:g} minutes of US-101-like traffic with SUMO ...")
+    paths = simulate(out / "sim", recordings=1, minutes=args.minutes, seed=args.seed)
+    print(f"[2/3] preparing {', '.join(p.name for p in paths)} ...")
+    meta = prepare(paths, out / "cache")
+    print(format_counts(meta))
+    cache = TrajectoryCache.open(out / "cache")
+    print("[3/3] evaluating on the test partition ...")
+    results = []
+    for name in BASELINE_MODELS:
+        result = evaluate(build_baseline(name, cache, seed=args.seed), cache, partition="test", seed=args.seed)
+        write_result_json(result, out / f"results-{name}.json")
+        results.append(result)
+    first = results[0]
+    print(
+        f"\nRMSE (m) on the test partition: {first['n_targets']:,} targets, {first['n_vehicles']} vehicles, "
+        f"anchor stride 1, seed {args.seed}, commit {first['git_commit'][:12]}"
+    )
+    print(f"{'model':<12}" + "".join(f"{h:>14}" for h in ("1 s", "2 s", "3 s", "4 s", "5 s")))
+    for result in results:
+        cells = "".join(
+            f"{v:6.2f} [{lo:.2f},{hi:.2f}]".rjust(14)[-14:]
+            for v, (lo, hi) in zip(result["rmse_m"], result["rmse_ci95_m"], strict=True)
+        )
+        print(f"{result['model']:<12}{cells}")
+    print(f"\n(95% intervals: bootstrap over vehicles) results in {out}/ ; {time.perf_counter() - started:.0f} s in all")
+    return 0
+
+
+COMMANDS = {"simulate": _simulate, "prepare": _prepare, "evaluate": _evaluate, "demo": _demo}
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,67 @@
+"""The typed batch of scenes that every model takes (PROTOCOL section 2)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, fields
+
+import torch
+from torch import Tensor
+
+PARTITION_CODES = {"train": 0, "val": 1, "test": 2}
+
+
+@dataclass
+class Batch:
+    """B scenes, each padded to N agents. Axis order of every 2-vector: (x lateral, y longitudinal).
+
+    All coordinates are metres. ``history`` and ``future`` are relative to each agent's own
+    position at the anchor frame; ``position`` is that position relative to the scene's
+    ``scene_origin`` (the mean position of its agents), which is in the recording's frame.
+    """
+
+    history: Tensor  # (B, N, 16, 2) agent-relative positions at f-30..f, m; 0 where not valid
+    history_valid: Tensor  # (B, N, 16) bool
+    future: Tensor  # (B, N, 25, 2) agent-relative positions at f+2..f+50, m; 0 where not valid
+    future_valid: Tensor  # (B, N, 25) bool
+    position: Tensor  # (B, N, 2) position at f relative to scene_origin, m
+    scene_origin: Tensor  # (B, 2) float64, recording frame, m
+    agent_valid: Tensor  # (B, N) bool, False for padding
+    is_target: Tensor  # (B, N) bool: full history and full future (scored agents)
+    partition: Tensor  # (B, N) int64: 0 train, 1 val, 2 test (PARTITION_CODES)
+    lane_id: Tensor  # (B, N) int64, -1 where unknown
+    vehicle_id: Tensor  # (B, N) int64, as in the input file
+    track: Tensor  # (B, N) int64, index of the track segment in the dataset, -1 for padding
+    recording: Tensor  # (B,) int64, index into the dataset's recordings
+    frame: Tensor  # (B,) int64, anchor frame (10 Hz frame number of the input file)
+
+    @property
+    def num_scenes(self) -> int:
+        return self.history.shape[0]
+
+    @property
+    def num_agents(self) -> int:
+        return self.history.shape[1]
+
+    def target_mask(self, partition: str | None = None) -> Tensor:
+        """(B, N) bool: the targets of ``partition`` ('train', 'val', 'test'; None or 'all' for every one)."""
+        if partition is None or partition == "all":
+            return self.is_target
+        if partition not in PARTITION_CODES:
+            raise ValueError(f"unknown partition {partition!r}; expected one of train, val, test, all")
+        return self.is_target & (self.partition == PARTITION_CODES[partition])
+
+    def neighbour_mask(self, longitudinal_m: float = 30.0, lateral_m: float = 8.0) -> Tensor:
+        """(B, N, N) bool: [b, i, j] is True when agent j is inside agent i's window (j != i).
+
+        The window is +-``longitudinal_m`` along the road and +-``lateral_m`` across it, around
+        agent i's position at the anchor; ``float('inf')`` for both gives the full scene graph.
+        """
+        offset = self.position[:, None, :, :] - self.position[:, :, None, :]  # (B, N, N, 2) j - i
+        inside = (offset[..., 0].abs() <= lateral_m) & (offset[..., 1].abs() <= longitudinal_m)
+        valid = self.agent_valid[:, :, None] & self.agent_valid[:, None, :]
+        eye = torch.eye(self.num_agents, dtype=torch.bool, device=self.position.device)
+        return inside & valid & ~eye
+
+    def to(self, device: torch.device | str) -> Batch:
+        """A copy with every tensor on ``device`` (scene_origin stays float64)."""
+        return Batch(**{f.name: getattr(self, f.name).to(device) for f in fields(self)})

@@ -1,0 +1,285 @@
+"""The prepared dataset: per-track arrays and per-frame indexes, float32, memory-mapped (DESIGN, "The package").
+
+A cache is a folder of ``.npy`` arrays and a ``meta.json``. It is keyed by everything that shaped
+it (input files, split rule, sampling constants, format version), written to a temporary folder
+and renamed when complete, so a reader never sees half of one.
+
+Rows are sorted by (recording, vehicle, frame); a *track* is a contiguous run of 10 Hz frames of
+one vehicle (a frame gap splits a vehicle into several tracks, and the number of splits is counted).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from ded.data.readers import BENCHMARK_LOCATIONS, Recording, read_ngsim
+from ded.data.splits import SPLIT_RULES, split_vehicles
+from ded.errors import DedError
+from ded.io import atomic_directory
+from ded.provenance import provenance
+from ded.units import (
+    DOWNSAMPLE,
+    FUTURE_FRAMES,
+    FUTURE_POINTS,
+    HISTORY_FRAMES,
+    HISTORY_POINTS,
+    PARTITIONS,
+)
+
+FORMAT_VERSION = 1
+ARRAYS = (
+    "positions",  # (R, 2) float32, (x lateral, y longitudinal) in metres
+    "lane_id",  # (R,) int16, -1 unknown
+    "track_row_start",  # (T,) int64, first row of each track
+    "track_length",  # (T,) int64, frames in the track
+    "track_first_frame",  # (T,) int64
+    "track_vehicle_id",  # (T,) int64
+    "track_recording",  # (T,) int64, index into meta["recordings"]
+    "track_partition",  # (T,) int8, 0 train / 1 val / 2 test
+    "frame_key_recording",  # (F,) int64, the (recording, frame) pairs that have agents, sorted
+    "frame_key_frame",  # (F,) int64
+    "frame_offsets",  # (F + 1,) int64, CSR offsets into frame_tracks
+    "frame_tracks",  # (R,) int64, tracks present at each (recording, frame)
+)
+
+
+def cache_key(files: list[Path], split_rule: str, locations: tuple[str, ...] | None) -> str:
+    """A digest of what shapes a cache: the files (path, size, mtime), split rule, sampling, format."""
+    parts = [f"format={FORMAT_VERSION}", f"split={split_rule}", f"locations={locations}",
+             f"history={HISTORY_POINTS}", f"future={FUTURE_POINTS}", f"downsample={DOWNSAMPLE}"]
+    for path in files:
+        stat = path.stat()
+        parts.append(f"{path.resolve()}|{stat.st_size}|{stat.st_mtime_ns}")
+    return hashlib.sha256("\n".join(parts).encode()).hexdigest()[:16]
+
+
+def prepare(
+    files: list[str | Path],
+    out: str | Path,
+    split_rule: str = "paper",
+    locations: tuple[str, ...] | None = BENCHMARK_LOCATIONS,
+    force: bool = False,
+) -> dict:
+    """Read raw NGSIM files, split vehicles, build the cache at ``out``; returns its ``meta``.
+
+    An existing cache with the same key is kept as it is (``meta["reused"]`` is True).
+    """
+    if split_rule not in SPLIT_RULES:
+        raise DedError(f"unknown split rule {split_rule!r}; expected one of {', '.join(SPLIT_RULES)}.")
+    if not files:
+        raise DedError("no input files given; expected one or more NGSIM .txt or .csv files.")
+    paths = [Path(f) for f in files]
+    for path in paths:
+        if not path.is_file():
+            raise DedError(f"{path}: no such file." if not path.exists() else f"{path}: is not a file.")
+    out = Path(out)
+    key = cache_key(paths, split_rule, locations)
+    if not force and (out / "meta.json").is_file():
+        try:
+            existing = json.loads((out / "meta.json").read_text())
+        except (OSError, json.JSONDecodeError):
+            existing = {}
+        if existing.get("key") == key:
+            existing["reused"] = True
+            return existing
+
+    started = time.perf_counter()
+    recordings: list[Recording] = []
+    for path in paths:
+        found = read_ngsim(path, locations=locations)
+        if not found:
+            raise DedError(
+                f"{path}: holds no recording at the locations {', '.join(locations or ())}; "
+                "pass --all-locations to read every location."
+            )
+        recordings.extend(found)
+    names = [r.name for r in recordings]
+    if len(set(names)) != len(names):
+        raise DedError(f"two input recordings share a name ({names}); give files distinct names.")
+    arrays, counts = _build_arrays(recordings, split_rule)
+    meta = {
+        "format_version": FORMAT_VERSION,
+        "key": key,
+        "files": [str(p.resolve()) for p in paths],
+        "split_rule": split_rule,
+        "locations": list(locations) if locations is not None else None,
+        "history_points": HISTORY_POINTS,
+        "future_points": FUTURE_POINTS,
+        "downsample": DOWNSAMPLE,
+        "units": {"positions": "m", "input": "ft"},
+        "recordings": [
+            {"name": r.name, "source": str(r.source.resolve()), "location": r.location,
+             "time_offset_ms": r.time_offset_ms, "rows": r.num_rows, "vehicles": r.num_vehicles}
+            for r in recordings
+        ],
+        "counts": counts,
+        "prepare_seconds": round(time.perf_counter() - started, 3),
+        **provenance(),
+    }
+    with atomic_directory(out) as temporary:
+        for name in ARRAYS:
+            np.save(temporary / f"{name}.npy", arrays[name], allow_pickle=False)
+        (temporary / "meta.json").write_text(json.dumps(meta, indent=2) + "\n")
+    meta["reused"] = False
+    return meta
+
+
+def _build_arrays(recordings: list[Recording], split_rule: str) -> tuple[dict[str, np.ndarray], dict]:
+    """Concatenate recordings, cut tracks at frame gaps, split vehicles, index frames; and count."""
+    rec_index = np.concatenate([np.full(r.num_rows, i, dtype=np.int64) for i, r in enumerate(recordings)])
+    vehicle = np.concatenate([r.vehicle_id for r in recordings])
+    frame = np.concatenate([r.frame for r in recordings])
+    positions = np.stack(
+        [np.concatenate([r.x_m for r in recordings]), np.concatenate([r.y_m for r in recordings])], axis=1
+    ).astype(np.float32)
+    lane = np.concatenate([r.lane_id for r in recordings]).astype(np.int16)
+    partition_of_row = np.concatenate([split_vehicles(r.vehicle_id, split_rule) for r in recordings])
+
+    # rows are sorted by (vehicle, frame) inside each recording: a track starts where the vehicle
+    # or recording changes or a frame is skipped
+    new_track = np.ones(len(frame), dtype=bool)
+    new_track[1:] = (
+        (rec_index[1:] != rec_index[:-1]) | (vehicle[1:] != vehicle[:-1]) | (frame[1:] != frame[:-1] + 1)
+    )
+    track_row_start = np.flatnonzero(new_track)
+    track_length = np.diff(np.append(track_row_start, len(frame)))
+    track_of_row = np.cumsum(new_track) - 1
+
+    order = np.lexsort((frame, rec_index))  # rows by (recording, frame)
+    key_rec, key_frame = rec_index[order], frame[order]
+    key_start = np.ones(len(order), dtype=bool)
+    key_start[1:] = (key_rec[1:] != key_rec[:-1]) | (key_frame[1:] != key_frame[:-1])
+    starts = np.flatnonzero(key_start)
+
+    arrays = {
+        "positions": positions,
+        "lane_id": lane,
+        "track_row_start": track_row_start.astype(np.int64),
+        "track_length": track_length.astype(np.int64),
+        "track_first_frame": frame[track_row_start],
+        "track_vehicle_id": vehicle[track_row_start],
+        "track_recording": rec_index[track_row_start],
+        "track_partition": partition_of_row[track_row_start],
+        "frame_key_recording": key_rec[starts],
+        "frame_key_frame": key_frame[starts],
+        "frame_offsets": np.append(starts, len(order)).astype(np.int64),
+        "frame_tracks": track_of_row[order].astype(np.int64),
+    }
+    vehicle_key = rec_index * (1 << 40) + vehicle
+    counts = {
+        "recordings": len(recordings),
+        "rows": int(len(frame)),
+        "vehicles": int(len(np.unique(vehicle_key))),
+        "segments": int(len(track_row_start)),
+        "segment_splits": int(len(track_row_start) - len(np.unique(vehicle_key))),
+        "partitions": {},
+    }
+    tracks = TrackTable(arrays)
+    for code, name in enumerate(PARTITIONS):
+        in_partition = arrays["track_partition"] == code
+        counts["partitions"][name] = {
+            "vehicles": int(len(np.unique(vehicle_key[track_row_start][in_partition]))),
+            "segments": int(in_partition.sum()),
+            "anchors": int(len(tracks.anchors(partitions=(code,), stride=1)[0])),
+            "targets": int(tracks.target_count(partitions=(code,))),
+        }
+    counts["partitions"]["all"] = {
+        "vehicles": counts["vehicles"],
+        "segments": counts["segments"],
+        "anchors": int(len(tracks.anchors(partitions=(0, 1, 2), stride=1)[0])),
+        "targets": int(tracks.target_count(partitions=(0, 1, 2))),
+    }
+    return arrays, counts
+
+
+class TrackTable:
+    """Queries over the per-track arrays: where targets and full histories are."""
+
+    def __init__(self, arrays: dict[str, np.ndarray]) -> None:
+        self.first = np.asarray(arrays["track_first_frame"])
+        self.length = np.asarray(arrays["track_length"])
+        self.recording = np.asarray(arrays["track_recording"])
+        self.partition = np.asarray(arrays["track_partition"])
+        self.last = self.first + self.length - 1
+
+    def target_count(self, partitions: tuple[int, ...]) -> int:
+        """Number of (track, anchor) targets at stride 1 in those partitions."""
+        span = HISTORY_FRAMES + FUTURE_FRAMES  # a target needs f-30 .. f+50 inside the track
+        chosen = np.isin(self.partition, partitions)
+        return int(np.maximum(self.length[chosen] - span, 0).sum())
+
+    def anchors(
+        self, partitions: tuple[int, ...], stride: int, require_future: bool = True
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """(recording, frame) arrays of anchors where some track of ``partitions`` is a target.
+
+        With ``require_future=False``: anchors where some track has a full 16-point history.
+        Only frames divisible by ``stride`` are kept.
+        """
+        chosen = np.isin(self.partition, partitions)
+        start = self.first + HISTORY_FRAMES
+        end = self.last - (FUTURE_FRAMES if require_future else 0)
+        chosen &= end >= start
+        if not chosen.any():
+            return np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64)
+        recs, frames = [], []
+        for rec in np.unique(self.recording[chosen]):
+            mine = chosen & (self.recording == rec)
+            lo, hi = int(start[mine].min()), int(end[mine].max())
+            coverage = np.zeros(hi - lo + 2, dtype=np.int64)
+            np.add.at(coverage, start[mine] - lo, 1)
+            np.add.at(coverage, end[mine] - lo + 1, -1)
+            covered = np.flatnonzero(np.cumsum(coverage)[:-1] > 0) + lo
+            covered = covered[covered % stride == 0]
+            recs.append(np.full(len(covered), rec, dtype=np.int64))
+            frames.append(covered.astype(np.int64))
+        return np.concatenate(recs), np.concatenate(frames)
+
+
+@dataclass
+class TrajectoryCache:
+    """A prepared cache opened read-only; arrays are memory-mapped."""
+
+    root: Path
+    meta: dict
+    arrays: dict[str, np.ndarray]
+
+    @classmethod
+    def open(cls, root: str | Path) -> TrajectoryCache:
+        """Open the cache folder ``root`` made by ``ded prepare``."""
+        root = Path(root)
+        meta_path = root / "meta.json"
+        if not meta_path.is_file():
+            raise DedError(
+                f"{root}: is not a ded cache (no meta.json); make one with `ded prepare FILE... --out {root}`."
+            )
+        try:
+            meta = json.loads(meta_path.read_text())
+        except json.JSONDecodeError as error:
+            raise DedError(f"{meta_path}: is not valid JSON ({error}); re-run `ded prepare`.") from None
+        if meta.get("format_version") != FORMAT_VERSION:
+            raise DedError(
+                f"{root}: cache format {meta.get('format_version')} is not the format {FORMAT_VERSION} "
+                "this version of ded reads; re-run `ded prepare` to rebuild it."
+            )
+        arrays = {}
+        for name in ARRAYS:
+            path = root / f"{name}.npy"
+            if not path.is_file():
+                raise DedError(f"{root}: the cache is incomplete ({path.name} is missing); re-run `ded prepare`.")
+            arrays[name] = np.load(path, mmap_mode="r", allow_pickle=False)
+        return cls(root=root, meta=meta, arrays=arrays)
+
+    @property
+    def recording_names(self) -> list[str]:
+        return [r["name"] for r in self.meta["recordings"]]
+
+    @property
+    def tracks(self) -> TrackTable:
+        return TrackTable(self.arrays)

@@ -1,0 +1,346 @@
+"""Readers for the two NGSIM layouts: classic whitespace `.txt` and modern `.csv` (PROTOCOL section 1).
+
+Both are parsed by pandas' C engine (vectorised: a 1.2 M-row recording takes about a second).
+Only when something is wrong does a slow line-by-line scan run, to name the line at fault.
+"""
+
+from __future__ import annotations
+
+import datetime as dt
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from ded.errors import InputFileError
+from ded.units import FEET_TO_METRES
+
+# Classic layout: 18 columns by position, no header.
+CLASSIC_COLUMNS = (
+    "Vehicle_ID Frame_ID Total_Frames Global_Time Local_X Local_Y Global_X Global_Y v_Length "
+    "v_Width v_Class v_Vel v_Acc Lane_ID Preceding Following Space_Headway Time_Headway"
+).split()
+REQUIRED = ("Vehicle_ID", "Frame_ID", "Local_X", "Local_Y")
+OPTIONAL = ("Global_Time", "Lane_ID", "Location")
+NUMERIC = ("Vehicle_ID", "Frame_ID", "Local_X", "Local_Y", "Global_Time", "Lane_ID")
+BENCHMARK_LOCATIONS = ("us-101", "i-80")
+
+
+@dataclass
+class Recording:
+    """One NGSIM recording, rows sorted by (vehicle, frame). Coordinates in metres."""
+
+    name: str  # file stem, or "<stem>:<location>-<UTC start>" when a csv holds several
+    source: Path
+    location: str | None  # lower-case Location column value, None if the file has none
+    time_offset_ms: int | None  # Global_Time - 100 * Frame_ID, constant within a recording
+    vehicle_id: np.ndarray  # (R,) int64
+    frame: np.ndarray  # (R,) int64, 10 Hz frame numbers
+    x_m: np.ndarray  # (R,) float64, Local_X (lateral) in metres
+    y_m: np.ndarray  # (R,) float64, Local_Y (longitudinal) in metres
+    lane_id: np.ndarray  # (R,) int64, -1 where unknown
+
+    @property
+    def num_rows(self) -> int:
+        return len(self.frame)
+
+    @property
+    def num_vehicles(self) -> int:
+        return len(np.unique(self.vehicle_id))
+
+
+def read_ngsim(path: str | Path, locations: tuple[str, ...] | None = None) -> list[Recording]:
+    """Read one NGSIM file (classic `.txt` or modern `.csv`) into its recordings.
+
+    Args:
+        path: the file.
+        locations: keep only recordings whose ``Location`` is one of these (lower case);
+            None keeps every recording.
+
+    Raises:
+        InputFileError: naming the file and the line or column when the file is not valid NGSIM.
+    """
+    path = Path(path)
+    if not path.exists():
+        raise InputFileError(f"{path}: no such file.")
+    if path.is_dir():
+        raise InputFileError(f"{path}: is a folder; expected an NGSIM .txt or .csv file.")
+    first_line, header_present = _sniff(path)
+    if header_present:
+        frame, line_offset = _read_modern(path, first_line), 2
+    else:
+        frame, line_offset = _read_classic(path, first_line), 1
+    if len(frame) == 0:
+        raise InputFileError(f"{path}: holds a header but no data rows.")
+    _check_values(path, frame, line_offset)
+    recordings = _split_recordings(path, frame, line_offset)
+    if locations is not None:
+        recordings = [r for r in recordings if r.location is None or r.location in locations]
+    return recordings
+
+
+def _sniff(path: Path) -> tuple[str, bool]:
+    """The first non-blank line and whether it is a header; rejects empty and binary files."""
+    with path.open("rb") as handle:
+        head = handle.read(65536)
+    if not head.strip():
+        raise InputFileError(f"{path}: the file is empty; expected NGSIM trajectory rows.")
+    if b"\x00" in head:
+        raise InputFileError(
+            f"{path}: looks like a binary file (it contains NUL bytes); expected NGSIM text "
+            "(classic whitespace-separated .txt or modern .csv with a header)."
+        )
+    try:
+        text = head.decode("utf-8")
+    except UnicodeDecodeError as error:
+        if error.start < len(head) - 4:  # not just a multi-byte character cut at the buffer end
+            raise InputFileError(
+                f"{path}: is not text (byte {error.start} is not UTF-8); expected an NGSIM file."
+            ) from None
+        text = head[: error.start].decode("utf-8")
+    first_line = next(line for line in text.splitlines() if line.strip())
+    return first_line, "vehicle_id" in first_line.lower()
+
+
+def _read_classic(path: Path, first_line: str) -> pd.DataFrame:
+    """The classic layout: columns by position, feet."""
+    n_fields = len(first_line.split())
+    needed = {name: CLASSIC_COLUMNS.index(name) for name in REQUIRED + ("Global_Time", "Lane_ID")}
+    for name in REQUIRED:
+        if needed[name] >= n_fields:
+            raise InputFileError(
+                f"{path}: line 1 has {n_fields} columns, so the required column {name} "
+                f"(column {needed[name] + 1} of the classic 18-column layout) is missing."
+            )
+    usecols = {name: i for name, i in needed.items() if i < n_fields}
+    try:
+        # every column is read (not usecols) so that a row with too many fields is an error
+        frame = pd.read_csv(path, sep=r"\s+", header=None, dtype=np.float64, engine="c")
+    except (ValueError, pd.errors.ParserError) as error:
+        raise _locate_bad_line(path, error, header=False, columns=usecols) from None
+    if frame.shape[1] != n_fields or frame.iloc[:, -1].isna().any():  # a row with too few fields
+        raise _locate_bad_line(path, ValueError("ragged rows"), header=False, columns=usecols)
+    frame = frame.iloc[:, sorted(usecols.values())]
+    frame.columns = [name for name, _ in sorted(usecols.items(), key=lambda item: item[1])]
+    return frame
+
+
+def _read_modern(path: Path, first_line: str) -> pd.DataFrame:
+    """The modern layout: columns by (case-insensitive) name, empty cells unknown."""
+    separator = "," if "," in first_line else r"\s+"
+    names = [name.strip() for name in (first_line.split(",") if separator == "," else first_line.split())]
+    by_lower = {name.lower(): name for name in names}
+    for name in REQUIRED:
+        if name.lower() not in by_lower:
+            raise InputFileError(
+                f"{path}: the header has no {name} column; the required columns are "
+                f"{', '.join(REQUIRED)} (found: {', '.join(names)})."
+            )
+    wanted = {name: by_lower[name.lower()] for name in REQUIRED + OPTIONAL if name.lower() in by_lower}
+    if separator == ",":
+        _check_comma_counts(path, len(names))
+    dtypes = {wanted[name]: np.float64 for name in NUMERIC if name in wanted}
+    if "Location" in wanted:
+        dtypes[wanted["Location"]] = "string"
+    try:
+        frame = pd.read_csv(
+            path, sep=separator, usecols=list(wanted.values()), dtype=dtypes, engine="c",
+            skipinitialspace=True,
+        )
+    except (ValueError, pd.errors.ParserError) as error:
+        raise _locate_bad_line(path, error, header=True, columns=None, separator=separator,
+                               names=names, wanted=wanted) from None
+    return frame.rename(columns={source: name for name, source in wanted.items()})
+
+
+def _check_comma_counts(path: Path, n_fields: int, chunk_bytes: int = 1 << 24) -> None:
+    """Every non-blank line of a csv has ``n_fields`` fields (pandas' usecols would ignore extras).
+
+    Vectorised over the memory-mapped bytes, chunk by chunk; NGSIM csv files hold no quoted commas.
+    """
+    data = np.memmap(path, dtype=np.uint8, mode="r")
+    lines_done = 0  # complete lines before the current chunk
+    previous_end = -1  # global position of the last newline seen
+    commas_before = 0  # commas between previous_end and the current chunk
+    for start in range(0, len(data), chunk_bytes):
+        chunk = np.asarray(data[start : start + chunk_bytes])
+        newlines = np.flatnonzero(chunk == 10)
+        if start + len(chunk) == len(data) and chunk[-1] != 10:
+            newlines = np.append(newlines, len(chunk))  # the last line has no newline
+        commas = np.flatnonzero(chunk == 44)
+        commas_upto = np.searchsorted(commas, newlines)  # commas in the chunk before each newline
+        per_line = np.diff(commas_upto, prepend=0)
+        per_line[:1] += commas_before
+        ends = newlines + start
+        lengths = np.diff(ends, prepend=previous_end)  # including the newline itself
+        bad = np.flatnonzero((per_line != n_fields - 1) & (lengths > 2))  # skip blank lines
+        if len(bad):
+            raise InputFileError(
+                f"{path}, line {lines_done + int(bad[0]) + 1}: expected {n_fields} comma-separated "
+                f"fields (as in the header), found {int(per_line[bad[0]]) + 1}."
+            )
+        if len(newlines):
+            lines_done += len(newlines)
+            previous_end = int(ends[-1])
+            commas_before = len(commas) - int(commas_upto[-1])
+        else:
+            commas_before += len(commas)
+
+
+def _locate_bad_line(
+    path: Path,
+    error: Exception,
+    header: bool,
+    columns: dict[str, int] | None,
+    separator: str = r"\s+",
+    names: list[str] | None = None,
+    wanted: dict[str, str] | None = None,
+) -> InputFileError:
+    """Slow path, run only on failure: scan the file to name the first line that does not parse."""
+    if names is not None and wanted is not None:
+        columns = {name: names.index(source) for name, source in wanted.items() if name != "Location"}
+    assert columns is not None
+    n_expected = None
+    with path.open("r", encoding="utf-8", errors="replace") as handle:
+        for number, line in enumerate(handle, start=1):
+            if header and number == 1:
+                n_expected = len(names or [])
+                continue
+            if not line.strip():
+                continue
+            fields = line.rstrip("\r\n").split(",") if separator == "," else line.split()
+            if n_expected is None:
+                n_expected = len(fields)
+            if separator == "," and len(fields) != n_expected:
+                return InputFileError(
+                    f"{path}, line {number}: expected {n_expected} comma-separated fields, found "
+                    f"{len(fields)}."
+                )
+            for name, index in columns.items():
+                value = fields[index].strip() if index < len(fields) else ""
+                if value == "" and name not in REQUIRED:
+                    continue
+                try:
+                    float(value)
+                except ValueError:
+                    shown = value if value else "nothing"
+                    return InputFileError(
+                        f"{path}, line {number}: column {name} holds {shown!r}; expected a number."
+                    )
+            if separator != "," and len(fields) != n_expected:
+                return InputFileError(
+                    f"{path}, line {number}: expected {n_expected} whitespace-separated fields "
+                    f"(as on the first line), found {len(fields)}."
+                )
+    return InputFileError(f"{path}: could not be parsed as NGSIM ({error}).")
+
+
+def _line_of(path: Path, row: int, line_offset: int) -> int:
+    """The physical line number of data row ``row`` (0-based), counting blank lines pandas skipped."""
+    seen = -1
+    with path.open("r", encoding="utf-8", errors="replace") as handle:
+        for number, line in enumerate(handle, start=1):
+            if number < line_offset:
+                continue
+            if line.strip():
+                seen += 1
+                if seen == row:
+                    return number
+    return row + line_offset
+
+
+def _check_values(path: Path, frame: pd.DataFrame, line_offset: int) -> None:
+    """Required values present and finite, ids integral."""
+    for name in REQUIRED:
+        values = frame[name].to_numpy()
+        bad = ~np.isfinite(values)
+        if name in ("Vehicle_ID", "Frame_ID"):
+            bad |= np.isfinite(values) & (values != np.round(values))
+        if bad.any():
+            row = int(np.flatnonzero(bad)[0])
+            shown = "an empty value" if np.isnan(values[row]) else repr(values[row])
+            kind = "a finite number" if name in ("Local_X", "Local_Y") else "an integer"
+            raise InputFileError(
+                f"{path}, line {_line_of(path, row, line_offset)}: column {name} holds {shown}; "
+                f"expected {kind} ({int(bad.sum())} such rows in the file)."
+            )
+
+
+def _split_recordings(path: Path, frame: pd.DataFrame, line_offset: int) -> list[Recording]:
+    """Split by Location, then by Global_Time - 100 * Frame_ID; sort; reject duplicated rows."""
+    n = len(frame)
+    vehicle = frame["Vehicle_ID"].to_numpy().astype(np.int64)
+    frame_id = frame["Frame_ID"].to_numpy().astype(np.int64)
+    if "Location" in frame:
+        location = frame["Location"].fillna("").str.strip().str.lower().to_numpy(dtype=object)
+    else:
+        location = np.full(n, "", dtype=object)
+    if "Global_Time" in frame:
+        global_time = frame["Global_Time"].to_numpy()
+        offset = np.where(np.isfinite(global_time), global_time - 100.0 * frame_id, np.nan)
+    else:
+        offset = np.full(n, np.nan)
+
+    groups: list[tuple[str, float, np.ndarray]] = []
+    location_codes, location_names = pd.factorize(location)
+    for code, name in enumerate(location_names):
+        rows = np.flatnonzero(location_codes == code)
+        known = np.isfinite(offset[rows])
+        offsets = np.unique(offset[rows][known])
+        if len(offsets) > 1 and not known.all():
+            raise InputFileError(
+                f"{path}: location {name or '(none)'!r} holds {len(offsets)} recordings (by "
+                f"Global_Time - 100 * Frame_ID) and {int((~known).sum())} rows with an empty "
+                "Global_Time that cannot be assigned to one of them."
+            )
+        if len(offsets) <= 1:
+            groups.append((name, offsets[0] if len(offsets) else np.nan, rows))
+        else:
+            codes = np.searchsorted(offsets, offset[rows])
+            groups.extend((name, offsets[i], rows[codes == i]) for i in range(len(offsets)))
+
+    lane = frame["Lane_ID"].to_numpy() if "Lane_ID" in frame else np.full(n, np.nan)
+    x_m = frame["Local_X"].to_numpy() * FEET_TO_METRES
+    y_m = frame["Local_Y"].to_numpy() * FEET_TO_METRES
+    recordings = []
+    for name, rec_offset, rows in groups:
+        order = rows[np.lexsort((frame_id[rows], vehicle[rows]))]
+        v, f = vehicle[order], frame_id[order]
+        duplicated = np.flatnonzero((v[1:] == v[:-1]) & (f[1:] == f[:-1]))
+        if len(duplicated):
+            first, second = sorted((int(order[duplicated[0]]), int(order[duplicated[0] + 1])))
+            raise InputFileError(
+                f"{path}, lines {_line_of(path, first, line_offset)} and "
+                f"{_line_of(path, second, line_offset)}: vehicle {v[duplicated[0]]} appears twice "
+                f"at frame {f[duplicated[0]]} ({len(duplicated)} duplicated (Vehicle_ID, Frame_ID) "
+                "pairs in this recording); each vehicle may have one row per frame."
+            )
+        lanes = lane[order]
+        recordings.append(
+            Recording(
+                name=path.stem,
+                source=path,
+                location=name or None,
+                time_offset_ms=None if np.isnan(rec_offset) else int(rec_offset),
+                vehicle_id=v,
+                frame=f,
+                x_m=x_m[order],
+                y_m=y_m[order],
+                lane_id=np.where(np.isfinite(lanes), lanes, -1).astype(np.int64),
+            )
+        )
+    if len(recordings) > 1:
+        for recording in recordings:
+            recording.name = f"{path.stem}:{_recording_label(recording)}"
+    return recordings
+
+
+def _recording_label(recording: Recording) -> str:
+    """``<location>-<UTC start time>`` for a recording of a multi-recording csv."""
+    location = recording.location or "unknown"
+    if recording.time_offset_ms is None:
+        return location
+    start_ms = recording.time_offset_ms + 100 * int(recording.frame.min())
+    start = dt.datetime.fromtimestamp(start_ms / 1000, tz=dt.timezone.utc)
+    return f"{location}-{start:%Y%m%dT%H%M%S}Z"

@@ -1,0 +1,162 @@
+"""Scenes built per batch from the cache: every agent present at an anchor frame (PROTOCOL section 2)."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+import torch
+from torch.utils.data import DataLoader, Dataset
+
+from ded.data.batch import PARTITION_CODES, Batch
+from ded.data.cache import TrajectoryCache
+from ded.errors import DedError
+from ded.units import DOWNSAMPLE, FUTURE_POINTS, HISTORY_FRAMES
+
+HISTORY_OFFSETS = np.arange(-HISTORY_FRAMES, 1, DOWNSAMPLE)  # (16,) frames f-30 .. f
+FUTURE_OFFSETS = np.arange(DOWNSAMPLE, DOWNSAMPLE * (FUTURE_POINTS + 1), DOWNSAMPLE)  # (25,) f+2 .. f+50
+
+
+def partition_codes(partition: str) -> tuple[int, ...]:
+    """Codes of ``partition`` ('train', 'val', 'test', or 'all')."""
+    if partition == "all":
+        return tuple(PARTITION_CODES.values())
+    if partition not in PARTITION_CODES:
+        raise DedError(f"unknown partition {partition!r}; expected one of train, val, test, all.")
+    return (PARTITION_CODES[partition],)
+
+
+class SceneDataset(Dataset):
+    """One item per anchor: the arrays of every agent present at that frame, as numpy.
+
+    Args:
+        cache: the prepared data.
+        partition: anchors are the frames where some agent of this partition is a target
+            ('train', 'val', 'test', 'all').
+        stride: keep anchors whose frame number is divisible by this.
+        require_future: False selects anchors where some agent merely has a full history
+            (prediction on data without a future).
+        max_scenes: keep an evenly spaced subset of at most this many anchors (None: all).
+    """
+
+    def __init__(
+        self,
+        cache: TrajectoryCache,
+        partition: str = "all",
+        stride: int = 1,
+        require_future: bool = True,
+        max_scenes: int | None = None,
+    ) -> None:
+        if stride < 1:
+            raise DedError(f"the anchor stride must be a positive integer, got {stride}.")
+        self.cache = cache
+        self.partition = partition
+        self.stride = stride
+        arrays = cache.arrays
+        self.positions = arrays["positions"]
+        self.lane = arrays["lane_id"]
+        self.row_start = np.asarray(arrays["track_row_start"])
+        self.first = np.asarray(arrays["track_first_frame"])
+        self.length = np.asarray(arrays["track_length"])
+        self.vehicle = np.asarray(arrays["track_vehicle_id"])
+        self.track_partition = np.asarray(arrays["track_partition"])
+        self.frame_offsets = np.asarray(arrays["frame_offsets"])
+        self.frame_tracks = arrays["frame_tracks"]
+        key_rec = np.asarray(arrays["frame_key_recording"])
+        key_frame = np.asarray(arrays["frame_key_frame"])
+        self._keys = key_rec * (1 << 40) + key_frame
+        self.anchor_recording, self.anchor_frame = cache.tracks.anchors(
+            partition_codes(partition), stride, require_future=require_future
+        )
+        if max_scenes is not None and len(self.anchor_frame) > max_scenes:
+            pick = np.linspace(0, len(self.anchor_frame) - 1, max_scenes).round().astype(np.int64)
+            self.anchor_recording, self.anchor_frame = self.anchor_recording[pick], self.anchor_frame[pick]
+
+    def __len__(self) -> int:
+        return len(self.anchor_frame)
+
+    def __getitem__(self, index: int) -> dict[str, np.ndarray]:
+        recording, frame = int(self.anchor_recording[index]), int(self.anchor_frame[index])
+        k = int(np.searchsorted(self._keys, recording * (1 << 40) + frame))
+        tracks = np.asarray(self.frame_tracks[self.frame_offsets[k] : self.frame_offsets[k + 1]])
+        first, length = self.first[tracks], self.length[tracks]  # (N,)
+        offsets = np.concatenate([HISTORY_OFFSETS, FUTURE_OFFSETS])  # (41,)
+        local = frame - first[:, None] + offsets[None, :]  # (N, 41) index inside each track
+        valid = (local >= 0) & (local < length[:, None])
+        rows = self.row_start[tracks][:, None] + np.clip(local, 0, length[:, None] - 1)
+        points = np.asarray(self.positions[rows.ravel()], dtype=np.float32).reshape(*rows.shape, 2)
+        anchor = points[:, HISTORY_FRAMES // DOWNSAMPLE]  # (N, 2) position at f, m
+        relative = np.where(valid[..., None], points - anchor[:, None], 0.0).astype(np.float32)
+        n_history = len(HISTORY_OFFSETS)
+        anchor_rows = self.row_start[tracks] + (frame - first)
+        return {
+            "history": relative[:, :n_history],
+            "history_valid": valid[:, :n_history],
+            "future": relative[:, n_history:],
+            "future_valid": valid[:, n_history:],
+            "anchor_position": anchor.astype(np.float64),
+            "is_target": valid.all(axis=1),
+            "partition": self.track_partition[tracks].astype(np.int64),
+            "lane_id": np.asarray(self.lane[anchor_rows]).astype(np.int64),
+            "vehicle_id": self.vehicle[tracks].astype(np.int64),
+            "track": tracks.astype(np.int64),
+            "recording": np.int64(recording),
+            "frame": np.int64(frame),
+        }
+
+
+def collate_scenes(scenes: Sequence[dict[str, np.ndarray]]) -> Batch:
+    """Pad scenes to the largest agent count and stack them into a Batch."""
+    n_max = max(len(s["track"]) for s in scenes)
+    b = len(scenes)
+
+    def padded(key: str, fill, dtype) -> np.ndarray:
+        first = scenes[0][key]
+        out = np.full((b, n_max, *first.shape[1:]), fill, dtype=dtype)
+        for i, scene in enumerate(scenes):
+            out[i, : len(scene[key])] = scene[key]
+        return out
+
+    anchor = padded("anchor_position", 0.0, np.float64)  # (B, N, 2) recording frame, m
+    agent_valid = np.zeros((b, n_max), dtype=bool)
+    for i, scene in enumerate(scenes):
+        agent_valid[i, : len(scene["track"])] = True
+    count = agent_valid.sum(axis=1, keepdims=True)  # (B, 1)
+    origin = (anchor * agent_valid[..., None]).sum(axis=1) / count  # (B, 2) mean agent position
+    position = np.where(agent_valid[..., None], anchor - origin[:, None], 0.0)
+    return Batch(
+        history=torch.from_numpy(padded("history", 0.0, np.float32)),
+        history_valid=torch.from_numpy(padded("history_valid", False, bool)),
+        future=torch.from_numpy(padded("future", 0.0, np.float32)),
+        future_valid=torch.from_numpy(padded("future_valid", False, bool)),
+        position=torch.from_numpy(position.astype(np.float32)),
+        scene_origin=torch.from_numpy(origin),
+        agent_valid=torch.from_numpy(agent_valid),
+        is_target=torch.from_numpy(padded("is_target", False, bool)),
+        partition=torch.from_numpy(padded("partition", -1, np.int64)),
+        lane_id=torch.from_numpy(padded("lane_id", -1, np.int64)),
+        vehicle_id=torch.from_numpy(padded("vehicle_id", -1, np.int64)),
+        track=torch.from_numpy(padded("track", -1, np.int64)),
+        recording=torch.tensor([int(s["recording"]) for s in scenes], dtype=torch.int64),
+        frame=torch.tensor([int(s["frame"]) for s in scenes], dtype=torch.int64),
+    )
+
+
+def scene_loader(
+    dataset: SceneDataset,
+    batch_size: int = 16,
+    shuffle: bool = False,
+    num_workers: int = 0,
+    seed: int = 0,
+) -> DataLoader:
+    """A DataLoader of Batches over the scenes of ``dataset`` (seeded when shuffling)."""
+    generator = torch.Generator().manual_seed(seed) if shuffle else None
+    return DataLoader(
+        dataset,
+        batch_size=batch_size,
+        shuffle=shuffle,
+        num_workers=num_workers,
+        collate_fn=collate_scenes,
+        generator=generator,
+        persistent_workers=num_workers > 0,
+    )

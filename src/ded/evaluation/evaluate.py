@@ -1,0 +1,159 @@
+"""Evaluate a model on one partition of a cache: the PROTOCOL section 4 metrics, interval and provenance."""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from ded.data.cache import TrajectoryCache
+from ded.data.scenes import SceneDataset, scene_loader
+from ded.errors import DedError
+from ded.evaluation.bootstrap import bootstrap_rmse_ci
+from ded.evaluation.export import PredictionWriter
+from ded.evaluation.metrics import TrajectoryMetrics, horizon_squared_errors
+from ded.io import atomic_path
+from ded.models.base import TrajectoryModel
+from ded.provenance import provenance
+
+VEHICLE_KEY_SHIFT = 1 << 40  # vehicle key = recording * 2^40 + Vehicle_ID (ids are per recording)
+
+
+def evaluate(
+    model: TrajectoryModel,
+    cache: TrajectoryCache,
+    partition: str = "test",
+    stride: int = 1,
+    batch_size: int = 16,
+    export: str | Path | None = None,
+    n_boot: int = 1000,
+    seed: int = 0,
+    checkpoint: str | None = None,
+    sampler: dict | None = None,
+    progress: bool = False,
+) -> dict[str, Any]:
+    """Score ``model`` on the targets of ``partition`` at every ``stride``-th anchor; returns the result dict.
+
+    The result holds the keys PROTOCOL section 4 lists (``rmse_m``, ``rmse_ci95_m``, ``ade_m``, ...)
+    and the provenance fields. With ``export``, the targets' predictions are written as PROTOCOL
+    section 5 rows.
+    """
+    dataset = SceneDataset(cache, partition=partition, stride=stride)
+    if len(dataset) == 0:
+        raise DedError(
+            f"{cache.root}: the {partition} partition has no targets at anchor stride {stride}."
+        )
+    torch.manual_seed(seed)
+    metrics = TrajectoryMetrics()
+    squared_errors, vehicle_keys = [], []
+    writer = PredictionWriter(export, cache.recording_names) if export is not None else None
+    started = time.perf_counter()
+    loader = scene_loader(dataset, batch_size=batch_size)
+    if progress:
+        from tqdm import tqdm
+
+        loader = tqdm(loader, desc=f"evaluate {model.name} on {partition}", unit="batch", leave=False)
+    try:
+        for batch in loader:
+            prediction = model.predict(batch)
+            mask = batch.target_mask(partition)  # (B, N)
+            scored = prediction.select(mask)
+            future = batch.future[mask]  # (T, 25, 2)
+            metrics.update(scored.trajectories, scored.probs, future, scored.sigma, scored.rho)
+            squared_errors.append(horizon_squared_errors(scored.trajectories, scored.probs, future))
+            recording = batch.recording[:, None].expand_as(mask)[mask]
+            vehicle_keys.append(recording * VEHICLE_KEY_SHIFT + batch.vehicle_id[mask])
+            if writer is not None:
+                writer.write(batch, prediction, mask)
+    except BaseException:
+        if writer is not None:
+            writer.abort()
+        raise
+    if writer is not None:
+        writer.close()
+    elapsed = time.perf_counter() - started
+
+    scores = metrics.compute()
+    errors = torch.cat(squared_errors).double().numpy()  # (T, 5)
+    keys = torch.cat(vehicle_keys).numpy()  # (T,)
+    interval = bootstrap_rmse_ci(errors, keys, n_boot=n_boot, seed=seed)
+    meta = cache.meta
+    result: dict[str, Any] = {
+        "model": model.name,
+        "checkpoint": checkpoint,
+        "parameters": int(sum(p.numel() for p in model.parameters())),
+        "data_files": meta["files"],
+        "recordings": cache.recording_names,
+        "cache": str(cache.root),
+        "cache_key": meta["key"],
+        "split_rule": meta["split_rule"],
+        "partition": partition,
+        "anchor_stride": stride,
+        "n_scenes": len(dataset),
+        "n_targets": int(len(keys)),
+        "n_vehicles": int(len(np.unique(keys))),
+        **{k: v for k, v in scores.items() if k != "n_targets"},
+        "rmse_ci95_m": interval.tolist(),
+        "bootstrap": {"unit": "vehicle", "n_boot": n_boot, "seed": seed, "level": 0.95},
+        "sampler": sampler,
+        "seed": seed,
+        "model_details": model.describe() if hasattr(model, "describe") else {},
+        "elapsed_s": round(elapsed, 3),
+        **provenance(),
+    }
+    if int(scores["n_targets"]) != result["n_targets"]:  # pragma: no cover - internal consistency
+        raise RuntimeError("metric and bootstrap target counts disagree")
+    if partition == "test":
+        result["test_evaluations"] = _count_test_evaluation(cache, model.name, checkpoint)
+    if export is not None:
+        result["export"] = {"path": str(export), "rows": writer.rows}
+    return result
+
+
+def _count_test_evaluation(cache: TrajectoryCache, model_name: str, checkpoint: str | None) -> int:
+    """Record one more test-partition evaluation of this model on this cache; returns the count."""
+    log = cache.root / "test-evaluations.json"
+    try:
+        counts = json.loads(log.read_text()) if log.is_file() else {}
+    except (OSError, json.JSONDecodeError):
+        counts = {}
+    key = checkpoint or model_name
+    counts[key] = int(counts.get(key, 0)) + 1
+    try:
+        with atomic_path(log) as temporary:
+            temporary.write_text(json.dumps(counts, indent=2) + "\n")
+    except OSError:  # a read-only cache still evaluates; the count is then this run only
+        pass
+    return counts[key]
+
+
+def write_result_json(result: dict, path: str | Path) -> None:
+    """Write a result atomically as JSON."""
+    with atomic_path(path) as temporary:
+        temporary.write_text(json.dumps(result, indent=2) + "\n")
+
+
+def format_result(result: dict) -> str:
+    """The human-readable table of a result: RMSE row with its interval, then the other metrics."""
+    lines = [
+        f"{result['model']} on {', '.join(result['recordings'])} | split rule {result['split_rule']}, "
+        f"partition {result['partition']}, anchor stride {result['anchor_stride']}",
+        f"targets {result['n_targets']:,} from {result['n_vehicles']} vehicles in "
+        f"{result['n_scenes']:,} scenes | seed {result['seed']} | commit {result['git_commit'][:12]}",
+        "",
+        f"{'horizon':<10}" + "".join(f"{h:>14}" for h in ("1 s", "2 s", "3 s", "4 s", "5 s")),
+        f"{'RMSE (m)':<10}" + "".join(f"{v:>14.2f}" for v in result["rmse_m"]),
+        f"{'95% CI':<10}" + "".join(f"[{lo:.2f}, {hi:.2f}]".rjust(14) for lo, hi in result["rmse_ci95_m"]),
+        "",
+        f"ADE {result['ade_m']:.2f} m | FDE {result['fde_m']:.2f} m | minADE@{result['k']} "
+        f"{result['min_ade_m']:.2f} m | minFDE@{result['k']} {result['min_fde_m']:.2f} m | "
+        f"MR@2m {result['mr_2m']:.3f} | NLL "
+        + ("n/a (no Gaussians)" if result["nll"] is None else f"{result['nll']:.3f}"),
+    ]
+    if result.get("test_evaluations"):
+        lines.append(f"test partition evaluations for this model on this cache: {result['test_evaluations']}")
+    return "\n".join(lines)

@@ -1,0 +1,68 @@
+"""The one interface every model answers: a Batch of scenes in, K modes with probabilities out."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from torch import Tensor, nn
+
+from ded.data.batch import Batch
+
+
+@dataclass
+class Prediction:
+    """K predicted futures for every agent of every scene, relative to each agent's anchor position.
+
+    ``sigma`` and ``rho`` are the per-step bivariate Gaussians of models that have them (None
+    otherwise). The most likely mode is the one with the largest ``probs``, chosen without the
+    ground truth (PROTOCOL section 4).
+    """
+
+    trajectories: Tensor  # (B, N, K, 25, 2) means, m
+    probs: Tensor  # (B, N, K), sums to 1 over K
+    sigma: Tensor | None = None  # (B, N, K, 25, 2) standard deviations (x, y), m
+    rho: Tensor | None = None  # (B, N, K, 25) correlation in (-1, 1)
+
+    @property
+    def num_modes(self) -> int:
+        return self.trajectories.shape[2]
+
+    def most_likely_index(self) -> Tensor:
+        """(B, N) int64 index of the mode with the largest probability."""
+        return self.probs.argmax(dim=-1)
+
+    def most_likely(self) -> Tensor:
+        """(B, N, 25, 2) the trajectory of the most likely mode."""
+        index = self.most_likely_index()[..., None, None, None].expand(
+            *self.trajectories.shape[:2], 1, *self.trajectories.shape[3:]
+        )
+        return self.trajectories.gather(2, index).squeeze(2)
+
+    def select(self, mask: Tensor) -> Prediction:
+        """The agents where ``mask`` (B, N) is True, flattened to (T, ...)."""
+        return Prediction(
+            trajectories=self.trajectories[mask],
+            probs=self.probs[mask],
+            sigma=None if self.sigma is None else self.sigma[mask],
+            rho=None if self.rho is None else self.rho[mask],
+        )
+
+
+class TrajectoryModel(nn.Module):
+    """Base class of every model: ``forward(batch) -> Prediction`` for all agents of each scene."""
+
+    name: str = "model"
+
+    def forward(self, batch: Batch) -> Prediction:  # pragma: no cover - interface
+        raise NotImplementedError
+
+    @torch.no_grad()
+    def predict(self, batch: Batch) -> Prediction:
+        """Inference-mode forward pass."""
+        was_training = self.training
+        self.eval()
+        try:
+            return self(batch)
+        finally:
+            self.train(was_training)

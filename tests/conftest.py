@@ -1,0 +1,59 @@
+"""Shared fixtures: the real NGSIM sample in ../shared/data (skipped cleanly when absent) and tiny files."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+SHARED_NGSIM = Path(os.environ.get("DED_SHARED_NGSIM", REPO.parent / "shared" / "data" / "ngsim"))
+HEAD_TXT = SHARED_NGSIM / "us101-0750am-0805am-head.txt"
+PARTIAL_CSV = SHARED_NGSIM / "us101-0750am-0805am-partial.csv"
+
+
+@pytest.fixture(scope="session")
+def head_txt() -> Path:
+    if not HEAD_TXT.is_file():
+        pytest.skip(f"real NGSIM sample not found at {HEAD_TXT}")
+    return HEAD_TXT
+
+
+@pytest.fixture(scope="session")
+def partial_csv() -> Path:
+    if not PARTIAL_CSV.is_file():
+        pytest.skip(f"real NGSIM sample not found at {PARTIAL_CSV}")
+    return PARTIAL_CSV
+
+
+def classic_rows(vehicle: int, frames, x_ft, y_ft, lane: int = 2, offset_ms: int = 1_000_000_000_000) -> list[str]:
+    """Lines of a classic 18-column NGSIM .txt for one vehicle."""
+    frames = np.asarray(frames)
+    lines = []
+    for f, x, y in zip(frames, np.broadcast_to(x_ft, frames.shape), np.broadcast_to(y_ft, frames.shape), strict=True):
+        lines.append(
+            f"{vehicle} {f} {len(frames)} {offset_ms + 100 * f} {x:.3f} {y:.3f} 0 0 15.0 6.0 2 "
+            f"30.0 0.0 {lane} 0 0 0.0 0.0"
+        )
+    return lines
+
+
+def straight_vehicle(vehicle: int, first: int, count: int, speed_ft_s: float, x_ft: float = 12.0,
+                     y0_ft: float = 0.0) -> list[str]:
+    """A vehicle driving straight at constant speed (10 Hz frames)."""
+    frames = np.arange(first, first + count)
+    return classic_rows(vehicle, frames, x_ft, y0_ft + speed_ft_s * (frames - first) / 10.0)
+
+
+@pytest.fixture
+def write_txt(tmp_path):
+    """Write lines to a .txt file in tmp_path and return its path."""
+
+    def write(lines: list[str], name: str = "tiny.txt") -> Path:
+        path = tmp_path / name
+        path.write_text("\n".join(lines) + "\n")
+        return path
+
+    return write
