@@ -57,3 +57,39 @@ def write_txt(tmp_path):
         return path
 
     return write
+
+
+def synthetic_highway(n_vehicles: int = 12, frames: int = 300, seed: int = 0) -> list[str]:
+    """A small, deterministic 3-lane highway in classic NGSIM rows: speeds that oscillate (so that
+    constant velocity is a poor predictor) and smooth lane changes, entries staggered in time."""
+    rng = np.random.default_rng(seed)
+    lines = []
+    for vehicle in range(1, n_vehicles + 1):
+        first = int(rng.integers(0, 40))
+        count = frames - first
+        t_s = np.arange(count) / 10.0
+        base_ft_s = rng.uniform(35.0, 60.0)
+        period_s = rng.uniform(6.0, 12.0)
+        phase = rng.uniform(0, 2 * np.pi)
+        speed = base_ft_s + 15.0 * np.sin(2 * np.pi * t_s / period_s + phase)
+        y = rng.uniform(0.0, 300.0) + np.cumsum(speed) / 10.0
+        lane = int(rng.integers(1, 4))
+        x = np.full(count, 12.0 * lane - 6.0)
+        if vehicle % 3 == 0:  # a lane change of 12 ft over 4 s
+            start = int(rng.integers(50, max(count - 60, 51)))
+            ramp = np.clip((np.arange(count) - start) / 40.0, 0.0, 1.0)
+            x = x + 12.0 * (3 * ramp**2 - 2 * ramp**3) * (1 if lane < 3 else -1)
+        lines += classic_rows(vehicle, np.arange(first, frames), x, y, lane=lane)
+    return lines
+
+
+@pytest.fixture(scope="session")
+def tiny_cache(tmp_path_factory):
+    """A prepared cache of the synthetic highway (train / val / test by the paper rule)."""
+    from ded.data.cache import TrajectoryCache, prepare
+
+    folder = tmp_path_factory.mktemp("tiny")
+    path = folder / "synthetic.txt"
+    path.write_text("\n".join(synthetic_highway(n_vehicles=20, frames=320)) + "\n")
+    prepare([path], folder / "cache")
+    return TrajectoryCache.open(folder / "cache")

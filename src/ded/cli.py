@@ -65,7 +65,11 @@ def build_parser() -> argparse.ArgumentParser:
 
     evaluate = commands.add_parser("evaluate", help="score a model on a partition of a cache")
     evaluate.add_argument("--data", required=True, type=Path, metavar="CACHE")
-    evaluate.add_argument("--model", required=True, choices=BASELINE_MODELS)
+    source = evaluate.add_mutually_exclusive_group(required=True)
+    source.add_argument("--model", choices=BASELINE_MODELS, help="an untrained baseline")
+    source.add_argument("--checkpoint", type=Path, metavar="CKPT", help="a model trained by `ded train`")
+    evaluate.add_argument("--samples", type=_positive_int, help="ED samples per agent M (default: the config's)")
+    evaluate.add_argument("--steps", type=_positive_int, help="DDIM sampling steps S (default: the config's)")
     evaluate.add_argument("--split", choices=("train", "val", "test", "all"), default="test")
     evaluate.add_argument("--stride", type=_positive_int, default=1, help="anchor stride (default 1)")
     evaluate.add_argument("--export", type=Path, metavar="FILE", help="predictions, .csv or .parquet")
@@ -73,6 +77,30 @@ def build_parser() -> argparse.ArgumentParser:
     evaluate.add_argument("--batch-size", type=_positive_int, default=16, help="scenes per batch")
     evaluate.add_argument("--seed", type=int, default=0)
     evaluate.add_argument("--bootstrap", type=_positive_int, default=1000, help="bootstrap resamples")
+
+    train = commands.add_parser("train", help="train DED on the train partition, select on val")
+    train.add_argument("--data", required=True, type=Path, metavar="CACHE")
+    train.add_argument("--model", choices=("ded",), default="ded")
+    train.add_argument("--config", default="ded-cpu", help="YAML file or preset name (default: ded-cpu)")
+    train.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                       help="override a config value, e.g. --set model.num_modes=3 (repeatable)")
+    train.add_argument("--out", required=True, type=Path, metavar="RUN")
+    budget = train.add_mutually_exclusive_group()
+    budget.add_argument("--max-epochs", type=_positive_int)
+    budget.add_argument("--max-minutes", type=_positive_float)
+    train.add_argument("--resume", action="store_true", help="continue RUN from its last epoch")
+    train.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+    predict = commands.add_parser("predict", help="predict every agent with a full history in raw NGSIM files")
+    predict.add_argument("files", nargs="+", type=Path, metavar="FILE")
+    predict.add_argument("--checkpoint", required=True, type=Path, metavar="CKPT")
+    predict.add_argument("--out", required=True, type=Path, metavar="F", help=".csv or .parquet")
+    predict.add_argument("--stride", type=_positive_int, default=1, help="anchor stride (default 1)")
+    predict.add_argument("--samples", type=_positive_int, help="ED samples per agent M")
+    predict.add_argument("--steps", type=_positive_int, help="DDIM sampling steps S")
+    predict.add_argument("--batch-size", type=_positive_int, default=16, help="scenes per batch")
+    predict.add_argument("--seed", type=int, default=0)
+    predict.add_argument("--all-locations", action="store_true")
 
     demo = commands.add_parser("demo", help="the whole job on simulated data, in a few minutes")
     demo.add_argument("--out", type=Path, default=Path("demo-out"), help="working folder")
@@ -160,10 +188,14 @@ def _evaluate(args: argparse.Namespace) -> int:
     from ded.evaluation.evaluate import evaluate, format_result, write_result_json
 
     cache = TrajectoryCache.open(args.data)
-    model = build_baseline(args.model, cache, seed=args.seed)
+    if args.checkpoint is not None:
+        model, sampler = load_trained(args.checkpoint, args.samples, args.steps)
+    else:
+        model, sampler = build_baseline(args.model, cache, seed=args.seed), None
     result = evaluate(
         model, cache, partition=args.split, stride=args.stride, batch_size=args.batch_size,
         export=args.export, n_boot=args.bootstrap, seed=args.seed, progress=sys.stderr.isatty(),
+        checkpoint=str(args.checkpoint) if args.checkpoint else None, sampler=sampler,
     )
     print(format_result(result))
     if result["model_details"]:
@@ -173,6 +205,60 @@ def _evaluate(args: argparse.Namespace) -> int:
     if args.json:
         write_result_json(result, args.json)
         print(f"metrics JSON: {args.json}")
+    return 0
+
+
+def load_trained(checkpoint: Path, samples: int | None, steps: int | None):
+    """A trained model and its sampler settings, with --samples / --steps applied."""
+    from dataclasses import replace
+
+    from ded.training.train import load_model
+
+    model, _ = load_model(checkpoint)
+    diffusion = model.config.diffusion
+    if samples is not None or steps is not None:
+        if steps is not None and steps > diffusion.diffusion_steps:
+            raise DedError(f"--steps {steps} exceeds the model's diffusion_steps ({diffusion.diffusion_steps}).")
+        model.set_sampler(replace(diffusion, num_samples=samples or diffusion.num_samples,
+                                  sample_steps=steps or diffusion.sample_steps))
+    return model, model.describe()["sampler"]
+
+
+def _train(args: argparse.Namespace) -> int:
+    from ded.config import load_config
+    from ded.training.config import RunConfig
+    from ded.training.train import train
+
+    run_config = load_config(RunConfig, args.config, overrides=args.set)
+    summary = train(
+        args.data, args.out, run_config, resume=args.resume, max_epochs=args.max_epochs,
+        max_minutes=args.max_minutes, progress=not args.no_progress and sys.stderr.isatty(),
+    )
+    print(
+        f"trained {summary['parameters']:,}-parameter DED for {summary['epochs_run']} epochs in "
+        f"{summary['train_seconds']:.0f} s; best val RMSE at 5 s {summary['best_val_rmse_5s_m']:.2f} m "
+        f"-> {summary['best_checkpoint']}"
+    )
+    return 0
+
+
+def _predict(args: argparse.Namespace) -> int:
+    import tempfile
+
+    from ded.data.cache import TrajectoryCache, prepare
+    from ded.data.readers import BENCHMARK_LOCATIONS
+    from ded.evaluation.predict import predict_cache
+
+    model, sampler = load_trained(args.checkpoint, args.samples, args.steps)
+    with tempfile.TemporaryDirectory(prefix="ded-predict-") as work:
+        prepare(args.files, Path(work) / "cache", locations=None if args.all_locations else BENCHMARK_LOCATIONS)
+        cache = TrajectoryCache.open(Path(work) / "cache")
+        summary = predict_cache(model, cache, args.out, stride=args.stride, batch_size=args.batch_size,
+                                seed=args.seed, progress=sys.stderr.isatty())
+    print(
+        f"predicted {summary['agents']:,} agent-anchors in {summary['scenes']:,} scenes "
+        f"({summary['rows']:,} rows, K={model.num_modes}, sampler {sampler}) -> {args.out}"
+    )
     return 0
 
 
@@ -211,7 +297,10 @@ def _demo(args: argparse.Namespace) -> int:
     return 0
 
 
-COMMANDS = {"simulate": _simulate, "prepare": _prepare, "evaluate": _evaluate, "demo": _demo}
+COMMANDS = {
+    "simulate": _simulate, "prepare": _prepare, "train": _train, "evaluate": _evaluate, "predict": _predict,
+    "demo": _demo,
+}
 
 if __name__ == "__main__":  # pragma: no cover
     sys.exit(main())

@@ -8,18 +8,17 @@ for ``k``), so the metric is exact across DDP processes and under ``merge_state`
 
 from __future__ import annotations
 
-import math
 from typing import Any
 
 import torch
 from torch import Tensor
 from torchmetrics import Metric
 
+from ded.models.gaussian import bivariate_normal_log_prob
 from ded.units import FUTURE_POINTS, HORIZON_STEPS
 
 HORIZON_INDEX = tuple(step - 1 for step in HORIZON_STEPS)  # 0-based: (4, 9, 14, 19, 24)
 MISS_THRESHOLD_M = 2.0  # MR@2m: best-of-K FDE above this is a miss
-_LOG_2PI = math.log(2.0 * math.pi)
 
 
 def _check_shapes(trajectories: Tensor, probs: Tensor, future: Tensor) -> None:
@@ -75,15 +74,7 @@ def mixture_log_likelihood(
         raise ValueError("sigma must be strictly positive at the scored horizons")
     if r.numel() and not bool((r.abs() < 1).all()):
         raise ValueError("rho must lie strictly inside (-1, 1) at the scored horizons")
-    z = (y - mu) / sd  # (T, K, 5, 2) standardised errors
-    one_minus_r2 = 1.0 - r.square()  # (T, K, 5)
-    quad = (
-        z[..., 0].square() - 2.0 * r * z[..., 0] * z[..., 1] + z[..., 1].square()
-    ) / one_minus_r2
-    # log N(y; mu, Sigma) = -log(2 pi) - log sx - log sy - 0.5 log(1 - rho^2) - quad / 2
-    log_normal = (
-        -_LOG_2PI - sd.log().sum(dim=-1) - 0.5 * one_minus_r2.log() - 0.5 * quad
-    )  # (T, K, 5)
+    log_normal = bivariate_normal_log_prob(mu, sd, r, y)  # (T, K, 5)
     log_p = probs.to(torch.float64).log()[:, :, None]  # (T, K, 1); log 0 = -inf drops a mode
     return torch.logsumexp(log_p + log_normal, dim=1)  # (T, 5)
 

@@ -1,0 +1,324 @@
+"""The simulator's scenario: a typed, versioned config and the SUMO network and demand files it implies.
+
+Geometry (SUMO coordinates, metres): traffic drives along +x; the section runs from x = 0 to
+``section_length_m``; the left (median) road edge is y = 0 and lanes lie at negative y, so NGSIM's
+``Local_X`` is ``-y`` and ``Local_Y`` is ``x``. NGSIM US-101 lane numbers: 1 (median) .. 5 main
+lanes, 6 the auxiliary lane between the on-ramp merge and the off-ramp diverge, 7 the on-ramp,
+8 the off-ramp. Downstream of the section a slow zone (the congestion US-101 has further on at
+7:50 am) makes a queue that spills back through the section.
+"""
+
+from __future__ import annotations
+
+import importlib.resources
+from dataclasses import dataclass, field
+from pathlib import Path
+from xml.sax.saxutils import quoteattr
+
+from ded.config import load_config
+from ded.errors import DedError
+
+SCENARIO_PACKAGE_DIR = ("configs", "scenarios")
+V_CLASSES = {"car": ("passenger", 2), "truck": ("truck", 3)}  # ded name -> (SUMO vClass, NGSIM v_Class)
+LANE_AUX, LANE_ONRAMP, LANE_OFFRAMP = 6, 7, 8
+SECTION_EDGES = ("a", "b", "c", "ramp", "off")  # edges whose vehicles are recorded
+
+
+@dataclass
+class SpeedFactorConfig:
+    """Each driver's desired speed is the limit times a draw from a truncated normal."""
+
+    mean: float = 1.0
+    dev: float = 0.1
+    min: float = 0.7
+    max: float = 1.3
+
+
+@dataclass
+class VehicleTypeConfig:
+    """One vehicle type of the mix (Krauss car-following parameters)."""
+
+    id: str = "car"
+    probability: float = 1.0  # share of the mix (normalised over the types)
+    v_class: str = "car"  # car | truck
+    length_m: float = 4.8
+    width_m: float = 1.9
+    accel_mps2: float = 2.6
+    decel_mps2: float = 4.5
+    emergency_decel_mps2: float = 9.0
+    sigma: float = 0.3  # Krauss driver imperfection, 0..1
+    tau_s: float = 1.4  # desired time headway
+    min_gap_m: float = 2.0  # standstill gap
+    max_speed_mps: float = 45.0
+    speed_factor: SpeedFactorConfig = field(default_factory=SpeedFactorConfig)
+
+
+@dataclass
+class LaneChangeConfig:
+    """SUMO's sub-lane lane-change model (SL2015): lateral motion is continuous."""
+
+    model: str = "SL2015"
+    lateral_resolution_m: float = 0.8  # sumo --lateral-resolution
+    strategic: float = 1.0  # lcStrategic
+    cooperative: float = 1.0  # lcCooperative
+    speed_gain: float = 3.0  # lcSpeedGain
+    keep_right: float = 0.1  # lcKeepRight
+    sublane: float = 1.0  # lcSublane
+    impatience: float = 0.7  # lcImpatience
+    max_speed_lat_mps: float = 1.0  # maxSpeedLat
+    min_gap_lat_m: float = 0.6  # minGapLat
+    lat_alignment: str = "center"  # latAlignment
+
+
+@dataclass
+class NetworkConfig:
+    """Road geometry in metres; x is measured from the start of the recorded section."""
+
+    lane_width_m: float = 3.6
+    main_lanes: int = 5
+    section_length_m: float = 640.0
+    upstream_length_m: float = 200.0  # entry road before the section (traffic settles there)
+    downstream_length_m: float = 200.0  # road between the section end and the slow zone
+    speed_limit_mps: float = 29.0
+    merge_m: float = 183.0  # the on-ramp joins: the auxiliary lane starts here
+    diverge_m: float = 400.0  # the auxiliary lane leaves as the off-ramp here
+    onramp_parallel_m: float = 120.0  # on-ramp length running beside the main lanes (lane 7)
+    offramp_parallel_m: float = 60.0  # off-ramp length beside the main lanes (lane 8)
+    ramp_offset_m: float = 2.0  # the ramps' lateral taper beside the main lanes
+    ramp_speed_limit_mps: float = 22.0
+    slow_zone_length_m: float = 200.0
+    slow_zone_speed_mps: float = 14.0  # downstream congestion; = speed_limit_mps for none
+
+
+@dataclass
+class DemandConfig:
+    """Vehicles per hour entering at the upstream end and on the on-ramp."""
+
+    mainline_vph: float = 10000.0
+    onramp_vph: float = 600.0
+    offramp_share_mainline: float = 0.04  # share of mainline vehicles that take the off-ramp
+    offramp_share_onramp: float = 0.10
+
+
+@dataclass
+class SimulationConfig:
+    """SUMO run settings."""
+
+    step_length_s: float = 0.1  # must be 0.1: one step per NGSIM frame
+    action_step_s: float = 0.5  # drivers decide every action step (a reaction time); positions move every step
+    warmup_s: float = 300.0  # simulated before the recording starts, so that the queue is in place
+    teleport_after_s: float = -1.0  # sumo --time-to-teleport (-1: never teleport a stuck vehicle)
+
+
+@dataclass
+class NoiseConfig:
+    """Position noise of NGSIM's size: Gaussian-smoothed white noise, independent per vehicle."""
+
+    enabled: bool = True
+    longitudinal_m: float = 0.3  # standard deviation on Local_Y
+    lateral_m: float = 0.15  # standard deviation on Local_X
+    correlation_s: float = 1.0  # standard deviation of the Gaussian smoothing kernel
+
+
+@dataclass
+class OutputConfig:
+    """How the NGSIM columns that are not positions are filled."""
+
+    base_time_ms: int = 1_500_000_000_000  # Global_Time of frame 0 of recording 0 (epoch ms)
+    recording_spacing_ms: int = 86_400_000  # recording i starts i days later
+    first_frame: int = 1
+    global_origin_ft: list[float] = field(default_factory=lambda: [6451000.0, 1873000.0])
+    heading_deg: float = -47.8  # travel direction, counter-clockwise from +Global_X
+
+
+@dataclass
+class ScenarioConfig:
+    """A named, versioned simulator scenario (bump ``version`` whenever anything here changes)."""
+
+    name: str = "unnamed"
+    version: int = 1
+    description: str = ""
+    seed: int = 0  # mixed with the seed given to simulate()
+    network: NetworkConfig = field(default_factory=NetworkConfig)
+    demand: DemandConfig = field(default_factory=DemandConfig)
+    vehicle_types: list[VehicleTypeConfig] = field(default_factory=lambda: [VehicleTypeConfig()])
+    lane_change: LaneChangeConfig = field(default_factory=LaneChangeConfig)
+    simulation: SimulationConfig = field(default_factory=SimulationConfig)
+    noise: NoiseConfig = field(default_factory=NoiseConfig)
+    output: OutputConfig = field(default_factory=OutputConfig)
+
+
+def shipped_scenarios() -> list[str]:
+    """Names of the scenarios that ship inside the package."""
+    folder = importlib.resources.files("ded").joinpath(*SCENARIO_PACKAGE_DIR)
+    return sorted(p.name[: -len(".yaml")] for p in folder.iterdir() if p.name.endswith(".yaml"))
+
+
+def scenario_path(name_or_path: str | Path) -> Path:
+    """The YAML file of a shipped scenario name, or the given path when it is a file."""
+    path = Path(name_or_path)
+    if path.is_file():
+        return path
+    shipped = importlib.resources.files("ded").joinpath(*SCENARIO_PACKAGE_DIR, f"{name_or_path}.yaml")
+    if shipped.is_file():
+        return Path(str(shipped))
+    raise DedError(
+        f"unknown scenario {str(name_or_path)!r}: it is neither a YAML file nor a shipped scenario "
+        f"(shipped: {', '.join(shipped_scenarios()) or 'none'})."
+    )
+
+
+def load_scenario(name_or_path: str | Path) -> ScenarioConfig:
+    """The typed scenario of a shipped name (``us101-like``) or a YAML path; unknown keys are errors."""
+    path = scenario_path(name_or_path)
+    scenario = load_config(ScenarioConfig, path)
+    _validate(scenario, path)
+    return scenario
+
+
+def _validate(s: ScenarioConfig, path: Path) -> None:
+    net, problems = s.network, []
+    if abs(s.simulation.step_length_s - 0.1) > 1e-12:
+        problems.append("simulation.step_length_s must be 0.1 (one SUMO step per 10 Hz NGSIM frame)")
+    if not 0 < net.merge_m < net.diverge_m < net.section_length_m:
+        problems.append("network needs 0 < merge_m < diverge_m < section_length_m")
+    if net.merge_m - net.onramp_parallel_m < 0 or net.diverge_m + net.offramp_parallel_m > net.section_length_m:
+        problems.append("the ramps' parallel parts must lie inside the section")
+    if net.main_lanes < 1 or net.lane_width_m <= 0:
+        problems.append("network needs main_lanes >= 1 and lane_width_m > 0")
+    if min(net.upstream_length_m, net.downstream_length_m, net.slow_zone_length_m) <= 0:
+        problems.append("upstream, downstream and slow-zone lengths must be > 0")
+    if not s.vehicle_types or any(t.probability <= 0 for t in s.vehicle_types):
+        problems.append("vehicle_types must be non-empty, each with probability > 0")
+    if len({t.id for t in s.vehicle_types}) != len(s.vehicle_types):
+        problems.append("vehicle type ids must be unique")
+    bad_class = sorted({t.v_class for t in s.vehicle_types} - set(V_CLASSES))
+    if bad_class:
+        problems.append(f"unknown v_class {bad_class} (use {', '.join(V_CLASSES)})")
+    if s.demand.mainline_vph < 0 or s.demand.onramp_vph < 0 or s.demand.mainline_vph + s.demand.onramp_vph <= 0:
+        problems.append("demand must be >= 0 and not all zero")
+    for share in (s.demand.offramp_share_mainline, s.demand.offramp_share_onramp):
+        if not 0 <= share <= 1:
+            problems.append("off-ramp shares must lie in [0, 1]")
+    if s.simulation.warmup_s < 0 or s.simulation.action_step_s < s.simulation.step_length_s:
+        problems.append("simulation needs warmup_s >= 0 and action_step_s >= step_length_s")
+    if s.noise.longitudinal_m < 0 or s.noise.lateral_m < 0 or s.noise.correlation_s <= 0:
+        problems.append("noise needs standard deviations >= 0 and correlation_s > 0")
+    if len(s.output.global_origin_ft) != 2:
+        problems.append("output.global_origin_ft must be [x, y]")
+    if problems:
+        raise DedError(f"{path}: invalid scenario {s.name!r}: " + "; ".join(problems) + ".")
+
+
+# ---------------------------------------------------------------------------------------------
+# SUMO input files
+# ---------------------------------------------------------------------------------------------
+
+
+def write_sumo_inputs(s: ScenarioConfig, folder: Path, end_s: float) -> dict[str, Path]:
+    """Write the plain network files, the routes and the FCD edge filter for one run into ``folder``."""
+    files = {
+        "nodes": folder / "net.nod.xml",
+        "edges": folder / "net.edg.xml",
+        "connections": folder / "net.con.xml",
+        "routes": folder / "routes.rou.xml",
+        "fcd_edges": folder / "fcd-edges.txt",
+        "net": folder / "net.net.xml",
+    }
+    nodes, edges, connections = _network_xml(s.network)
+    files["nodes"].write_text(nodes)
+    files["edges"].write_text(edges)
+    files["connections"].write_text(connections)
+    files["routes"].write_text(_routes_xml(s, end_s))
+    files["fcd_edges"].write_text("".join(f"edge:{e}\n" for e in SECTION_EDGES))
+    return files
+
+
+def _network_xml(n: NetworkConfig) -> tuple[str, str, str]:
+    w, lanes, L = n.lane_width_m, n.main_lanes, n.section_length_m
+    right = -lanes * w  # right border of the main lanes (the ramps' left border)
+    taper = right - n.ramp_offset_m
+    r1 = n.merge_m - n.onramp_parallel_m  # the on-ramp becomes parallel here
+    o1 = n.diverge_m + n.offramp_parallel_m  # the off-ramp leaves the main road here
+    dn, end = L + n.downstream_length_m, L + n.downstream_length_m + n.slow_zone_length_m
+    node_list = [
+        ("up", -n.upstream_length_m, 0.0), ("s0", 0.0, 0.0), ("merge", n.merge_m, 0.0),
+        ("diverge", n.diverge_m, 0.0), ("s1", L, 0.0), ("slow", dn, 0.0), ("end", end, 0.0),
+        ("ramp_start", r1 - 150.0, taper - 60.0), ("ramp_par", r1, taper),
+        ("off_par", o1, taper), ("off_end", o1 + 150.0, taper - 60.0),
+    ]
+    nodes = "<nodes>\n" + "".join(
+        f'    <node id="{i}" x="{x:.2f}" y="{y:.2f}" type="priority"/>\n' for i, x, y in node_list
+    ) + "</nodes>\n"
+    main = f'numLanes="{lanes}" speed="{n.speed_limit_mps:.2f}" width="{w:.2f}"'
+    one = f'numLanes="1" width="{w:.2f}"'
+    edge_list = [
+        f'<edge id="entry" from="up" to="s0" {main}/>',
+        f'<edge id="a" from="s0" to="merge" {main}/>',
+        f'<edge id="b" from="merge" to="diverge" numLanes="{lanes + 1}" speed="{n.speed_limit_mps:.2f}" width="{w:.2f}"/>',
+        f'<edge id="c" from="diverge" to="s1" {main}/>',
+        f'<edge id="exit" from="s1" to="slow" {main}/>',
+        f'<edge id="slowzone" from="slow" to="end" numLanes="{lanes}" speed="{n.slow_zone_speed_mps:.2f}" width="{w:.2f}"/>',
+        f'<edge id="ramp_in" from="ramp_start" to="ramp_par" {one} speed="{n.ramp_speed_limit_mps:.2f}"/>',
+        f'<edge id="ramp" from="ramp_par" to="merge" {one} speed="{n.ramp_speed_limit_mps:.2f}" '
+        f'shape="{r1:.2f},{taper:.2f} {n.merge_m:.2f},{right:.2f}"/>',
+        f'<edge id="off" from="diverge" to="off_par" {one} speed="{n.ramp_speed_limit_mps:.2f}" '
+        f'shape="{n.diverge_m:.2f},{right:.2f} {o1:.2f},{taper:.2f}"/>',
+        f'<edge id="off_out" from="off_par" to="off_end" {one} speed="{n.ramp_speed_limit_mps:.2f}"/>',
+    ]
+    edges = "<edges>\n" + "".join(f"    {e}\n" for e in edge_list) + "</edges>\n"
+    con = ['<connection from="ramp" to="b" fromLane="0" toLane="0"/>',
+           '<connection from="b" to="off" fromLane="0" toLane="0"/>']
+    con += [f'<connection from="a" to="b" fromLane="{i}" toLane="{i + 1}"/>' for i in range(lanes)]
+    con += [f'<connection from="b" to="c" fromLane="{i + 1}" toLane="{i}"/>' for i in range(lanes)]
+    for a, b in (("entry", "a"), ("c", "exit"), ("exit", "slowzone"), ("ramp_in", "ramp"), ("off", "off_out")):
+        width = 1 if a in ("ramp_in", "off") else lanes
+        con += [f'<connection from="{a}" to="{b}" fromLane="{i}" toLane="{i}"/>' for i in range(width)]
+    connections = "<connections>\n" + "".join(f"    {c}\n" for c in con) + "</connections>\n"
+    return nodes, edges, connections
+
+
+def _routes_xml(s: ScenarioConfig, end_s: float) -> str:
+    lc, sim = s.lane_change, s.simulation
+    total = sum(t.probability for t in s.vehicle_types)
+    lines = ["<routes>", '    <vTypeDistribution id="mix">']
+    for t in s.vehicle_types:
+        sf = t.speed_factor
+        attributes = {
+            "id": t.id, "probability": f"{t.probability / total:.6f}", "vClass": V_CLASSES[t.v_class][0],
+            "length": f"{t.length_m:.3f}", "width": f"{t.width_m:.3f}", "minGap": f"{t.min_gap_m:.3f}",
+            "maxSpeed": f"{t.max_speed_mps:.3f}", "accel": f"{t.accel_mps2:.3f}", "decel": f"{t.decel_mps2:.3f}",
+            "emergencyDecel": f"{t.emergency_decel_mps2:.3f}", "sigma": f"{t.sigma:.3f}", "tau": f"{t.tau_s:.3f}",
+            "speedFactor": f"normc({sf.mean:g},{sf.dev:g},{sf.min:g},{sf.max:g})",
+            "carFollowModel": "Krauss", "actionStepLength": f"{sim.action_step_s:g}",
+            "laneChangeModel": lc.model, "latAlignment": lc.lat_alignment,
+            "maxSpeedLat": f"{lc.max_speed_lat_mps:g}", "minGapLat": f"{lc.min_gap_lat_m:g}",
+            "lcStrategic": f"{lc.strategic:g}", "lcCooperative": f"{lc.cooperative:g}",
+            "lcSpeedGain": f"{lc.speed_gain:g}", "lcKeepRight": f"{lc.keep_right:g}",
+        }
+        if lc.model == "SL2015":
+            attributes.update(lcSublane=f"{lc.sublane:g}", lcImpatience=f"{lc.impatience:g}")
+        lines.append("        <vType " + " ".join(f"{k}={quoteattr(v)}" for k, v in attributes.items()) + "/>")
+    lines.append("    </vTypeDistribution>")
+    routes = {
+        "main_through": "entry a b c exit slowzone", "main_exit": "entry a b off off_out",
+        "ramp_through": "ramp_in ramp b c exit slowzone", "ramp_exit": "ramp_in ramp b off off_out",
+    }
+    lines += [f'    <route id="{r}" edges="{e}"/>' for r, e in routes.items()]
+    d = s.demand
+    flows = {
+        "main_through": d.mainline_vph * (1 - d.offramp_share_mainline),
+        "main_exit": d.mainline_vph * d.offramp_share_mainline,
+        "ramp_through": d.onramp_vph * (1 - d.offramp_share_onramp),
+        "ramp_exit": d.onramp_vph * d.offramp_share_onramp,
+    }
+    for route, vph in flows.items():
+        if vph <= 0:
+            continue
+        depart_lane = "best" if route.endswith("exit") else "random"
+        lines.append(
+            f'    <flow id="{route}" type="mix" route="{route}" begin="0" end="{end_s:g}" '
+            f'vehsPerHour="{vph:.3f}" departLane="{depart_lane}" departSpeed="max" departPos="base"/>'
+        )
+    lines.append("</routes>")
+    return "\n".join(lines) + "\n"

@@ -1,0 +1,251 @@
+"""The DED model: GE + ED + EP, calibration, TP (paper section III, DESIGN "The DED model").
+
+Every agent of a scene is handled at once and equally; targets only decide what is scored and
+whose losses count.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor
+
+from ded.data.batch import Batch
+from ded.models.base import Prediction, TrajectoryModel
+from ded.models.calibration import calibrate
+from ded.models.decoder import HORIZON_S, TrajectoryDecoder
+from ded.models.ded_config import DEDConfig
+from ded.models.diffusion import DiffusionConfig, EndpointDiffusion, GaussianKDE
+from ded.models.endpoint import EndpointProposer, winner_takes_all_loss
+from ded.models.features import last_step_velocity, scaled_features
+from ded.models.gaussian import bivariate_normal_log_prob
+from ded.models.guidance import GuidanceExtractor
+
+
+@dataclass
+class AgentInputs:
+    """The per-agent inputs of the heads, flattened over the selected agents (A of them)."""
+
+    features: Tensor  # (A, 16, 7) scaled history features
+    valid: Tensor  # (A, 16) bool
+    velocity: Tensor  # (A, 2) last-step velocity, m/s
+    guidance: Tensor  # (A, G) gi
+
+
+@dataclass
+class Candidates:
+    """Endpoint candidates of each agent with their calibrated probabilities."""
+
+    endpoints: Tensor  # (A, K, 2) m relative to the agent
+    probs: Tensor  # (A, K)
+    best: Tensor  # (A,) index of the most likely candidate (largest probability)
+
+
+@dataclass
+class LossTerms:
+    """The weighted total and its parts, for logging."""
+
+    total: Tensor
+    ed: Tensor
+    ep: Tensor
+    tp: Tensor
+    targets: int
+
+
+class DED(TrajectoryModel):
+    """Denoised Endpoint Distribution model.
+
+    Args:
+        config: the model configuration (its variant selects the paper's ablations).
+    """
+
+    name = "ded"
+
+    def __init__(self, config: DEDConfig) -> None:
+        super().__init__()
+        self.config = config
+        self.guidance = GuidanceExtractor(config.guidance)
+        g = self.guidance.output_dim
+        self.diffusion = EndpointDiffusion(config.diffusion, g) if config.use_ed else None
+        self.proposer = EndpointProposer(config.endpoint, config.num_modes) if config.use_ep else None
+        use_endpoint = config.use_ep or config.use_ed
+        self.decoder = TrajectoryDecoder(config.decoder, g, use_endpoint=use_endpoint)
+        # standardisation of the endpoint representation, fitted on train targets (fit_endpoint_statistics)
+        self.register_buffer("endpoint_mean", torch.zeros(2))
+        self.register_buffer("endpoint_std", torch.ones(2))
+        self.register_buffer("epoch", torch.zeros((), dtype=torch.long))  # training epoch, for the regime
+        if not config.variant == "full":
+            self.name = f"ded-{config.variant}"
+
+    @property
+    def num_modes(self) -> int:
+        return self.config.num_modes if (self.config.use_ep or self.config.use_ed) else 1
+
+    def set_sampler(self, diffusion: DiffusionConfig) -> None:
+        """Change the sampling settings (sampler, S, eta, M) of a trained model; weights unchanged."""
+        diffusion.validate()
+        self.config = replace(self.config, diffusion=diffusion)
+        if self.diffusion is not None:
+            self.diffusion.config = diffusion
+
+    # ----------------------------------------------------------------- representation
+    def encode_endpoint(self, endpoint_m: Tensor, velocity: Tensor) -> Tensor:
+        """Endpoint (..., 2) m -> the standardised representation (CV residual by default)."""
+        if self.config.endpoint_representation == "cv_residual":
+            endpoint_m = endpoint_m - velocity * HORIZON_S
+        return (endpoint_m - self.endpoint_mean) / self.endpoint_std
+
+    def decode_endpoint(self, representation: Tensor, velocity: Tensor) -> Tensor:
+        """Inverse of ``encode_endpoint``; velocity broadcasts over sample axes: (A, 2) with (A, M, 2)."""
+        endpoint_m = representation * self.endpoint_std + self.endpoint_mean
+        if self.config.endpoint_representation == "cv_residual":
+            endpoint_m = endpoint_m + (velocity[:, None] if representation.dim() == 3 else velocity) * HORIZON_S
+        return endpoint_m
+
+    @torch.no_grad()
+    def fit_endpoint_statistics(self, batches, partition: str = "train", max_targets: int = 200_000) -> dict:
+        """Per-axis mean and std of the representation over the targets of ``partition``."""
+        values, count = [], 0
+        self.endpoint_mean.zero_()
+        self.endpoint_std.fill_(1.0)
+        for batch in batches:
+            mask = batch.target_mask(partition)
+            velocity = last_step_velocity(batch.history[mask], batch.history_valid[mask])
+            values.append(self.encode_endpoint(batch.future[mask][:, -1], velocity))
+            count += int(mask.sum())
+            if count >= max_targets:
+                break
+        if count < 2:
+            raise ValueError(f"need at least two {partition} targets to fit the endpoint statistics, got {count}")
+        stacked = torch.cat(values).double()
+        self.endpoint_mean.copy_(stacked.mean(0).float())
+        self.endpoint_std.copy_(stacked.std(0).clamp_min(1e-3).float())
+        return {"mean": self.endpoint_mean.tolist(), "std": self.endpoint_std.tolist(), "targets": count}
+
+    # ----------------------------------------------------------------- shared encoding
+    def encode(self, batch: Batch, select: Tensor) -> AgentInputs:
+        """GE over every agent of the scenes, then the selected agents (B, N) bool flattened."""
+        cfg = self.config.guidance
+        features = scaled_features(batch.history, batch.history_valid, tuple(cfg.feature_scales))
+        velocity = last_step_velocity(batch.history, batch.history_valid)  # (B, N, 2)
+        guidance, _ = self.guidance(features, batch.position, velocity, batch.agent_valid)
+        return AgentInputs(features[select], batch.history_valid[select], velocity[select], guidance[select])
+
+    def _guidance_for(self, head: str, guidance: Tensor) -> Tensor:
+        return guidance.detach() if head in self.config.regime.stop_gradient else guidance
+
+    # ----------------------------------------------------------------- candidates and calibration
+    def sample_density(self, inputs: AgentInputs, num_samples: int, steps: int | None = None) -> tuple[Tensor, GaussianKDE]:
+        """ED's M endpoint samples (A, M, 2) in metres and their kernel density."""
+        assert self.diffusion is not None
+        cond = self._guidance_for("ed", inputs.guidance)
+        samples = self.diffusion.sample(cond, num_samples=num_samples, sample_steps=steps)  # (A, M, 2)
+        samples_m = self.decode_endpoint(samples, inputs.velocity)
+        return samples_m, GaussianKDE(samples_m, floor=self.config.diffusion.bandwidth_floor_m)
+
+    def candidates(self, inputs: AgentInputs, num_samples: int | None = None, steps: int | None = None) -> Candidates:
+        """The K endpoints of each agent and their probabilities, by the variant's rule."""
+        cfg = self.config
+        k = cfg.num_modes
+        m = num_samples or cfg.diffusion.num_samples
+        if cfg.use_ep:
+            proposals, logits = self.proposer(inputs.features, inputs.valid)  # (A, K, 2), (A, K)
+            endpoints = self.decode_endpoint(proposals, inputs.velocity)
+            if cfg.use_ed:  # the paper's calibration
+                _, density = self.sample_density(inputs, m, steps)
+                nll = -density.log_prob(endpoints)  # (A, K)
+                probs = calibrate(nll, logits, cfg.calibration.temperature, cfg.calibration.logit_weight)
+            else:  # variant 2: EP alone
+                probs = torch.softmax(logits, dim=-1)
+        else:  # variant 1: the K highest-density ED samples
+            samples, density = self.sample_density(inputs, max(m, k), steps)
+            nll = -density.log_prob(samples)  # (A, M)
+            order = nll.argsort(dim=-1)[:, :k]
+            endpoints = samples.gather(1, order[..., None].expand(-1, -1, 2))
+            probs = calibrate(nll.gather(1, order), None, cfg.calibration.temperature, 0.0)
+        return Candidates(endpoints, probs, probs.argmax(dim=-1))
+
+    # ----------------------------------------------------------------- inference
+    def forward(self, batch: Batch) -> Prediction:
+        """K modes for every agent of every scene (padding gets zeros and uniform probabilities)."""
+        b, n = batch.agent_valid.shape
+        select = batch.agent_valid
+        inputs = self.encode(batch, select)
+        a = inputs.features.shape[0]
+        k = self.num_modes
+        if self.config.use_ep or self.config.use_ed:
+            cands = self.candidates(inputs)
+            repeat = lambda x: x.repeat_interleave(k, dim=0)  # noqa: E731 - (A, ...) -> (A * K, ...)
+            mu, sigma, rho = self.decoder(
+                repeat(inputs.features), repeat(inputs.valid), repeat(inputs.guidance), repeat(inputs.velocity),
+                cands.endpoints.reshape(a * k, 2),
+            )
+            probs = cands.probs
+        else:
+            mu, sigma, rho = self.decoder(inputs.features, inputs.valid, inputs.guidance, inputs.velocity, None)
+            probs = torch.ones(a, 1, device=mu.device, dtype=mu.dtype)
+        out_mu = mu.new_zeros(b, n, k, *mu.shape[1:])
+        out_sigma = mu.new_ones(b, n, k, *mu.shape[1:])
+        out_rho = mu.new_zeros(b, n, k, mu.shape[1])
+        out_probs = mu.new_full((b, n, k), 1.0 / k)
+        out_mu[select] = mu.reshape(a, k, *mu.shape[1:])
+        out_sigma[select] = sigma.reshape(a, k, *mu.shape[1:])
+        out_rho[select] = rho.reshape(a, k, mu.shape[1])
+        out_probs[select] = probs
+        return Prediction(trajectories=out_mu, probs=out_probs, sigma=out_sigma, rho=out_rho)
+
+    # ----------------------------------------------------------------- training
+    def loss(self, batch: Batch, partition: str = "train", epoch: int | None = None) -> LossTerms:
+        """The joint loss ``w_ED L_ED + w_EP L_EP + w_TP L_TP`` over the targets of ``partition``."""
+        cfg, regime = self.config, self.config.regime
+        epoch = int(self.epoch) if epoch is None else epoch
+        mask = batch.target_mask(partition)
+        inputs = self.encode(batch, mask)
+        zero = inputs.features.new_zeros(())
+        if inputs.features.shape[0] == 0:
+            return LossTerms(zero, zero, zero, zero, 0)
+        future = batch.future[mask]  # (A, 25, 2)
+        endpoint_m = future[:, -1]
+        target = self.encode_endpoint(endpoint_m, inputs.velocity)  # (A, 2) standardised
+
+        loss_ed = loss_ep = zero
+        if cfg.use_ed:
+            loss_ed = self.diffusion.loss(target, self._guidance_for("ed", inputs.guidance))
+        if cfg.use_ep:
+            ep_inputs = inputs.features if "ep" not in regime.stop_gradient else inputs.features.detach()
+            proposals, logits = self.proposer(ep_inputs, inputs.valid)
+            loss_ep, _ = winner_takes_all_loss(proposals, logits, target, cfg.endpoint.ce_weight)
+
+        condition = None
+        if cfg.use_ep or cfg.use_ed:
+            if epoch < regime.switch_epoch:
+                noise = torch.randn_like(endpoint_m) * endpoint_m.new_tensor(regime.endpoint_noise_m)
+                condition = endpoint_m + noise
+            else:  # its own calibrated endpoints, so that training matches test
+                with torch.no_grad():
+                    cands = self.candidates(inputs, regime.train_num_samples, regime.train_sample_steps)
+                condition = cands.endpoints[torch.arange(len(cands.best)), cands.best]
+        mu, sigma, rho = self.decoder(
+            inputs.features, inputs.valid, self._guidance_for("tp", inputs.guidance), inputs.velocity, condition
+        )
+        if epoch < regime.mse_warmup_epochs:
+            loss_tp = F.mse_loss(mu, future)
+        else:
+            loss_tp = -bivariate_normal_log_prob(mu, sigma, rho, future).mean()
+        total = regime.weight_ed * loss_ed + regime.weight_ep * loss_ep + regime.weight_tp * loss_tp
+        return LossTerms(total, loss_ed.detach(), loss_ep.detach(), loss_tp.detach(), int(mask.sum()))
+
+    def describe(self) -> dict:
+        """What is printed beside a result: variant, K, sampler, endpoint statistics."""
+        d = self.config.diffusion
+        return {
+            "variant": self.config.variant,
+            "k": self.num_modes,
+            "sampler": {"sampler": d.sampler, "S": d.sample_steps, "eta": d.eta, "M": d.num_samples,
+                        "diffusion_steps": d.diffusion_steps} if self.config.use_ed else None,
+            "endpoint_representation": self.config.endpoint_representation,
+            "endpoint_mean": self.endpoint_mean.tolist(),
+            "endpoint_std": self.endpoint_std.tolist(),
+        }

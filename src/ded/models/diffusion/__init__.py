@@ -1,0 +1,42 @@
+"""ED, the endpoint diffusion: schedules, denoiser, samplers, kernel density and the module."""
+
+from ded.models.diffusion.denoiser import Denoiser, sinusoidal_embedding
+from ded.models.diffusion.density import GaussianKDE, scott_factor
+from ded.models.diffusion.endpoint_diffusion import DiffusionConfig, EndpointDiffusion
+from ded.models.diffusion.samplers import (
+    StepOutput,
+    ddim_sample,
+    ddim_step,
+    ddim_timesteps,
+    ddpm_sample,
+    ddpm_step,
+    q_sample,
+)
+from ded.models.diffusion.schedule import (
+    Schedule,
+    cosine_betas,
+    linear_betas,
+    make_schedule,
+    schedule_from_betas,
+)
+
+__all__ = [
+    "Denoiser",
+    "DiffusionConfig",
+    "EndpointDiffusion",
+    "GaussianKDE",
+    "Schedule",
+    "StepOutput",
+    "cosine_betas",
+    "ddim_sample",
+    "ddim_step",
+    "ddim_timesteps",
+    "ddpm_sample",
+    "ddpm_step",
+    "linear_betas",
+    "make_schedule",
+    "q_sample",
+    "schedule_from_betas",
+    "scott_factor",
+    "sinusoidal_embedding",
+]

@@ -1,0 +1,130 @@
+"""The noise predictor eps_theta(e_k, k, gi) of the endpoint diffusion (DESIGN, item 2).
+
+A residual MLP over the 2-D noisy endpoint. The condition is the step embedding and the guidance
+``gi`` together (the "context"); every residual block reads it, either concatenated to the block's
+input (``"concat"``) or as a feature-wise affine modulation (``"film"``, Perez et al. 2018).
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import Tensor, nn
+from torch.nn import functional as F
+
+CONDITIONINGS = ("concat", "film")
+
+
+def sinusoidal_embedding(k: Tensor, dim: int, max_period: float = 10_000.0) -> Tensor:
+    """Sinusoidal embedding of integer steps (Vaswani et al. 2017, as used by Ho et al. 2020).
+
+    k (...) int64 -> (..., dim): ``[sin(k w_i), cos(k w_i)]`` with ``w_i = max_period^(-i / (dim/2))``.
+    """
+    if dim % 2:
+        raise ValueError(f"the step embedding width must be even, got {dim}")
+    half = dim // 2
+    frequencies = torch.exp(
+        -math.log(max_period) * torch.arange(half, dtype=torch.float32, device=k.device) / half
+    )  # (half,)
+    angles = k.to(torch.float32)[..., None] * frequencies  # (..., half)
+    return torch.cat([angles.sin(), angles.cos()], dim=-1)  # (..., dim)
+
+
+class ResidualBlock(nn.Module):
+    """Pre-norm residual MLP block, ``h + W2 SiLU(cond(W1 SiLU(LN h), context))``."""
+
+    def __init__(self, hidden: int, context_dim: int, conditioning: str) -> None:
+        """Args:
+        hidden: width of the block's input and output.
+        context_dim: width of the context (step embedding + guidance).
+        conditioning: ``"concat"`` or ``"film"``.
+        """
+        super().__init__()
+        _check_conditioning(conditioning)
+        self.conditioning = conditioning
+        self.norm = nn.LayerNorm(hidden)
+        if conditioning == "concat":
+            self.fc1 = nn.Linear(hidden + context_dim, hidden)
+        else:
+            self.fc1 = nn.Linear(hidden, hidden)
+            self.film = nn.Linear(context_dim, 2 * hidden)
+        self.fc2 = nn.Linear(hidden, hidden)
+
+    def forward(self, h: Tensor, context: Tensor) -> Tensor:
+        """h (..., hidden), context (..., context_dim) -> (..., hidden)."""
+        x = F.silu(self.norm(h))
+        if self.conditioning == "concat":
+            x = self.fc1(torch.cat([x, context], dim=-1))
+        else:
+            scale, shift = self.film(context).chunk(2, dim=-1)  # (..., hidden) each
+            x = self.fc1(x) * (1 + scale) + shift
+        return h + self.fc2(F.silu(x))
+
+
+class Denoiser(nn.Module):
+    """eps_theta(e_k, k, cond): the noise in a noisy 2-D endpoint, given its step and guidance."""
+
+    def __init__(
+        self,
+        cond_dim: int,
+        hidden: int = 128,
+        depth: int = 3,
+        conditioning: str = "film",
+        step_embedding: int = 64,
+        point_dim: int = 2,
+    ) -> None:
+        """Args:
+        cond_dim: width C of the guidance ``cond`` (``gi_n``).
+        hidden: width of the residual MLP.
+        depth: number of residual blocks.
+        conditioning: ``"concat"`` or ``"film"``; anything else raises ValueError.
+        step_embedding: width of the sinusoidal step embedding (even); a two-layer SiLU MLP maps
+            it to the same width before it joins the context.
+        point_dim: dimension of the diffused point (2: lateral x, longitudinal y).
+        """
+        super().__init__()
+        _check_conditioning(conditioning)
+        if depth < 1:
+            raise ValueError(f"the denoiser needs at least one residual block, got depth={depth}")
+        self.step_embedding = step_embedding
+        self.step_mlp = nn.Sequential(
+            nn.Linear(step_embedding, step_embedding),
+            nn.SiLU(),
+            nn.Linear(step_embedding, step_embedding),
+        )
+        context_dim = step_embedding + cond_dim
+        self.input = nn.Linear(point_dim, hidden)
+        self.blocks = nn.ModuleList(
+            ResidualBlock(hidden, context_dim, conditioning) for _ in range(depth)
+        )
+        self.output_norm = nn.LayerNorm(hidden)
+        self.output = nn.Linear(hidden, point_dim)
+        # Zero-initialised last layer: the untrained model predicts eps = 0 and starts training
+        # from the identity residual path, as in lucidrains' and guided-diffusion's U-Nets.
+        nn.init.zeros_(self.output.weight)
+        nn.init.zeros_(self.output.bias)
+
+    def forward(self, e_k: Tensor, k: Tensor, cond: Tensor) -> Tensor:
+        """e_k (..., 2) noisy endpoint, k (...) int64 step index, cond (..., C) -> eps (..., 2).
+
+        The leading shapes broadcast against each other (e.g. one scalar ``k`` for every point).
+        """
+        lead = torch.broadcast_shapes(e_k.shape[:-1], k.shape, cond.shape[:-1])
+        e_k = e_k.expand(*lead, e_k.shape[-1])
+        step = self.step_mlp(sinusoidal_embedding(k, self.step_embedding).to(e_k.dtype))  # (..., E)
+        context = torch.cat(
+            [step.expand(*lead, step.shape[-1]), cond.to(e_k.dtype).expand(*lead, cond.shape[-1])],
+            dim=-1,
+        )  # (..., E + C)
+        h = self.input(e_k)  # (..., hidden)
+        for block in self.blocks:
+            h = block(h, context)
+        return self.output(F.silu(self.output_norm(h)))  # (..., 2)
+
+
+def _check_conditioning(conditioning: str) -> None:
+    if conditioning not in CONDITIONINGS:
+        raise ValueError(
+            f"unknown conditioning {conditioning!r}; choose one of {', '.join(CONDITIONINGS)}"
+        )

@@ -1,0 +1,189 @@
+"""Forward noising and the DDPM / DDIM reverse samplers of the endpoint diffusion (DESIGN, item 2).
+
+Indices follow ``schedule.py``: ``k = 0 .. T-1``, index ``k`` being the paper's step ``k + 1``.
+
+Noise consumption order, shared by both samplers so that DDIM with ``S = T`` and ``eta = 1``
+reproduces DDPM with the posterior variance draw for draw under one generator:
+
+1. ``x_T = randn(A, M, 2)`` first;
+2. then, for every step except the last (the one that lands on ``e_0``), one ``randn(A, M, 2)``;
+   the last step adds no noise and draws nothing. DDIM with ``eta = 0`` draws nothing after x_T.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import torch
+from torch import Tensor
+
+from ded.models.diffusion.schedule import Schedule
+
+NoisePredictor = Callable[[Tensor, Tensor, Tensor], Tensor]  # eps_theta(e_k, k, cond)
+DDPM_VARIANCES = ("beta", "beta_tilde")
+
+
+@dataclass
+class StepOutput:
+    """One reverse step: the less noisy sample and the clean endpoint it implies (as in diffusers)."""
+
+    prev_sample: Tensor  # (..., 2) x_{k-1}
+    pred_original_sample: Tensor  # (..., 2) x_0 predicted from x_k and eps_theta
+
+
+def q_sample(schedule: Schedule, e0: Tensor, k: Tensor, noise: Tensor) -> Tensor:
+    """``e_k ~ q(e_k | e_0) = N(sqrt(abar_k) e_0, (1 - abar_k) I)`` in closed form (Ho et al. eq. 4).
+
+    e0 (..., 2), k (...) int64 in [0, T), noise (..., 2) standard normal -> e_k (..., 2).
+    """
+    schedule = schedule.to(e0.device)
+    mean_weight = schedule.sqrt_alpha_bars[k].to(e0.dtype)[..., None]  # (..., 1)
+    noise_std = schedule.sqrt_one_minus_alpha_bars[k].to(e0.dtype)[..., None]  # (..., 1)
+    return mean_weight * e0 + noise_std * noise
+
+
+def predict_original(schedule: Schedule, x_k: Tensor, eps: Tensor, k: int) -> Tensor:
+    """``x_0 = (x_k - sqrt(1 - abar_k) eps) / sqrt(abar_k)``, the clean point implied by eps."""
+    return (x_k - float(schedule.sqrt_one_minus_alpha_bars[k]) * eps) / float(
+        schedule.sqrt_alpha_bars[k]
+    )
+
+
+def ddpm_step(
+    schedule: Schedule, x_k: Tensor, eps: Tensor, k: int, variance: str, noise: Tensor | None
+) -> StepOutput:
+    """One ancestral step ``x_k -> x_{k-1} ~ p_theta(x_{k-1} | x_k, f)`` (Ho et al. 2020, alg. 2).
+
+    x_k, eps (..., 2); noise (..., 2) standard normal, or None at k = 0 where no noise is added.
+    """
+    _check_variance(variance)
+    alpha = float(schedule.alphas[k])
+    beta = float(schedule.betas[k])
+    # 1. mu_theta(Y_k, k, f) = (Y_k - (1 - alpha_k) / sqrt(1 - abar_k) eps_theta) / sqrt(alpha_k)
+    mean = (x_k - beta / float(schedule.sqrt_one_minus_alpha_bars[k]) * eps) / alpha**0.5
+    # 2. sigma_k^2: the paper's (1 - alpha_k) = beta_k, or the posterior's beta_tilde_k
+    sigma = (beta if variance == "beta" else float(schedule.posterior_variance[k])) ** 0.5
+    # 3. Y_{k-1} = mu_theta + sigma_k z, with z = 0 on the last step (k = 0)
+    prev = mean if noise is None else mean + sigma * noise
+    return StepOutput(prev, predict_original(schedule, x_k, eps, k))
+
+
+def ddim_step(
+    schedule: Schedule,
+    x_k: Tensor,
+    eps: Tensor,
+    k: int,
+    k_prev: int,
+    eta: float,
+    noise: Tensor | None,
+) -> StepOutput:
+    """One generalised step ``x_k -> x_{k_prev}`` of DDIM (Song et al. 2021, eq. 12).
+
+    ``k_prev = -1`` is the clean endpoint (``abar_{-1} = 1``). x_k, eps (..., 2); noise (..., 2)
+    standard normal, or None when ``sigma = 0`` (eta = 0 or the last step).
+    """
+    alpha_bar = float(schedule.alpha_bars[k])
+    alpha_bar_prev = float(schedule.alpha_bars[k_prev]) if k_prev >= 0 else 1.0
+    # 1. "predicted x_0" = (x_t - sqrt(1 - a_t) eps_theta(x_t)) / sqrt(a_t)   (a_t = abar_t)
+    x0 = predict_original(schedule, x_k, eps, k)
+    # 2. sigma_t(eta) = eta sqrt((1 - a_{t-1}) / (1 - a_t)) sqrt(1 - a_t / a_{t-1})   (eq. 16)
+    sigma = eta * ((1 - alpha_bar_prev) / (1 - alpha_bar) * (1 - alpha_bar / alpha_bar_prev)) ** 0.5
+    # 3. "direction pointing to x_t" = sqrt(1 - a_{t-1} - sigma_t^2) eps_theta(x_t)
+    direction = max(1 - alpha_bar_prev - sigma**2, 0.0) ** 0.5 * eps
+    # 4. x_{t-1} = sqrt(a_{t-1}) x_0 + direction + sigma_t z
+    prev = alpha_bar_prev**0.5 * x0 + direction
+    if noise is not None:
+        prev = prev + sigma * noise
+    return StepOutput(prev, x0)
+
+
+def ddim_timesteps(steps: int, sample_steps: int) -> list[int]:
+    """The S indices DDIM visits: ``linspace(T-1, 0, S).round()``, from the noisiest to k = 0.
+
+    Evenly spaced and including both ends, so the first step starts where training put pure noise
+    and the last one, from k = 0, lands on e_0; with ``S = T`` every index is visited.
+    """
+    if not 1 <= sample_steps <= steps:
+        raise ValueError(f"DDIM needs 1 <= sample_steps <= {steps}, got {sample_steps}")
+    return torch.linspace(steps - 1, 0, sample_steps, dtype=torch.float64).round().long().tolist()
+
+
+@torch.no_grad()
+def ddpm_sample(
+    denoiser: NoisePredictor,
+    schedule: Schedule,
+    cond: Tensor,
+    num_samples: int,
+    variance: str = "beta",
+    generator: torch.Generator | None = None,
+) -> Tensor:
+    """Ancestral sampling over all T steps (Ho et al. 2020, alg. 2): cond (A, C) -> (A, M, 2).
+
+    ``variance`` is the reverse variance: ``"beta"`` (beta_k, the paper's) or ``"beta_tilde"``.
+    """
+    _check_variance(variance)
+    x, cond_m = _start(cond, num_samples, generator)  # (A, M, 2), (A, M, C)
+    for k in reversed(range(schedule.steps)):
+        eps = _predict_noise(denoiser, x, k, cond_m)
+        noise = _noise_like(x, generator) if k > 0 else None
+        x = ddpm_step(schedule, x, eps, k, variance, noise).prev_sample
+    return x
+
+
+@torch.no_grad()
+def ddim_sample(
+    denoiser: NoisePredictor,
+    schedule: Schedule,
+    cond: Tensor,
+    num_samples: int,
+    sample_steps: int,
+    eta: float = 0.0,
+    generator: torch.Generator | None = None,
+) -> Tensor:
+    """DDIM sampling in S steps (Song et al. 2021, eq. 12): cond (A, C) -> (A, M, 2).
+
+    ``eta = 0`` is deterministic given x_T; ``eta = 1`` with ``S = T`` is DDPM with beta_tilde.
+    """
+    if eta < 0:
+        raise ValueError(f"DDIM needs eta >= 0, got {eta}")
+    timesteps = ddim_timesteps(schedule.steps, sample_steps)
+    x, cond_m = _start(cond, num_samples, generator)  # (A, M, 2), (A, M, C)
+    for i, k in enumerate(timesteps):
+        k_prev = timesteps[i + 1] if i + 1 < len(timesteps) else -1
+        eps = _predict_noise(denoiser, x, k, cond_m)
+        noise = _noise_like(x, generator) if eta > 0 and k_prev >= 0 else None
+        x = ddim_step(schedule, x, eps, k, k_prev, eta, noise).prev_sample
+    return x
+
+
+def _start(
+    cond: Tensor, num_samples: int, generator: torch.Generator | None
+) -> tuple[Tensor, Tensor]:
+    """x_T ~ N(0, I) of shape (A, M, 2) and the guidance repeated per sample (A, M, C)."""
+    if cond.ndim != 2:
+        raise ValueError(f"cond must be (A, C), got shape {tuple(cond.shape)}")
+    if num_samples < 1:
+        raise ValueError(f"num_samples must be positive, got {num_samples}")
+    num_agents = cond.shape[0]
+    x_T = torch.randn(
+        num_agents, num_samples, 2, generator=generator, device=cond.device, dtype=cond.dtype
+    )
+    return x_T, cond[:, None, :].expand(num_agents, num_samples, cond.shape[1])
+
+
+def _predict_noise(denoiser: NoisePredictor, x: Tensor, k: int, cond_m: Tensor) -> Tensor:
+    """eps_theta on all A * M points at once: x (A, M, 2), cond_m (A, M, C) -> (A, M, 2)."""
+    k_batch = torch.full(x.shape[:-1], k, dtype=torch.int64, device=x.device)  # (A, M)
+    return denoiser(x, k_batch, cond_m)
+
+
+def _noise_like(x: Tensor, generator: torch.Generator | None) -> Tensor:
+    return torch.randn(x.shape, generator=generator, device=x.device, dtype=x.dtype)
+
+
+def _check_variance(variance: str) -> None:
+    if variance not in DDPM_VARIANCES:
+        raise ValueError(
+            f"unknown DDPM reverse variance {variance!r}; choose one of {', '.join(DDPM_VARIANCES)}"
+        )

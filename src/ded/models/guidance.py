@@ -1,0 +1,116 @@
+"""GE, guidance extraction: ``gi_n = concat(temp_n, spat_n)`` (paper section III-C, DESIGN item 1)."""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import Tensor, nn
+
+from ded.models.ded_config import GuidanceConfig
+
+
+def window_neighbours(
+    position: Tensor,
+    agent_valid: Tensor,
+    longitudinal_m: float,
+    lateral_m: float,
+    max_neighbours: int,
+) -> tuple[Tensor, Tensor]:
+    """The nearest neighbours of every agent inside its window.
+
+    Args:
+        position: (B, N, 2) positions at the anchor, m.
+        agent_valid: (B, N) bool.
+        longitudinal_m, lateral_m: the half-sizes of the window (inf for the full graph).
+        max_neighbours: keep at most this many, nearest first (0 keeps all).
+
+    Returns:
+        index (B, N, J) int64 of neighbour agents and valid (B, N, J) bool, J <= N - 1.
+    """
+    b, n, _ = position.shape
+    offset = position[:, None, :, :] - position[:, :, None, :]  # (B, N, N, 2) j - i
+    inside = (offset[..., 0].abs() <= lateral_m) & (offset[..., 1].abs() <= longitudinal_m)
+    inside &= agent_valid[:, :, None] & agent_valid[:, None, :]
+    inside &= ~torch.eye(n, dtype=torch.bool, device=position.device)
+    j = max(n - 1, 1) if max_neighbours <= 0 else min(max_neighbours, max(n - 1, 1))
+    distance = offset.norm(dim=-1).masked_fill(~inside, math.inf)  # (B, N, N)
+    nearest, index = distance.topk(j, dim=-1, largest=False)  # (B, N, J)
+    return index, torch.isfinite(nearest)
+
+
+class GuidanceExtractor(nn.Module):
+    """LSTM temporal features and masked graph attention over the neighbours' LSTM states.
+
+    Args:
+        config: the GE settings.
+        feature_dim: features per history point (7: position, velocity, acceleration, valid flag).
+    """
+
+    def __init__(self, config: GuidanceConfig, feature_dim: int = 7) -> None:
+        super().__init__()
+        if config.hidden % config.heads:
+            raise ValueError(f"guidance.hidden ({config.hidden}) must be divisible by guidance.heads ({config.heads})")
+        self.config = config
+        hidden = config.hidden
+        self.lstm = nn.LSTM(feature_dim, hidden, batch_first=True)
+        self.relation = nn.Sequential(nn.Linear(4, hidden), nn.SiLU(), nn.Linear(hidden, hidden))
+        self.query = nn.Linear(hidden, hidden)
+        self.key = nn.Linear(hidden, hidden)
+        self.value = nn.Linear(hidden, hidden)
+        self.out = nn.Linear(hidden, hidden)
+        self.register_buffer(
+            "relative_scale", torch.tensor(list(config.relative_position_scale_m) * 2, dtype=torch.float32),
+            persistent=False,
+        )
+
+    @property
+    def output_dim(self) -> int:
+        return 2 * self.config.hidden
+
+    def temporal(self, features: Tensor) -> Tensor:
+        """temp: (..., 16, F) -> (..., H), the LSTM's last hidden state (the anchor is always last)."""
+        lead = features.shape[:-2]
+        _, (hidden, _) = self.lstm(features.reshape(-1, *features.shape[-2:]))
+        return hidden[-1].reshape(*lead, -1)
+
+    def forward(
+        self, features: Tensor, position: Tensor, velocity: Tensor, agent_valid: Tensor
+    ) -> tuple[Tensor, Tensor]:
+        """Guidance of every agent.
+
+        Args:
+            features: (B, N, 16, F) scaled history features.
+            position: (B, N, 2) anchor positions in the scene frame, m.
+            velocity: (B, N, 2) last-step velocity, m/s.
+            agent_valid: (B, N) bool.
+
+        Returns:
+            gi (B, N, 2H) and the neighbour validity (B, N, J) used (for inspection and tests).
+        """
+        cfg = self.config
+        b, n = agent_valid.shape
+        temp = self.temporal(features)  # (B, N, H)
+        index, valid = window_neighbours(
+            position, agent_valid, cfg.window_longitudinal_m, cfg.window_lateral_m, cfg.max_neighbours
+        )
+        j = index.shape[-1]
+        gather = index.reshape(b, n * j)
+        neighbour_temp = temp.gather(1, gather[..., None].expand(-1, -1, temp.shape[-1])).reshape(b, n, j, -1)
+        neighbour_pos = position.gather(1, gather[..., None].expand(-1, -1, 2)).reshape(b, n, j, 2)
+        neighbour_vel = velocity.gather(1, gather[..., None].expand(-1, -1, 2)).reshape(b, n, j, 2)
+        relation = torch.cat(
+            [neighbour_pos - position[:, :, None], neighbour_vel - velocity[:, :, None]], dim=-1
+        ) / self.relative_scale  # (B, N, J, 4); velocity scaled like position per 1 s
+        pair = self.relation(relation)  # (B, N, J, H)
+        heads, width = cfg.heads, cfg.hidden // cfg.heads
+        q = self.query(temp).reshape(b, n, 1, heads, width)
+        k = (self.key(neighbour_temp) + pair).reshape(b, n, j, heads, width)
+        v = (self.value(neighbour_temp) + pair).reshape(b, n, j, heads, width)
+        scores = (q * k).sum(-1) / math.sqrt(width)  # (B, N, J, heads)
+        scores = scores.masked_fill(~valid[..., None], -math.inf)
+        has_neighbour = valid.any(dim=-1)  # (B, N)
+        weights = torch.softmax(scores.masked_fill(~has_neighbour[..., None, None], 0.0), dim=2)
+        spat = (weights[..., None] * v).sum(dim=2).reshape(b, n, -1)  # (B, N, H)
+        spat = torch.where(has_neighbour[..., None], self.out(spat), torch.zeros_like(spat))
+        return torch.cat([temp, spat], dim=-1), valid

@@ -1,0 +1,72 @@
+"""The Lightning module: the joint loss on train targets, validation RMSE on a strided val subset."""
+
+from __future__ import annotations
+
+import lightning as L
+import torch
+
+from ded.data.batch import Batch
+from ded.evaluation.metrics import TrajectoryMetrics
+from ded.models.ded import DED
+from ded.training.config import TrainConfig
+
+
+class DEDLightning(L.LightningModule):
+    """Wraps a plain DED ``nn.Module``; the model itself knows nothing of Lightning.
+
+    Args:
+        model: the DED model (endpoint statistics already fitted).
+        train_config: optimiser and schedule settings.
+    """
+
+    def __init__(self, model: DED, train_config: TrainConfig) -> None:
+        super().__init__()
+        self.model = model
+        self.train_config = train_config
+        self.val_metrics = TrajectoryMetrics()
+
+    def on_train_epoch_start(self) -> None:
+        epoch = self.current_epoch
+        self.model.epoch.fill_(epoch)
+        regime = self.model.config.regime
+        if epoch == regime.switch_epoch and (self.model.config.use_ep or self.model.config.use_ed):
+            self.print(f"epoch {epoch}: TP now conditioned on its own calibrated endpoints")
+        if epoch == regime.mse_warmup_epochs:
+            self.print(f"epoch {epoch}: TP loss switched from MSE warm-up to the exact Gaussian NLL")
+
+    def training_step(self, batch: Batch, batch_index: int) -> torch.Tensor:
+        terms = self.model.loss(batch, partition="train")
+        size = max(terms.targets, 1)
+        self.log("train_loss", terms.total, prog_bar=True, batch_size=size)
+        self.log_dict(
+            {"train_ed": terms.ed, "train_ep": terms.ep, "train_tp": terms.tp}, batch_size=size, on_epoch=True,
+            on_step=False,
+        )
+        self.log("tp_own_endpoints", float(self.current_epoch >= self.model.config.regime.switch_epoch),
+                 on_epoch=True, on_step=False, batch_size=size)
+        return terms.total
+
+    def validation_step(self, batch: Batch, batch_index: int) -> None:
+        prediction = self.model(batch)
+        mask = batch.target_mask("val")
+        scored = prediction.select(mask)
+        self.val_metrics.update(scored.trajectories, scored.probs, batch.future[mask], scored.sigma, scored.rho)
+
+    def on_validation_epoch_end(self) -> None:
+        scores = self.val_metrics.compute()
+        self.val_metrics.reset()
+        logged = {f"val_rmse_{h}s": torch.tensor(v) for h, v in zip(range(1, 6), scores["rmse_m"], strict=True)}
+        logged["val_ade"] = torch.tensor(scores["ade_m"])
+        logged["val_min_fde"] = torch.tensor(scores["min_fde_m"])
+        if scores["nll"] is not None:
+            logged["val_nll"] = torch.tensor(scores["nll"])
+        self.log("val_rmse_5s", logged.pop("val_rmse_5s"), prog_bar=True)
+        self.log_dict(logged, prog_bar=False)
+
+    def configure_optimizers(self):
+        cfg = self.train_config
+        optimiser = torch.optim.AdamW(self.model.parameters(), lr=cfg.learning_rate, weight_decay=cfg.weight_decay)
+        if cfg.lr_decay_epochs <= 0:
+            return optimiser
+        scheduler = torch.optim.lr_scheduler.StepLR(optimiser, step_size=cfg.lr_decay_epochs, gamma=cfg.lr_decay)
+        return {"optimizer": optimiser, "lr_scheduler": scheduler}
