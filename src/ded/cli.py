@@ -106,6 +106,8 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--out", type=Path, default=Path("demo-out"), help="working folder")
     demo.add_argument("--minutes", type=_positive_float, default=15.0, help="simulated minutes")
     demo.add_argument("--seed", type=int, default=0)
+    demo.add_argument("--train-minutes", type=_positive_float, default=3.0, help="DED training budget")
+    demo.add_argument("--stride", type=_positive_int, default=5, help="test anchor stride (default 5)")
     return parser
 
 
@@ -263,37 +265,54 @@ def _predict(args: argparse.Namespace) -> int:
 
 
 def _demo(args: argparse.Namespace) -> int:
+    import shutil
+
+    from ded.config import load_config
     from ded.data.cache import TrajectoryCache, prepare
     from ded.data.simulator import simulate
     from ded.evaluation.evaluate import evaluate, write_result_json
+    from ded.training.config import RunConfig
+    from ded.training.train import load_model, train
 
     out: Path = args.out
     started = time.perf_counter()
-    print(f"[1/3] simulating {args.minutes:g} minutes of US-101-like traffic with SUMO ...")
+    print(f"[1/4] simulating {args.minutes:g} minutes of US-101-like traffic with SUMO ...", flush=True)
     paths = simulate(out / "sim", recordings=1, minutes=args.minutes, seed=args.seed)
-    print(f"[2/3] preparing {', '.join(p.name for p in paths)} ...")
+    print(f"[2/4] preparing {', '.join(p.name for p in paths)} ...", flush=True)
     meta = prepare(paths, out / "cache")
     print(format_counts(meta))
     cache = TrajectoryCache.open(out / "cache")
-    print("[3/3] evaluating on the test partition ...")
+    print(f"[3/4] training DED (preset ded-demo) for at most {args.train_minutes:g} minutes ...", flush=True)
+    run_config = load_config(RunConfig, "ded-demo", overrides=[f"train.seed={args.seed}"])
+    shutil.rmtree(out / "ded-run", ignore_errors=True)
+    summary = train(out / "cache", out / "ded-run", run_config, max_minutes=args.train_minutes, progress=False)
+    print(f"      {summary['epochs_run']} epochs in {summary['train_seconds']:.0f} s, {summary['parameters']:,} parameters")
+    print(f"[4/4] evaluating on the test partition (anchor stride {args.stride}) ...", flush=True)
+    models = [(name, build_baseline(name, cache, seed=args.seed), None) for name in BASELINE_MODELS]
+    ded_model, _ = load_model(out / "ded-run" / "best.pt")
+    models.append(("ded", ded_model, str(out / "ded-run" / "best.pt")))
     results = []
-    for name in BASELINE_MODELS:
-        result = evaluate(build_baseline(name, cache, seed=args.seed), cache, partition="test", seed=args.seed)
+    for name, model, checkpoint in models:
+        result = evaluate(model, cache, partition="test", stride=args.stride, seed=args.seed, checkpoint=checkpoint,
+                          sampler=model.describe()["sampler"] if name == "ded" else None)
         write_result_json(result, out / f"results-{name}.json")
         results.append(result)
     first = results[0]
     print(
-        f"\nRMSE (m) on the test partition: {first['n_targets']:,} targets, {first['n_vehicles']} vehicles, "
-        f"anchor stride 1, seed {args.seed}, commit {first['git_commit'][:12]}"
+        f"\nRMSE (m) on the simulated test partition: {first['n_targets']:,} targets, {first['n_vehicles']} "
+        f"vehicles, anchor stride {args.stride}, seed {args.seed}, commit {first['git_commit'][:12]}"
     )
-    print(f"{'model':<12}" + "".join(f"{h:>14}" for h in ("1 s", "2 s", "3 s", "4 s", "5 s")))
+    print(f"{'model':<12}" + "".join(f"{h:>20}" for h in ("1 s", "2 s", "3 s", "4 s", "5 s")))
     for result in results:
         cells = "".join(
-            f"{v:6.2f} [{lo:.2f},{hi:.2f}]".rjust(14)[-14:]
+            f"  {v:.2f} [{lo:.2f}, {hi:.2f}]".rjust(20)
             for v, (lo, hi) in zip(result["rmse_m"], result["rmse_ci95_m"], strict=True)
         )
         print(f"{result['model']:<12}{cells}")
-    print(f"\n(95% intervals: bootstrap over vehicles) results in {out}/ ; {time.perf_counter() - started:.0f} s in all")
+    print(
+        f"\n[95% intervals: bootstrap over vehicles. DED: a {args.train_minutes:g}-minute demo budget, not a "
+        f"result; see docs/results.md.] Results in {out}/; {time.perf_counter() - started:.0f} s in all."
+    )
     return 0
 
 

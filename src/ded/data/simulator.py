@@ -16,6 +16,7 @@ import os
 import shutil
 import subprocess
 import tempfile
+import xml.etree.ElementTree as ET
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
@@ -143,22 +144,38 @@ def _simulate_recording(
         files = write_sumo_inputs(config, folder, end_s)
         _run([str(netconvert), "--node-files", str(files["nodes"]), "--edge-files", str(files["edges"]),
               "--connection-files", str(files["connections"]), "--output-file", str(files["net"]),
-              "--no-turnarounds", "true", "--offset.disable-normalization", "true", "--no-warnings", "true"],
+              "--no-turnarounds", "true", "--offset.disable-normalization", "true", "--no-warnings", "true",
+              "--rectangular-lane-cut", "true"],  # internal lanes as long as they look: no position jumps
              env, folder, "netconvert")
         fcd = folder / "fcd.parquet"
         _run([str(sumo), "--net-file", str(files["net"]), "--route-files", str(files["routes"]),
+              "--additional-files", str(files["additional"]),
               "--begin", "0", "--end", f"{end_s:.1f}", "--step-length", f"{sim.step_length_s:g}",
               "--step-method.ballistic", "true", "--lateral-resolution", f"{config.lane_change.lateral_resolution_m:g}",
               "--seed", str(sumo_seed), "--time-to-teleport", f"{sim.teleport_after_s:g}",
               "--collision.mingap-factor", "0", "--fcd-output", str(fcd), "--fcd-output.geo", "false",
               "--fcd-output.attributes", FCD_ATTRIBUTES, "--device.fcd.begin", f"{warmup_frames * FRAME_DT_S:.1f}",
               "--fcd-output.filter-edges.input-file", str(files["fcd_edges"]),
+              "--statistic-output", str(folder / "statistics.xml"),
               "--no-step-log", "true", "--no-warnings", "true", "--duration-log.disable", "true"],
              env, folder, "sumo")
+        _log_sumo_statistics(folder / "statistics.xml", path.name)
         columns = fcd_to_ngsim(pd.read_parquet(fcd), config, warmup_frames, n_frames, noise_seed, base_time_ms)
     with atomic_path(path) as temporary:
         write_classic_txt(temporary, columns)
     return path
+
+
+def _log_sumo_statistics(statistics: Path, name: str) -> None:
+    try:
+        root = ET.parse(statistics).getroot()
+    except (OSError, ET.ParseError):
+        return
+    teleports, safety = root.find("teleports"), root.find("safety")
+    log.info("%s: SUMO teleports %s, collisions %s, emergency braking %s", name,
+             None if teleports is None else teleports.get("total"),
+             None if safety is None else safety.get("collisions"),
+             None if safety is None else safety.get("emergencyBraking"))
 
 
 def _run(command: list[str], env: dict[str, str], cwd: Path, name: str) -> None:
@@ -254,7 +271,7 @@ def fcd_to_ngsim(
     preceding[behind] = vehicle[ahead]
     following[ahead] = vehicle[behind]
     space_headway[behind] = local_y[ahead] - local_y[behind]
-    moving = v_vel > 1e-6
+    moving = np.round(v_vel, DECIMALS["v_Vel"]) > 0  # as written: a stopped vehicle reads v_Vel 0.00
     time_headway = np.where(preceding == 0, 0.0,
                             np.where(moving, space_headway / np.where(moving, v_vel, 1.0), NO_HEADWAY_S))
     time_headway = np.minimum(time_headway, NO_HEADWAY_S)

@@ -21,7 +21,7 @@ from ded.errors import DedError
 SCENARIO_PACKAGE_DIR = ("configs", "scenarios")
 V_CLASSES = {"car": ("passenger", 2), "truck": ("truck", 3)}  # ded name -> (SUMO vClass, NGSIM v_Class)
 LANE_AUX, LANE_ONRAMP, LANE_OFFRAMP = 6, 7, 8
-SECTION_EDGES = ("a", "b", "c", "ramp", "off")  # edges whose vehicles are recorded
+SECTION_EDGES = ("a", "b", "c", "ramp", "off")  # edges whose vehicles are recorded (then cut to 0 <= x <= L)
 
 
 @dataclass
@@ -29,9 +29,9 @@ class SpeedFactorConfig:
     """Each driver's desired speed is the limit times a draw from a truncated normal."""
 
     mean: float = 1.0
-    dev: float = 0.1
-    min: float = 0.7
-    max: float = 1.3
+    dev: float = 0.15
+    min: float = 0.6
+    max: float = 1.4
 
 
 @dataclass
@@ -58,15 +58,17 @@ class LaneChangeConfig:
     """SUMO's sub-lane lane-change model (SL2015): lateral motion is continuous."""
 
     model: str = "SL2015"
-    lateral_resolution_m: float = 0.8  # sumo --lateral-resolution
+    lateral_resolution_m: float = 1.2  # sumo --lateral-resolution
     strategic: float = 1.0  # lcStrategic
     cooperative: float = 1.0  # lcCooperative
-    speed_gain: float = 3.0  # lcSpeedGain
+    speed_gain: float = 6.0  # lcSpeedGain
     keep_right: float = 0.1  # lcKeepRight
-    sublane: float = 1.0  # lcSublane
+    sublane: float = 3.0  # lcSublane: eagerness to keep the lateral alignment
     impatience: float = 0.7  # lcImpatience
+    lane_discipline: float = 1.0  # lcLaneDiscipline: reluctance to drive across a lane boundary
+    assertive: float = 1.2  # lcAssertive (> 1 accepts smaller gaps)
     max_speed_lat_mps: float = 1.0  # maxSpeedLat
-    min_gap_lat_m: float = 0.6  # minGapLat
+    min_gap_lat_m: float = 1.0  # minGapLat
     lat_alignment: str = "center"  # latAlignment
 
 
@@ -77,8 +79,8 @@ class NetworkConfig:
     lane_width_m: float = 3.6
     main_lanes: int = 5
     section_length_m: float = 640.0
-    upstream_length_m: float = 200.0  # entry road before the section (traffic settles there)
-    downstream_length_m: float = 200.0  # road between the section end and the slow zone
+    upstream_length_m: float = 150.0  # entry road before the section (traffic settles there)
+    downstream_length_m: float = 100.0  # road between the section end and the slow zone
     speed_limit_mps: float = 29.0
     merge_m: float = 183.0  # the on-ramp joins: the auxiliary lane starts here
     diverge_m: float = 400.0  # the auxiliary lane leaves as the off-ramp here
@@ -86,8 +88,10 @@ class NetworkConfig:
     offramp_parallel_m: float = 60.0  # off-ramp length beside the main lanes (lane 8)
     ramp_offset_m: float = 2.0  # the ramps' lateral taper beside the main lanes
     ramp_speed_limit_mps: float = 22.0
-    slow_zone_length_m: float = 200.0
-    slow_zone_speed_mps: float = 14.0  # downstream congestion; = speed_limit_mps for none
+    slow_zone_length_m: float = 150.0
+    slow_zone_speed_mps: float = 13.5  # downstream congestion; = speed_limit_mps for none
+    slow_zone_release_period_s: float = 0.0  # > 0: every period the slow zone lifts for a while
+    slow_zone_release_s: float = 0.0  # how long it lifts (at the end of each period after warm-up)
 
 
 @dataclass
@@ -95,8 +99,8 @@ class DemandConfig:
     """Vehicles per hour entering at the upstream end and on the on-ramp."""
 
     mainline_vph: float = 10000.0
-    onramp_vph: float = 600.0
-    offramp_share_mainline: float = 0.04  # share of mainline vehicles that take the off-ramp
+    onramp_vph: float = 500.0
+    offramp_share_mainline: float = 0.03  # share of mainline vehicles that take the off-ramp
     offramp_share_onramp: float = 0.10
 
 
@@ -106,8 +110,8 @@ class SimulationConfig:
 
     step_length_s: float = 0.1  # must be 0.1: one step per NGSIM frame
     action_step_s: float = 0.5  # drivers decide every action step (a reaction time); positions move every step
-    warmup_s: float = 300.0  # simulated before the recording starts, so that the queue is in place
-    teleport_after_s: float = -1.0  # sumo --time-to-teleport (-1: never teleport a stuck vehicle)
+    warmup_s: float = 240.0  # simulated before the recording starts, so that the queue is in place
+    teleport_after_s: float = 300.0  # sumo --time-to-teleport (-1: never); a teleport splits the track
 
 
 @dataclass
@@ -116,8 +120,8 @@ class NoiseConfig:
 
     enabled: bool = True
     longitudinal_m: float = 0.3  # standard deviation on Local_Y
-    lateral_m: float = 0.15  # standard deviation on Local_X
-    correlation_s: float = 1.0  # standard deviation of the Gaussian smoothing kernel
+    lateral_m: float = 0.2  # standard deviation on Local_X
+    correlation_s: float = 0.5  # standard deviation of the Gaussian smoothing kernel
 
 
 @dataclass
@@ -133,7 +137,7 @@ class OutputConfig:
 
 @dataclass
 class ScenarioConfig:
-    """A named, versioned simulator scenario (bump ``version`` whenever anything here changes)."""
+    """A named, versioned simulator scenario; the defaults are those of ``us101-like`` version 1."""
 
     name: str = "unnamed"
     version: int = 1
@@ -184,10 +188,14 @@ def _validate(s: ScenarioConfig, path: Path) -> None:
         problems.append("network needs 0 < merge_m < diverge_m < section_length_m")
     if net.merge_m - net.onramp_parallel_m < 0 or net.diverge_m + net.offramp_parallel_m > net.section_length_m:
         problems.append("the ramps' parallel parts must lie inside the section")
+    if net.slow_zone_release_period_s < 0 or not 0 <= net.slow_zone_release_s <= net.slow_zone_release_period_s:
+        problems.append("network needs 0 <= slow_zone_release_s <= slow_zone_release_period_s")
     if net.main_lanes < 1 or net.lane_width_m <= 0:
         problems.append("network needs main_lanes >= 1 and lane_width_m > 0")
     if min(net.upstream_length_m, net.downstream_length_m, net.slow_zone_length_m) <= 0:
         problems.append("upstream, downstream and slow-zone lengths must be > 0")
+    if s.lane_change.model != "SL2015" or s.lane_change.lateral_resolution_m <= 0:
+        problems.append("lane_change needs model SL2015 and lateral_resolution_m > 0 (continuous lateral motion)")
     if not s.vehicle_types or any(t.probability <= 0 for t in s.vehicle_types):
         problems.append("vehicle_types must be non-empty, each with probability > 0")
     if len({t.id for t in s.vehicle_types}) != len(s.vehicle_types):
@@ -224,6 +232,7 @@ def write_sumo_inputs(s: ScenarioConfig, folder: Path, end_s: float) -> dict[str
         "routes": folder / "routes.rou.xml",
         "fcd_edges": folder / "fcd-edges.txt",
         "net": folder / "net.net.xml",
+        "additional": folder / "slowzone.add.xml",
     }
     nodes, edges, connections = _network_xml(s.network)
     files["nodes"].write_text(nodes)
@@ -231,6 +240,7 @@ def write_sumo_inputs(s: ScenarioConfig, folder: Path, end_s: float) -> dict[str
     files["connections"].write_text(connections)
     files["routes"].write_text(_routes_xml(s, end_s))
     files["fcd_edges"].write_text("".join(f"edge:{e}\n" for e in SECTION_EDGES))
+    files["additional"].write_text(_slow_zone_xml(s, end_s))
     return files
 
 
@@ -242,8 +252,8 @@ def _network_xml(n: NetworkConfig) -> tuple[str, str, str]:
     o1 = n.diverge_m + n.offramp_parallel_m  # the off-ramp leaves the main road here
     dn, end = L + n.downstream_length_m, L + n.downstream_length_m + n.slow_zone_length_m
     node_list = [
-        ("up", -n.upstream_length_m, 0.0), ("s0", 0.0, 0.0), ("merge", n.merge_m, 0.0),
-        ("diverge", n.diverge_m, 0.0), ("s1", L, 0.0), ("slow", dn, 0.0), ("end", end, 0.0),
+        ("up", -n.upstream_length_m, 0.0), ("merge", n.merge_m, 0.0),
+        ("diverge", n.diverge_m, 0.0), ("slow", dn, 0.0), ("end", end, 0.0),
         ("ramp_start", r1 - 150.0, taper - 60.0), ("ramp_par", r1, taper),
         ("off_par", o1, taper), ("off_end", o1 + 150.0, taper - 60.0),
     ]
@@ -253,11 +263,9 @@ def _network_xml(n: NetworkConfig) -> tuple[str, str, str]:
     main = f'numLanes="{lanes}" speed="{n.speed_limit_mps:.2f}" width="{w:.2f}"'
     one = f'numLanes="1" width="{w:.2f}"'
     edge_list = [
-        f'<edge id="entry" from="up" to="s0" {main}/>',
-        f'<edge id="a" from="s0" to="merge" {main}/>',
+        f'<edge id="a" from="up" to="merge" {main}/>',
         f'<edge id="b" from="merge" to="diverge" numLanes="{lanes + 1}" speed="{n.speed_limit_mps:.2f}" width="{w:.2f}"/>',
-        f'<edge id="c" from="diverge" to="s1" {main}/>',
-        f'<edge id="exit" from="s1" to="slow" {main}/>',
+        f'<edge id="c" from="diverge" to="slow" {main}/>',
         f'<edge id="slowzone" from="slow" to="end" numLanes="{lanes}" speed="{n.slow_zone_speed_mps:.2f}" width="{w:.2f}"/>',
         f'<edge id="ramp_in" from="ramp_start" to="ramp_par" {one} speed="{n.ramp_speed_limit_mps:.2f}"/>',
         f'<edge id="ramp" from="ramp_par" to="merge" {one} speed="{n.ramp_speed_limit_mps:.2f}" '
@@ -271,11 +279,27 @@ def _network_xml(n: NetworkConfig) -> tuple[str, str, str]:
            '<connection from="b" to="off" fromLane="0" toLane="0"/>']
     con += [f'<connection from="a" to="b" fromLane="{i}" toLane="{i + 1}"/>' for i in range(lanes)]
     con += [f'<connection from="b" to="c" fromLane="{i + 1}" toLane="{i}"/>' for i in range(lanes)]
-    for a, b in (("entry", "a"), ("c", "exit"), ("exit", "slowzone"), ("ramp_in", "ramp"), ("off", "off_out")):
+    for a, b in (("c", "slowzone"), ("ramp_in", "ramp"), ("off", "off_out")):
         width = 1 if a in ("ramp_in", "off") else lanes
         con += [f'<connection from="{a}" to="{b}" fromLane="{i}" toLane="{i}"/>' for i in range(width)]
     connections = "<connections>\n" + "".join(f"    {c}\n" for c in con) + "</connections>\n"
     return nodes, edges, connections
+
+
+def _slow_zone_xml(s: ScenarioConfig, end_s: float) -> str:
+    """A variable speed sign on the slow zone: slow, lifted for ``release_s`` at the end of each period."""
+    n, start = s.network, s.simulation.warmup_s
+    steps = [(0.0, n.slow_zone_speed_mps)]
+    period, release = n.slow_zone_release_period_s, n.slow_zone_release_s
+    if period > 0 and release > 0:
+        k = 0
+        while start + k * period < end_s:
+            lift = start + (k + 1) * period - release
+            steps += [(lift, n.speed_limit_mps), (lift + release, n.slow_zone_speed_mps)]
+            k += 1
+    lanes = " ".join(f"slowzone_{i}" for i in range(n.main_lanes))
+    body = "".join(f'        <step time="{t:.1f}" speed="{v:.2f}"/>\n' for t, v in steps)
+    return f'<additional>\n    <variableSpeedSign id="slowzone" lanes="{lanes}">\n{body}    </variableSpeedSign>\n</additional>\n'
 
 
 def _routes_xml(s: ScenarioConfig, end_s: float) -> str:
@@ -297,12 +321,13 @@ def _routes_xml(s: ScenarioConfig, end_s: float) -> str:
             "lcSpeedGain": f"{lc.speed_gain:g}", "lcKeepRight": f"{lc.keep_right:g}",
         }
         if lc.model == "SL2015":
-            attributes.update(lcSublane=f"{lc.sublane:g}", lcImpatience=f"{lc.impatience:g}")
+            attributes.update(lcSublane=f"{lc.sublane:g}", lcImpatience=f"{lc.impatience:g}",
+                              lcAssertive=f"{lc.assertive:g}", lcLaneDiscipline=f"{lc.lane_discipline:g}")
         lines.append("        <vType " + " ".join(f"{k}={quoteattr(v)}" for k, v in attributes.items()) + "/>")
     lines.append("    </vTypeDistribution>")
     routes = {
-        "main_through": "entry a b c exit slowzone", "main_exit": "entry a b off off_out",
-        "ramp_through": "ramp_in ramp b c exit slowzone", "ramp_exit": "ramp_in ramp b off off_out",
+        "main_through": "a b c slowzone", "main_exit": "a b off off_out",
+        "ramp_through": "ramp_in ramp b c slowzone", "ramp_exit": "ramp_in ramp b off off_out",
     }
     lines += [f'    <route id="{r}" edges="{e}"/>' for r, e in routes.items()]
     d = s.demand

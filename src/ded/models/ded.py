@@ -125,13 +125,28 @@ class DED(TrajectoryModel):
         return {"mean": self.endpoint_mean.tolist(), "std": self.endpoint_std.tolist(), "targets": count}
 
     # ----------------------------------------------------------------- shared encoding
+    def guidance_inputs(self, batch: Batch) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+        """GE's inputs: features (B, N, 16, 7), position (B, N, 2), velocity (B, N, 2), agent_valid (B, N)."""
+        features = scaled_features(batch.history, batch.history_valid, tuple(self.config.guidance.feature_scales))
+        velocity = last_step_velocity(batch.history, batch.history_valid)  # (B, N, 2) m/s
+        return features, batch.position, velocity, batch.agent_valid
+
     def encode(self, batch: Batch, select: Tensor) -> AgentInputs:
         """GE over every agent of the scenes, then the selected agents (B, N) bool flattened."""
-        cfg = self.config.guidance
-        features = scaled_features(batch.history, batch.history_valid, tuple(cfg.feature_scales))
-        velocity = last_step_velocity(batch.history, batch.history_valid)  # (B, N, 2)
-        guidance, _ = self.guidance(features, batch.position, velocity, batch.agent_valid)
+        features, position, velocity, agent_valid = self.guidance_inputs(batch)
+        guidance, _ = self.guidance(features, position, velocity, agent_valid)
         return AgentInputs(features[select], batch.history_valid[select], velocity[select], guidance[select])
+
+    @torch.no_grad()
+    def endpoint_proposals(self, batch: Batch) -> Tensor:
+        """EP's K candidate endpoints (B, N, K, 2) in metres: from each agent's own history only."""
+        if self.proposer is None:
+            raise ValueError(f"the {self.config.variant} model has no EP module")
+        features, _, velocity, agent_valid = self.guidance_inputs(batch)
+        proposals, _ = self.proposer(features[agent_valid], batch.history_valid[agent_valid])
+        out = proposals.new_zeros(*agent_valid.shape, *proposals.shape[1:])
+        out[agent_valid] = self.decode_endpoint(proposals, velocity[agent_valid])
+        return out
 
     def _guidance_for(self, head: str, guidance: Tensor) -> Tensor:
         return guidance.detach() if head in self.config.regime.stop_gradient else guidance

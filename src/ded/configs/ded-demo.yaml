@@ -1,0 +1,18 @@
+# DED for `ded demo`: small, a few minutes on a laptop CPU. A demo, not a reported result.
+model:
+  num_modes: 6
+  guidance: {hidden: 32, heads: 4, max_neighbours: 8}
+  diffusion: {diffusion_steps: 100, sample_steps: 10, num_samples: 32, hidden: 64, depth: 2}
+  endpoint: {d_model: 32, heads: 4, layers: 1, feedforward: 64}
+  decoder: {d_model: 32, heads: 4, layers: 1, feedforward: 64}
+  regime: {switch_epoch: 3, mse_warmup_epochs: 1, train_num_samples: 16, train_sample_steps: 5}
+train:
+  batch_size: 8
+  train_stride: 10
+  val_stride: 20
+  val_max_scenes: 100
+  max_train_scenes: 300
+  max_epochs: 6
+  max_minutes: 3
+  patience: 3
+  lr_decay_epochs: 0

@@ -1,0 +1,163 @@
+"""DED's behaviour, not just its shapes: calibration, EP's isolation, the window, checkpoints, predict."""
+
+from __future__ import annotations
+
+import pickle
+from dataclasses import replace
+
+import pandas as pd
+import pytest
+import torch
+from test_contract import small_ded_config
+
+from ded.cli import main
+from ded.config import load_config, to_dict
+from ded.data.scenes import SceneDataset, scene_loader
+from ded.errors import DedError
+from ded.models.calibration import calibrate
+from ded.models.ded import DED
+from ded.models.ded_config import DEDConfig
+from ded.training.checkpoint import load_checkpoint, save_checkpoint
+from ded.training.config import RunConfig
+from ded.training.train import load_model
+
+
+@pytest.fixture(scope="module")
+def model_and_batch(tiny_cache):
+    torch.manual_seed(0)
+    model = DED(small_ded_config())
+    model.fit_endpoint_statistics(scene_loader(SceneDataset(tiny_cache, "train", stride=10), batch_size=8))
+    batch = next(iter(scene_loader(SceneDataset(tiny_cache, "all", stride=25), batch_size=3)))
+    return model.eval(), batch
+
+
+def test_calibration_picks_lowest_nll():
+    nll = torch.tensor([[3.0, 1.0, 2.0], [0.5, 4.0, -1.0]])
+    logits = torch.tensor([[5.0, 0.0, 0.0], [0.0, 0.0, 0.0]])
+    probs = calibrate(nll, logits, temperature=1.0, logit_weight=0.0)
+    assert probs.argmax(-1).tolist() == nll.argmin(-1).tolist() == [1, 2]
+    torch.testing.assert_close(probs.sum(-1), torch.ones(2))
+    # mixing in EP logits can change the most likely mode; it is still the largest probability
+    mixed = calibrate(nll, logits, temperature=1.0, logit_weight=1.0)
+    assert mixed.argmax(-1).tolist()[0] == 0
+    # a candidate of infinite NLL gets probability 0, and the row stays a distribution
+    inf = calibrate(torch.tensor([[float("inf"), 1.0]]), None, 1.0, 0.0)
+    assert inf.tolist() == [[0.0, 1.0]]
+
+
+def test_model_calibration_uses_the_density(model_and_batch):
+    model, batch = model_and_batch
+    inputs = model.encode(batch, batch.agent_valid)
+    torch.manual_seed(3)
+    candidates = model.candidates(inputs)
+    torch.manual_seed(3)
+    proposals, _ = model.proposer(inputs.features, inputs.valid)
+    _, density = model.sample_density(inputs, model.config.diffusion.num_samples)
+    nll = -density.log_prob(model.decode_endpoint(proposals, inputs.velocity))
+    assert candidates.best.tolist() == nll.argmin(-1).tolist()
+    assert candidates.best.tolist() == candidates.probs.argmax(-1).tolist()
+
+
+def test_ep_ignores_the_neighbours(model_and_batch):
+    model, batch = model_and_batch
+    proposals = model.endpoint_proposals(batch)  # (B, N, K, 2)
+    moved = replace(batch, history=batch.history.clone(), position=batch.position.clone())
+    moved.history[:, 1:] += torch.randn_like(moved.history[:, 1:])  # every agent but agent 0 changes
+    moved.position[:, 1:] += 5.0
+    again = model.endpoint_proposals(moved)
+    torch.testing.assert_close(again[:, 0], proposals[:, 0])
+    assert not torch.allclose(again[:, 1:][batch.agent_valid[:, 1:]], proposals[:, 1:][batch.agent_valid[:, 1:]])
+
+
+def test_a_neighbour_outside_the_window_changes_nothing(model_and_batch):
+    model, batch = model_and_batch
+    far = replace(batch, position=batch.position.clone())
+    # push agent 0 of scene 0 far down the road, outside everybody's window (30 m, 8 m)
+    far.position[0, 0] = batch.position[0, batch.agent_valid[0]].min(0).values - torch.tensor([0.0, 100.0])
+    farther = replace(far, position=far.position.clone())
+    farther.position[0, 0, 1] -= 250.0  # moving it further away (still outside) changes nothing
+    others = batch.agent_valid.clone()
+    others[0, 0] = False
+    torch.manual_seed(5)
+    a = model.predict(far)
+    torch.manual_seed(5)
+    b = model.predict(farther)
+    torch.testing.assert_close(a.trajectories[others], b.trajectories[others])
+    torch.testing.assert_close(a.probs[others], b.probs[others])
+    # while inside the window, a neighbour does change the guidance
+    near = replace(batch, position=batch.position.clone())
+    neighbour_of_0 = model.guidance(*model.guidance_inputs(near))[1][0, 0].any()
+    assert neighbour_of_0 or batch.agent_valid[0].sum() == 1
+
+
+def test_checkpoint_round_trip(tmp_path, model_and_batch):
+    model, batch = model_and_batch
+    run_config = RunConfig(model=model.config)
+    save_checkpoint(tmp_path / "m.pt", model.name, model, to_dict(run_config), {"train": {"epoch": 0}})
+    loaded, payload = load_model(tmp_path / "m.pt")
+    assert payload["git_commit"] and payload["ded_version"]
+    torch.manual_seed(7)
+    a = model.predict(batch)
+    torch.manual_seed(7)
+    b = loaded.predict(batch)
+    torch.testing.assert_close(a.trajectories, b.trajectories)
+    torch.testing.assert_close(loaded.endpoint_std, model.endpoint_std)
+    assert load_config(RunConfig, payload["config"]).model == model.config
+
+
+def test_pickled_object_is_refused(tmp_path):
+    class Evil:
+        def __reduce__(self):
+            return (print, ("this must never run",))
+
+    path = tmp_path / "evil.pt"
+    torch.save({"format": "ded-checkpoint", "format_version": 1, "payload": Evil()}, path)
+    with pytest.raises(DedError, match="refused"):
+        load_checkpoint(path)
+    (tmp_path / "junk.pt").write_bytes(pickle.dumps([1, 2, 3]) + b"garbage")
+    with pytest.raises(DedError):
+        load_checkpoint(tmp_path / "junk.pt")
+    torch.save({"state_dict": {}}, tmp_path / "other.pt")
+    with pytest.raises(DedError, match="not a ded checkpoint"):
+        load_checkpoint(tmp_path / "other.pt")
+
+
+def test_unknown_config_key_is_an_error(tmp_path):
+    path = tmp_path / "bad.yaml"
+    path.write_text("model:\n  num_mode: 3\n")
+    with pytest.raises(DedError, match="num_mode"):
+        load_config(RunConfig, path)
+    assert load_config(RunConfig, "ded-cpu").model.num_modes == 6
+    with pytest.raises(ValueError, match="unknown variant"):
+        DEDConfig(variant="variant9")
+
+
+def test_predict_writes_every_agent_with_a_full_history(tmp_path, head_txt, model_and_batch):
+    model, _ = model_and_batch
+    save_checkpoint(tmp_path / "m.pt", model.name, model, to_dict(RunConfig(model=model.config)))
+    raw = pd.read_csv(head_txt, sep=r"\s+", header=None, usecols=[0, 1, 4, 5], names=["v", "f", "x", "y"])
+    sliced = raw[(raw.f >= 300) & (raw.f < 340)]  # 40 frames: anchors 330..339 have full histories
+    lines = pd.read_csv(head_txt, sep=r"\s+", header=None)
+    lines = lines[(lines[1] >= 300) & (lines[1] < 340)]
+    source = tmp_path / "slice.txt"
+    lines.to_csv(source, sep=" ", header=False, index=False)
+    out = tmp_path / "predictions.parquet"
+    assert main(["predict", str(source), "--checkpoint", str(tmp_path / "m.pt"), "--out", str(out),
+                 "--samples", "8", "--steps", "2"]) == 0
+    rows = pd.read_parquet(out)
+    k = model.num_modes
+    # agents with a full 16-point history at anchor f: present at every frame f-30 .. f
+    expected = set()
+    for vehicle, frames in sliced.groupby("v")["f"]:
+        present = set(frames)
+        for anchor in range(330, 340):
+            if all(anchor - o in present for o in range(0, 31)):
+                expected.add((vehicle, anchor))
+    got = set(zip(rows["vehicle_id"], rows["frame_id"], strict=True))
+    assert got == expected and len(expected) > 100
+    assert len(rows) == len(expected) * k * 25
+    assert rows.groupby(["vehicle_id", "frame_id", "step"])["prob"].sum().round(5).eq(1).all()
+
+
+def test_overfit_and_true_endpoints_beat_shuffled(tiny_cache):
+    pytest.skip("written below once the overfit settings are fixed")
