@@ -155,6 +155,20 @@ def test_ddim_full_steps_eta_one_equals_ddpm_posterior_variance(name: str) -> No
     assert not torch.allclose(beta, ddpm, atol=1e-3)
 
 
+def test_clipped_x0_keeps_ddim_equal_to_ddpm_and_bounds_the_samples() -> None:
+    """Clamping the predicted x_0 (the default) keeps the DDIM / DDPM identity, and a random
+    denoiser's outliers (amplified 1 / sqrt(abar_T) ~ 220 times at the first step) are bounded."""
+    schedule, denoiser = make_schedule("linear", T), random_denoiser()
+    cond = torch.randn(4, 3, generator=seeded(1), dtype=torch.float64)
+    ddpm = ddpm_sample(denoiser, schedule, cond, 8, variance="beta_tilde", generator=seeded(5), clip=1.5)
+    ddim = ddim_sample(denoiser, schedule, cond, 8, sample_steps=T, eta=1.0, generator=seeded(5), clip=1.5)
+    assert torch.allclose(ddim, ddpm, rtol=1e-9, atol=1e-9)
+    unclipped = ddim_sample(denoiser, schedule, cond, 8, sample_steps=10, eta=0.0, generator=seeded(5))
+    clipped = ddim_sample(denoiser, schedule, cond, 8, sample_steps=10, eta=0.0, generator=seeded(5), clip=1.5)
+    assert unclipped.abs().max() > 10.0  # the outliers the clamp exists for
+    assert clipped.abs().max() <= 1.5 + 1e-9  # eta = 0: the last step lands on the clamped x_0
+
+
 def test_ddim_full_steps_eta_one_equals_ddpm_in_float32() -> None:
     schedule, denoiser = make_schedule("linear", T), random_denoiser(scale=0.1).float()
     cond = torch.randn(4, 3, generator=seeded(1))

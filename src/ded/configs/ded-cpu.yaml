@@ -41,4 +41,4 @@ train:
   max_minutes: 28
   patience: 4
   num_workers: 0
-  threads: 2
+  threads: 1

@@ -36,6 +36,7 @@ class DiffusionConfig:
     conditioning: str = "film"  # "film" | "concat"
     step_embedding: int = 64  # sinusoidal step embedding width
     bandwidth_floor_m: float = 0.1  # KDE floor per axis, metres (the caller converts it)
+    clip_denoised: float = 5.0  # clamp the predicted x_0 to +-this (standardised units); 0: off
 
     def validate(self) -> None:
         """Raise ValueError on any choice outside its list or any out-of-range number."""
@@ -124,7 +125,8 @@ class EndpointDiffusion(nn.Module):
                     f"sample_steps={sample_steps} needs sampler='ddim'"
                 )
             return ddpm_sample(
-                self.denoiser, self.schedule, cond, num_samples, config.ddpm_variance, generator
+                self.denoiser, self.schedule, cond, num_samples, config.ddpm_variance, generator,
+                config.clip_denoised,
             )
         if config.sampler == "ddim":
             return ddim_sample(
@@ -135,6 +137,7 @@ class EndpointDiffusion(nn.Module):
                 config.sample_steps if sample_steps is None else sample_steps,
                 config.eta,
                 generator,
+                config.clip_denoised,
             )
         raise ValueError(f"unknown sampler {config.sampler!r}; choose one of {', '.join(SAMPLERS)}")
 

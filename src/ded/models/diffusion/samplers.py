@@ -50,23 +50,48 @@ def predict_original(schedule: Schedule, x_k: Tensor, eps: Tensor, k: int) -> Te
     )
 
 
+def clip_original(schedule: Schedule, x_k: Tensor, eps: Tensor, k: int, clip: float) -> tuple[Tensor, Tensor]:
+    """Predicted x_0 clamped to [-clip, clip], and the noise consistent with it and x_k.
+
+    At the noisiest steps ``x_0 = (x_k - sqrt(1 - abar_k) eps) / sqrt(abar_k)`` multiplies any error
+    of eps by 1 / sqrt(abar_k) (about 220 at k = T-1 of the linear schedule); a deterministic DDIM
+    jump then carries such an outlier to the end. Clamping the predicted x_0 (Ho et al. 2020's
+    released code; ``clip_sample`` in diffusers) bounds it. ``clip <= 0`` leaves both unchanged.
+    """
+    x0 = predict_original(schedule, x_k, eps, k)
+    if clip <= 0:
+        return x0, eps
+    x0 = x0.clamp(-clip, clip)
+    eps = (x_k - float(schedule.sqrt_alpha_bars[k]) * x0) / float(schedule.sqrt_one_minus_alpha_bars[k])
+    return x0, eps
+
+
 def ddpm_step(
-    schedule: Schedule, x_k: Tensor, eps: Tensor, k: int, variance: str, noise: Tensor | None
+    schedule: Schedule,
+    x_k: Tensor,
+    eps: Tensor,
+    k: int,
+    variance: str,
+    noise: Tensor | None,
+    clip: float = 0.0,
 ) -> StepOutput:
     """One ancestral step ``x_k -> x_{k-1} ~ p_theta(x_{k-1} | x_k, f)`` (Ho et al. 2020, alg. 2).
 
-    x_k, eps (..., 2); noise (..., 2) standard normal, or None at k = 0 where no noise is added.
+    x_k, eps (..., 2); noise (..., 2) standard normal, or None at k = 0 where no noise is added;
+    ``clip > 0`` clamps the predicted x_0 first (``clip_original``).
     """
     _check_variance(variance)
     alpha = float(schedule.alphas[k])
     beta = float(schedule.betas[k])
+    x0, eps = clip_original(schedule, x_k, eps, k, clip)
     # 1. mu_theta(Y_k, k, f) = (Y_k - (1 - alpha_k) / sqrt(1 - abar_k) eps_theta) / sqrt(alpha_k)
+    #    (equal to the posterior mean coef1 x_0 + coef2 Y_k for the x_0 that eps implies)
     mean = (x_k - beta / float(schedule.sqrt_one_minus_alpha_bars[k]) * eps) / alpha**0.5
     # 2. sigma_k^2: the paper's (1 - alpha_k) = beta_k, or the posterior's beta_tilde_k
     sigma = (beta if variance == "beta" else float(schedule.posterior_variance[k])) ** 0.5
     # 3. Y_{k-1} = mu_theta + sigma_k z, with z = 0 on the last step (k = 0)
     prev = mean if noise is None else mean + sigma * noise
-    return StepOutput(prev, predict_original(schedule, x_k, eps, k))
+    return StepOutput(prev, x0)
 
 
 def ddim_step(
@@ -77,6 +102,7 @@ def ddim_step(
     k_prev: int,
     eta: float,
     noise: Tensor | None,
+    clip: float = 0.0,
 ) -> StepOutput:
     """One generalised step ``x_k -> x_{k_prev}`` of DDIM (Song et al. 2021, eq. 12).
 
@@ -86,7 +112,7 @@ def ddim_step(
     alpha_bar = float(schedule.alpha_bars[k])
     alpha_bar_prev = float(schedule.alpha_bars[k_prev]) if k_prev >= 0 else 1.0
     # 1. "predicted x_0" = (x_t - sqrt(1 - a_t) eps_theta(x_t)) / sqrt(a_t)   (a_t = abar_t)
-    x0 = predict_original(schedule, x_k, eps, k)
+    x0, eps = clip_original(schedule, x_k, eps, k, clip)  # clamped when clip > 0
     # 2. sigma_t(eta) = eta sqrt((1 - a_{t-1}) / (1 - a_t)) sqrt(1 - a_t / a_{t-1})   (eq. 16)
     sigma = eta * ((1 - alpha_bar_prev) / (1 - alpha_bar) * (1 - alpha_bar / alpha_bar_prev)) ** 0.5
     # 3. "direction pointing to x_t" = sqrt(1 - a_{t-1} - sigma_t^2) eps_theta(x_t)
@@ -117,6 +143,7 @@ def ddpm_sample(
     num_samples: int,
     variance: str = "beta",
     generator: torch.Generator | None = None,
+    clip: float = 0.0,
 ) -> Tensor:
     """Ancestral sampling over all T steps (Ho et al. 2020, alg. 2): cond (A, C) -> (A, M, 2).
 
@@ -127,7 +154,7 @@ def ddpm_sample(
     for k in reversed(range(schedule.steps)):
         eps = _predict_noise(denoiser, x, k, cond_m)
         noise = _noise_like(x, generator) if k > 0 else None
-        x = ddpm_step(schedule, x, eps, k, variance, noise).prev_sample
+        x = ddpm_step(schedule, x, eps, k, variance, noise, clip).prev_sample
     return x
 
 
@@ -140,6 +167,7 @@ def ddim_sample(
     sample_steps: int,
     eta: float = 0.0,
     generator: torch.Generator | None = None,
+    clip: float = 0.0,
 ) -> Tensor:
     """DDIM sampling in S steps (Song et al. 2021, eq. 12): cond (A, C) -> (A, M, 2).
 
@@ -153,7 +181,7 @@ def ddim_sample(
         k_prev = timesteps[i + 1] if i + 1 < len(timesteps) else -1
         eps = _predict_noise(denoiser, x, k, cond_m)
         noise = _noise_like(x, generator) if eta > 0 and k_prev >= 0 else None
-        x = ddim_step(schedule, x, eps, k, k_prev, eta, noise).prev_sample
+        x = ddim_step(schedule, x, eps, k, k_prev, eta, noise, clip).prev_sample
     return x
 
 
