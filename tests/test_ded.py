@@ -12,7 +12,7 @@ from test_contract import small_ded_config
 
 from ded.cli import main
 from ded.config import load_config, to_dict
-from ded.data.scenes import SceneDataset, scene_loader
+from ded.data.scenes import SceneDataset, collate_scenes, scene_loader
 from ded.errors import DedError
 from ded.models.calibration import calibrate
 from ded.models.ded import DED
@@ -159,5 +159,112 @@ def test_predict_writes_every_agent_with_a_full_history(tmp_path, head_txt, mode
     assert rows.groupby(["vehicle_id", "frame_id", "step"])["prob"].sum().round(5).eq(1).all()
 
 
-def test_overfit_and_true_endpoints_beat_shuffled(tiny_cache):
-    pytest.skip("written below once the overfit settings are fixed")
+@pytest.fixture(scope="module")
+def overfit(tmp_path_factory):
+    """DED trained to memorise 50 scenes of a synthetic highway whose oscillating speeds make
+    constant velocity a poor predictor (CV RMSE at 5 s about 20 m on them).
+
+    TP is conditioned on the true endpoints (plus noise) throughout; what is scored below is the
+    full inference path: EP's candidates, ED's density, calibration, TP at the chosen endpoint.
+    """
+    from conftest import synthetic_highway
+    from ded.data.cache import TrajectoryCache, prepare
+    from ded.models.ded_config import DecoderConfig, EndpointConfig, GuidanceConfig, RegimeConfig
+    from ded.models.diffusion import DiffusionConfig
+
+    folder = tmp_path_factory.mktemp("overfit")
+    (folder / "s.txt").write_text("\n".join(synthetic_highway(n_vehicles=6, frames=220, seed=1)) + "\n")
+    prepare([folder / "s.txt"], folder / "c")
+    dataset = SceneDataset(TrajectoryCache.open(folder / "c"), "all", stride=1, max_scenes=50)
+    batch = collate_scenes([dataset[i] for i in range(len(dataset))])
+    torch.manual_seed(0)
+    config = DEDConfig(
+        num_modes=3,
+        guidance=GuidanceConfig(hidden=32, heads=2, max_neighbours=6),
+        diffusion=DiffusionConfig(diffusion_steps=40, sample_steps=4, num_samples=16, hidden=64, depth=2),
+        endpoint=EndpointConfig(d_model=32, heads=2, layers=1, feedforward=64),
+        decoder=DecoderConfig(d_model=32, heads=2, layers=1, feedforward=64),
+        regime=RegimeConfig(switch_epoch=10**9, mse_warmup_epochs=0),
+    )
+    model = DED(config)
+    model.fit_endpoint_statistics([batch], partition="all")
+    steps = 300
+    optimiser = torch.optim.Adam(model.parameters(), lr=4e-3)
+    schedule = torch.optim.lr_scheduler.OneCycleLR(optimiser, max_lr=4e-3, total_steps=steps, pct_start=0.15)
+    for _ in range(steps):
+        loss = model.loss(batch, partition="all").total
+        optimiser.zero_grad()
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
+        optimiser.step()
+        schedule.step()
+    return model.eval(), batch
+
+
+def _rmse_at_5s(prediction, batch) -> float:
+    mask = batch.target_mask("all")
+    error = prediction.most_likely()[mask][:, -1] - batch.future[mask][:, -1]
+    return float(error.square().sum(-1).mean().sqrt())
+
+
+def test_ded_overfits_50_scenes(overfit):
+    from ded.models.baselines.cv import ConstantVelocity
+
+    model, batch = overfit
+    cv = _rmse_at_5s(ConstantVelocity()(batch), batch)
+    torch.manual_seed(0)
+    ded = _rmse_at_5s(model.predict(batch), batch)
+    assert cv > 10.0  # the scenes are hard for constant velocity
+    assert ded < 0.3 * cv, f"DED {ded:.2f} m vs CV {cv:.2f} m at 5 s"
+
+
+def test_true_endpoints_beat_shuffled_ones(overfit):
+    """After the overfit, TP's NLL of the truth is lower given the true endpoints than given
+    endpoints shuffled between agents: TP really uses its endpoint token."""
+    from ded.models.gaussian import bivariate_normal_log_prob
+
+    model, batch = overfit
+    mask = batch.target_mask("all")
+    inputs = model.encode(batch, mask)
+    future = batch.future[mask]
+    shuffled = future[torch.randperm(len(future), generator=torch.Generator().manual_seed(0)), -1]
+    with torch.no_grad():
+        nll = {}
+        for name, endpoint in (("true", future[:, -1]), ("shuffled", shuffled)):
+            mu, sigma, rho = model.decoder(inputs.features, inputs.valid, inputs.guidance, inputs.velocity, endpoint)
+            nll[name] = float(-bivariate_normal_log_prob(mu, sigma, rho, future).mean())
+    assert nll["true"] + 5.0 < nll["shuffled"], nll
+
+
+def test_train_evaluate_resume_from_the_command_line(tmp_path, tiny_cache, capsys):
+    small = ["--set", "model.guidance.hidden=16", "--set", "model.endpoint.d_model=16",
+             "--set", "model.decoder.d_model=16", "--set", "model.diffusion.hidden=32",
+             "--set", "model.diffusion.num_samples=8", "--set", "train.val_stride=10"]
+    run = tmp_path / "run"
+    assert main(["train", "--data", str(tiny_cache.root), "--config", "ded-demo", "--out", str(run),
+                 "--max-epochs", "1", "--no-progress", *small]) == 0
+    assert "constant velocity scores" in capsys.readouterr().out
+    assert (run / "best.pt").is_file() and (run / "logs" / "metrics.csv").is_file()
+    assert any((run / "tensorboard").iterdir())
+    # a second run into the same folder needs --resume
+    assert main(["train", "--data", str(tiny_cache.root), "--out", str(run), "--config", "ded-demo", *small]) == 2
+    assert main(["train", "--data", str(tiny_cache.root), "--config", "ded-demo", "--out", str(run),
+                 "--max-epochs", "2", "--resume", "--no-progress", *small]) == 0
+    summary = pd.read_json(run / "train-summary.json", typ="series")
+    assert summary["epochs_run"] == 2
+    assert main(["evaluate", "--data", str(tiny_cache.root), "--checkpoint", str(run / "best.pt"),
+                 "--split", "val", "--json", str(tmp_path / "r.json"), "--bootstrap", "20", "--steps", "3"]) == 0
+    result = pd.read_json(tmp_path / "r.json", typ="series")
+    assert result["model"] == "ded" and result["k"] == 6 and result["nll"] is not None
+    assert result["sampler"]["S"] == 3 and result["checkpoint"].endswith("best.pt")
+
+
+def test_mirror_augmentation_flips_only_the_lateral_axis(model_and_batch):
+    from ded.training.module import mirror_lateral
+
+    _, batch = model_and_batch
+    mirrored = mirror_lateral(batch)
+    torch.testing.assert_close(mirrored.history[..., 0], -batch.history[..., 0])
+    torch.testing.assert_close(mirrored.future[..., 1], batch.future[..., 1])
+    torch.testing.assert_close(mirror_lateral(mirrored).position, batch.position)
+    assert mirrored.is_target.equal(batch.is_target)

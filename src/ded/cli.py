@@ -122,6 +122,11 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print(f"ded {args.command}: interrupted", file=sys.stderr)
         return 130
+    except BrokenPipeError:  # `ded ... | head`: the reader left; not an error of ours
+        import os
+
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 0
 
 
 def _simulate(args: argparse.Namespace) -> int:

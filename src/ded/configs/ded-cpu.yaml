@@ -17,12 +17,12 @@ model:
     depth: 2
     conditioning: film
     bandwidth_floor_m: 0.1
-  endpoint: {d_model: 48, heads: 4, layers: 2, feedforward: 96}
-  decoder: {d_model: 48, heads: 4, layers: 2, feedforward: 96}
+  endpoint: {d_model: 48, heads: 4, layers: 2, feedforward: 96, dropout: 0.1}
+  decoder: {d_model: 48, heads: 4, layers: 2, feedforward: 96, dropout: 0.1}
   calibration: {temperature: 1.0, logit_weight: 0.0}
   regime:
     endpoint_noise_m: [0.2, 1.0]
-    switch_epoch: 5
+    switch_epoch: 2
     mse_warmup_epochs: 1
     train_num_samples: 16
     train_sample_steps: 5
@@ -32,8 +32,8 @@ train:
   train_stride: 2
   val_stride: 10
   val_max_scenes: 200
-  learning_rate: 1.0e-3
-  weight_decay: 1.0e-4
+  learning_rate: 5.0e-4
+  weight_decay: 0.05
   lr_decay_epochs: 6
   lr_decay: 0.5
   gradient_clip: 1.0

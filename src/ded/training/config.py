@@ -25,6 +25,7 @@ class TrainConfig:
     max_epochs: int = 30
     max_minutes: float = 0.0  # wall-clock budget (0: none)
     patience: int = 6  # early stopping on val RMSE at 5 s
+    mirror_lateral: bool = True  # augment: flip the lateral axis of a random half of the training batches
     num_workers: int = 0
     threads: int = 0  # torch threads (0: torch's default)
 

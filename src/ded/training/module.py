@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import lightning as L
 import torch
 
@@ -9,6 +11,16 @@ from ded.data.batch import Batch
 from ded.evaluation.metrics import TrajectoryMetrics
 from ded.models.ded import DED
 from ded.training.config import TrainConfig
+
+
+def mirror_lateral(batch: Batch) -> Batch:
+    """The same scenes seen in a mirror across the road's axis: x -> -x (a left lane change becomes a
+    right one); longitudinal motion is untouched. Lane ids are left as they are (no model reads them)."""
+    flip = torch.tensor([-1.0, 1.0], dtype=batch.history.dtype, device=batch.history.device)
+    return replace(
+        batch, history=batch.history * flip, future=batch.future * flip, position=batch.position * flip,
+        scene_origin=batch.scene_origin * flip.double(),
+    )
 
 
 class DEDLightning(L.LightningModule):
@@ -35,6 +47,8 @@ class DEDLightning(L.LightningModule):
             self.print(f"epoch {epoch}: TP loss switched from MSE warm-up to the exact Gaussian NLL")
 
     def training_step(self, batch: Batch, batch_index: int) -> torch.Tensor:
+        if self.train_config.mirror_lateral and torch.rand(()) < 0.5:
+            batch = mirror_lateral(batch)
         terms = self.model.loss(batch, partition="train")
         size = max(terms.targets, 1)
         self.log("train_loss", terms.total, prog_bar=True, batch_size=size)

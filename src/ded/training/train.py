@@ -105,6 +105,12 @@ def train(
             f"{data}: training needs train and val targets; found {len(train_set)} train and "
             f"{len(val_set)} val scenes at strides {cfg.train_stride} / {cfg.val_stride}."
         )
+    cv_val_rmse = constant_velocity_rmse(val_set, cfg.batch_size)
+    print(
+        f"train: {len(train_set):,} scenes (stride {cfg.train_stride}); val: {len(val_set):,} scenes (stride "
+        f"{cfg.val_stride}), where constant velocity scores RMSE {' / '.join(f'{v:.2f}' for v in cv_val_rmse)} m",
+        flush=True,
+    )
     model = build_model(run_config.model)
     statistics = model.fit_endpoint_statistics(scene_loader(SceneDataset(cache, "train", stride=5), batch_size=32))
     module = DEDLightning(model, cfg)
@@ -112,6 +118,7 @@ def train(
         "data_files": cache.meta["files"], "cache_key": cache.meta["key"], "split_rule": cache.meta["split_rule"],
         "train_scenes": len(train_set), "val_scenes": len(val_set), "endpoint_statistics": statistics,
         "parameters": int(sum(p.numel() for p in model.parameters())),
+        "cv_val_rmse_m": cv_val_rmse,
     }
     out.mkdir(parents=True, exist_ok=True)
     callbacks = [
@@ -157,6 +164,19 @@ def train(
     with atomic_path(out / "train-summary.json") as temporary:
         temporary.write_text(json.dumps(summary, indent=2) + "\n")
     return summary
+
+
+def constant_velocity_rmse(dataset: SceneDataset, batch_size: int) -> list[float]:
+    """RMSE at 1..5 s of constant velocity on the targets of ``dataset``'s partition (the bar to beat)."""
+    from ded.evaluation.metrics import TrajectoryMetrics
+    from ded.models.baselines.cv import ConstantVelocity
+
+    metrics, model = TrajectoryMetrics(), ConstantVelocity()
+    for batch in scene_loader(dataset, batch_size=batch_size):
+        mask = batch.target_mask(dataset.partition)
+        scored = model(batch).select(mask)
+        metrics.update(scored.trajectories, scored.probs, batch.future[mask])
+    return [round(v, 4) for v in metrics.compute()["rmse_m"]]
 
 
 def load_model(path: str | Path) -> tuple[DED, dict]:
