@@ -187,3 +187,24 @@ def test_open_rejects_what_is_not_a_cache(tmp_path):
     (tmp_path / "meta.json").write_text('{"format_version": 1}')
     with pytest.raises(DedError, match="incomplete"):
         TrajectoryCache.open(tmp_path)
+
+
+def test_prepare_never_deletes_a_folder_that_is_not_a_cache(tmp_path, write_txt):
+    source = _tiny_recording(write_txt)
+    precious = tmp_path / "precious.txt"
+    precious.write_text("keep me")
+    with pytest.raises(DedError, match="not a ded cache"):
+        prepare([source], tmp_path)
+    assert precious.read_text() == "keep me" and source.is_file()
+    with pytest.raises(DedError, match="not a folder"):
+        prepare([source], precious)
+
+
+def test_test_evaluation_count_survives_a_rebuild(tmp_path, write_txt):
+    source = _tiny_recording(write_txt)
+    prepare([source], tmp_path / "c", split_rule="cslstm")
+    cache = TrajectoryCache.open(tmp_path / "c")
+    first = evaluate(ConstantVelocity(), cache, partition="test", n_boot=10)["test_evaluations"]
+    prepare([source], tmp_path / "c", split_rule="cslstm", force=True)
+    again = evaluate(ConstantVelocity(), TrajectoryCache.open(tmp_path / "c"), partition="test", n_boot=10)
+    assert (first, again["test_evaluations"]) == (1, 2)

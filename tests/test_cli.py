@@ -89,3 +89,21 @@ def test_missing_path_and_bad_flags(tmp_path):
     assert completed.returncode == 2 and "not a ded cache" in completed.stderr
     completed = run_cli("evaluate", "--data", str(tmp_path), "--model", "cv", "--stride", "0")
     assert completed.returncode == 2 and "positive integer" in completed.stderr
+
+
+def test_output_paths_are_checked_before_the_work(tmp_path, head_txt):
+    assert main(["prepare", str(head_txt), "--out", str(tmp_path / "cache")]) == 0
+    folder = tmp_path / "a-folder.json"
+    folder.mkdir()
+    completed = run_cli("evaluate", "--data", str(tmp_path / "cache"), "--model", "cv", "--json", str(folder))
+    assert completed.returncode == 2 and "names a folder" in completed.stderr
+    completed = run_cli("evaluate", "--data", str(tmp_path / "cache"), "--model", "cv", "--export", "p.txt")
+    assert completed.returncode == 2 and "must end in .csv or .parquet" in completed.stderr
+    assert "Traceback" not in completed.stderr
+
+
+def test_non_finite_metrics_are_written_as_null(tmp_path):
+    from ded.evaluation.evaluate import write_result_json
+
+    write_result_json({"nll": float("inf"), "rmse_m": [1.0, float("nan")]}, tmp_path / "r.json")
+    assert json.loads((tmp_path / "r.json").read_text()) == {"nll": None, "rmse_m": [1.0, None]}

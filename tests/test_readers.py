@@ -174,3 +174,17 @@ def test_reader_is_vectorised_on_a_large_file(tmp_path):
     np.savetxt(path, table, fmt="%g")
     (recording,) = read_ngsim(path)
     assert recording.num_rows == 1_200_000 and recording.num_vehicles == n_vehicles
+
+
+def test_csv_with_a_byte_order_mark(tmp_path):
+    path = tmp_path / "excel.csv"
+    path.write_bytes("\ufeffVehicle_ID,Frame_ID,Local_X,Local_Y\n1,1,2.0,3.0\n".encode())
+    (recording,) = read_ngsim(path)
+    assert recording.vehicle_id.tolist() == [1]
+
+
+def test_empty_location_cells_are_not_a_benchmark_location(tmp_path):
+    path = tmp_path / "mixed.csv"
+    path.write_text("Vehicle_ID,Frame_ID,Local_X,Local_Y,Location\n1,1,2.0,3.0,us-101\n1,1,2.0,3.0,\n")
+    assert [r.location for r in read_ngsim(path, locations=("us-101", "i-80"))] == ["us-101"]
+    assert sorted(str(r.location) for r in read_ngsim(path)) == ["None", "us-101"]

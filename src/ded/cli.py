@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import time
 from pathlib import Path
@@ -122,11 +123,15 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print(f"ded {args.command}: interrupted", file=sys.stderr)
         return 130
-    except BrokenPipeError:  # `ded ... | head`: the reader left; not an error of ours
-        import os
+    except OSError as error:
+        if isinstance(error, BrokenPipeError):  # `ded ... | head`: the reader left; not an error of ours
+            import os
 
-        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
-        return 0
+            os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+            return 0
+        where = f"{error.filename}: " if error.filename else ""
+        print(f"ded {args.command}: error: {where}{error.strerror or error}", file=sys.stderr)
+        return 2
 
 
 def _simulate(args: argparse.Namespace) -> int:
@@ -190,10 +195,26 @@ def build_baseline(name: str, cache, seed: int = 0):
     raise DedError(f"unknown model {name!r}; expected one of {', '.join(BASELINE_MODELS)}.")
 
 
+def check_output_file(path: Path | None, flag: str, suffixes: tuple[str, ...]) -> None:
+    """Fail before the work, not after it: an output path must be a writable file of a known kind."""
+    if path is None:
+        return
+    if path.suffix.lower() not in suffixes:
+        raise DedError(f"{path}: {flag} must end in {' or '.join(suffixes)}.")
+    if path.is_dir():
+        raise DedError(f"{path}: {flag} names a folder; give a file name.")
+    parent = path.parent if str(path.parent) else Path(".")
+    existing = next((p for p in (parent, *parent.parents) if p.exists()), Path("."))
+    if not existing.is_dir() or not os.access(existing, os.W_OK):
+        raise DedError(f"{path}: {flag} cannot be written ({existing} is not a writable folder).")
+
+
 def _evaluate(args: argparse.Namespace) -> int:
     from ded.data.cache import TrajectoryCache
     from ded.evaluation.evaluate import evaluate, format_result, write_result_json
 
+    check_output_file(args.json, "--json", (".json",))
+    check_output_file(args.export, "--export", (".csv", ".parquet"))
     cache = TrajectoryCache.open(args.data)
     if args.checkpoint is not None:
         model, sampler = load_trained(args.checkpoint, args.samples, args.steps)
@@ -256,6 +277,7 @@ def _predict(args: argparse.Namespace) -> int:
     from ded.data.readers import BENCHMARK_LOCATIONS
     from ded.evaluation.predict import predict_cache
 
+    check_output_file(args.out, "--out", (".csv", ".parquet"))
     model, sampler = load_trained(args.checkpoint, args.samples, args.steps)
     with tempfile.TemporaryDirectory(prefix="ded-predict-") as work:
         prepare(args.files, Path(work) / "cache", locations=None if args.all_locations else BENCHMARK_LOCATIONS)

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import shutil
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -33,6 +34,7 @@ from ded.units import (
 )
 
 FORMAT_VERSION = 1
+TEST_LOG = "test-evaluations.json"  # how often each model was scored on this cache's test partition
 ARRAYS = (
     "positions",  # (R, 2) float32, (x lateral, y longitudinal) in metres
     "lane_id",  # (R,) int16, -1 unknown
@@ -79,6 +81,7 @@ def prepare(
         if not path.is_file():
             raise DedError(f"{path}: no such file." if not path.exists() else f"{path}: is not a file.")
     out = Path(out)
+    _check_replaceable(out)
     key = cache_key(paths, split_rule, locations)
     if not force and (out / "meta.json").is_file():
         try:
@@ -123,11 +126,33 @@ def prepare(
         **provenance(),
     }
     with atomic_directory(out) as temporary:
+        log = out / TEST_LOG
+        if log.is_file():  # the count of test evaluations survives a rebuild (PROTOCOL section 3)
+            shutil.copy2(log, temporary / TEST_LOG)
         for name in ARRAYS:
             np.save(temporary / f"{name}.npy", arrays[name], allow_pickle=False)
         (temporary / "meta.json").write_text(json.dumps(meta, indent=2) + "\n")
     meta["reused"] = False
     return meta
+
+
+def _check_replaceable(out: Path) -> None:
+    """``out`` must be absent, an empty folder, or a ded cache: prepare never deletes anything else."""
+    if not out.exists():
+        return
+    if not out.is_dir():
+        raise DedError(f"{out}: exists and is not a folder; choose another --out for the cache.")
+    if not any(out.iterdir()):
+        return
+    try:
+        is_cache = "format_version" in json.loads((out / "meta.json").read_text())
+    except (OSError, json.JSONDecodeError, TypeError):
+        is_cache = False
+    if not is_cache:
+        raise DedError(
+            f"{out}: is a folder that is not a ded cache; prepare replaces its --out folder whole, so "
+            "it refuses to touch this one. Choose a new or empty folder."
+        )
 
 
 def _build_arrays(recordings: list[Recording], split_rule: str) -> tuple[dict[str, np.ndarray], dict]:

@@ -40,6 +40,7 @@ class Recording:
     x_m: np.ndarray  # (R,) float64, Local_X (lateral) in metres
     y_m: np.ndarray  # (R,) float64, Local_Y (longitudinal) in metres
     lane_id: np.ndarray  # (R,) int64, -1 where unknown
+    has_location_column: bool = False
 
     @property
     def num_rows(self) -> int:
@@ -76,7 +77,9 @@ def read_ngsim(path: str | Path, locations: tuple[str, ...] | None = None) -> li
     _check_values(path, frame, line_offset)
     recordings = _split_recordings(path, frame, line_offset)
     if locations is not None:
-        recordings = [r for r in recordings if r.location is None or r.location in locations]
+        # a file without a Location column is taken as it is; an empty Location cell is not a location
+        recordings = [r for r in recordings if (r.location is None and not r.has_location_column)
+                      or r.location in locations]
     return recordings
 
 
@@ -99,7 +102,7 @@ def _sniff(path: Path) -> tuple[str, bool]:
                 f"{path}: is not text (byte {error.start} is not UTF-8); expected an NGSIM file."
             ) from None
         text = head[: error.start].decode("utf-8")
-    first_line = next(line for line in text.splitlines() if line.strip())
+    first_line = next(line for line in text.splitlines() if line.strip()).lstrip("\ufeff")  # Excel's BOM
     return first_line, "vehicle_id" in first_line.lower()
 
 
@@ -142,11 +145,11 @@ def _read_modern(path: Path, first_line: str) -> pd.DataFrame:
         _check_comma_counts(path, len(names))
     dtypes = {wanted[name]: np.float64 for name in NUMERIC if name in wanted}
     if "Location" in wanted:
-        dtypes[wanted["Location"]] = "string"
+        dtypes[wanted["Location"]] = "category"  # a handful of values over millions of rows
     try:
         frame = pd.read_csv(
             path, sep=separator, usecols=list(wanted.values()), dtype=dtypes, engine="c",
-            skipinitialspace=True,
+            skipinitialspace=True, encoding="utf-8-sig",
         )
     except (ValueError, pd.errors.ParserError) as error:
         raise _locate_bad_line(path, error, header=True, columns=None, separator=separator,
@@ -272,8 +275,11 @@ def _split_recordings(path: Path, frame: pd.DataFrame, line_offset: int) -> list
     n = len(frame)
     vehicle = frame["Vehicle_ID"].to_numpy().astype(np.int64)
     frame_id = frame["Frame_ID"].to_numpy().astype(np.int64)
-    if "Location" in frame:
-        location = frame["Location"].fillna("").str.strip().str.lower().to_numpy(dtype=object)
+    has_location = "Location" in frame
+    if has_location:  # clean the few distinct values, not every row
+        codes, uniques = pd.factorize(frame["Location"])
+        cleaned = np.array([str(u).strip().lower() for u in uniques] + [""], dtype=object)
+        location = cleaned[codes]  # code -1 (empty cell) -> ""
     else:
         location = np.full(n, "", dtype=object)
     if "Global_Time" in frame:
@@ -328,6 +334,7 @@ def _split_recordings(path: Path, frame: pd.DataFrame, line_offset: int) -> list
                 x_m=x_m[order],
                 y_m=y_m[order],
                 lane_id=np.where(np.isfinite(lanes), lanes, -1).astype(np.int64),
+                has_location_column=has_location,
             )
         )
     if len(recordings) > 1:

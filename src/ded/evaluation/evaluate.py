@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 import time
 from pathlib import Path
 from typing import Any
@@ -10,7 +11,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from ded.data.cache import TrajectoryCache
+from ded.data.cache import TEST_LOG, TrajectoryCache
 from ded.data.scenes import SceneDataset, scene_loader
 from ded.errors import DedError
 from ded.evaluation.bootstrap import bootstrap_rmse_ci
@@ -114,27 +115,39 @@ def evaluate(
     return result
 
 
-def _count_test_evaluation(cache: TrajectoryCache, model_name: str, checkpoint: str | None) -> int:
-    """Record one more test-partition evaluation of this model on this cache; returns the count."""
-    log = cache.root / "test-evaluations.json"
+def _count_test_evaluation(cache: TrajectoryCache, model_name: str, checkpoint: str | None) -> int | None:
+    """Record one more test-partition evaluation of this model on this cache; returns the count
+    (None when the cache folder is read-only and the count cannot be kept)."""
+    log = cache.root / TEST_LOG
     try:
         counts = json.loads(log.read_text()) if log.is_file() else {}
     except (OSError, json.JSONDecodeError):
         counts = {}
-    key = checkpoint or model_name
+    key = str(Path(checkpoint).resolve()) if checkpoint else model_name
     counts[key] = int(counts.get(key, 0)) + 1
     try:
         with atomic_path(log) as temporary:
             temporary.write_text(json.dumps(counts, indent=2) + "\n")
-    except OSError:  # a read-only cache still evaluates; the count is then this run only
-        pass
+    except OSError:
+        return None
     return counts[key]
+
+
+def _finite_or_none(value):
+    """JSON has no NaN or Infinity: such a metric is written as null."""
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    if isinstance(value, list):
+        return [_finite_or_none(v) for v in value]
+    if isinstance(value, dict):
+        return {k: _finite_or_none(v) for k, v in value.items()}
+    return value
 
 
 def write_result_json(result: dict, path: str | Path) -> None:
     """Write a result atomically as JSON."""
     with atomic_path(path) as temporary:
-        temporary.write_text(json.dumps(result, indent=2) + "\n")
+        temporary.write_text(json.dumps(_finite_or_none(result), indent=2, allow_nan=False) + "\n")
 
 
 def format_result(result: dict) -> str:
@@ -154,6 +167,6 @@ def format_result(result: dict) -> str:
         f"MR@2m {result['mr_2m']:.3f} | NLL "
         + ("n/a (no Gaussians)" if result["nll"] is None else f"{result['nll']:.3f}"),
     ]
-    if result.get("test_evaluations"):
+    if result.get("test_evaluations") is not None:
         lines.append(f"test partition evaluations for this model on this cache: {result['test_evaluations']}")
     return "\n".join(lines)

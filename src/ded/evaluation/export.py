@@ -18,6 +18,7 @@ from ded.io import make_readable
 from ded.models.base import Prediction
 from ded.units import FEET_TO_METRES, FUTURE_POINTS, STEP_DT_S
 
+ROWS_PER_WRITE = 1_000_000
 EXPORT_SCHEMA = pa.schema(
     [
         ("recording", pa.string()),
@@ -57,6 +58,8 @@ class PredictionWriter:
         else:
             self._writer = pq.ParquetWriter(str(self._temporary), EXPORT_SCHEMA)
         self.rows = 0
+        self._pending: list[pa.Table] = []
+        self._pending_rows = 0
 
     def write(self, batch: Batch, prediction: Prediction, mask: torch.Tensor) -> None:
         """Write the agents of ``batch`` where ``mask`` (B, N) is True: K modes x 25 steps each."""
@@ -86,11 +89,21 @@ class PredictionWriter:
             },
             schema=EXPORT_SCHEMA,
         )
-        self._writer.write_table(table)
+        self._pending.append(table)
+        self._pending_rows += table.num_rows
         self.rows += table.num_rows
+        if self._pending_rows >= ROWS_PER_WRITE:
+            self._flush()
+
+    def _flush(self) -> None:
+        """Write the buffered rows as one block (one parquet row group, not one per batch)."""
+        if self._pending:
+            self._writer.write_table(pa.concat_tables(self._pending))
+            self._pending, self._pending_rows = [], 0
 
     def close(self) -> None:
         """Finish the file and rename it into place."""
+        self._flush()
         self._writer.close()
         os.replace(self._temporary, self.path)
 
