@@ -268,3 +268,15 @@ def test_mirror_augmentation_flips_only_the_lateral_axis(model_and_batch):
     torch.testing.assert_close(mirrored.future[..., 1], batch.future[..., 1])
     torch.testing.assert_close(mirror_lateral(mirrored).position, batch.position)
     assert mirrored.is_target.equal(batch.is_target)
+
+
+def test_fine_tuning_starts_from_a_checkpoint(tmp_path, tiny_cache, model_and_batch):
+    model, _ = model_and_batch
+    save_checkpoint(tmp_path / "start.pt", model.name, model, to_dict(RunConfig(model=model.config)))
+    assert main(["train", "--data", str(tiny_cache.root), "--config", "ded-demo", "--out", str(tmp_path / "ft"),
+                 "--init-from", str(tmp_path / "start.pt"), "--max-epochs", "1", "--no-progress",
+                 "--set", "train.val_stride=10"]) == 0
+    tuned, payload = load_model(tmp_path / "ft" / "best.pt")
+    assert tuned.config == model.config  # the starting model's architecture, not the preset's
+    torch.testing.assert_close(tuned.endpoint_std, model.endpoint_std)
+    assert payload["train"]["endpoint_statistics"]["from_checkpoint"].endswith("start.pt")

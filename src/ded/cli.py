@@ -90,6 +90,8 @@ def build_parser() -> argparse.ArgumentParser:
     budget.add_argument("--max-epochs", type=_positive_int)
     budget.add_argument("--max-minutes", type=_positive_float)
     train.add_argument("--resume", action="store_true", help="continue RUN from its last epoch")
+    train.add_argument("--init-from", type=Path, metavar="CKPT",
+                       help="start from this checkpoint's weights (fine-tuning); its model config is kept")
     train.add_argument("--no-progress", action="store_true", help="no progress bar")
 
     predict = commands.add_parser("predict", help="predict every agent with a full history in raw NGSIM files")
@@ -259,7 +261,7 @@ def _train(args: argparse.Namespace) -> int:
 
     run_config = load_config(RunConfig, args.config, overrides=args.set)
     summary = train(
-        args.data, args.out, run_config, resume=args.resume, max_epochs=args.max_epochs,
+        args.data, args.out, run_config, resume=args.resume, init_from=args.init_from, max_epochs=args.max_epochs,
         max_minutes=args.max_minutes, progress=not args.no_progress and sys.stderr.isatty(),
     )
     print(

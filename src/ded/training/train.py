@@ -73,11 +73,16 @@ def train(
     out: str | Path,
     run_config: RunConfig,
     resume: bool = False,
+    init_from: str | Path | None = None,
     max_epochs: int | None = None,
     max_minutes: float | None = None,
     progress: bool = True,
 ) -> dict:
     """Train, validate each epoch on a strided val subset, early-stop, and export ``OUT/best.pt``.
+
+    With ``init_from``, training starts from the weights of that checkpoint (fine-tuning, e.g. from a
+    model trained on simulated data): its model config and endpoint statistics are kept, the
+    training settings come from ``run_config``.
 
     Returns the training summary that is also written to ``OUT/train-summary.json``.
     """
@@ -111,14 +116,24 @@ def train(
         f"{cfg.val_stride}), where constant velocity scores RMSE {' / '.join(f'{v:.2f}' for v in cv_val_rmse)} m",
         flush=True,
     )
-    model = build_model(run_config.model)
-    statistics = model.fit_endpoint_statistics(scene_loader(SceneDataset(cache, "train", stride=5), batch_size=32))
+    if init_from is not None:
+        model, _ = load_model(init_from)
+        model.train()
+        run_config = replace(run_config, model=model.config)
+        statistics = {"mean": model.endpoint_mean.tolist(), "std": model.endpoint_std.tolist(),
+                      "from_checkpoint": str(init_from)}
+    else:
+        model = build_model(run_config.model)
+        statistics = model.fit_endpoint_statistics(
+            scene_loader(SceneDataset(cache, "train", stride=5), batch_size=32)
+        )
     module = DEDLightning(model, cfg)
     extra = {
         "data_files": cache.meta["files"], "cache_key": cache.meta["key"], "split_rule": cache.meta["split_rule"],
         "train_scenes": len(train_set), "val_scenes": len(val_set), "endpoint_statistics": statistics,
         "parameters": int(sum(p.numel() for p in model.parameters())),
         "cv_val_rmse_m": cv_val_rmse,
+        "init_from": str(init_from) if init_from is not None else None,
     }
     out.mkdir(parents=True, exist_ok=True)
     callbacks = [
