@@ -252,6 +252,8 @@ def test_train_evaluate_resume_from_the_command_line(tmp_path, tiny_cache, capsy
                  "--max-epochs", "2", "--resume", "--no-progress", *small]) == 0
     summary = pd.read_json(run / "train-summary.json", typ="series")
     assert summary["epochs_run"] == 2
+    assert len(pd.read_csv(run / "logs" / "metrics.csv").dropna(subset=["val_rmse_5s"])) == 1  # kept
+    assert len(pd.read_csv(run / "logs" / "resume-1" / "metrics.csv").dropna(subset=["val_rmse_5s"])) == 1
     assert main(["evaluate", "--data", str(tiny_cache.root), "--checkpoint", str(run / "best.pt"),
                  "--split", "val", "--json", str(tmp_path / "r.json"), "--bootstrap", "20", "--steps", "3"]) == 0
     result = pd.read_json(tmp_path / "r.json", typ="series")

@@ -82,7 +82,7 @@ def build_parser() -> argparse.ArgumentParser:
     train = commands.add_parser("train", help="train DED on the train partition, select on val")
     train.add_argument("--data", required=True, type=Path, metavar="CACHE")
     train.add_argument("--model", choices=("ded",), default="ded")
-    train.add_argument("--config", default="ded-cpu", help="YAML file or preset name (default: ded-cpu)")
+    train.add_argument("--config", help="YAML file or preset name (default: ded-cpu; with --resume, the run's own)")
     train.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                        help="override a config value, e.g. --set model.num_modes=3 (repeatable)")
     train.add_argument("--out", required=True, type=Path, metavar="RUN")
@@ -259,7 +259,14 @@ def _train(args: argparse.Namespace) -> int:
     from ded.training.config import RunConfig
     from ded.training.train import train
 
-    run_config = load_config(RunConfig, args.config, overrides=args.set)
+    source = args.config
+    if source is None and args.resume:  # continue with exactly the config the run was started with
+        from ded.training.checkpoint import load_checkpoint
+
+        if not (args.out / "best.pt").is_file():
+            raise DedError(f"{args.out}: nothing to resume (no best.pt); start without --resume.")
+        source = load_checkpoint(args.out / "best.pt")["config"]
+    run_config = load_config(RunConfig, source or "ded-cpu", overrides=args.set)
     summary = train(
         args.data, args.out, run_config, resume=args.resume, init_from=args.init_from, max_epochs=args.max_epochs,
         max_minutes=args.max_minutes, progress=not args.no_progress and sys.stderr.isatty(),

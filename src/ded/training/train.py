@@ -141,13 +141,15 @@ def train(
         EarlyStopping(monitor=MONITOR, mode="min", patience=cfg.patience),
         ExportBest(out / "best.pt", run_config, extra),
     ]
+    # a resumed run logs beside the earlier logs (logs/resume-1/metrics.csv, ...), never over them
+    log_version = f"resume-{len(list((out / 'logs').glob('resume-*'))) + 1}" if resume else ""
     trainer = L.Trainer(
         max_epochs=cfg.max_epochs,
         max_time=dt.timedelta(minutes=cfg.max_minutes) if cfg.max_minutes > 0 else None,
         gradient_clip_val=cfg.gradient_clip,
         accelerator="auto",
         devices=1 if not torch.cuda.is_available() else "auto",
-        logger=[CSVLogger(out, name="logs", version=""), TensorBoardLogger(out, name="tensorboard", version="")],
+        logger=[CSVLogger(out, name="logs", version=log_version), TensorBoardLogger(out, name="tensorboard", version="")],
         callbacks=callbacks,
         enable_progress_bar=progress,
         enable_model_summary=False,
