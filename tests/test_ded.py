@@ -282,3 +282,10 @@ def test_fine_tuning_starts_from_a_checkpoint(tmp_path, tiny_cache, model_and_ba
     assert tuned.config == model.config  # the starting model's architecture, not the preset's
     torch.testing.assert_close(tuned.endpoint_std, model.endpoint_std)
     assert payload["train"]["endpoint_statistics"]["from_checkpoint"].endswith("start.pt")
+    # settings that keep the architecture may change; ones that change it are refused
+    assert main(["train", "--data", str(tiny_cache.root), "--config", "ded-demo", "--out", str(tmp_path / "ft2"),
+                 "--init-from", str(tmp_path / "start.pt"), "--max-epochs", "1", "--no-progress",
+                 "--set", "model.regime.mse_warmup_epochs=0", "--set", "train.val_stride=10"]) == 0
+    assert load_model(tmp_path / "ft2" / "best.pt")[0].config.regime.mse_warmup_epochs == 0
+    assert main(["train", "--data", str(tiny_cache.root), "--out", str(tmp_path / "ft3"), "--init-from",
+                 str(tmp_path / "start.pt"), "--set", "model.guidance.hidden=24", "--no-progress"]) == 2

@@ -266,6 +266,12 @@ def _train(args: argparse.Namespace) -> int:
         if not (args.out / "best.pt").is_file():
             raise DedError(f"{args.out}: nothing to resume (no best.pt); start without --resume.")
         source = load_checkpoint(args.out / "best.pt")["config"]
+    if args.init_from is not None:  # the starting checkpoint's model, this run's training settings
+        from ded.config import to_dict
+        from ded.training.checkpoint import load_checkpoint
+
+        settings = load_config(RunConfig, source or "ded-cpu")
+        source = {"model": load_checkpoint(args.init_from)["config"]["model"], "train": to_dict(settings.train)}
     run_config = load_config(RunConfig, source or "ded-cpu", overrides=args.set)
     summary = train(
         args.data, args.out, run_config, resume=args.resume, init_from=args.init_from, max_epochs=args.max_epochs,

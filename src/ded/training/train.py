@@ -80,9 +80,9 @@ def train(
 ) -> dict:
     """Train, validate each epoch on a strided val subset, early-stop, and export ``OUT/best.pt``.
 
-    With ``init_from``, training starts from the weights of that checkpoint (fine-tuning, e.g. from a
-    model trained on simulated data): its model config and endpoint statistics are kept, the
-    training settings come from ``run_config``.
+    With ``init_from``, training starts from the weights (and endpoint statistics) of that checkpoint
+    (fine-tuning, e.g. from a model trained on simulated data); ``run_config.model`` must describe
+    the same architecture (the command line takes it from the checkpoint).
 
     Returns the training summary that is also written to ``OUT/train-summary.json``.
     """
@@ -116,14 +116,18 @@ def train(
         f"{cfg.val_stride}), where constant velocity scores RMSE {' / '.join(f'{v:.2f}' for v in cv_val_rmse)} m",
         flush=True,
     )
+    model = build_model(run_config.model)
     if init_from is not None:
-        model, _ = load_model(init_from)
-        model.train()
-        run_config = replace(run_config, model=model.config)
+        try:
+            model.load_state_dict(load_checkpoint(init_from)["state_dict"], strict=True)
+        except RuntimeError as error:
+            raise DedError(
+                f"{init_from}: its weights do not fit this run's model config ({str(error).splitlines()[0]}); "
+                "only settings that keep the architecture (regime, calibration, sampler) may change."
+            ) from None
         statistics = {"mean": model.endpoint_mean.tolist(), "std": model.endpoint_std.tolist(),
                       "from_checkpoint": str(init_from)}
     else:
-        model = build_model(run_config.model)
         statistics = model.fit_endpoint_statistics(
             scene_loader(SceneDataset(cache, "train", stride=5), batch_size=32)
         )
