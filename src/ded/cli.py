@@ -180,7 +180,7 @@ def _prepare(args: argparse.Namespace) -> int:
     return 0
 
 
-def build_baseline(name: str, cache, seed: int = 0):
+def build_baseline(name: str, cache):
     """A baseline model, fitted on the train partition of ``cache`` where it has parameters."""
     from ded.models.baselines.cv import ConstantVelocity
 
@@ -221,7 +221,7 @@ def _evaluate(args: argparse.Namespace) -> int:
     if args.checkpoint is not None:
         model, sampler = load_trained(args.checkpoint, args.samples, args.steps)
     else:
-        model, sampler = build_baseline(args.model, cache, seed=args.seed), None
+        model, sampler = build_baseline(args.model, cache), None
     result = evaluate(
         model, cache, partition=args.split, stride=args.stride, batch_size=args.batch_size,
         export=args.export, n_boot=args.bootstrap, seed=args.seed, progress=sys.stderr.isatty(),
@@ -330,7 +330,7 @@ def _demo(args: argparse.Namespace) -> int:
     summary = train(out / "cache", out / "ded-run", run_config, max_minutes=args.train_minutes, progress=False)
     print(f"      {summary['epochs_run']} epochs in {summary['train_seconds']:.0f} s, {summary['parameters']:,} parameters")
     print(f"[4/4] evaluating on the test partition (anchor stride {args.stride}) ...", flush=True)
-    models = [(name, build_baseline(name, cache, seed=args.seed), None) for name in BASELINE_MODELS]
+    models = [(name, build_baseline(name, cache), None) for name in BASELINE_MODELS]
     ded_model, _ = load_model(out / "ded-run" / "best.pt")
     models.append(("ded", ded_model, str(out / "ded-run" / "best.pt")))
     results = []
