@@ -107,3 +107,16 @@ def test_non_finite_metrics_are_written_as_null(tmp_path):
 
     write_result_json({"nll": float("inf"), "rmse_m": [1.0, float("nan")]}, tmp_path / "r.json")
     assert json.loads((tmp_path / "r.json").read_text()) == {"nll": None, "rmse_m": [1.0, None]}
+
+
+def test_demo_runs_end_to_end(tmp_path, capsys):
+    """The README's main job, on a small budget: simulate, prepare, train DED, evaluate, print."""
+    pytest.importorskip("sumo")
+    assert main(["demo", "--out", str(tmp_path / "demo"), "--minutes", "3", "--train-minutes", "0.2",
+                 "--stride", "25"]) == 0
+    out = capsys.readouterr().out
+    for row in ("cv ", "cv-kalman", "ded "):
+        assert f"\n{row}" in out
+    for name in ("cv", "cv-kalman", "ded"):
+        result = json.loads((tmp_path / "demo" / f"results-{name}.json").read_text())
+        assert len(result["rmse_m"]) == 5 and result["partition"] == "test" and result["anchor_stride"] == 25

@@ -161,6 +161,7 @@ def train(
         log_every_n_steps=10,
         deterministic=False,
     )
+    val_loader = scene_loader(val_set, batch_size=cfg.batch_size, num_workers=cfg.num_workers)
     started = time.perf_counter()
     with warnings.catch_warnings():
         warnings.filterwarnings("ignore", message=".*does not have many workers.*")
@@ -169,9 +170,11 @@ def train(
         trainer.fit(
             module,
             scene_loader(train_set, batch_size=cfg.batch_size, shuffle=True, num_workers=cfg.num_workers, seed=cfg.seed),
-            scene_loader(val_set, batch_size=cfg.batch_size, num_workers=cfg.num_workers),
+            val_loader,
             ckpt_path=str(last) if resume else None,
         )
+        if not (out / "best.pt").is_file():  # the time budget ran out before the first validation
+            trainer.validate(module, val_loader, verbose=False)
     summary = {
         "out": str(out),
         "best_checkpoint": str(out / "best.pt"),
