@@ -17,7 +17,7 @@ import torch
 
 from ded.data.cache import TrajectoryCache
 from ded.data.scenes import SceneDataset, scene_loader
-from ded.evaluation.metrics import TrajectoryMetrics
+from ded.evaluation.evaluate import score_loader
 from ded.provenance import provenance
 from ded.training.train import load_model
 
@@ -27,16 +27,10 @@ REPO = Path(__file__).resolve().parents[1]
 def score(model, loader, seed: int = 0) -> dict:
     """Metrics of ``model`` over the val targets of ``loader``, and seconds per scene."""
     torch.manual_seed(seed)
-    metrics, scenes = TrajectoryMetrics(), 0
     started = time.perf_counter()
-    for batch in loader:
-        prediction = model.predict(batch)
-        mask = batch.target_mask("val")
-        scored = prediction.select(mask)
-        metrics.update(scored.trajectories, scored.probs, batch.future[mask], scored.sigma, scored.rho)
-        scenes += batch.num_scenes
+    result = score_loader(model, loader, "val")
     elapsed = time.perf_counter() - started
-    result = metrics.compute()
+    scenes = sum(batch.num_scenes for batch in loader)
     return {"rmse_m": result["rmse_m"], "min_fde_m": result["min_fde_m"], "nll": result["nll"],
             "n_targets": result["n_targets"], "seconds_per_scene": elapsed / scenes}
 

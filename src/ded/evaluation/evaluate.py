@@ -115,6 +115,17 @@ def evaluate(
     return result
 
 
+def score_loader(model: TrajectoryModel, loader, partition: str) -> dict[str, Any]:
+    """The PROTOCOL section 4 metrics of ``model`` over the ``partition`` targets of ``loader``'s
+    scenes (no interval, no export, no provenance: the quick form, for validation and benchmarks)."""
+    metrics = TrajectoryMetrics()
+    for batch in loader:
+        mask = batch.target_mask(partition)
+        scored = model.predict(batch).select(mask)
+        metrics.update(scored.trajectories, scored.probs, batch.future[mask], scored.sigma, scored.rho)
+    return metrics.compute()
+
+
 def _count_test_evaluation(cache: TrajectoryCache, model_name: str, checkpoint: str | None) -> int | None:
     """Record one more test-partition evaluation of this model on this cache; returns the count
     (None when the cache folder is read-only and the count cannot be kept)."""

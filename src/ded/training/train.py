@@ -192,15 +192,11 @@ def train(
 
 def constant_velocity_rmse(dataset: SceneDataset, batch_size: int) -> list[float]:
     """RMSE at 1..5 s of constant velocity on the targets of ``dataset``'s partition (the bar to beat)."""
-    from ded.evaluation.metrics import TrajectoryMetrics
+    from ded.evaluation.evaluate import score_loader
     from ded.models.baselines.cv import ConstantVelocity
 
-    metrics, model = TrajectoryMetrics(), ConstantVelocity()
-    for batch in scene_loader(dataset, batch_size=batch_size):
-        mask = batch.target_mask(dataset.partition)
-        scored = model(batch).select(mask)
-        metrics.update(scored.trajectories, scored.probs, batch.future[mask])
-    return [round(v, 4) for v in metrics.compute()["rmse_m"]]
+    scores = score_loader(ConstantVelocity(), scene_loader(dataset, batch_size=batch_size), dataset.partition)
+    return [round(v, 4) for v in scores["rmse_m"]]
 
 
 def load_model(path: str | Path) -> tuple[DED, dict]:
