@@ -145,6 +145,9 @@ def train(
         EarlyStopping(monitor=MONITOR, mode="min", patience=cfg.patience),
         ExportBest(out / "best.pt", run_config, extra),
     ]
+    # Lightning's start-up chatter (accelerator lines, tips) is not ours to print
+    logging.getLogger("lightning.pytorch.utilities.rank_zero").setLevel(logging.WARNING)
+    logging.getLogger("lightning.fabric").setLevel(logging.WARNING)
     # a resumed run logs beside the earlier logs (logs/resume-1/metrics.csv, ...), never over them
     log_version = f"resume-{len(list((out / 'logs').glob('resume-*'))) + 1}" if resume else ""
     trainer = L.Trainer(
@@ -166,7 +169,6 @@ def train(
     with warnings.catch_warnings():
         warnings.filterwarnings("ignore", message=".*does not have many workers.*")
         warnings.filterwarnings("ignore", message=".*LeafSpec.*")
-        logging.getLogger("lightning.pytorch.utilities.rank_zero").setLevel(logging.WARNING)
         trainer.fit(
             module,
             scene_loader(train_set, batch_size=cfg.batch_size, shuffle=True, num_workers=cfg.num_workers, seed=cfg.seed),
