@@ -79,10 +79,10 @@ def build_parser() -> argparse.ArgumentParser:
     evaluate.add_argument("--seed", type=int, default=0)
     evaluate.add_argument("--bootstrap", type=_positive_int, default=1000, help="bootstrap resamples")
 
-    train = commands.add_parser("train", help="train DED on the train partition, select on val")
+    train = commands.add_parser("train", help="train DED or a learned baseline on train, select on val")
     train.add_argument("--data", required=True, type=Path, metavar="CACHE")
-    train.add_argument("--model", choices=("ded",), default="ded")
-    train.add_argument("--config", help="YAML file or preset name (default: ded-cpu; with --resume, the run's own)")
+    train.add_argument("--model", choices=("ded", "vlstm"), default="ded")
+    train.add_argument("--config", help="YAML file or preset (default: MODEL-cpu; with --resume, the run's own)")
     train.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                        help="override a config value, e.g. --set model.num_modes=3 (repeatable)")
     train.add_argument("--out", required=True, type=Path, metavar="RUN")
@@ -245,7 +245,11 @@ def load_trained(checkpoint: Path, samples: int | None, steps: int | None):
     from ded.training.train import load_model
 
     model, _ = load_model(checkpoint)
-    diffusion = model.config.diffusion
+    diffusion = getattr(model.config, "diffusion", None)
+    if diffusion is None:  # a model without diffusion has no sampler settings
+        if samples is not None or steps is not None:
+            raise DedError(f"{checkpoint}: this {model.name} model has no diffusion sampler; drop --samples/--steps.")
+        return model, None
     if samples is not None or steps is not None:
         if steps is not None and steps > diffusion.diffusion_steps:
             raise DedError(f"--steps {steps} exceeds the model's diffusion_steps ({diffusion.diffusion_steps}).")
@@ -255,30 +259,27 @@ def load_trained(checkpoint: Path, samples: int | None, steps: int | None):
 
 
 def _train(args: argparse.Namespace) -> int:
-    from ded.config import load_config
-    from ded.training.config import RunConfig
+    from ded.config import load_config, to_dict
+    from ded.models.registry import architecture
+    from ded.training.checkpoint import load_checkpoint
     from ded.training.train import train
 
+    arch = architecture(args.model)
     source = args.config
     if source is None and args.resume:  # continue with exactly the config the run was started with
-        from ded.training.checkpoint import load_checkpoint
-
         if not (args.out / "best.pt").is_file():
             raise DedError(f"{args.out}: nothing to resume (no best.pt); start without --resume.")
         source = load_checkpoint(args.out / "best.pt")["config"]
     if args.init_from is not None:  # the starting checkpoint's model, this run's training settings
-        from ded.config import to_dict
-        from ded.training.checkpoint import load_checkpoint
-
-        settings = load_config(RunConfig, source or "ded-cpu")
+        settings = load_config(arch.run_config, source or arch.default_preset)
         source = {"model": load_checkpoint(args.init_from)["config"]["model"], "train": to_dict(settings.train)}
-    run_config = load_config(RunConfig, source or "ded-cpu", overrides=args.set)
+    run_config = load_config(arch.run_config, source or arch.default_preset, overrides=args.set)
     summary = train(
         args.data, args.out, run_config, resume=args.resume, init_from=args.init_from, max_epochs=args.max_epochs,
-        max_minutes=args.max_minutes, progress=not args.no_progress and sys.stderr.isatty(),
+        max_minutes=args.max_minutes, progress=not args.no_progress and sys.stderr.isatty(), model_name=args.model,
     )
     print(
-        f"trained {summary['parameters']:,}-parameter DED for {summary['epochs_run']} epochs in "
+        f"trained {summary['parameters']:,}-parameter {args.model} for {summary['epochs_run']} epochs in "
         f"{summary['train_seconds']:.0f} s; best val RMSE at 5 s {summary['best_val_rmse_5s_m']:.2f} m "
         f"-> {summary['best_checkpoint']}"
     )

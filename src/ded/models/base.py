@@ -49,6 +49,15 @@ class Prediction:
         )
 
 
+@dataclass
+class LossTerms:
+    """A training loss: the total that is optimised, its parts (for logging) and how many targets."""
+
+    total: Tensor
+    parts: dict[str, Tensor]
+    targets: int
+
+
 class TrajectoryModel(nn.Module):
     """Base class of every model: ``forward(batch) -> Prediction`` for all agents of each scene."""
 
@@ -56,6 +65,10 @@ class TrajectoryModel(nn.Module):
 
     def forward(self, batch: Batch) -> Prediction:  # pragma: no cover - interface
         raise NotImplementedError
+
+    def set_epoch(self, epoch: int) -> str | None:
+        """Told at the start of every training epoch; returns a line to log when the regime changes."""
+        return None
 
     @torch.no_grad()
     def predict(self, batch: Batch) -> Prediction:

@@ -3,10 +3,10 @@
 from __future__ import annotations
 
 import torch
-import torch.nn.functional as F
 from torch import Tensor, nn
 
 from ded.models.ded_config import DecoderConfig
+from ded.models.gaussian import gaussian_head
 from ded.models.transformer import HistoryTokens, encoder
 from ded.units import FUTURE_POINTS, STEP_DT_S
 
@@ -96,7 +96,6 @@ class TrajectoryDecoder(nn.Module):
         encoded = self.encoder(torch.cat(tokens, dim=1), src_key_padding_mask=torch.cat(padding, dim=1))
         out = self.out(self.norm(encoded[:, -FUTURE_POINTS:]))  # (A, 25, 5)
         prior = path_prior(velocity, endpoint if self.use_endpoint else None)
-        mu = prior + out[..., :2] * self.residual_scale
-        sigma = F.softplus(out[..., 2:4] + 0.5413) * self.sigma_scale + self.config.min_sigma_m  # softplus(.5413)=1
-        rho = self.config.max_abs_rho * torch.tanh(out[..., 4])
-        return mu, sigma, rho
+        return gaussian_head(
+            out, prior, self.residual_scale, self.sigma_scale, self.config.min_sigma_m, self.config.max_abs_rho
+        )

@@ -13,7 +13,7 @@ import torch.nn.functional as F
 from torch import Tensor
 
 from ded.data.batch import Batch
-from ded.models.base import Prediction, TrajectoryModel
+from ded.models.base import LossTerms, Prediction, TrajectoryModel
 from ded.models.calibration import calibrate
 from ded.models.decoder import HORIZON_S, TrajectoryDecoder
 from ded.models.ded_config import DEDConfig
@@ -43,17 +43,6 @@ class Candidates:
     best: Tensor  # (A,) index of the most likely candidate (largest probability)
 
 
-@dataclass
-class LossTerms:
-    """The weighted total and its parts, for logging."""
-
-    total: Tensor
-    ed: Tensor
-    ep: Tensor
-    tp: Tensor
-    targets: int
-
-
 class DED(TrajectoryModel):
     """Denoised Endpoint Distribution model.
 
@@ -78,6 +67,16 @@ class DED(TrajectoryModel):
         self.register_buffer("epoch", torch.zeros((), dtype=torch.long))  # training epoch, for the regime
         if not config.variant == "full":
             self.name = f"ded-{config.variant}"
+
+    def set_epoch(self, epoch: int) -> str | None:
+        """Keep the epoch for the training regime; say when TP's loss or conditioning changes."""
+        self.epoch.fill_(epoch)
+        regime = self.config.regime
+        if epoch == regime.switch_epoch and (self.config.use_ep or self.config.use_ed):
+            return f"epoch {epoch}: TP now conditioned on its own calibrated endpoints"
+        if epoch == regime.mse_warmup_epochs:
+            return f"epoch {epoch}: TP loss switched from MSE warm-up to the exact Gaussian NLL"
+        return None
 
     @property
     def num_modes(self) -> int:
@@ -220,7 +219,7 @@ class DED(TrajectoryModel):
         inputs = self.encode(batch, mask)
         zero = inputs.features.new_zeros(())
         if inputs.features.shape[0] == 0:
-            return LossTerms(zero, zero, zero, zero, 0)
+            return LossTerms(zero, {"ed": zero, "ep": zero, "tp": zero}, 0)
         future = batch.future[mask]  # (A, 25, 2)
         endpoint_m = future[:, -1]
         target = self.encode_endpoint(endpoint_m, inputs.velocity)  # (A, 2) standardised
@@ -250,7 +249,9 @@ class DED(TrajectoryModel):
         else:
             loss_tp = -bivariate_normal_log_prob(mu, sigma, rho, future).mean()
         total = regime.weight_ed * loss_ed + regime.weight_ep * loss_ep + regime.weight_tp * loss_tp
-        return LossTerms(total, loss_ed.detach(), loss_ep.detach(), loss_tp.detach(), int(mask.sum()))
+        parts = {"ed": loss_ed.detach(), "ep": loss_ep.detach(), "tp": loss_tp.detach(),
+                 "own_endpoints": zero + float(epoch >= regime.switch_epoch)}
+        return LossTerms(total, parts, int(mask.sum()))
 
     def describe(self) -> dict:
         """What is printed beside a result: variant, K, sampler, endpoint statistics."""

@@ -9,7 +9,7 @@ import torch
 
 from ded.data.batch import Batch
 from ded.evaluation.metrics import TrajectoryMetrics
-from ded.models.ded import DED
+from ded.models.base import TrajectoryModel
 from ded.training.config import TrainConfig
 
 
@@ -23,28 +23,24 @@ def mirror_lateral(batch: Batch) -> Batch:
     )
 
 
-class DEDLightning(L.LightningModule):
-    """Wraps a plain DED ``nn.Module``; the model itself knows nothing of Lightning.
+class TrajectoryLightning(L.LightningModule):
+    """Wraps a plain model with ``loss(batch, partition)``; the model itself knows nothing of Lightning.
 
     Args:
-        model: the DED model (endpoint statistics already fitted).
+        model: the model (DED or a learned baseline), its data statistics already fitted.
         train_config: optimiser and schedule settings.
     """
 
-    def __init__(self, model: DED, train_config: TrainConfig) -> None:
+    def __init__(self, model: TrajectoryModel, train_config: TrainConfig) -> None:
         super().__init__()
         self.model = model
         self.train_config = train_config
         self.val_metrics = TrajectoryMetrics()
 
     def on_train_epoch_start(self) -> None:
-        epoch = self.current_epoch
-        self.model.epoch.fill_(epoch)
-        regime = self.model.config.regime
-        if epoch == regime.switch_epoch and (self.model.config.use_ep or self.model.config.use_ed):
-            self.print(f"epoch {epoch}: TP now conditioned on its own calibrated endpoints")
-        if epoch == regime.mse_warmup_epochs:
-            self.print(f"epoch {epoch}: TP loss switched from MSE warm-up to the exact Gaussian NLL")
+        message = self.model.set_epoch(self.current_epoch)
+        if message:
+            self.print(message)
 
     def training_step(self, batch: Batch, batch_index: int) -> torch.Tensor:
         if self.train_config.mirror_lateral and torch.rand(()) < 0.5:
@@ -52,12 +48,8 @@ class DEDLightning(L.LightningModule):
         terms = self.model.loss(batch, partition="train")
         size = max(terms.targets, 1)
         self.log("train_loss", terms.total, prog_bar=True, batch_size=size)
-        self.log_dict(
-            {"train_ed": terms.ed, "train_ep": terms.ep, "train_tp": terms.tp}, batch_size=size, on_epoch=True,
-            on_step=False,
-        )
-        self.log("tp_own_endpoints", float(self.current_epoch >= self.model.config.regime.switch_epoch),
-                 on_epoch=True, on_step=False, batch_size=size)
+        self.log_dict({f"train_{k}": v for k, v in terms.parts.items()}, batch_size=size, on_epoch=True,
+                      on_step=False)
         return terms.total
 
     def validation_step(self, batch: Batch, batch_index: int) -> None:

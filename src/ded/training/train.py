@@ -1,4 +1,4 @@
-"""`ded train`: fit DED on the train partition of a cache, select on val, export the best checkpoint."""
+"""`ded train`: fit DED (or a learned baseline) on the train partition of a cache, select on val, export the best checkpoint."""
 
 from __future__ import annotations
 
@@ -20,11 +20,11 @@ from ded.data.cache import TrajectoryCache
 from ded.data.scenes import SceneDataset, scene_loader
 from ded.errors import DedError
 from ded.io import atomic_path
-from ded.models.ded import DED
-from ded.models.ded_config import DEDConfig
+from ded.models.base import TrajectoryModel
+from ded.models.registry import architecture
 from ded.training.checkpoint import load_checkpoint, save_checkpoint
 from ded.training.config import RunConfig
-from ded.training.module import DEDLightning
+from ded.training.module import TrajectoryLightning
 
 MONITOR = "val_rmse_5s"
 
@@ -50,7 +50,7 @@ class ExportBest(Callback):
             except (DedError, KeyError, IndexError, TypeError):
                 pass
 
-    def on_validation_end(self, trainer: L.Trainer, module: DEDLightning) -> None:
+    def on_validation_end(self, trainer: L.Trainer, module: TrajectoryLightning) -> None:
         if trainer.sanity_checking or MONITOR not in trainer.callback_metrics:
             return
         value = float(trainer.callback_metrics[MONITOR])
@@ -63,17 +63,13 @@ class ExportBest(Callback):
         save_checkpoint(self.path, module.model.name, module.model, to_dict(self.run_config), {"train": train})
 
 
-def build_model(config: DEDConfig) -> DED:
-    """A DED model from its config (DED is the only trained model so far)."""
-    return DED(config)
-
-
 def train(
     data: str | Path,
     out: str | Path,
-    run_config: RunConfig,
+    run_config,
     resume: bool = False,
     init_from: str | Path | None = None,
+    model_name: str = "ded",
     max_epochs: int | None = None,
     max_minutes: float | None = None,
     progress: bool = True,
@@ -116,7 +112,8 @@ def train(
         f"{cfg.val_stride}), where constant velocity scores RMSE {' / '.join(f'{v:.2f}' for v in cv_val_rmse)} m",
         flush=True,
     )
-    model = build_model(run_config.model)
+    arch = architecture(model_name)
+    model = arch.build(run_config.model)
     if init_from is not None:
         try:
             model.load_state_dict(load_checkpoint(init_from)["state_dict"], strict=True)
@@ -127,12 +124,15 @@ def train(
             ) from None
         statistics = {"mean": model.endpoint_mean.tolist(), "std": model.endpoint_std.tolist(),
                       "from_checkpoint": str(init_from)}
-    else:
+    elif arch.fits_statistics:
         statistics = model.fit_endpoint_statistics(
             scene_loader(SceneDataset(cache, "train", stride=5), batch_size=32)
         )
-    module = DEDLightning(model, cfg)
+    else:
+        statistics = None
+    module = TrajectoryLightning(model, cfg)
     extra = {
+        "architecture": model_name,
         "data_files": cache.meta["files"], "cache_key": cache.meta["key"], "split_rule": cache.meta["split_rule"],
         "train_scenes": len(train_set), "val_scenes": len(val_set), "endpoint_statistics": statistics,
         "parameters": int(sum(p.numel() for p in model.parameters())),
@@ -201,13 +201,14 @@ def constant_velocity_rmse(dataset: SceneDataset, batch_size: int) -> list[float
     return [round(v, 4) for v in scores["rmse_m"]]
 
 
-def load_model(path: str | Path) -> tuple[DED, dict]:
+def load_model(path: str | Path) -> tuple[TrajectoryModel, dict]:
     """Rebuild a trained model from a checkpoint written by `ded train`; returns it and the payload."""
     from ded.config import load_config
 
     payload = load_checkpoint(path)
-    run_config = load_config(RunConfig, payload["config"])
-    model = build_model(run_config.model)
+    arch = architecture(payload.get("train", {}).get("architecture", "ded"))
+    run_config = load_config(arch.run_config, payload["config"])
+    model = arch.build(run_config.model)
     try:
         model.load_state_dict(payload["state_dict"], strict=True)
     except RuntimeError as error:
