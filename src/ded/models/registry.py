@@ -6,6 +6,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from ded.errors import DedError
+from ded.models.baselines.cslstm import ConvSocialLSTM, CSLSTMConfig
 from ded.models.baselines.vlstm import VanillaLSTM, VLSTMConfig
 from ded.models.ded import DED
 from ded.models.ded_config import DEDConfig
@@ -17,6 +18,14 @@ class VLSTMRunConfig:
     """`ded train --model vlstm`: the V-LSTM and how to train it."""
 
     model: VLSTMConfig = field(default_factory=VLSTMConfig)
+    train: TrainConfig = field(default_factory=TrainConfig)
+
+
+@dataclass
+class CSLSTMRunConfig:
+    """`ded train --model cslstm`: the CS-LSTM and how to train it."""
+
+    model: CSLSTMConfig = field(default_factory=CSLSTMConfig)
     train: TrainConfig = field(default_factory=TrainConfig)
 
 
@@ -33,6 +42,7 @@ class Architecture:
 ARCHITECTURES = {
     "ded": Architecture(RunConfig, DED, "ded-cpu", True),
     "vlstm": Architecture(VLSTMRunConfig, VanillaLSTM, "vlstm-cpu", False),
+    "cslstm": Architecture(CSLSTMRunConfig, ConvSocialLSTM, "cslstm-cpu", False),
 }
 
 
@@ -43,4 +53,5 @@ def architecture(name: str) -> Architecture:
     return ARCHITECTURES[name]
 
 
-__all__ = ["ARCHITECTURES", "Architecture", "DEDConfig", "VLSTMConfig", "VLSTMRunConfig", "architecture"]
+__all__ = ["ARCHITECTURES", "Architecture", "CSLSTMConfig", "CSLSTMRunConfig", "DEDConfig", "VLSTMConfig",
+           "VLSTMRunConfig", "architecture"]

@@ -1,0 +1,148 @@
+"""CS-LSTM: LSTM encoder (64), convolutional social pooling over a 13 x 3 grid, LSTM decoder (128)
+(Deo & Trivedi 2018; DESIGN, Baselines). One mode; the manoeuvre variant CS-LSTM(M) is not here yet.
+
+The grid: 13 cells of 15 ft along the road (centred on the agent, |dy| < 97.5 ft) by 3 lanes
+(left, own, right by Lane_ID). Where either agent's Lane_ID is unknown, the 3 columns are 12 ft
+wide and centred on the agent (|dx| < 18 ft). As in V-LSTM here, the decoder's means are residuals
+around constant velocity (stated in every result's model details).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor, nn
+
+from ded.data.batch import Batch
+from ded.models.base import LossTerms, Prediction, TrajectoryModel
+from ded.models.decoder import path_prior
+from ded.models.features import last_step_velocity, scaled_features
+from ded.models.gaussian import bivariate_normal_log_prob, gaussian_head
+from ded.units import FEET_TO_METRES, FUTURE_POINTS
+
+CELL_LONGITUDINAL_M = 15.0 * FEET_TO_METRES
+CELL_LATERAL_M = 12.0 * FEET_TO_METRES  # only where Lane_ID is unknown
+GRID_ROWS, GRID_COLUMNS = 13, 3
+
+
+@dataclass
+class CSLSTMConfig:
+    """CS-LSTM's sizes: encoder 64, decoder 128, 64 3x3 and 16 3x1 convolutions."""
+
+    embedding: int = 32
+    encoder_hidden: int = 64
+    decoder_hidden: int = 128
+    dynamics: int = 32  # the own-history encoding's projection
+    conv1: int = 64
+    conv2: int = 16
+    feature_scales: list[float] = field(default_factory=lambda: [1.0, 10.0, 1.0, 10.0, 1.0, 3.0])
+    residual_scale_m: list[float] = field(default_factory=lambda: [0.5, 2.0])
+    sigma_scale_m: list[float] = field(default_factory=lambda: [0.5, 2.0])
+    min_sigma_m: float = 0.05
+    max_abs_rho: float = 0.95
+    mse_warmup_epochs: int = 1
+
+
+def grid_cells(position: Tensor, lane_id: Tensor, agent_valid: Tensor) -> Tensor:
+    """(B, N, N) int64: the cell (row * 3 + column, 0..38) of agent j in agent i's grid, -1 outside.
+
+    position (B, N, 2) m, lane_id (B, N) (-1 unknown), agent_valid (B, N) bool.
+    """
+    offset = position[:, None, :, :] - position[:, :, None, :]  # (B, N, N, 2) j - i
+    row = torch.floor(offset[..., 1] / CELL_LONGITUDINAL_M + GRID_ROWS / 2).long()  # 0..12 inside
+    lane_delta = lane_id[:, None, :] - lane_id[:, :, None]  # (B, N, N); NGSIM lanes count from the left
+    known = (lane_id[:, None, :] >= 0) & (lane_id[:, :, None] >= 0)
+    by_offset = torch.round(offset[..., 0] / CELL_LATERAL_M).long()
+    column = torch.where(known, lane_delta, by_offset) + 1  # 0 left, 1 own, 2 right
+    inside = (row >= 0) & (row < GRID_ROWS) & (column >= 0) & (column < GRID_COLUMNS)
+    inside &= agent_valid[:, :, None] & agent_valid[:, None, :]
+    inside &= ~torch.eye(position.shape[1], dtype=torch.bool, device=position.device)
+    return torch.where(inside, row * GRID_COLUMNS + column, torch.full_like(row, -1))
+
+
+class ConvSocialLSTM(TrajectoryModel):
+    """Own-history LSTM encoding + the social tensor of the neighbours' encodings -> 25 Gaussians.
+
+    Args:
+        config: sizes and output scales.
+    """
+
+    name = "cslstm"
+
+    def __init__(self, config: CSLSTMConfig) -> None:
+        super().__init__()
+        self.config = config
+        self.embed = nn.Sequential(nn.Linear(7, config.embedding), nn.LeakyReLU(0.1))
+        self.encoder = nn.LSTM(config.embedding, config.encoder_hidden, batch_first=True)
+        self.dynamics = nn.Sequential(nn.Linear(config.encoder_hidden, config.dynamics), nn.LeakyReLU(0.1))
+        self.social = nn.Sequential(
+            nn.Conv2d(config.encoder_hidden, config.conv1, 3), nn.LeakyReLU(0.1),  # (13, 3) -> (11, 1)
+            nn.Conv2d(config.conv1, config.conv2, (3, 1)), nn.LeakyReLU(0.1),  # -> (9, 1)
+            nn.MaxPool2d((2, 1), padding=(1, 0)),  # -> (5, 1)
+        )
+        social_dim = config.conv2 * 5
+        self.decoder = nn.LSTM(config.dynamics + social_dim, config.decoder_hidden, batch_first=True)
+        self.out = nn.Linear(config.decoder_hidden, 5)
+        nn.init.zeros_(self.out.weight)
+        nn.init.zeros_(self.out.bias)
+        self.register_buffer("residual_scale", torch.tensor(config.residual_scale_m), persistent=False)
+        self.register_buffer("sigma_scale", torch.tensor(config.sigma_scale_m), persistent=False)
+        self.register_buffer("epoch", torch.zeros((), dtype=torch.long))
+
+    def set_epoch(self, epoch: int) -> str | None:
+        self.epoch.fill_(epoch)
+        if epoch == self.config.mse_warmup_epochs:
+            return f"epoch {epoch}: loss switched from MSE warm-up to the exact Gaussian NLL"
+        return None
+
+    def decode(self, batch: Batch, select: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+        """mu (A, 25, 2), sigma (A, 25, 2), rho (A, 25) for the agents where ``select`` (B, N)."""
+        cfg = self.config
+        b, n = batch.agent_valid.shape
+        features = scaled_features(batch.history, batch.history_valid, tuple(cfg.feature_scales))
+        _, (encoding, _) = self.encoder(self.embed(features.reshape(b * n, *features.shape[2:])))
+        encoding = encoding[-1].reshape(b, n, -1)  # (B, N, 64)
+        cells = grid_cells(batch.position, batch.lane_id, batch.agent_valid)[select]  # (A, N)
+        owner = torch.nonzero(select)[:, 0]  # (A,) scene of each selected agent
+        a = len(owner)
+        grid = encoding.new_zeros(a, GRID_ROWS * GRID_COLUMNS + 1, encoding.shape[-1])  # last slot: outside
+        slot = torch.where(cells >= 0, cells, torch.full_like(cells, GRID_ROWS * GRID_COLUMNS))
+        grid.scatter_add_(1, slot[..., None].expand(-1, -1, encoding.shape[-1]), encoding[owner])
+        social = grid[:, :-1].reshape(a, GRID_ROWS, GRID_COLUMNS, -1).permute(0, 3, 1, 2)  # (A, 64, 13, 3)
+        social = self.social(social).flatten(1)  # (A, 80)
+        context = torch.cat([self.dynamics(encoding[select]), social], dim=-1)
+        decoded, _ = self.decoder(context[:, None].expand(-1, FUTURE_POINTS, -1))  # (A, 25, 128)
+        history, valid = batch.history[select], batch.history_valid[select]
+        prior = path_prior(last_step_velocity(history, valid), None)
+        return gaussian_head(self.out(decoded), prior, self.residual_scale, self.sigma_scale, cfg.min_sigma_m,
+                             cfg.max_abs_rho)
+
+    def forward(self, batch: Batch) -> Prediction:
+        b, n = batch.agent_valid.shape
+        select = batch.agent_valid
+        mu, sigma, rho = self.decode(batch, select)
+        out_mu = mu.new_zeros(b, n, 1, FUTURE_POINTS, 2)
+        out_sigma = mu.new_ones(b, n, 1, FUTURE_POINTS, 2)
+        out_rho = mu.new_zeros(b, n, 1, FUTURE_POINTS)
+        out_mu[select], out_sigma[select], out_rho[select] = mu[:, None], sigma[:, None], rho[:, None]
+        return Prediction(trajectories=out_mu, probs=mu.new_ones(b, n, 1), sigma=out_sigma, rho=out_rho)
+
+    def loss(self, batch: Batch, partition: str = "train", epoch: int | None = None) -> LossTerms:
+        """Exact Gaussian NLL of the targets' 25 future points (MSE during the warm-up)."""
+        epoch = int(self.epoch) if epoch is None else epoch
+        mask = batch.target_mask(partition)
+        future = batch.future[mask]
+        if len(future) == 0:
+            zero = batch.future.new_zeros((), requires_grad=True)
+            return LossTerms(zero, {"nll": zero.detach()}, 0)
+        mu, sigma, rho = self.decode(batch, mask)
+        nll = -bivariate_normal_log_prob(mu, sigma, rho, future).mean()
+        total = F.mse_loss(mu, future) if epoch < self.config.mse_warmup_epochs else nll
+        return LossTerms(total, {"nll": nll.detach()}, int(mask.sum()))
+
+    def describe(self) -> dict:
+        return {"model": "cslstm", "k": 1, "sampler": None, "most_likely": "the single mode",
+                "grid": "13 x 15 ft along the road x 3 lanes (12 ft columns where Lane_ID is unknown)",
+                "prior": "constant velocity from the last step; the decoder predicts the residual"}

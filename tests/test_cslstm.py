@@ -1,0 +1,49 @@
+"""CS-LSTM's social grid and its training through the common command."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import torch
+
+from ded.cli import main
+from ded.models.baselines.cslstm import ConvSocialLSTM, CSLSTMConfig, grid_cells
+from ded.training.train import load_model
+from ded.units import FEET_TO_METRES
+
+
+def test_grid_cells_by_lane_and_by_offset():
+    ft = FEET_TO_METRES
+    # agent 0 at the origin in lane 2; 1: same lane 20 ft ahead; 2: lane 3 (right) 40 ft behind;
+    # 3: 120 ft ahead (outside); 4: unknown lane, 11 ft to the right and level
+    position = torch.tensor([[[0.0, 0.0], [0.0, 20 * ft], [12 * ft, -40 * ft], [0.0, 120 * ft], [11 * ft, 0.0]]])
+    lane = torch.tensor([[2, 2, 3, 2, -1]])
+    cells = grid_cells(position, lane, torch.ones(1, 5, dtype=torch.bool))[0, 0]
+    row = lambda dy_ft: int((dy_ft / 15 + 6.5) // 1)  # noqa: E731 - 13 rows of 15 ft, row 6 is level
+    assert cells.tolist() == [-1, row(20) * 3 + 1, row(-40) * 3 + 2, -1, row(0) * 3 + 2]
+
+
+def test_neighbours_in_the_grid_change_the_prediction(tiny_cache):
+    from ded.data.scenes import SceneDataset, scene_loader
+
+    batch = next(iter(scene_loader(SceneDataset(tiny_cache, "all", stride=30), batch_size=1)))
+    torch.manual_seed(0)
+    model_config = CSLSTMConfig()
+    model = ConvSocialLSTM(model_config)
+    torch.nn.init.normal_(model.out.weight, std=0.1)
+    cells = grid_cells(batch.position, batch.lane_id, batch.agent_valid)[0, 0]
+    assert model_config.encoder_hidden == 64 and (cells >= 0).any()
+    alone = batch.agent_valid.clone()
+    alone[0, 1:] = False
+    with torch.no_grad():
+        together = model(batch).trajectories[0, 0]
+        by_itself = model(replace(batch, agent_valid=alone)).trajectories[0, 0]
+    assert not torch.allclose(together, by_itself)
+
+
+def test_train_cslstm_from_the_command_line(tmp_path, tiny_cache):
+    run = tmp_path / "run"
+    assert main(["train", "--data", str(tiny_cache.root), "--model", "cslstm", "--out", str(run), "--max-epochs", "1",
+                 "--no-progress", "--set", "train.val_stride=10", "--set", "train.train_stride=5"]) == 0
+    model, payload = load_model(run / "best.pt")
+    assert isinstance(model, ConvSocialLSTM) and payload["train"]["architecture"] == "cslstm"
