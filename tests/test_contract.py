@@ -34,9 +34,10 @@ def build(name: str, batches) -> torch.nn.Module:
         return ConstantVelocity()
     if name == "cv-kalman":
         return CVKalman.fit(batches, partition="train")
-    if name == "cslstm":
+    if name in ("cslstm", "cslstm-m"):
         torch.manual_seed(0)
-        model = ConvSocialLSTM(CSLSTMConfig(encoder_hidden=16, decoder_hidden=32, conv1=8, conv2=4))
+        model = ConvSocialLSTM(CSLSTMConfig(encoder_hidden=16, decoder_hidden=32, conv1=8, conv2=4,
+                                            manoeuvres=name == "cslstm-m"))
         torch.nn.init.normal_(model.out.weight, std=0.1)
         return model
     if name == "vlstm":
@@ -51,7 +52,7 @@ def build(name: str, batches) -> torch.nn.Module:
     return model
 
 
-MODELS = ["cv", "cv-kalman", "vlstm", "cslstm", "ded:full", "ded:variant1", "ded:variant2", "ded:variant3"]
+MODELS = ["cv", "cv-kalman", "vlstm", "cslstm", "cslstm-m", "ded:full", "ded:variant1", "ded:variant2", "ded:variant3"]
 
 
 @pytest.mark.parametrize("name", MODELS)
@@ -63,7 +64,7 @@ def test_model_contract(tiny_cache, name):
     first = model.predict(batch)
     b, n = batch.agent_valid.shape
     k = first.num_modes
-    expected_k = {"cv": 1, "cv-kalman": 1, "vlstm": 1, "cslstm": 1, "ded:variant3": 1}.get(name, 3)
+    expected_k = {"cv": 1, "cv-kalman": 1, "vlstm": 1, "cslstm": 1, "cslstm-m": 6, "ded:variant3": 1}.get(name, 3)
     assert k == expected_k
     assert first.trajectories.shape == (b, n, k, 25, 2)
     assert first.probs.shape == (b, n, k)

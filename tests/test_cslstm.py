@@ -47,3 +47,32 @@ def test_train_cslstm_from_the_command_line(tmp_path, tiny_cache):
                  "--no-progress", "--set", "train.val_stride=10", "--set", "train.train_stride=5"]) == 0
     model, payload = load_model(run / "best.pt")
     assert isinstance(model, ConvSocialLSTM) and payload["train"]["architecture"] == "cslstm"
+
+
+def test_manoeuvre_labels():
+    from ded.models.baselines.cslstm import manoeuvre_labels
+
+    t = torch.arange(1, 26) * 0.2
+    history = torch.zeros(3, 16, 2)
+    history[:, :, 1] = torch.linspace(-30.0, 0.0, 16)  # 10 m/s over the last 3 s
+    future = torch.zeros(3, 25, 2)
+    future[0, :, 1] = 10.0 * t  # keep lane, same speed: (keep, normal) = 0
+    future[1, :, 1] = 6.0 * t  # braking: mean speed 6 < 0.8 x 10 -> (keep, braking) = 1
+    future[1, :, 0] = -2.5 * t / 5  # and 2.5 m to the left -> lateral 1
+    future[2, :, 1] = 10.0 * t
+    future[2, :, 0] = 3.0 * t / 5  # 3 m to the right -> lateral 2
+    assert manoeuvre_labels(history, future, 1.8, 0.8).tolist() == [0, 1 * 2 + 1, 2 * 2 + 0]
+
+
+def test_cslstm_m_trains_and_predicts_six_manoeuvre_modes(tmp_path, tiny_cache):
+    run = tmp_path / "run"
+    assert main(["train", "--data", str(tiny_cache.root), "--model", "cslstm-m", "--out", str(run), "--max-epochs",
+                 "1", "--no-progress", "--set", "train.val_stride=10", "--set", "train.train_stride=5"]) == 0
+    model, payload = load_model(run / "best.pt")
+    assert model.name == "cslstm-m" and payload["train"]["architecture"] == "cslstm-m"
+    from ded.data.scenes import SceneDataset, scene_loader
+
+    batch = next(iter(scene_loader(SceneDataset(tiny_cache, "all", stride=30), batch_size=2)))
+    prediction = model.predict(batch)
+    assert prediction.num_modes == 6
+    torch.testing.assert_close(prediction.probs.sum(-1), torch.ones_like(prediction.probs[..., 0]))

@@ -81,7 +81,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     train = commands.add_parser("train", help="train DED or a learned baseline on train, select on val")
     train.add_argument("--data", required=True, type=Path, metavar="CACHE")
-    train.add_argument("--model", choices=("ded", "vlstm", "cslstm"), default="ded")
+    train.add_argument("--model", choices=("ded", "vlstm", "cslstm", "cslstm-m"), default="ded")
     train.add_argument("--config", help="YAML file or preset (default: MODEL-cpu; with --resume, the run's own)")
     train.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                        help="override a config value, e.g. --set model.num_modes=3 (repeatable)")

@@ -43,6 +43,7 @@ ARCHITECTURES = {
     "ded": Architecture(RunConfig, DED, "ded-cpu", True),
     "vlstm": Architecture(VLSTMRunConfig, VanillaLSTM, "vlstm-cpu", False),
     "cslstm": Architecture(CSLSTMRunConfig, ConvSocialLSTM, "cslstm-cpu", False),
+    "cslstm-m": Architecture(CSLSTMRunConfig, ConvSocialLSTM, "cslstm-m-cpu", False),
 }
 
 

@@ -1,5 +1,12 @@
 """CS-LSTM: LSTM encoder (64), convolutional social pooling over a 13 x 3 grid, LSTM decoder (128)
-(Deo & Trivedi 2018; DESIGN, Baselines). One mode; the manoeuvre variant CS-LSTM(M) is not here yet.
+(Deo & Trivedi 2018; DESIGN, Baselines). One mode; with ``manoeuvres`` it is CS-LSTM(M): 3 lateral x 2
+longitudinal manoeuvre classes, labelled from the future at training time only, and at test time
+six modes (one per manoeuvre) whose probabilities are the classifier's, so that the most likely
+mode is the most likely manoeuvre (no ground truth).
+
+Manoeuvre labels (we have no future Lane_ID in a scene, so they are geometric; stated): lateral
+left / right when the 5 s lateral displacement is beyond -+1.8 m (half a 12 ft lane), else keep;
+longitudinal braking when the mean speed over the next 5 s is below 0.8 x that over the last 3 s.
 
 The grid: 13 cells of 15 ft along the road (centred on the agent, |dy| < 97.5 ft) by 3 lanes
 (left, own, right by Lane_ID). Where either agent's Lane_ID is unknown, the 3 columns are 12 ft
@@ -43,6 +50,25 @@ class CSLSTMConfig:
     min_sigma_m: float = 0.05
     max_abs_rho: float = 0.95
     mse_warmup_epochs: int = 1
+    manoeuvres: bool = False  # CS-LSTM(M)
+    lane_change_m: float = 1.8  # lateral displacement at 5 s that labels a lane change
+    braking_ratio: float = 0.8  # future / past mean speed below which a target is braking
+
+
+LATERAL, LONGITUDINAL = 3, 2  # keep / left / right; normal / braking
+
+
+def manoeuvre_labels(history: Tensor, future: Tensor, lane_change_m: float, braking_ratio: float) -> Tensor:
+    """(A,) int64 manoeuvre index lateral * 2 + longitudinal from the future (training only).
+
+    history (A, 16, 2) and future (A, 25, 2), relative to the anchor, m.
+    """
+    dx = future[:, -1, 0]
+    lateral = torch.where(dx < -lane_change_m, 1, torch.where(dx > lane_change_m, 2, 0))
+    past_speed = -history[:, 0, 1] / 3.0  # m/s over the last 3 s
+    future_speed = future[:, -1, 1] / 5.0  # m/s over the next 5 s
+    braking = (future_speed < braking_ratio * past_speed).long()
+    return lateral * LONGITUDINAL + braking
 
 
 def grid_cells(position: Tensor, lane_id: Tensor, agent_valid: Tensor) -> Tensor:
@@ -74,6 +100,8 @@ class ConvSocialLSTM(TrajectoryModel):
     def __init__(self, config: CSLSTMConfig) -> None:
         super().__init__()
         self.config = config
+        self.name = "cslstm-m" if config.manoeuvres else "cslstm"
+        extra = LATERAL + LONGITUDINAL if config.manoeuvres else 0
         self.embed = nn.Sequential(nn.Linear(7, config.embedding), nn.LeakyReLU(0.1))
         self.encoder = nn.LSTM(config.embedding, config.encoder_hidden, batch_first=True)
         self.dynamics = nn.Sequential(nn.Linear(config.encoder_hidden, config.dynamics), nn.LeakyReLU(0.1))
@@ -83,7 +111,10 @@ class ConvSocialLSTM(TrajectoryModel):
             nn.MaxPool2d((2, 1), padding=(1, 0)),  # -> (5, 1)
         )
         social_dim = config.conv2 * 5
-        self.decoder = nn.LSTM(config.dynamics + social_dim, config.decoder_hidden, batch_first=True)
+        self.decoder = nn.LSTM(config.dynamics + social_dim + extra, config.decoder_hidden, batch_first=True)
+        if config.manoeuvres:
+            self.lateral = nn.Linear(config.dynamics + social_dim, LATERAL)
+            self.longitudinal = nn.Linear(config.dynamics + social_dim, LONGITUDINAL)
         self.out = nn.Linear(config.decoder_hidden, 5)
         nn.init.zeros_(self.out.weight)
         nn.init.zeros_(self.out.bias)
@@ -97,8 +128,8 @@ class ConvSocialLSTM(TrajectoryModel):
             return f"epoch {epoch}: loss switched from MSE warm-up to the exact Gaussian NLL"
         return None
 
-    def decode(self, batch: Batch, select: Tensor) -> tuple[Tensor, Tensor, Tensor]:
-        """mu (A, 25, 2), sigma (A, 25, 2), rho (A, 25) for the agents where ``select`` (B, N)."""
+    def context(self, batch: Batch, select: Tensor) -> Tensor:
+        """(A, dynamics + 80): own encoding and social tensor of the agents where ``select`` (B, N)."""
         cfg = self.config
         b, n = batch.agent_valid.shape
         features = scaled_features(batch.history, batch.history_valid, tuple(cfg.feature_scales))
@@ -112,37 +143,80 @@ class ConvSocialLSTM(TrajectoryModel):
         grid.scatter_add_(1, slot[..., None].expand(-1, -1, encoding.shape[-1]), encoding[owner])
         social = grid[:, :-1].reshape(a, GRID_ROWS, GRID_COLUMNS, -1).permute(0, 3, 1, 2)  # (A, 64, 13, 3)
         social = self.social(social).flatten(1)  # (A, 80)
-        context = torch.cat([self.dynamics(encoding[select]), social], dim=-1)
+        return torch.cat([self.dynamics(encoding[select]), social], dim=-1)
+
+    def decode(
+        self, context: Tensor, history: Tensor, valid: Tensor, manoeuvre: Tensor | None = None
+    ) -> tuple[Tensor, Tensor, Tensor]:
+        """context (A, C), history (A, 16, 2), manoeuvre (A,) index or None -> mu, sigma (A, 25, 2), rho (A, 25)."""
+        cfg = self.config
+        if cfg.manoeuvres:
+            lateral = F.one_hot(manoeuvre // LONGITUDINAL, LATERAL).to(context.dtype)
+            longitudinal = F.one_hot(manoeuvre % LONGITUDINAL, LONGITUDINAL).to(context.dtype)
+            context = torch.cat([context, lateral, longitudinal], dim=-1)
         decoded, _ = self.decoder(context[:, None].expand(-1, FUTURE_POINTS, -1))  # (A, 25, 128)
-        history, valid = batch.history[select], batch.history_valid[select]
         prior = path_prior(last_step_velocity(history, valid), None)
         return gaussian_head(self.out(decoded), prior, self.residual_scale, self.sigma_scale, cfg.min_sigma_m,
                              cfg.max_abs_rho)
 
+    def manoeuvre_log_probs(self, context: Tensor) -> Tensor:
+        """(A, 6) log p(lateral) + log p(longitudinal), index lateral * 2 + longitudinal."""
+        lateral = torch.log_softmax(self.lateral(context), dim=-1)  # (A, 3)
+        longitudinal = torch.log_softmax(self.longitudinal(context), dim=-1)  # (A, 2)
+        return (lateral[:, :, None] + longitudinal[:, None, :]).reshape(len(context), -1)
+
     def forward(self, batch: Batch) -> Prediction:
         b, n = batch.agent_valid.shape
         select = batch.agent_valid
-        mu, sigma, rho = self.decode(batch, select)
-        out_mu = mu.new_zeros(b, n, 1, FUTURE_POINTS, 2)
-        out_sigma = mu.new_ones(b, n, 1, FUTURE_POINTS, 2)
-        out_rho = mu.new_zeros(b, n, 1, FUTURE_POINTS)
-        out_mu[select], out_sigma[select], out_rho[select] = mu[:, None], sigma[:, None], rho[:, None]
-        return Prediction(trajectories=out_mu, probs=mu.new_ones(b, n, 1), sigma=out_sigma, rho=out_rho)
+        context = self.context(batch, select)
+        history, valid = batch.history[select], batch.history_valid[select]
+        a = len(context)
+        if self.config.manoeuvres:  # one mode per manoeuvre, with the classifier's probabilities
+            k = LATERAL * LONGITUDINAL
+            index = torch.arange(k, device=context.device).repeat(a)  # (A * 6,)
+            mu, sigma, rho = self.decode(context.repeat_interleave(k, 0), history.repeat_interleave(k, 0),
+                                         valid.repeat_interleave(k, 0), index)
+            probs = self.manoeuvre_log_probs(context).exp()
+        else:
+            k = 1
+            mu, sigma, rho = self.decode(context, history, valid)
+            probs = mu.new_ones(a, 1)
+        out_mu = mu.new_zeros(b, n, k, FUTURE_POINTS, 2)
+        out_sigma = mu.new_ones(b, n, k, FUTURE_POINTS, 2)
+        out_rho = mu.new_zeros(b, n, k, FUTURE_POINTS)
+        out_probs = mu.new_full((b, n, k), 1.0 / k)
+        out_mu[select] = mu.reshape(a, k, FUTURE_POINTS, 2)
+        out_sigma[select] = sigma.reshape(a, k, FUTURE_POINTS, 2)
+        out_rho[select] = rho.reshape(a, k, FUTURE_POINTS)
+        out_probs[select] = probs
+        return Prediction(trajectories=out_mu, probs=out_probs, sigma=out_sigma, rho=out_rho)
 
     def loss(self, batch: Batch, partition: str = "train", epoch: int | None = None) -> LossTerms:
-        """Exact Gaussian NLL of the targets' 25 future points (MSE during the warm-up)."""
+        """Exact Gaussian NLL of the targets' future (MSE during the warm-up); with manoeuvres the
+        decoder is conditioned on the true manoeuvre and the classifiers add their cross-entropy."""
+        cfg = self.config
         epoch = int(self.epoch) if epoch is None else epoch
         mask = batch.target_mask(partition)
         future = batch.future[mask]
         if len(future) == 0:
             zero = batch.future.new_zeros((), requires_grad=True)
             return LossTerms(zero, {"nll": zero.detach()}, 0)
-        mu, sigma, rho = self.decode(batch, mask)
+        context = self.context(batch, mask)
+        history, valid = batch.history[mask], batch.history_valid[mask]
+        manoeuvre = manoeuvre_labels(history, future, cfg.lane_change_m, cfg.braking_ratio) if cfg.manoeuvres else None
+        mu, sigma, rho = self.decode(context, history, valid, manoeuvre)
         nll = -bivariate_normal_log_prob(mu, sigma, rho, future).mean()
-        total = F.mse_loss(mu, future) if epoch < self.config.mse_warmup_epochs else nll
-        return LossTerms(total, {"nll": nll.detach()}, int(mask.sum()))
+        total = F.mse_loss(mu, future) if epoch < cfg.mse_warmup_epochs else nll
+        parts = {"nll": nll.detach()}
+        if cfg.manoeuvres:
+            classification = F.nll_loss(self.manoeuvre_log_probs(context), manoeuvre)
+            total = total + classification
+            parts["manoeuvre_ce"] = classification.detach()
+        return LossTerms(total, parts, int(mask.sum()))
 
     def describe(self) -> dict:
-        return {"model": "cslstm", "k": 1, "sampler": None, "most_likely": "the single mode",
+        return {"model": self.name, "k": 6 if self.config.manoeuvres else 1, "sampler": None,
+                "most_likely": "the most likely manoeuvre (classifier, no ground truth)" if self.config.manoeuvres
+                else "the single mode",
                 "grid": "13 x 15 ft along the road x 3 lanes (12 ft columns where Lane_ID is unknown)",
                 "prior": "constant velocity from the last step; the decoder predicts the residual"}
