@@ -49,6 +49,23 @@ class Prediction:
         )
 
 
+def scatter_modes(agent_valid: Tensor, mu: Tensor, sigma: Tensor, rho: Tensor, probs: Tensor) -> Prediction:
+    """The outputs of the A valid agents into a (B, N, ...) Prediction.
+
+    mu, sigma (A, K, 25, 2), rho (A, K, 25), probs (A, K); padding gets zero means, unit sigma,
+    zero rho and uniform probabilities.
+    """
+    b, n = agent_valid.shape
+    k = probs.shape[-1]
+    out_mu = mu.new_zeros(b, n, *mu.shape[1:])
+    out_sigma = mu.new_ones(b, n, *mu.shape[1:])
+    out_rho = mu.new_zeros(b, n, *rho.shape[1:])
+    out_probs = mu.new_full((b, n, k), 1.0 / k)
+    out_mu[agent_valid], out_sigma[agent_valid], out_rho[agent_valid] = mu, sigma, rho
+    out_probs[agent_valid] = probs
+    return Prediction(trajectories=out_mu, probs=out_probs, sigma=out_sigma, rho=out_rho)
+
+
 @dataclass
 class LossTerms:
     """A training loss: the total that is optimised, its parts (for logging) and how many targets."""

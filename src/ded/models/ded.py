@@ -13,7 +13,7 @@ import torch.nn.functional as F
 from torch import Tensor
 
 from ded.data.batch import Batch
-from ded.models.base import LossTerms, Prediction, TrajectoryModel
+from ded.models.base import LossTerms, Prediction, TrajectoryModel, scatter_modes
 from ded.models.calibration import calibrate
 from ded.models.decoder import HORIZON_S, TrajectoryDecoder
 from ded.models.ded_config import DEDConfig
@@ -184,7 +184,6 @@ class DED(TrajectoryModel):
     # ----------------------------------------------------------------- inference
     def forward(self, batch: Batch) -> Prediction:
         """K modes for every agent of every scene (padding gets zeros and uniform probabilities)."""
-        b, n = batch.agent_valid.shape
         select = batch.agent_valid
         inputs = self.encode(batch, select)
         a = inputs.features.shape[0]
@@ -200,15 +199,8 @@ class DED(TrajectoryModel):
         else:
             mu, sigma, rho = self.decoder(inputs.features, inputs.valid, inputs.guidance, inputs.velocity, None)
             probs = torch.ones(a, 1, device=mu.device, dtype=mu.dtype)
-        out_mu = mu.new_zeros(b, n, k, *mu.shape[1:])
-        out_sigma = mu.new_ones(b, n, k, *mu.shape[1:])
-        out_rho = mu.new_zeros(b, n, k, mu.shape[1])
-        out_probs = mu.new_full((b, n, k), 1.0 / k)
-        out_mu[select] = mu.reshape(a, k, *mu.shape[1:])
-        out_sigma[select] = sigma.reshape(a, k, *mu.shape[1:])
-        out_rho[select] = rho.reshape(a, k, mu.shape[1])
-        out_probs[select] = probs
-        return Prediction(trajectories=out_mu, probs=out_probs, sigma=out_sigma, rho=out_rho)
+        return scatter_modes(select, mu.reshape(a, k, *mu.shape[1:]), sigma.reshape(a, k, *mu.shape[1:]),
+                             rho.reshape(a, k, mu.shape[1]), probs)
 
     # ----------------------------------------------------------------- training
     def loss(self, batch: Batch, partition: str = "train", epoch: int | None = None) -> LossTerms:

@@ -16,17 +16,16 @@ around constant velocity (stated in every result's model details).
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
 from ded.data.batch import Batch
-from ded.models.base import LossTerms, Prediction, TrajectoryModel
-from ded.models.decoder import path_prior
-from ded.models.features import last_step_velocity, scaled_features
-from ded.models.gaussian import bivariate_normal_log_prob, gaussian_head
+from ded.models.base import LossTerms, Prediction, scatter_modes
+from ded.models.baselines.lstm_gaussian import LSTMBaselineConfig, LSTMGaussianBaseline
+from ded.models.features import scaled_features
 from ded.units import FEET_TO_METRES, FUTURE_POINTS
 
 CELL_LONGITUDINAL_M = 15.0 * FEET_TO_METRES
@@ -35,21 +34,12 @@ GRID_ROWS, GRID_COLUMNS = 13, 3
 
 
 @dataclass
-class CSLSTMConfig:
+class CSLSTMConfig(LSTMBaselineConfig):
     """CS-LSTM's sizes: encoder 64, decoder 128, 64 3x3 and 16 3x1 convolutions."""
 
-    embedding: int = 32
-    encoder_hidden: int = 64
-    decoder_hidden: int = 128
     dynamics: int = 32  # the own-history encoding's projection
     conv1: int = 64
     conv2: int = 16
-    feature_scales: list[float] = field(default_factory=lambda: [1.0, 10.0, 1.0, 10.0, 1.0, 3.0])
-    residual_scale_m: list[float] = field(default_factory=lambda: [0.5, 2.0])
-    sigma_scale_m: list[float] = field(default_factory=lambda: [0.5, 2.0])
-    min_sigma_m: float = 0.05
-    max_abs_rho: float = 0.95
-    mse_warmup_epochs: int = 1
     manoeuvres: bool = False  # CS-LSTM(M)
     lane_change_m: float = 1.8  # lateral displacement at 5 s that labels a lane change
     braking_ratio: float = 0.8  # future / past mean speed below which a target is braking
@@ -88,7 +78,7 @@ def grid_cells(position: Tensor, lane_id: Tensor, agent_valid: Tensor) -> Tensor
     return torch.where(inside, row * GRID_COLUMNS + column, torch.full_like(row, -1))
 
 
-class ConvSocialLSTM(TrajectoryModel):
+class ConvSocialLSTM(LSTMGaussianBaseline):
     """Own-history LSTM encoding + the social tensor of the neighbours' encodings -> 25 Gaussians.
 
     Args:
@@ -98,12 +88,9 @@ class ConvSocialLSTM(TrajectoryModel):
     name = "cslstm"
 
     def __init__(self, config: CSLSTMConfig) -> None:
-        super().__init__()
-        self.config = config
+        super().__init__(config)
         self.name = "cslstm-m" if config.manoeuvres else "cslstm"
         extra = LATERAL + LONGITUDINAL if config.manoeuvres else 0
-        self.embed = nn.Sequential(nn.Linear(7, config.embedding), nn.LeakyReLU(0.1))
-        self.encoder = nn.LSTM(config.embedding, config.encoder_hidden, batch_first=True)
         self.dynamics = nn.Sequential(nn.Linear(config.encoder_hidden, config.dynamics), nn.LeakyReLU(0.1))
         self.social = nn.Sequential(
             nn.Conv2d(config.encoder_hidden, config.conv1, 3), nn.LeakyReLU(0.1),  # (13, 3) -> (11, 1)
@@ -115,26 +102,14 @@ class ConvSocialLSTM(TrajectoryModel):
         if config.manoeuvres:
             self.lateral = nn.Linear(config.dynamics + social_dim, LATERAL)
             self.longitudinal = nn.Linear(config.dynamics + social_dim, LONGITUDINAL)
-        self.out = nn.Linear(config.decoder_hidden, 5)
-        nn.init.zeros_(self.out.weight)
-        nn.init.zeros_(self.out.bias)
-        self.register_buffer("residual_scale", torch.tensor(config.residual_scale_m), persistent=False)
-        self.register_buffer("sigma_scale", torch.tensor(config.sigma_scale_m), persistent=False)
-        self.register_buffer("epoch", torch.zeros((), dtype=torch.long))
-
-    def set_epoch(self, epoch: int) -> str | None:
-        self.epoch.fill_(epoch)
-        if epoch == self.config.mse_warmup_epochs:
-            return f"epoch {epoch}: loss switched from MSE warm-up to the exact Gaussian NLL"
-        return None
+        self._init_output()
 
     def context(self, batch: Batch, select: Tensor) -> Tensor:
         """(A, dynamics + 80): own encoding and social tensor of the agents where ``select`` (B, N)."""
         cfg = self.config
         b, n = batch.agent_valid.shape
         features = scaled_features(batch.history, batch.history_valid, tuple(cfg.feature_scales))
-        _, (encoding, _) = self.encoder(self.embed(features.reshape(b * n, *features.shape[2:])))
-        encoding = encoding[-1].reshape(b, n, -1)  # (B, N, 64)
+        encoding = self.encode_history(features.reshape(b * n, *features.shape[2:])).reshape(b, n, -1)  # (B, N, 64)
         cells = grid_cells(batch.position, batch.lane_id, batch.agent_valid)[select]  # (A, N)
         owner = torch.nonzero(select)[:, 0]  # (A,) scene of each selected agent
         a = len(owner)
@@ -155,9 +130,7 @@ class ConvSocialLSTM(TrajectoryModel):
             longitudinal = F.one_hot(manoeuvre % LONGITUDINAL, LONGITUDINAL).to(context.dtype)
             context = torch.cat([context, lateral, longitudinal], dim=-1)
         decoded, _ = self.decoder(context[:, None].expand(-1, FUTURE_POINTS, -1))  # (A, 25, 128)
-        prior = path_prior(last_step_velocity(history, valid), None)
-        return gaussian_head(self.out(decoded), prior, self.residual_scale, self.sigma_scale, cfg.min_sigma_m,
-                             cfg.max_abs_rho)
+        return self.head(decoded, history, valid)
 
     def manoeuvre_log_probs(self, context: Tensor) -> Tensor:
         """(A, 6) log p(lateral) + log p(longitudinal), index lateral * 2 + longitudinal."""
@@ -166,7 +139,6 @@ class ConvSocialLSTM(TrajectoryModel):
         return (lateral[:, :, None] + longitudinal[:, None, :]).reshape(len(context), -1)
 
     def forward(self, batch: Batch) -> Prediction:
-        b, n = batch.agent_valid.shape
         select = batch.agent_valid
         context = self.context(batch, select)
         history, valid = batch.history[select], batch.history_valid[select]
@@ -181,15 +153,8 @@ class ConvSocialLSTM(TrajectoryModel):
             k = 1
             mu, sigma, rho = self.decode(context, history, valid)
             probs = mu.new_ones(a, 1)
-        out_mu = mu.new_zeros(b, n, k, FUTURE_POINTS, 2)
-        out_sigma = mu.new_ones(b, n, k, FUTURE_POINTS, 2)
-        out_rho = mu.new_zeros(b, n, k, FUTURE_POINTS)
-        out_probs = mu.new_full((b, n, k), 1.0 / k)
-        out_mu[select] = mu.reshape(a, k, FUTURE_POINTS, 2)
-        out_sigma[select] = sigma.reshape(a, k, FUTURE_POINTS, 2)
-        out_rho[select] = rho.reshape(a, k, FUTURE_POINTS)
-        out_probs[select] = probs
-        return Prediction(trajectories=out_mu, probs=out_probs, sigma=out_sigma, rho=out_rho)
+        return scatter_modes(select, mu.reshape(a, k, FUTURE_POINTS, 2), sigma.reshape(a, k, FUTURE_POINTS, 2),
+                             rho.reshape(a, k, FUTURE_POINTS), probs)
 
     def loss(self, batch: Batch, partition: str = "train", epoch: int | None = None) -> LossTerms:
         """Exact Gaussian NLL of the targets' future (MSE during the warm-up); with manoeuvres the
@@ -205,8 +170,7 @@ class ConvSocialLSTM(TrajectoryModel):
         history, valid = batch.history[mask], batch.history_valid[mask]
         manoeuvre = manoeuvre_labels(history, future, cfg.lane_change_m, cfg.braking_ratio) if cfg.manoeuvres else None
         mu, sigma, rho = self.decode(context, history, valid, manoeuvre)
-        nll = -bivariate_normal_log_prob(mu, sigma, rho, future).mean()
-        total = F.mse_loss(mu, future) if epoch < cfg.mse_warmup_epochs else nll
+        total, nll = self.trajectory_loss(mu, sigma, rho, future, epoch)
         parts = {"nll": nll.detach()}
         if cfg.manoeuvres:
             classification = F.nll_loss(self.manoeuvre_log_probs(context), manoeuvre)
