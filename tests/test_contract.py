@@ -9,9 +9,11 @@ from ded.data.scenes import SceneDataset, scene_loader
 from ded.models.baselines.cslstm import ConvSocialLSTM, CSLSTMConfig
 from ded.models.baselines.cv import ConstantVelocity
 from ded.models.baselines.cv_kalman import CVKalman
+from ded.models.baselines.mid import MIDConfig, MIDDenoiserConfig, MIDStyle
+from ded.models.baselines.pecnet import PECNetConfig, PECNetStyle
 from ded.models.baselines.vlstm import VanillaLSTM, VLSTMConfig
 from ded.models.ded import DED
-from ded.models.ded_config import DEDConfig
+from ded.models.ded_config import DEDConfig, GuidanceConfig
 from ded.models.diffusion import DiffusionConfig
 
 
@@ -45,6 +47,21 @@ def build(name: str, batches) -> torch.nn.Module:
         model = VanillaLSTM(VLSTMConfig(encoder_hidden=16, decoder_hidden=32))
         torch.nn.init.normal_(model.out.weight, std=0.1)  # not the zero init: a real, non-trivial output
         return model
+    if name == "pecnet":
+        torch.manual_seed(0)
+        model = PECNetStyle(PECNetConfig(num_modes=3, past_hidden=[32, 16], decoder_hidden=[32], predictor_hidden=[32],
+                                         latent_hidden=[32], pooling_dim=16, pooling_rounds=1))
+        model.fit_endpoint_statistics(batches)
+        torch.nn.init.normal_(model.predictor[-1].weight, std=0.1)
+        return model
+    if name == "mid":
+        torch.manual_seed(0)
+        model = MIDStyle(MIDConfig(guidance=GuidanceConfig(hidden=16, heads=2, max_neighbours=6),
+                                   diffusion=DiffusionConfig(diffusion_steps=40, sample_steps=4, num_samples=8),
+                                   denoiser=MIDDenoiserConfig(d_model=16, heads=2, layers=1, feedforward=32)))
+        model.fit_endpoint_statistics(batches)
+        torch.nn.init.normal_(model.denoiser.out.weight, std=0.1)
+        return model
     variant = name.split(":")[1]
     torch.manual_seed(0)
     model = DED(small_ded_config(variant=variant))
@@ -52,7 +69,7 @@ def build(name: str, batches) -> torch.nn.Module:
     return model
 
 
-MODELS = ["cv", "cv-kalman", "vlstm", "cslstm", "cslstm-m", "ded:full", "ded:variant1", "ded:variant2", "ded:variant3"]
+MODELS = ["cv", "cv-kalman", "vlstm", "cslstm", "cslstm-m", "pecnet", "mid", "ded:full", "ded:variant1", "ded:variant2", "ded:variant3"]
 
 
 @pytest.mark.parametrize("name", MODELS)
@@ -64,7 +81,8 @@ def test_model_contract(tiny_cache, name):
     first = model.predict(batch)
     b, n = batch.agent_valid.shape
     k = first.num_modes
-    expected_k = {"cv": 1, "cv-kalman": 1, "vlstm": 1, "cslstm": 1, "cslstm-m": 6, "ded:variant3": 1}.get(name, 3)
+    expected_k = {"cv": 1, "cv-kalman": 1, "vlstm": 1, "cslstm": 1, "cslstm-m": 6, "mid": 1,
+                  "ded:variant3": 1}.get(name, 3)
     assert k == expected_k
     assert first.trajectories.shape == (b, n, k, 25, 2)
     assert first.probs.shape == (b, n, k)

@@ -19,7 +19,7 @@ from ded.models.decoder import HORIZON_S, TrajectoryDecoder
 from ded.models.ded_config import DEDConfig
 from ded.models.diffusion import DiffusionConfig, EndpointDiffusion, GaussianKDE
 from ded.models.endpoint import EndpointProposer, winner_takes_all_loss
-from ded.models.features import last_step_velocity, scaled_features
+from ded.models.features import last_step_velocity, scaled_features, target_statistics
 from ded.models.gaussian import bivariate_normal_log_prob
 from ded.models.guidance import GuidanceExtractor
 
@@ -106,21 +106,13 @@ class DED(TrajectoryModel):
     @torch.no_grad()
     def fit_endpoint_statistics(self, batches, partition: str = "train", max_targets: int = 200_000) -> dict:
         """Per-axis mean and std of the representation over the targets of ``partition``."""
-        values, count = [], 0
         self.endpoint_mean.zero_()
         self.endpoint_std.fill_(1.0)
-        for batch in batches:
-            mask = batch.target_mask(partition)
-            velocity = last_step_velocity(batch.history[mask], batch.history_valid[mask])
-            values.append(self.encode_endpoint(batch.future[mask][:, -1], velocity))
-            count += int(mask.sum())
-            if count >= max_targets:
-                break
-        if count < 2:
-            raise ValueError(f"need at least two {partition} targets to fit the endpoint statistics, got {count}")
-        stacked = torch.cat(values).double()
-        self.endpoint_mean.copy_(stacked.mean(0).float())
-        self.endpoint_std.copy_(stacked.std(0).clamp_min(1e-3).float())
+        mean, std, count = target_statistics(
+            batches, partition, lambda future, velocity: self.encode_endpoint(future[:, -1], velocity), max_targets
+        )
+        self.endpoint_mean.copy_(mean)
+        self.endpoint_std.copy_(std)
         return {"mean": self.endpoint_mean.tolist(), "std": self.endpoint_std.tolist(), "targets": count}
 
     # ----------------------------------------------------------------- shared encoding

@@ -7,6 +7,8 @@ from typing import Any
 
 from ded.errors import DedError
 from ded.models.baselines.cslstm import ConvSocialLSTM, CSLSTMConfig
+from ded.models.baselines.mid import MIDConfig, MIDStyle
+from ded.models.baselines.pecnet import PECNetConfig, PECNetStyle
 from ded.models.baselines.vlstm import VanillaLSTM, VLSTMConfig
 from ded.models.ded import DED
 from ded.models.ded_config import DEDConfig
@@ -29,6 +31,22 @@ class CSLSTMRunConfig:
     train: TrainConfig = field(default_factory=TrainConfig)
 
 
+@dataclass
+class PECNetRunConfig:
+    """`ded train --model pecnet`: the PECNet-style model and how to train it."""
+
+    model: PECNetConfig = field(default_factory=PECNetConfig)
+    train: TrainConfig = field(default_factory=TrainConfig)
+
+
+@dataclass
+class MIDRunConfig:
+    """`ded train --model mid`: the MID-style model and how to train it."""
+
+    model: MIDConfig = field(default_factory=MIDConfig)
+    train: TrainConfig = field(default_factory=TrainConfig)
+
+
 @dataclass(frozen=True)
 class Architecture:
     """How to build one trainable model."""
@@ -44,6 +62,8 @@ ARCHITECTURES = {
     "vlstm": Architecture(VLSTMRunConfig, VanillaLSTM, "vlstm-cpu", False),
     "cslstm": Architecture(CSLSTMRunConfig, ConvSocialLSTM, "cslstm-cpu", False),
     "cslstm-m": Architecture(CSLSTMRunConfig, ConvSocialLSTM, "cslstm-m-cpu", False),
+    "pecnet": Architecture(PECNetRunConfig, PECNetStyle, "pecnet-cpu", True),
+    "mid": Architecture(MIDRunConfig, MIDStyle, "mid-cpu", True),
 }
 
 
@@ -54,5 +74,5 @@ def architecture(name: str) -> Architecture:
     return ARCHITECTURES[name]
 
 
-__all__ = ["ARCHITECTURES", "Architecture", "CSLSTMConfig", "CSLSTMRunConfig", "DEDConfig", "VLSTMConfig",
-           "VLSTMRunConfig", "architecture"]
+__all__ = ["ARCHITECTURES", "Architecture", "CSLSTMConfig", "CSLSTMRunConfig", "DEDConfig", "MIDConfig",
+           "MIDRunConfig", "PECNetConfig", "PECNetRunConfig", "VLSTMConfig", "VLSTMRunConfig", "architecture"]

@@ -122,8 +122,9 @@ def train(
                 f"{init_from}: its weights do not fit this run's model config ({str(error).splitlines()[0]}); "
                 "only settings that keep the architecture (regime, calibration, sampler) may change."
             ) from None
-        statistics = {"mean": model.endpoint_mean.tolist(), "std": model.endpoint_std.tolist(),
-                      "from_checkpoint": str(init_from)}
+        statistics = {"from_checkpoint": str(init_from)}
+        if hasattr(model, "endpoint_mean"):
+            statistics.update(mean=model.endpoint_mean.tolist(), std=model.endpoint_std.tolist())
     elif arch.fits_statistics:
         statistics = model.fit_endpoint_statistics(
             scene_loader(SceneDataset(cache, "train", stride=5), batch_size=32)

@@ -144,13 +144,15 @@ def ddpm_sample(
     variance: str = "beta",
     generator: torch.Generator | None = None,
     clip: float = 0.0,
+    event_shape: tuple[int, ...] = (2,),
 ) -> Tensor:
-    """Ancestral sampling over all T steps (Ho et al. 2020, alg. 2): cond (A, C) -> (A, M, 2).
+    """Ancestral sampling over all T steps (Ho et al. 2020, alg. 2): cond (A, C) -> (A, M, *event_shape).
 
-    ``variance`` is the reverse variance: ``"beta"`` (beta_k, the paper's) or ``"beta_tilde"``.
+    ``variance`` is the reverse variance: ``"beta"`` (beta_k, the paper's) or ``"beta_tilde"``;
+    ``event_shape`` is the shape of one diffused sample ((2,) for an endpoint, (25, 2) for a path).
     """
     _check_variance(variance)
-    x, cond_m = _start(cond, num_samples, generator)  # (A, M, 2), (A, M, C)
+    x, cond_m = _start(cond, num_samples, generator, event_shape)  # (A, M, *E), (A, M, C)
     for k in reversed(range(schedule.steps)):
         eps = _predict_noise(denoiser, x, k, cond_m)
         noise = _noise_like(x, generator) if k > 0 else None
@@ -168,15 +170,16 @@ def ddim_sample(
     eta: float = 0.0,
     generator: torch.Generator | None = None,
     clip: float = 0.0,
+    event_shape: tuple[int, ...] = (2,),
 ) -> Tensor:
-    """DDIM sampling in S steps (Song et al. 2021, eq. 12): cond (A, C) -> (A, M, 2).
+    """DDIM sampling in S steps (Song et al. 2021, eq. 12): cond (A, C) -> (A, M, *event_shape).
 
     ``eta = 0`` is deterministic given x_T; ``eta = 1`` with ``S = T`` is DDPM with beta_tilde.
     """
     if eta < 0:
         raise ValueError(f"DDIM needs eta >= 0, got {eta}")
     timesteps = ddim_timesteps(schedule.steps, sample_steps)
-    x, cond_m = _start(cond, num_samples, generator)  # (A, M, 2), (A, M, C)
+    x, cond_m = _start(cond, num_samples, generator, event_shape)  # (A, M, *E), (A, M, C)
     for i, k in enumerate(timesteps):
         k_prev = timesteps[i + 1] if i + 1 < len(timesteps) else -1
         eps = _predict_noise(denoiser, x, k, cond_m)
@@ -186,23 +189,23 @@ def ddim_sample(
 
 
 def _start(
-    cond: Tensor, num_samples: int, generator: torch.Generator | None
+    cond: Tensor, num_samples: int, generator: torch.Generator | None, event_shape: tuple[int, ...] = (2,)
 ) -> tuple[Tensor, Tensor]:
-    """x_T ~ N(0, I) of shape (A, M, 2) and the guidance repeated per sample (A, M, C)."""
+    """x_T ~ N(0, I) of shape (A, M, *event_shape) and the guidance repeated per sample (A, M, C)."""
     if cond.ndim != 2:
         raise ValueError(f"cond must be (A, C), got shape {tuple(cond.shape)}")
     if num_samples < 1:
         raise ValueError(f"num_samples must be positive, got {num_samples}")
     num_agents = cond.shape[0]
     x_T = torch.randn(
-        num_agents, num_samples, 2, generator=generator, device=cond.device, dtype=cond.dtype
+        num_agents, num_samples, *event_shape, generator=generator, device=cond.device, dtype=cond.dtype
     )
     return x_T, cond[:, None, :].expand(num_agents, num_samples, cond.shape[1])
 
 
 def _predict_noise(denoiser: NoisePredictor, x: Tensor, k: int, cond_m: Tensor) -> Tensor:
-    """eps_theta on all A * M points at once: x (A, M, 2), cond_m (A, M, C) -> (A, M, 2)."""
-    k_batch = torch.full(x.shape[:-1], k, dtype=torch.int64, device=x.device)  # (A, M)
+    """eps_theta on all A * M samples at once: x (A, M, *E), cond_m (A, M, C) -> (A, M, *E)."""
+    k_batch = torch.full(cond_m.shape[:-1], k, dtype=torch.int64, device=x.device)  # (A, M)
     return denoiser(x, k_batch, cond_m)
 
 
