@@ -54,7 +54,9 @@ def build_parser() -> argparse.ArgumentParser:
         help="NGSIM-sized position noise (default: as the scenario says)",
     )
 
-    prepare = commands.add_parser("prepare", help="raw NGSIM files -> a cache of tracks and scenes")
+    prepare = commands.add_parser(
+        "prepare", help="raw NGSIM files (or CS-LSTM's TrainSet/ValSet/TestSet.mat) -> a cache of tracks and scenes"
+    )
     prepare.add_argument("files", nargs="+", type=Path, metavar="FILE")
     prepare.add_argument("--out", required=True, type=Path, metavar="CACHE")
     prepare.add_argument("--split-rule", choices=("paper", "cslstm"), default="paper")
@@ -81,7 +83,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     train = commands.add_parser("train", help="train DED or a learned baseline on train, select on val")
     train.add_argument("--data", required=True, type=Path, metavar="CACHE")
-    train.add_argument("--model", choices=("ded", "vlstm", "cslstm", "cslstm-m"), default="ded")
+    train.add_argument("--model", choices=("ded", "vlstm", "cslstm", "cslstm-m", "pecnet", "mid"), default="ded")
     train.add_argument("--config", help="YAML file or preset (default: MODEL-cpu; with --resume, the run's own)")
     train.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                        help="override a config value, e.g. --set model.num_modes=3 (repeatable)")
@@ -104,6 +106,28 @@ def build_parser() -> argparse.ArgumentParser:
     predict.add_argument("--batch-size", type=_positive_int, default=16, help="scenes per batch")
     predict.add_argument("--seed", type=int, default=0)
     predict.add_argument("--all-locations", action="store_true")
+
+    export_mat = commands.add_parser(
+        "export-mat", help="write a cache as CS-LSTM's TrainSet.mat / ValSet.mat / TestSet.mat"
+    )
+    export_mat.add_argument("--data", required=True, type=Path, metavar="CACHE")
+    export_mat.add_argument("--out", required=True, type=Path, metavar="DIR", help="folder for the three .mat files")
+
+    bench = commands.add_parser(
+        "bench", help="the paper's tables I-III: every model, one cache, one budget and seed (resumable)"
+    )
+    bench.add_argument("--data", required=True, type=Path, metavar="CACHE")
+    bench.add_argument("--out", required=True, type=Path, metavar="DIR", help="runs and per-model results (kept)")
+    bench.add_argument("--name", required=True, help="the section's name in the results file, e.g. real-partial")
+    bench.add_argument("--minutes-per-model", type=_positive_float, default=5.0, help="training budget (default 5)")
+    bench.add_argument("--seed", type=int, default=0)
+    bench.add_argument("--test-stride", type=_positive_int, default=1, help="test anchor stride (default 1)")
+    bench.add_argument("--ddpm-stride", type=_positive_int, default=20,
+                       help="test anchor stride of the DDPM (all steps) vs DDIM subsample (default 20)")
+    bench.add_argument("--models", nargs="+", metavar="MODEL", help="a subset of the entries (default: all)")
+    bench.add_argument("--results", type=Path, default=Path("docs/results.md"),
+                       help="markdown file whose bench:NAME section is (re)written (default docs/results.md)")
+    bench.add_argument("--quick", action="store_true", help="the whole pipeline on a tiny budget (a check, not a result)")
 
     demo = commands.add_parser("demo", help="the whole job on simulated data, in a few minutes")
     demo.add_argument("--out", type=Path, default=Path("demo-out"), help="working folder")
@@ -307,6 +331,42 @@ def _predict(args: argparse.Namespace) -> int:
     return 0
 
 
+def _export_mat(args: argparse.Namespace) -> int:
+    from ded.data.cslstm_mat import export_cache_mat
+
+    started = time.perf_counter()
+    summary = export_cache_mat(args.data, args.out)
+    print(summary.describe())
+    print(f"written in {time.perf_counter() - started:.1f} s")
+    return 0
+
+
+def _bench(args: argparse.Namespace) -> int:
+    import shlex
+
+    from ded.bench import ENTRY_NAMES, BenchSettings, run_bench
+
+    words = ["ded", "bench", "--data", str(args.data), "--out", str(args.out), "--name", args.name]
+    if args.quick:
+        words.append("--quick")
+    else:
+        words += ["--minutes-per-model", f"{args.minutes_per_model:g}"]
+    words += ["--seed", str(args.seed), "--test-stride", str(args.test_stride), "--ddpm-stride", str(args.ddpm_stride)]
+    if args.models:
+        words += ["--models", *args.models]
+    quick = {"latency_agents": 20, "latency_repeats": 1, "bootstrap": 100} if args.quick else {}
+    settings = BenchSettings(
+        data=args.data, out=args.out, name=args.name, minutes_per_model=args.minutes_per_model, seed=args.seed,
+        test_stride=args.test_stride, ddpm_stride=args.ddpm_stride, models=tuple(args.models or ENTRY_NAMES),
+        results=args.results, quick=args.quick, command=shlex.join(words), **quick,
+    )
+    started = time.perf_counter()
+    records = run_bench(settings, log=lambda text: print(text, flush=True))
+    print(f"{len(records)} entries in {time.perf_counter() - started:.0f} s; tables in {args.out / 'tables.md'}"
+          + (f" and section bench:{args.name} of {args.results}" if args.results else ""))
+    return 0
+
+
 def _demo(args: argparse.Namespace) -> int:
     import shutil
 
@@ -361,7 +421,8 @@ def _demo(args: argparse.Namespace) -> int:
 
 COMMANDS = {
     "simulate": _simulate, "prepare": _prepare, "train": _train, "evaluate": _evaluate, "predict": _predict,
-    "demo": _demo,
+    "demo": _demo, "bench": _bench,
+    "export-mat": _export_mat,
 }
 
 if __name__ == "__main__":  # pragma: no cover

@@ -75,11 +75,23 @@ def prepare(
     if split_rule not in SPLIT_RULES:
         raise DedError(f"unknown split rule {split_rule!r}; expected one of {', '.join(SPLIT_RULES)}.")
     if not files:
-        raise DedError("no input files given; expected one or more NGSIM .txt or .csv files.")
+        raise DedError(
+            "no input files given; expected one or more NGSIM .txt or .csv files, or CS-LSTM .mat files."
+        )
     paths = [Path(f) for f in files]
     for path in paths:
         if not path.is_file():
             raise DedError(f"{path}: no such file." if not path.exists() else f"{path}: is not a file.")
+    mat_paths = [p for p in paths if p.suffix.lower() == ".mat"]
+    if mat_paths and len(mat_paths) != len(paths):
+        raise DedError(
+            "CS-LSTM .mat files and NGSIM .txt / .csv files cannot be prepared into one cache (the .mat files "
+            "carry their own split and dataset ids); prepare them separately."
+        )
+    if mat_paths:  # the partition comes from the file names (TrainSet / ValSet / TestSet), not a rule
+        from ded.data.cslstm_mat import MAT_SPLIT_RULE
+
+        split_rule = MAT_SPLIT_RULE
     out = Path(out)
     _check_replaceable(out)
     key = cache_key(paths, split_rule, locations)
@@ -94,14 +106,19 @@ def prepare(
 
     started = time.perf_counter()
     recordings: list[Recording] = []
-    for path in paths:
-        found = read_ngsim(path, locations=locations)
-        if not found:
-            raise DedError(
-                f"{path}: holds no recording at the locations {', '.join(locations or ())}; "
-                "pass --all-locations to read every location."
-            )
-        recordings.extend(found)
+    if mat_paths:
+        from ded.data.cslstm_mat import read_cslstm_mat
+
+        recordings = read_cslstm_mat(mat_paths)
+    else:
+        for path in paths:
+            found = read_ngsim(path, locations=locations)
+            if not found:
+                raise DedError(
+                    f"{path}: holds no recording at the locations {', '.join(locations or ())}; "
+                    "pass --all-locations to read every location."
+                )
+            recordings.extend(found)
     names = [r.name for r in recordings]
     if len(set(names)) != len(names):
         raise DedError(f"two input recordings share a name ({names}); give files distinct names.")
@@ -164,7 +181,10 @@ def _build_arrays(recordings: list[Recording], split_rule: str) -> tuple[dict[st
         [np.concatenate([r.x_m for r in recordings]), np.concatenate([r.y_m for r in recordings])], axis=1
     ).astype(np.float32)
     lane = np.concatenate([r.lane_id for r in recordings]).astype(np.int16)
-    partition_of_row = np.concatenate([split_vehicles(r.vehicle_id, split_rule) for r in recordings])
+    partition_of_row = np.concatenate([
+        split_vehicles(r.vehicle_id, split_rule) if r.partition is None else r.partition.astype(np.int8)
+        for r in recordings
+    ])
 
     # rows are sorted by (vehicle, frame) inside each recording: a track starts where the vehicle
     # or recording changes or a frame is skipped

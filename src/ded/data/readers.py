@@ -41,6 +41,8 @@ class Recording:
     y_m: np.ndarray  # (R,) float64, Local_Y (longitudinal) in metres
     lane_id: np.ndarray  # (R,) int64, -1 where unknown
     has_location_column: bool = False
+    partition: np.ndarray | None = None  # (R,) int8 0 train / 1 val / 2 test fixed by the input
+    # (CS-LSTM .mat files); None: the split rule decides
 
     @property
     def num_rows(self) -> int:

@@ -1,0 +1,91 @@
+"""`ded bench --quick`: every table of the paper from one command, resumable, keyed by its inputs."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from ded.bench import ENTRY_NAMES, write_section
+from ded.cli import main
+
+
+@pytest.fixture(scope="module")
+def quick_bench(tiny_cache, tmp_path_factory):
+    folder = tmp_path_factory.mktemp("bench")
+    results = folder / "results.md"
+    results.write_text("# Results\n\nhand-written text that must stay\n")
+    argv = ["bench", "--data", str(tiny_cache.root), "--out", str(folder / "bench"), "--name", "tiny",
+            "--quick", "--test-stride", "4", "--ddpm-stride", "16", "--results", str(results)]
+    assert main(argv) == 0
+    return folder, argv, results
+
+
+def test_quick_bench_writes_every_table(quick_bench):
+    folder, _, results = quick_bench
+    text = results.read_text()
+    assert text.startswith("# Results\n\nhand-written text that must stay\n")
+    assert text.count("<!-- bench:tiny:begin -->") == 1 and text.count("<!-- bench:tiny:end -->") == 1
+    for heading in ("Table I", "Table II", "Table III", "Sampling cost: DDIM at S vs DDPM"):
+        assert heading in text
+    for label in ("CV", "CV-Kalman", "V-LSTM", "CS-LSTM", "CS-LSTM(M)", "PECNet-style", "MID-style", "DED (ours)",
+                  "variant 1 (without EP)", "variant 2 (without ED)", "variant 3 (without both)"):
+        assert f"| {label} |" in text
+    assert "0.32 / 0.83 / 1.59 / 2.46 / 3.52" in text  # the paper's DED row, labelled as the paper's
+    assert "paper rel. FLOPs" in text and "`--quick`" in text
+    assert "ded bench --data" in text
+    for name in ENTRY_NAMES:
+        record = json.loads((folder / "bench" / "results" / f"{name}.json").read_text())
+        assert record["result"]["n_targets"] > 0 and len(record["result"]["rmse_m"]) == 5
+    ded = json.loads((folder / "bench" / "results" / "ded.json").read_text())
+    assert [row["sampler"] for row in ded["sampling"]] == ["ddim", "ddpm"]
+    assert ded["sampling"][1]["steps"] == ded["inputs"]["config"]["model"]["diffusion"]["diffusion_steps"]
+    complexity = ded["complexity"]
+    assert complexity["parameters"] > 0 and complexity["flops_per_scene_ddpm"] > complexity["flops_per_scene"]
+    assert all(v > 0 for k, v in complexity["flops_by_submodule"].items() if k != "(outside submodules)")
+    # every test row is scored on the same targets
+    counts = {json.loads((folder / "bench" / "results" / f"{n}.json").read_text())["result"]["n_targets"]
+              for n in ENTRY_NAMES}
+    assert len(counts) == 1
+
+
+def test_rerun_skips_finished_entries_and_a_changed_input_reruns(quick_bench, capsys):
+    folder, argv, results = quick_bench
+    capsys.readouterr()
+    assert main(argv + ["--models", "cv", "vlstm"]) == 0
+    out = capsys.readouterr().out
+    assert out.count("finished earlier") == 2 and "training" not in out
+    # another seed changes the key: the entry is trained and scored again
+    assert main(argv + ["--models", "vlstm", "--seed", "1"]) == 0
+    out = capsys.readouterr().out
+    assert "finished earlier" not in out and "training vlstm" in out
+    assert results.read_text().count("<!-- bench:tiny:begin -->") == 1
+
+
+def test_interrupted_training_starts_again(quick_bench, capsys):
+    folder, argv, _ = quick_bench
+    run = folder / "bench" / "runs" / "cslstm"
+    (folder / "bench" / "results" / "cslstm.json").unlink()
+    (run / "bench-key.txt").unlink()  # as if the run had been cut off before it finished
+    capsys.readouterr()
+    assert main(argv + ["--models", "cslstm"]) == 0
+    assert "training cslstm" in capsys.readouterr().out
+    assert (run / "bench-key.txt").is_file()
+
+
+def test_bad_bench_input(tiny_cache, tmp_path, capsys):
+    assert main(["bench", "--data", str(tiny_cache.root), "--out", str(tmp_path), "--name", "x",
+                 "--models", "nope", "--quick", "--results", str(tmp_path / "r.md")]) == 2
+    assert "unknown bench model" in capsys.readouterr().err
+    assert main(["bench", "--data", str(tmp_path / "missing"), "--out", str(tmp_path), "--name", "x",
+                 "--quick", "--results", str(tmp_path / "r.md")]) == 2
+
+
+def test_write_section_replaces_only_its_block(tmp_path):
+    path = tmp_path / "r.md"
+    write_section(path, "a", "first")
+    write_section(path, "b", "other")
+    write_section(path, "a", "second")
+    text = path.read_text()
+    assert "second" in text and "first" not in text and "other" in text
+    assert text.index("bench:a:begin") < text.index("bench:b:begin")
