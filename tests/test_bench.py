@@ -55,10 +55,14 @@ def test_rerun_skips_finished_entries_and_a_changed_input_reruns(quick_bench, ca
     assert main(argv + ["--models", "cv", "vlstm"]) == 0
     out = capsys.readouterr().out
     assert out.count("finished earlier") == 2 and "training" not in out
+    text = results.read_text()  # the section still holds every entry finished with these settings
+    assert "| DED (ours) |" in text and "| MID-style |" in text and "Not finished yet" not in text
+    assert "--models" not in text
     # another seed changes the key: the entry is trained and scored again
     assert main(argv + ["--models", "vlstm", "--seed", "1"]) == 0
     out = capsys.readouterr().out
     assert "finished earlier" not in out and "training vlstm" in out
+    assert "Not finished yet: CV, CV-Kalman, CS-LSTM" in results.read_text()
     assert results.read_text().count("<!-- bench:tiny:begin -->") == 1
 
 

@@ -235,7 +235,7 @@ def run_entry(entry: Entry, settings: BenchSettings, cache, log) -> dict:
                       n_boot=settings.bootstrap, seed=settings.seed, checkpoint=str(checkpoint) if checkpoint else None,
                       sampler=sampler)
     record["result"] = result
-    if entry.arch in SAMPLING_MODELS:
+    if entry.arch in SAMPLING_MODELS and entry.table == "I":  # the variants' samplers are DED's
         log(f"  {entry.name}: DDIM vs DDPM (all steps) on test anchor stride {settings.ddpm_stride} ...")
         record["sampling"] = _sampling_comparison(model, cache, settings)
     if entry.arch is not None and entry.table == "I":
@@ -243,6 +243,18 @@ def run_entry(entry: Entry, settings: BenchSettings, cache, log) -> dict:
         record["complexity"] = _complexity(model, settings)
     record["bench_seconds"] = round(time.perf_counter() - started, 1)
     return record
+
+
+def finished_record(entry: Entry, settings: BenchSettings, cache_key: str) -> dict | None:
+    """The kept result of ``entry`` if it was finished with exactly these inputs, else None."""
+    path = settings.out / "results" / f"{entry.name}.json"
+    if not path.is_file():
+        return None
+    try:
+        kept = json.loads(path.read_text())
+    except json.JSONDecodeError:
+        return None
+    return kept if kept.get("key") == entry_key(entry, settings, cache_key)[0] else None
 
 
 def run_bench(settings: BenchSettings, log=print) -> dict[str, dict]:
@@ -255,26 +267,22 @@ def run_bench(settings: BenchSettings, log=print) -> dict[str, dict]:
     if not settings.name or any(c in settings.name for c in " /\\<>"):
         raise DedError(f"--name {settings.name!r}: expected a short name without spaces, slashes or brackets.")
     cache = TrajectoryCache.open(settings.data)
-    results_dir = settings.out / "results"
     records: dict[str, dict] = {}
     for entry in (e for e in ENTRIES if e.name in settings.models):
-        path = results_dir / f"{entry.name}.json"
-        key, _ = entry_key(entry, settings, cache.meta["key"])
-        if path.is_file():
-            try:
-                kept = json.loads(path.read_text())
-            except json.JSONDecodeError:
-                kept = {}
-            if kept.get("key") == key:
-                log(f"[{entry.name}] finished earlier with the same data, config, budget and seed: kept")
-                records[entry.name] = kept
-                continue
+        kept = finished_record(entry, settings, cache.meta["key"])
+        if kept is not None:
+            log(f"[{entry.name}] finished earlier with the same data, config, budget and seed: kept")
+            records[entry.name] = kept
+            continue
         log(f"[{entry.name}] {entry.label}")
         record = run_entry(entry, settings, cache, log)
-        _write_json(path, record)
+        _write_json(settings.out / "results" / f"{entry.name}.json", record)
         rmse = record["result"]["rmse_m"]
         log(f"  RMSE {' / '.join(f'{v:.2f}' for v in rmse)} m ({record['bench_seconds']:.0f} s)")
         records[entry.name] = record
+    # the tables hold every entry finished with these settings, run now or in an earlier sitting
+    records = {e.name: records.get(e.name) or finished_record(e, settings, cache.meta["key"]) for e in ENTRIES}
+    records = {name: record for name, record in records.items() if record is not None}
     text = render_tables(records, settings, cache.meta)
     with atomic_path(settings.out / "tables.md") as temporary:
         temporary.write_text(text)
@@ -314,11 +322,14 @@ def render_tables(records: dict[str, dict], settings: BenchSettings, meta: dict)
     files = ", ".join(Path(f["path"]).name if isinstance(f, dict) else Path(str(f)).name for f in meta["files"])
     budget = "`--quick` (1 epoch on 12 train scenes: a pipeline check, not a result)" if settings.quick else (
         f"{settings.minutes_per_model:g} minutes of training per model (wall clock, 1 thread), early stopping on val")
+    missing = [e.label for e in ENTRIES if e.name not in records]
     lines = [
         f"### Bench `{settings.name}`: {files}",
         "",
         f"Command: `{settings.command}`",
         "",
+        f"Not finished yet: {', '.join(missing)}." if missing else None,
+        "" if missing else None,
         f"Commit{'s' if len(commits) > 1 else ''}: {', '.join(f'`{c[:12]}`' for c in commits)}. "
         f"Budget: {budget}. Seed {settings.seed}. Test partition ({meta['split_rule']} split rule), anchor stride "
         f"{settings.test_stride}: {result['n_targets']:,} targets from {result['n_vehicles']} vehicles in "
@@ -397,18 +408,23 @@ def _table_two(records: dict[str, dict], settings: BenchSettings) -> list[str]:
             record["label"], f"{c['parameters']:,}", rel_p, _fmt_count(c["flops_per_scene"]), rel_f, ddpm,
             f"{latency['median_ms']:.1f} ({latency['p90_ms']:.1f})",
             f"{paper[0]:.2f}" if paper else "-", f"{paper[1]:.2f}" if paper else "-"]) + " |")
-    lines += ["", "FLOPs by top-level submodule (every submodule that runs at inference is non-zero):", ""]
+    lines += ["", "FLOPs by top-level submodule:", ""]
     for record in measured:
-        parts = record["complexity"]["flops_by_submodule"]
-        lines.append(f"- {record['label']}: " + ", ".join(f"`{k}` {_fmt_count(v)}" for k, v in parts.items() if v)
-                     + (f"; not run at inference: {', '.join(f'`{k}`' for k, v in parts.items() if not v and k != '(outside submodules)')}"
-                        if any(not v and k != "(outside submodules)" for k, v in parts.items()) else ""))
+        c = record["complexity"]
+        parts = c["flops_by_submodule"]
+        idle = [k for k, v in parts.items() if not v and k != "(outside submodules)"]
+        line = f"- {record['label']}: " + ", ".join(f"`{k}` {_fmt_count(v)}" for k, v in parts.items() if v)
+        if idle:
+            not_run = set(c.get("modules_not_run", idle))
+            line += "; 0 FLOPs: " + ", ".join(
+                f"`{k}`" + (" (not run at inference)" if k in not_run and "modules_not_run" in c else "") for k in idle)
+        lines.append(line)
     lines.append("")
     return lines
 
 
 def _sampling_table(records: dict[str, dict]) -> list[str]:
-    sampled = [r for r in records.values() if r.get("sampling")]
+    sampled = [r for r in records.values() if r.get("sampling") and r["table"] == "I"]
     if not sampled:
         return []
     first = sampled[0]["sampling"][0]

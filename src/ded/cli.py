@@ -351,9 +351,8 @@ def _bench(args: argparse.Namespace) -> int:
         words.append("--quick")
     else:
         words += ["--minutes-per-model", f"{args.minutes_per_model:g}"]
+    # the command that makes every table (a --models subset only runs part of it)
     words += ["--seed", str(args.seed), "--test-stride", str(args.test_stride), "--ddpm-stride", str(args.ddpm_stride)]
-    if args.models:
-        words += ["--models", *args.models]
     quick = {"latency_agents": 20, "latency_repeats": 1, "bootstrap": 100} if args.quick else {}
     settings = BenchSettings(
         data=args.data, out=args.out, name=args.name, minutes_per_model=args.minutes_per_model, seed=args.seed,

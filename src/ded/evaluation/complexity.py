@@ -487,6 +487,8 @@ def complexity_report(
         "flops_per_scene": flops.total / scenes,
         "gflops_per_scene": flops.gflops / scenes,
         **flops.to_dict(depth),
+        "modules_not_run": [name for name in flops.top_level if not flops.used(name)],
+        "zero_flop_modules": flops.zero_flop_modules(depth),
         "latency_ms_per_scene": latency,
         "settings": {
             "agents_per_scene": int(batch.agent_valid.sum()) // max(scenes, 1),
