@@ -29,6 +29,7 @@ from typing import Any
 import torch
 
 from ded.errors import DedError
+from ded.evaluation.complexity import format_flops
 from ded.io import atomic_path
 from ded.provenance import provenance
 
@@ -306,12 +307,6 @@ def _ranking(rows: list[tuple[str, float]]) -> str:
     return " < ".join(label for label, _ in sorted(rows, key=lambda row: row[1]))
 
 
-def _fmt_count(value: float) -> str:
-    from ded.evaluation.complexity import format_flops
-
-    return format_flops(value)
-
-
 def render_tables(records: dict[str, dict], settings: BenchSettings, meta: dict) -> str:
     """The markdown of tables I, II and III (and the sampling cost) from the finished records."""
     first = next(iter(records.values()), None)
@@ -403,9 +398,9 @@ def _table_two(records: dict[str, dict], settings: BenchSettings) -> list[str]:
         rel_f = f"{c['flops_per_scene'] / reference['flops_per_scene']:.2f}" if reference else "-"
         paper = PAPER_COMPLEXITY.get(record["entry"])
         latency = c["latency_ms_per_scene"]
-        ddpm = _fmt_count(c["flops_per_scene_ddpm"]) if "flops_per_scene_ddpm" in c else "-"
+        ddpm = format_flops(c["flops_per_scene_ddpm"]) if "flops_per_scene_ddpm" in c else "-"
         lines.append("| " + " | ".join([
-            record["label"], f"{c['parameters']:,}", rel_p, _fmt_count(c["flops_per_scene"]), rel_f, ddpm,
+            record["label"], f"{c['parameters']:,}", rel_p, format_flops(c["flops_per_scene"]), rel_f, ddpm,
             f"{latency['median_ms']:.1f} ({latency['p90_ms']:.1f})",
             f"{paper[0]:.2f}" if paper else "-", f"{paper[1]:.2f}" if paper else "-"]) + " |")
     lines += ["", "FLOPs by top-level submodule:", ""]
@@ -413,7 +408,7 @@ def _table_two(records: dict[str, dict], settings: BenchSettings) -> list[str]:
         c = record["complexity"]
         parts = c["flops_by_submodule"]
         idle = [k for k, v in parts.items() if not v and k != "(outside submodules)"]
-        line = f"- {record['label']}: " + ", ".join(f"`{k}` {_fmt_count(v)}" for k, v in parts.items() if v)
+        line = f"- {record['label']}: " + ", ".join(f"`{k}` {format_flops(v)}" for k, v in parts.items() if v)
         if idle:
             not_run = set(c.get("modules_not_run", idle))
             line += "; 0 FLOPs: " + ", ".join(
