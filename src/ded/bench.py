@@ -18,10 +18,12 @@ budget in one piece. The tables are written to ``OUT/tables.md`` and, between th
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import shutil
 import time
+from collections.abc import Iterator
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
@@ -166,9 +168,16 @@ def _train_entry(entry: Entry, settings: BenchSettings, key: str, log) -> tuple[
     return run / "best.pt", summary
 
 
-def _set_sampler(model, **changes) -> dict:
-    model.set_sampler(replace(model.config.diffusion, **changes))
-    return model.describe()["sampler"]
+@contextlib.contextmanager
+def _sampler(model, **changes) -> Iterator[dict]:
+    """The model's sampler with ``changes`` applied for the block, its configured one restored after;
+    yields the sampler settings as the model describes them."""
+    configured = model.config.diffusion
+    model.set_sampler(replace(configured, **changes))
+    try:
+        yield model.describe()["sampler"]
+    finally:
+        model.set_sampler(configured)
 
 
 def _sampling_comparison(model, cache, settings: BenchSettings) -> list[dict]:
@@ -177,37 +186,29 @@ def _sampling_comparison(model, cache, settings: BenchSettings) -> list[dict]:
 
     configured = model.config.diffusion
     rows = []
-    try:
-        for sampler in ("ddim", "ddpm"):
-            described = _set_sampler(model, sampler=sampler)
+    for sampler in ("ddim", "ddpm"):
+        with _sampler(model, sampler=sampler) as described:
             result = evaluate(model, cache, "test", stride=settings.ddpm_stride, batch_size=settings.batch_size,
                               n_boot=settings.bootstrap, seed=settings.seed, sampler=described)
-            steps = configured.sample_steps if sampler == "ddim" else configured.diffusion_steps
-            rows.append({"sampler": sampler, "steps": steps, "M": configured.num_samples,
-                         "anchor_stride": settings.ddpm_stride, "n_targets": result["n_targets"],
-                         "n_vehicles": result["n_vehicles"], "rmse_m": result["rmse_m"],
-                         "rmse_ci95_m": result["rmse_ci95_m"], "ade_m": result["ade_m"],
-                         "elapsed_s": result["elapsed_s"]})
-    finally:
-        model.set_sampler(configured)
+        steps = configured.sample_steps if sampler == "ddim" else configured.diffusion_steps
+        rows.append({"sampler": sampler, "steps": steps, "M": configured.num_samples,
+                     "anchor_stride": settings.ddpm_stride, "n_targets": result["n_targets"],
+                     "n_vehicles": result["n_vehicles"], "rmse_m": result["rmse_m"],
+                     "rmse_ci95_m": result["rmse_ci95_m"], "ade_m": result["ade_m"],
+                     "elapsed_s": result["elapsed_s"]})
     return rows
 
 
 def _complexity(model, settings: BenchSettings) -> dict:
     from ded.evaluation.complexity import complexity_report, count_flops, synthetic_scene
 
-    report = complexity_report(model, num_agents=settings.latency_agents, seed=settings.seed, threads=1,
-                               repeats=settings.latency_repeats, warmup=1 if settings.quick else 3)
-    diffusion = getattr(getattr(model, "config", None), "diffusion", None)
-    if diffusion is not None and getattr(model, "set_sampler", None) is not None:
-        configured = diffusion
-        try:
-            _set_sampler(model, sampler="ddpm")
-            batch = synthetic_scene(settings.latency_agents, seed=settings.seed)
+    batch = synthetic_scene(settings.latency_agents, seed=settings.seed)
+    report = complexity_report(model, seed=settings.seed, threads=1, repeats=settings.latency_repeats,
+                               warmup=1 if settings.quick else 3, batch=batch)
+    if model.name in SAMPLING_MODELS:  # the cost of full sampling too
+        with _sampler(model, sampler="ddpm"):
             report["flops_per_scene_ddpm"] = count_flops(model, batch, seed=settings.seed).total / batch.num_scenes
-            report["ddpm_steps"] = configured.diffusion_steps
-        finally:
-            model.set_sampler(configured)
+        report["ddpm_steps"] = model.config.diffusion.diffusion_steps
     return report
 
 
