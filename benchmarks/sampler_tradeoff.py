@@ -10,7 +10,6 @@ from __future__ import annotations
 import argparse
 import json
 import time
-from dataclasses import replace
 from pathlib import Path
 
 import torch
@@ -18,8 +17,8 @@ import torch
 from ded.data.cache import TrajectoryCache
 from ded.data.scenes import SceneDataset, scene_loader
 from ded.evaluation.evaluate import score_loader
+from ded.models.checkpoint import load_model
 from ded.provenance import provenance
-from ded.training.train import load_model
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -48,10 +47,10 @@ def main() -> None:
     base = model.config.diffusion
     rows = []
     for steps in args.steps:
-        model.set_sampler(replace(base, sampler="ddim", sample_steps=steps, eta=0.0))
+        model.set_sampler(sampler="ddim", sample_steps=steps, eta=0.0)
         rows.append({"sampler": "ddim", "S": steps, **score(model, loader)})
         print(rows[-1], flush=True)
-    model.set_sampler(replace(base, sampler="ddpm", sample_steps=base.diffusion_steps))
+    model.set_sampler(sampler="ddpm", sample_steps=base.diffusion_steps)
     rows.append({"sampler": f"ddpm ({base.ddpm_variance})", "S": base.diffusion_steps, **score(model, loader)})
     print(rows[-1], flush=True)
     out = REPO / "benchmarks" / "out"

@@ -79,18 +79,18 @@ def test_history_and_future_match_the_raw_file(head_cache, head_txt):
     (recording,) = read_ngsim(head_txt)
     dataset = SceneDataset(head_cache, partition="all", stride=1)
     scene = dataset[400]
-    frame = int(scene["frame"])
-    agent = int(np.flatnonzero(scene["is_target"])[0])
-    vehicle = scene["vehicle_id"][agent]
+    frame = int(scene.frame)
+    agent = int(np.flatnonzero(scene.is_target)[0])
+    vehicle = scene.vehicle_id[agent]
     rows = recording.vehicle_id == vehicle
     lookup = dict(zip(recording.frame[rows].tolist(), np.stack([recording.x_m[rows], recording.y_m[rows]], 1),
                       strict=True))
     anchor = lookup[frame]
     expected_history = np.array([lookup[frame + o] - anchor for o in range(-30, 1, 2)])
     expected_future = np.array([lookup[frame + o] - anchor for o in range(2, 51, 2)])
-    np.testing.assert_allclose(scene["history"][agent], expected_history, atol=1e-4)
-    np.testing.assert_allclose(scene["future"][agent], expected_future, atol=1e-4)
-    np.testing.assert_allclose(scene["anchor_position"][agent], anchor, atol=1e-4)
+    np.testing.assert_allclose(scene.history[agent], expected_history, atol=1e-4)
+    np.testing.assert_allclose(scene.future[agent], expected_future, atol=1e-4)
+    np.testing.assert_allclose(scene.anchor_position[agent], anchor, atol=1e-4)
 
 
 def _tiny_recording(write_txt):
@@ -112,17 +112,17 @@ def test_targets_neighbours_and_segments(tmp_path, write_txt):
     dataset = SceneDataset(cache, partition="all")
     anchors = dict(zip(dataset.anchor_frame.tolist(), range(len(dataset)), strict=True))
     scene = dataset[anchors[110]]  # vehicle 2 is present with 11 frames of history: a neighbour
-    by_vehicle = dict(zip(scene["vehicle_id"].tolist(), range(len(scene["track"])), strict=True))
-    assert scene["is_target"][by_vehicle[1]] and not scene["is_target"][by_vehicle[2]]
-    assert scene["history_valid"][by_vehicle[2]].tolist() == [False] * 10 + [True] * 6
-    assert not scene["history"][by_vehicle[2]][:10].any()  # masked points are zero, not garbage
+    by_vehicle = dict(zip(scene.vehicle_id.tolist(), range(len(scene.track)), strict=True))
+    assert scene.is_target[by_vehicle[1]] and not scene.is_target[by_vehicle[2]]
+    assert scene.history_valid[by_vehicle[2]].tolist() == [False] * 10 + [True] * 6
+    assert not scene.history[by_vehicle[2]][:10].any()  # masked points are zero, not garbage
     # vehicle 3's second segment starts at 151: at anchor 160 (no target there) it has 5 history points
     with_history = SceneDataset(cache, partition="all", require_future=False)
     assert with_history.anchor_frame.max() == 199 and dataset.anchor_frame.max() == 149
     scene = with_history[int(np.flatnonzero(with_history.anchor_frame == 160)[0])]
-    by_vehicle = dict(zip(scene["vehicle_id"].tolist(), range(len(scene["track"])), strict=True))
-    assert scene["history_valid"][by_vehicle[3]].sum() == 5
-    assert not scene["is_target"][by_vehicle[3]]
+    by_vehicle = dict(zip(scene.vehicle_id.tolist(), range(len(scene.track)), strict=True))
+    assert scene.history_valid[by_vehicle[3]].sum() == 5
+    assert not scene.is_target[by_vehicle[3]]
 
 
 def test_stride_and_batch(tmp_path, write_txt):

@@ -7,15 +7,9 @@ import torch
 from test_contract import small_ded_config
 from torch import nn
 
-from ded.evaluation.complexity import (
-    complexity_report,
-    count_flops,
-    count_parameters,
-    format_flops,
-    measure_latency,
-    rnn_flops,
-    synthetic_scene,
-)
+from ded.data.synthetic import synthetic_scene
+from ded.evaluation.complexity import complexity_report, count_parameters, measure_latency
+from ded.evaluation.flops import count_flops, format_flops, rnn_flops
 from ded.models.baselines.mid import MIDConfig, MIDDenoiserConfig, MIDStyle
 from ded.models.baselines.pecnet import PECNetConfig, PECNetStyle
 from ded.models.ded import DED
@@ -122,10 +116,10 @@ def test_every_submodule_that_runs_is_charged(name):
 def test_diffusion_flops_include_every_sampling_step(name):
     model = small_models()[name]
     batch = synthetic_scene(8)
-    denoiser = "diffusion" if name == "ded" else "denoiser"
+    denoiser = "diffusion"  # the one Gaussian diffusion, whose denoiser runs at every step
     counts = {}
     for steps in (2, 4):
-        model.set_sampler(DiffusionConfig(**{**vars(model.config.diffusion), "sample_steps": steps}))
+        model.set_sampler(sample_steps=steps)
         counts[steps] = count_flops(model, batch).inclusive[denoiser]
     assert counts[4] == pytest.approx(2 * counts[2], rel=0.02)
 

@@ -5,21 +5,17 @@ from __future__ import annotations
 import pytest
 import torch
 
+from ded.config import load_config
 from ded.data.scenes import SceneDataset, scene_loader
-from ded.models.baselines.cslstm import ConvSocialLSTM, CSLSTMConfig
-from ded.models.baselines.cv import ConstantVelocity
-from ded.models.baselines.cv_kalman import CVKalman
-from ded.models.baselines.mid import MIDConfig, MIDDenoiserConfig, MIDStyle
-from ded.models.baselines.pecnet import PECNetConfig, PECNetStyle
-from ded.models.baselines.vlstm import VanillaLSTM, VLSTMConfig
 from ded.models.ded import DED
-from ded.models.ded_config import DEDConfig, GuidanceConfig
+from ded.models.ded_config import VARIANTS, DEDConfig, GuidanceConfig
 from ded.models.diffusion import DiffusionConfig
+from ded.models.registry import ARCHITECTURES, architecture
 
 
 def small_ded_config(**overrides) -> DEDConfig:
     """A DED small enough for unit tests."""
-    from ded.models.ded_config import DecoderConfig, EndpointConfig, GuidanceConfig
+    from ded.models.ded_config import DecoderConfig, EndpointConfig
 
     return DEDConfig(
         num_modes=overrides.pop("num_modes", 3),
@@ -31,45 +27,39 @@ def small_ded_config(**overrides) -> DEDConfig:
     )
 
 
+# small configs for unit tests; a model not listed here is tested with its config's defaults
+TINY = {
+    "cslstm": {"encoder_hidden": 16, "decoder_hidden": 32, "conv1": 8, "conv2": 4},
+    "cslstm-m": {"encoder_hidden": 16, "decoder_hidden": 32, "conv1": 8, "conv2": 4, "manoeuvres": True},
+    "vlstm": {"encoder_hidden": 16, "decoder_hidden": 32},
+    "pecnet": {"num_modes": 3, "past_hidden": [32, 16], "decoder_hidden": [32], "predictor_hidden": [32],
+               "latent_hidden": [32], "pooling_dim": 16, "pooling_rounds": 1},
+    "mid": {"guidance": {"hidden": 16, "heads": 2, "max_neighbours": 6},
+            "diffusion": {"diffusion_steps": 40, "sample_steps": 4, "num_samples": 8},
+            "denoiser": {"d_model": 16, "heads": 2, "layers": 1, "feedforward": 32}},
+}
+# output layers that start at zero get random weights, so that the outputs are real and non-trivial
+OUTPUT_LAYER = {"cslstm": "out", "cslstm-m": "out", "vlstm": "out", "pecnet": "predictor.2",
+                "mid": "diffusion.denoiser.out"}
+
+
 def build(name: str, batches) -> torch.nn.Module:
-    if name == "cv":
-        return ConstantVelocity()
-    if name == "cv-kalman":
-        return CVKalman.fit(batches, partition="train")
-    if name in ("cslstm", "cslstm-m"):
-        torch.manual_seed(0)
-        model = ConvSocialLSTM(CSLSTMConfig(encoder_hidden=16, decoder_hidden=32, conv1=8, conv2=4,
-                                            manoeuvres=name == "cslstm-m"))
-        torch.nn.init.normal_(model.out.weight, std=0.1)
-        return model
-    if name == "vlstm":
-        torch.manual_seed(0)
-        model = VanillaLSTM(VLSTMConfig(encoder_hidden=16, decoder_hidden=32))
-        torch.nn.init.normal_(model.out.weight, std=0.1)  # not the zero init: a real, non-trivial output
-        return model
-    if name == "pecnet":
-        torch.manual_seed(0)
-        model = PECNetStyle(PECNetConfig(num_modes=3, past_hidden=[32, 16], decoder_hidden=[32], predictor_hidden=[32],
-                                         latent_hidden=[32], pooling_dim=16, pooling_rounds=1))
-        model.fit_endpoint_statistics(batches)
-        torch.nn.init.normal_(model.predictor[-1].weight, std=0.1)
-        return model
-    if name == "mid":
-        torch.manual_seed(0)
-        model = MIDStyle(MIDConfig(guidance=GuidanceConfig(hidden=16, heads=2, max_neighbours=6),
-                                   diffusion=DiffusionConfig(diffusion_steps=40, sample_steps=4, num_samples=8),
-                                   denoiser=MIDDenoiserConfig(d_model=16, heads=2, layers=1, feedforward=32)))
-        model.fit_endpoint_statistics(batches)
-        torch.nn.init.normal_(model.denoiser.out.weight, std=0.1)
-        return model
-    variant = name.split(":")[1]
+    """Every model of the registry (DED as ``ded:VARIANT``), small, its statistics fitted on ``batches``."""
     torch.manual_seed(0)
-    model = DED(small_ded_config(variant=variant))
-    model.fit_endpoint_statistics(batches)
+    if name.startswith("ded:"):
+        model = DED(small_ded_config(variant=name.split(":")[1]))
+    else:
+        arch = architecture(name)
+        if not arch.trained:
+            return arch.model.fit(batches, partition="train") if arch.fits_on_train else arch.model()
+        model = arch.model(load_config(arch.config, TINY.get(name)))
+    model.fit_statistics(batches)
+    if name in OUTPUT_LAYER:
+        torch.nn.init.normal_(model.get_submodule(OUTPUT_LAYER[name]).weight, std=0.1)
     return model
 
 
-MODELS = ["cv", "cv-kalman", "vlstm", "cslstm", "cslstm-m", "pecnet", "mid", "ded:full", "ded:variant1", "ded:variant2", "ded:variant3"]
+MODELS = [name for name in ARCHITECTURES if name != "ded"] + [f"ded:{v}" for v in VARIANTS]
 
 
 @pytest.mark.parametrize("name", MODELS)

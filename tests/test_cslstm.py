@@ -8,7 +8,7 @@ import torch
 
 from ded.cli import main
 from ded.models.baselines.cslstm import ConvSocialLSTM, CSLSTMConfig, grid_cells
-from ded.training.train import load_model
+from ded.models.checkpoint import load_model
 from ded.units import FEET_TO_METRES
 
 

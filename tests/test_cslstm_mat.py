@@ -10,12 +10,8 @@ import scipy.io
 
 from conftest import classic_rows
 from ded.data.cache import TrajectoryCache, prepare
-from ded.data.cslstm_mat import (
-    MAT_SPLIT_RULE,
-    export_cache_mat,
-    neighbour_grid,
-    read_cslstm_mat,
-)
+from ded.data.mat_reader import MAT_SPLIT_RULE, read_cslstm_mat
+from ded.data.mat_writer import export_cache_mat, neighbour_grid
 from ded.errors import DedError, InputFileError
 from ded.units import FEET_TO_METRES
 

@@ -15,18 +15,17 @@ from ded.config import load_config, to_dict
 from ded.data.scenes import SceneDataset, collate_scenes, scene_loader
 from ded.errors import DedError
 from ded.models.calibration import calibrate
+from ded.models.checkpoint import load_checkpoint, load_model, save_checkpoint
 from ded.models.ded import DED
 from ded.models.ded_config import DEDConfig
-from ded.training.checkpoint import load_checkpoint, save_checkpoint
-from ded.training.config import RunConfig
-from ded.training.train import load_model
+from ded.training.config import RunConfig, run_config_schema
 
 
 @pytest.fixture(scope="module")
 def model_and_batch(tiny_cache):
     torch.manual_seed(0)
     model = DED(small_ded_config())
-    model.fit_endpoint_statistics(scene_loader(SceneDataset(tiny_cache, "train", stride=10), batch_size=8))
+    model.fit_statistics(scene_loader(SceneDataset(tiny_cache, "train", stride=10), batch_size=8))
     batch = next(iter(scene_loader(SceneDataset(tiny_cache, "all", stride=25), batch_size=3)))
     return model.eval(), batch
 
@@ -101,8 +100,8 @@ def test_checkpoint_round_trip(tmp_path, model_and_batch):
     torch.manual_seed(7)
     b = loaded.predict(batch)
     torch.testing.assert_close(a.trajectories, b.trajectories)
-    torch.testing.assert_close(loaded.endpoint_std, model.endpoint_std)
-    assert load_config(RunConfig, payload["config"]).model == model.config
+    torch.testing.assert_close(loaded.standardiser.std, model.standardiser.std)
+    assert load_config(run_config_schema("ded"), payload["config"]).model == model.config
 
 
 def test_pickled_object_is_refused(tmp_path):
@@ -126,8 +125,8 @@ def test_unknown_config_key_is_an_error(tmp_path):
     path = tmp_path / "bad.yaml"
     path.write_text("model:\n  num_mode: 3\n")
     with pytest.raises(DedError, match="num_mode"):
-        load_config(RunConfig, path)
-    assert load_config(RunConfig, "ded-cpu").model.num_modes == 6
+        load_config(run_config_schema("ded"), path)
+    assert load_config(run_config_schema("ded"), "ded-cpu").model.num_modes == 6
     with pytest.raises(ValueError, match="unknown variant"):
         DEDConfig(variant="variant9")
 
@@ -187,7 +186,7 @@ def overfit(tmp_path_factory):
         regime=RegimeConfig(switch_epoch=10**9, mse_warmup_epochs=0),
     )
     model = DED(config)
-    model.fit_endpoint_statistics([batch], partition="all")
+    model.fit_statistics([batch], partition="all")
     steps = 300
     optimiser = torch.optim.Adam(model.parameters(), lr=4e-3)
     schedule = torch.optim.lr_scheduler.OneCycleLR(optimiser, max_lr=4e-3, total_steps=steps, pct_start=0.15)
@@ -280,7 +279,7 @@ def test_fine_tuning_starts_from_a_checkpoint(tmp_path, tiny_cache, model_and_ba
                  "--set", "train.val_stride=10"]) == 0
     tuned, payload = load_model(tmp_path / "ft" / "best.pt")
     assert tuned.config == model.config  # the starting model's architecture, not the preset's
-    torch.testing.assert_close(tuned.endpoint_std, model.endpoint_std)
+    torch.testing.assert_close(tuned.standardiser.std, model.standardiser.std)
     assert payload["train"]["endpoint_statistics"]["from_checkpoint"].endswith("start.pt")
     # settings that keep the architecture may change; ones that change it are refused
     assert main(["train", "--data", str(tiny_cache.root), "--config", "ded-demo", "--out", str(tmp_path / "ft2"),

@@ -1,4 +1,5 @@
-"""ED, the endpoint diffusion: schedules, forward process, samplers, KDE, and a training sanity run."""
+"""The one Gaussian diffusion (ED's endpoints, MID's whole futures): schedules, forward process, samplers,
+KDE, and training sanity runs over both event shapes."""
 
 from __future__ import annotations
 
@@ -10,7 +11,7 @@ from scipy.stats import gaussian_kde
 from ded.models.diffusion import (
     Denoiser,
     DiffusionConfig,
-    EndpointDiffusion,
+    GaussianDiffusion,
     GaussianKDE,
     cosine_betas,
     ddim_sample,
@@ -36,6 +37,28 @@ def random_denoiser(cond_dim: int = 3, seed: int = 0, scale: float = 0.3) -> Den
 
 def seeded(seed: int) -> torch.Generator:
     return torch.Generator().manual_seed(seed)
+
+
+def endpoint_diffusion(config: DiffusionConfig, cond_dim: int) -> GaussianDiffusion:
+    """ED as DED builds it: the MLP denoiser over 2-D endpoints."""
+    denoiser = Denoiser(cond_dim, hidden=config.hidden, depth=config.depth, conditioning=config.conditioning,
+                        step_embedding=config.step_embedding)
+    return GaussianDiffusion(config, denoiser, event_shape=(2,))
+
+
+class OracleDenoiser(torch.nn.Module):
+    """The exact noise predictor when each condition's data is one point: cond (one-hot) picks a centre
+    c, and eps = (x_k - sqrt(abar_k) c) / sqrt(1 - abar_k)."""
+
+    def __init__(self, centres: torch.Tensor, schedule) -> None:
+        super().__init__()
+        self.centres, self.schedule = centres, schedule
+
+    def forward(self, x_k, k, cond):
+        centre = cond @ self.centres  # (..., E)
+        mean = self.schedule.sqrt_alpha_bars[k].to(x_k.dtype)[..., None]
+        std = self.schedule.sqrt_one_minus_alpha_bars[k].to(x_k.dtype)[..., None]
+        return (x_k - mean * centre) / std
 
 
 # --- schedules ----------------------------------------------------------------------------------
@@ -238,11 +261,11 @@ def test_denoiser_shapes_conditionings_and_zero_init() -> None:
 
 def test_config_choices_raise() -> None:
     with pytest.raises(ValueError, match="sampler"):
-        EndpointDiffusion(DiffusionConfig(sampler="euler"), cond_dim=2)
+        endpoint_diffusion(DiffusionConfig(sampler="euler"), cond_dim=2)
     with pytest.raises(ValueError, match="ddpm_variance"):
-        EndpointDiffusion(DiffusionConfig(ddpm_variance="learned"), cond_dim=2)
+        endpoint_diffusion(DiffusionConfig(ddpm_variance="learned"), cond_dim=2)
     with pytest.raises(ValueError, match="sample_steps"):
-        EndpointDiffusion(DiffusionConfig(sample_steps=200), cond_dim=2)
+        endpoint_diffusion(DiffusionConfig(sample_steps=200), cond_dim=2)
 
 
 # --- kernel density -----------------------------------------------------------------------------
@@ -298,7 +321,7 @@ def test_training_recovers_conditional_clusters() -> None:
     """Two clusters chosen by a one-hot condition; both samplers put samples in the right one."""
     torch.manual_seed(0)
     config = DiffusionConfig(hidden=64, depth=2, step_embedding=32)
-    model = EndpointDiffusion(config, cond_dim=2)
+    model = endpoint_diffusion(config, cond_dim=2)
     centres = torch.tensor([[-2.0, 0.5], [1.5, -1.0]])
     optimiser = torch.optim.Adam(model.parameters(), lr=3e-3)
     generator = seeded(0)
@@ -312,23 +335,42 @@ def test_training_recovers_conditional_clusters() -> None:
         optimiser.step()
     assert loss.item() < 0.2
     for sampler in ("ddim", "ddpm"):
-        model.config.sampler = sampler
-        samples = model.sample(torch.eye(2), num_samples=64, generator=seeded(1))  # (2, 64, 2)
+        config.sampler = sampler
+        samples = model.sample(torch.eye(2), config, num_samples=64, generator=seeded(1))  # (2, 64, 2)
         assert samples.shape == (2, 64, 2)
         distance = (samples[:, :, None, :] - centres[None, None]).norm(dim=-1)  # (2, 64, 2)
         right = distance.argmin(dim=-1) == torch.arange(2)[:, None]
         assert right.float().mean() > 0.9, sampler
         assert torch.allclose(samples.median(dim=1).values, centres, atol=0.3), sampler
     # per-call overrides: S for DDIM only; a changed schedule is refused
-    model.config.sampler = "ddim"
+    config.sampler = "ddim"
     generator = seeded(2)
-    assert model.sample(torch.eye(2), 3, generator, sample_steps=4).shape == (2, 3, 2)
-    model.config.sampler = "ddpm"
+    assert model.sample(torch.eye(2), config, 3, sample_steps=4, generator=generator).shape == (2, 3, 2)
+    config.sampler = "ddpm"
     with pytest.raises(ValueError, match="ddim"):
-        model.sample(torch.eye(2), sample_steps=4)
-    model.config.sampler = "euler"
+        model.sample(torch.eye(2), config, sample_steps=4)
+    config.sampler = "euler"
     with pytest.raises(ValueError, match="sampler"):
-        model.sample(torch.eye(2))
-    model.config.sampler, model.config.diffusion_steps = "ddim", 50
+        model.sample(torch.eye(2), config)
+    config.sampler, config.diffusion_steps = "ddim", 50
     with pytest.raises(ValueError, match="diffusion_steps"):
-        model.sample(torch.eye(2))
+        model.sample(torch.eye(2), config)
+
+
+def test_whole_future_event_shape_with_the_exact_denoiser() -> None:
+    """MID's event shape (the 25-point future flattened to 50): with the exact noise predictor of
+    point-mass data, the loss is zero and DDIM and DDPM both land on each condition's own future."""
+    t = torch.linspace(0.2, 5.0, 25, dtype=torch.float64)
+    centres = torch.stack([torch.stack([0.4 * t, -0.3 * t], -1), torch.stack([-0.4 * t, 0.1 * t**2], -1)])
+    centres = centres.flatten(1)  # (2, 50)
+    config = DiffusionConfig(sample_steps=10, clip_denoised=0.0)
+    model = GaussianDiffusion(config, torch.nn.Identity(), event_shape=(50,))
+    model.denoiser = OracleDenoiser(centres, model.schedule)
+    label = torch.arange(8) % 2
+    cond = torch.nn.functional.one_hot(label, 2).double()
+    assert model.loss(centres[label], cond, generator=seeded(0)).item() < 1e-20
+    for sampler in ("ddim", "ddpm"):
+        config.sampler = sampler
+        samples = model.sample(torch.eye(2, dtype=torch.float64), config, num_samples=5, generator=seeded(1))
+        assert samples.shape == (2, 5, 50)
+        torch.testing.assert_close(samples, centres[:, None].expand(2, 5, 50), atol=1e-6, rtol=0)

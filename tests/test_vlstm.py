@@ -11,7 +11,7 @@ from ded.cli import main
 from ded.data.scenes import SceneDataset, collate_scenes, scene_loader
 from ded.models.baselines.cv import ConstantVelocity
 from ded.models.baselines.vlstm import VanillaLSTM, VLSTMConfig
-from ded.training.train import load_model
+from ded.models.checkpoint import load_model
 
 
 def test_untrained_vlstm_is_constant_velocity(tiny_cache):

@@ -1,3 +1,5 @@
 """ded: multi-agent highway trajectory prediction with Denoised Endpoint Distributions."""
 
-__version__ = "0.1.0"
+from ded.version import __version__
+
+__all__ = ["__version__"]

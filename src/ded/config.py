@@ -27,26 +27,35 @@ def resolve_config_path(name_or_path: str | Path) -> Path:
     raise DedError(f"{name_or_path}: no such config file or preset (presets: {', '.join(shipped)}).")
 
 
-def load_config(schema: type[T], source: str | Path | dict | None = None, overrides: list[str] | None = None) -> T:
-    """An instance of the dataclass ``schema`` from its defaults, a YAML file or dict, and ``key=value`` overrides."""
+Source = str | Path | dict
+
+
+def load_config(schema: type[T], source: Source | list[Source] | None = None,
+                overrides: list[str] | None = None) -> T:
+    """An instance of the dataclass ``schema``: its defaults, then each source (a YAML file or preset
+    name, or a dict) merged in order, then ``key=value`` overrides; unknown keys and invalid values
+    are errors that name their source."""
     base = OmegaConf.structured(schema)
+    sources = source if isinstance(source, list) else ([] if source is None else [source])
+    origin = "the config"
     try:
-        if source is not None:
-            if isinstance(source, dict):
-                loaded = OmegaConf.create(source)
-                origin = "the config"
+        for item in sources:
+            if isinstance(item, dict):
+                loaded, origin = OmegaConf.create(item), "the config"
             else:
-                path = resolve_config_path(source)
-                loaded = OmegaConf.load(path)
-                origin = str(path)
+                path = resolve_config_path(item)
+                loaded, origin = OmegaConf.load(path), str(path)
             base = OmegaConf.merge(base, loaded)
         if overrides:
             origin = "the overrides"
             base = OmegaConf.merge(base, OmegaConf.from_dotlist(list(overrides)))
+        origin = "the config"
         return OmegaConf.to_object(base)  # type: ignore[return-value]
     except OmegaConfBaseException as error:
         message = str(error).splitlines()[0]
         raise DedError(f"{origin}: {message} (the schema is {schema.__name__}).") from None
+    except ValueError as error:  # a dataclass's own validation (__post_init__)
+        raise DedError(f"{origin}: {error} (the schema is {schema.__name__}).") from None
 
 
 def to_dict(config: Any) -> dict:

@@ -6,7 +6,7 @@ import functools
 import subprocess
 from pathlib import Path
 
-from ded import __version__
+from ded.version import __version__
 
 
 @functools.lru_cache(maxsize=1)

@@ -11,3 +11,4 @@ HISTORY_FRAMES = (HISTORY_POINTS - 1) * DOWNSAMPLE  # 30
 FUTURE_FRAMES = FUTURE_POINTS * DOWNSAMPLE  # 50
 HORIZON_STEPS = (5, 10, 15, 20, 25)  # future indices (1-based) of 1, 2, 3, 4, 5 s
 PARTITIONS = ("train", "val", "test")
+HORIZON_S = FUTURE_POINTS * STEP_DT_S  # 5.0 s, the last future point

@@ -1,5 +1,4 @@
-# CS-LSTM (encoder 64, 13 x 3 convolutional social pooling, decoder 128) sized for the 2-core CPU machine; the same
-# training settings as ded-cpu. Unknown keys are errors (ded.models.registry.CSLSTMRunConfig).
+# CS-LSTM (encoder 64, 13 x 3 convolutional social pooling, decoder 128) sized for the 2-core CPU machine. Unknown keys are errors (checked against the model config of ded.models.registry; the train block comes from configs/train/).
 model:
   embedding: 32
   encoder_hidden: 64
@@ -7,19 +6,3 @@ model:
   conv1: 64
   conv2: 16
   mse_warmup_epochs: 1
-train:
-  seed: 0
-  batch_size: 8
-  train_stride: 2
-  val_stride: 10
-  val_max_scenes: 200
-  learning_rate: 5.0e-4
-  weight_decay: 0.05
-  lr_decay_epochs: 6
-  lr_decay: 0.5
-  gradient_clip: 1.0
-  max_epochs: 15
-  max_minutes: 28
-  patience: 4
-  num_workers: 0
-  threads: 1

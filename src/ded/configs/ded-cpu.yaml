@@ -1,6 +1,6 @@
 # DED sized for a 2-core laptop CPU: training on the shared real file (us101 partial csv, ~110 k
 # train targets) in at most 30 minutes, evaluating its test partition in at most 5 minutes with the
-# default sampler (DDIM, S = 10, M = 32). Unknown keys are errors (ded.training.config.RunConfig).
+# default sampler (DDIM, S = 10, M = 32). Unknown keys are errors (checked against DEDConfig; the train block comes from configs/train/).
 model:
   variant: full
   num_modes: 6
@@ -26,19 +26,3 @@ model:
     mse_warmup_epochs: 1
     train_num_samples: 16
     train_sample_steps: 5
-train:
-  seed: 0
-  batch_size: 8
-  train_stride: 2
-  val_stride: 10
-  val_max_scenes: 200
-  learning_rate: 5.0e-4
-  weight_decay: 0.05
-  lr_decay_epochs: 6
-  lr_decay: 0.5
-  gradient_clip: 1.0
-  max_epochs: 15
-  max_minutes: 28
-  patience: 4
-  num_workers: 0
-  threads: 1

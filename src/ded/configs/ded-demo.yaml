@@ -6,13 +6,4 @@ model:
   endpoint: {d_model: 32, heads: 4, layers: 1, feedforward: 64}
   decoder: {d_model: 32, heads: 4, layers: 1, feedforward: 64}
   regime: {switch_epoch: 3, mse_warmup_epochs: 1, train_num_samples: 16, train_sample_steps: 5}
-train:
-  batch_size: 8
-  train_stride: 10
-  val_stride: 20
-  val_max_scenes: 100
-  max_train_scenes: 300
-  max_epochs: 6
-  max_minutes: 3
-  patience: 3
-  lr_decay_epochs: 0
+train_block: demo  # configs/train/demo.yaml

@@ -1,5 +1,5 @@
 # DED defaults for full NGSIM (six recordings, ~10^6 train targets). Every key is checked against
-# ded.training.config.RunConfig: an unknown key is an error.
+# DEDConfig: an unknown key is an error.
 model:
   variant: full
   num_modes: 6
@@ -28,16 +28,4 @@ model:
     mse_warmup_epochs: 1
     train_num_samples: 16
     train_sample_steps: 5
-train:
-  seed: 0
-  batch_size: 16
-  train_stride: 1
-  val_stride: 10
-  learning_rate: 1.0e-3
-  weight_decay: 1.0e-4
-  lr_decay_epochs: 8
-  lr_decay: 0.5
-  gradient_clip: 1.0
-  max_epochs: 40
-  patience: 6
-  num_workers: 4
+train_block: full  # configs/train/full.yaml, unless --train-block says otherwise

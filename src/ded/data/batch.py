@@ -1,13 +1,41 @@
-"""The typed batch of scenes that every model takes (PROTOCOL section 2)."""
+"""Typed scenes: one ``SceneItem`` per anchor, padded into the ``Batch`` every model takes (PROTOCOL section 2)."""
 
 from __future__ import annotations
 
 from dataclasses import dataclass, fields
 
+import numpy as np
 import torch
 from torch import Tensor
 
 PARTITION_CODES = {"train": 0, "val": 1, "test": 2}
+
+
+@dataclass
+class SceneItem:
+    """One scene of N agents at an anchor frame, as numpy: what ``SceneDataset`` yields and ``collate_scenes`` pads.
+
+    All coordinates are metres, axis order (x lateral, y longitudinal). ``history`` and ``future`` are
+    relative to each agent's own position at the anchor frame, ``anchor_position``, which is in the
+    recording's frame.
+    """
+
+    history: np.ndarray  # (N, 16, 2) float32, agent-relative positions at f-30..f, m; 0 where not valid
+    history_valid: np.ndarray  # (N, 16) bool
+    future: np.ndarray  # (N, 25, 2) float32, agent-relative positions at f+2..f+50, m; 0 where not valid
+    future_valid: np.ndarray  # (N, 25) bool
+    anchor_position: np.ndarray  # (N, 2) float64, position at f in the recording frame, m
+    is_target: np.ndarray  # (N,) bool: full history and full future (scored agents)
+    partition: np.ndarray  # (N,) int64: 0 train, 1 val, 2 test (PARTITION_CODES)
+    lane_id: np.ndarray  # (N,) int64, -1 where unknown
+    vehicle_id: np.ndarray  # (N,) int64, as in the input file
+    track: np.ndarray  # (N,) int64, index of the track segment in the dataset
+    recording: np.int64  # index into the dataset's recordings
+    frame: np.int64  # anchor frame (10 Hz frame number of the input file)
+
+    @property
+    def num_agents(self) -> int:
+        return len(self.track)
 
 
 @dataclass

@@ -19,6 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ded.data.mat_reader import MAT_SPLIT_RULE, read_cslstm_mat
 from ded.data.readers import BENCHMARK_LOCATIONS, Recording, read_ngsim
 from ded.data.splits import SPLIT_RULES, split_vehicles
 from ded.errors import DedError
@@ -89,8 +90,6 @@ def prepare(
             "carry their own split and dataset ids); prepare them separately."
         )
     if mat_paths:  # the partition comes from the file names (TrainSet / ValSet / TestSet), not a rule
-        from ded.data.cslstm_mat import MAT_SPLIT_RULE
-
         split_rule = MAT_SPLIT_RULE
     out = Path(out)
     _check_replaceable(out)
@@ -107,8 +106,6 @@ def prepare(
     started = time.perf_counter()
     recordings: list[Recording] = []
     if mat_paths:
-        from ded.data.cslstm_mat import read_cslstm_mat
-
         recordings = read_cslstm_mat(mat_paths)
     else:
         for path in paths:

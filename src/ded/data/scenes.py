@@ -8,7 +8,7 @@ import numpy as np
 import torch
 from torch.utils.data import DataLoader, Dataset
 
-from ded.data.batch import PARTITION_CODES, Batch
+from ded.data.batch import PARTITION_CODES, Batch, SceneItem
 from ded.data.cache import TrajectoryCache
 from ded.errors import DedError
 from ded.units import DOWNSAMPLE, FUTURE_POINTS, HISTORY_FRAMES
@@ -27,7 +27,7 @@ def partition_codes(partition: str) -> tuple[int, ...]:
 
 
 class SceneDataset(Dataset):
-    """One item per anchor: the arrays of every agent present at that frame, as numpy.
+    """One ``SceneItem`` per anchor: the arrays of every agent present at that frame, as numpy.
 
     Args:
         cache: the prepared data.
@@ -75,7 +75,7 @@ class SceneDataset(Dataset):
     def __len__(self) -> int:
         return len(self.anchor_frame)
 
-    def __getitem__(self, index: int) -> dict[str, np.ndarray]:
+    def __getitem__(self, index: int) -> SceneItem:
         recording, frame = int(self.anchor_recording[index]), int(self.anchor_frame[index])
         k = int(np.searchsorted(self._keys, recording * (1 << 40) + frame))
         tracks = np.asarray(self.frame_tracks[self.frame_offsets[k] : self.frame_offsets[k + 1]])
@@ -89,38 +89,39 @@ class SceneDataset(Dataset):
         relative = np.where(valid[..., None], points - anchor[:, None], 0.0).astype(np.float32)
         n_history = len(HISTORY_OFFSETS)
         anchor_rows = self.row_start[tracks] + (frame - first)
-        return {
-            "history": relative[:, :n_history],
-            "history_valid": valid[:, :n_history],
-            "future": relative[:, n_history:],
-            "future_valid": valid[:, n_history:],
-            "anchor_position": anchor.astype(np.float64),
-            "is_target": valid.all(axis=1),
-            "partition": self.track_partition[tracks].astype(np.int64),
-            "lane_id": np.asarray(self.lane[anchor_rows]).astype(np.int64),
-            "vehicle_id": self.vehicle[tracks].astype(np.int64),
-            "track": tracks.astype(np.int64),
-            "recording": np.int64(recording),
-            "frame": np.int64(frame),
-        }
+        return SceneItem(
+            history=relative[:, :n_history],
+            history_valid=valid[:, :n_history],
+            future=relative[:, n_history:],
+            future_valid=valid[:, n_history:],
+            anchor_position=anchor.astype(np.float64),
+            is_target=valid.all(axis=1),
+            partition=self.track_partition[tracks].astype(np.int64),
+            lane_id=np.asarray(self.lane[anchor_rows]).astype(np.int64),
+            vehicle_id=self.vehicle[tracks].astype(np.int64),
+            track=tracks.astype(np.int64),
+            recording=np.int64(recording),
+            frame=np.int64(frame),
+        )
 
 
-def collate_scenes(scenes: Sequence[dict[str, np.ndarray]]) -> Batch:
+def collate_scenes(scenes: Sequence[SceneItem]) -> Batch:
     """Pad scenes to the largest agent count and stack them into a Batch."""
-    n_max = max(len(s["track"]) for s in scenes)
+    n_max = max(s.num_agents for s in scenes)
     b = len(scenes)
 
-    def padded(key: str, fill, dtype) -> np.ndarray:
-        first = scenes[0][key]
+    def padded(name: str, fill, dtype) -> np.ndarray:  # (B, N_max, ...) of the field ``name``
+        first = getattr(scenes[0], name)
         out = np.full((b, n_max, *first.shape[1:]), fill, dtype=dtype)
         for i, scene in enumerate(scenes):
-            out[i, : len(scene[key])] = scene[key]
+            values = getattr(scene, name)
+            out[i, : len(values)] = values
         return out
 
     anchor = padded("anchor_position", 0.0, np.float64)  # (B, N, 2) recording frame, m
     agent_valid = np.zeros((b, n_max), dtype=bool)
     for i, scene in enumerate(scenes):
-        agent_valid[i, : len(scene["track"])] = True
+        agent_valid[i, : scene.num_agents] = True
     count = agent_valid.sum(axis=1, keepdims=True)  # (B, 1)
     origin = (anchor * agent_valid[..., None]).sum(axis=1) / count  # (B, 2) mean agent position
     position = np.where(agent_valid[..., None], anchor - origin[:, None], 0.0)
@@ -137,8 +138,8 @@ def collate_scenes(scenes: Sequence[dict[str, np.ndarray]]) -> Batch:
         lane_id=torch.from_numpy(padded("lane_id", -1, np.int64)),
         vehicle_id=torch.from_numpy(padded("vehicle_id", -1, np.int64)),
         track=torch.from_numpy(padded("track", -1, np.int64)),
-        recording=torch.tensor([int(s["recording"]) for s in scenes], dtype=torch.int64),
-        frame=torch.tensor([int(s["frame"]) for s in scenes], dtype=torch.int64),
+        recording=torch.tensor([int(s.recording) for s in scenes], dtype=torch.int64),
+        frame=torch.tensor([int(s.frame) for s in scenes], dtype=torch.int64),
     )
 
 

@@ -13,6 +13,7 @@ from __future__ import annotations
 import logging
 import math
 import os
+import re
 import shutil
 import subprocess
 import tempfile
@@ -82,9 +83,17 @@ def recording_seeds(scenario_seed: int, seed: int, recordings: int) -> list[tupl
     return [(int(s[0]) % (2**31 - 1), int(s[1])) for s in states]
 
 
+SIMULATED_NAME = re.compile(r".+-v\d+-seed\d+-rec\d+")  # the stem recording_path gives
+
+
 def recording_path(out_dir: Path, scenario: ScenarioConfig, seed: int, index: int) -> Path:
-    """Where recording ``index`` of a run is written."""
+    """Where recording ``index`` of a run is written (its stem matches ``SIMULATED_NAME``)."""
     return Path(out_dir) / f"{scenario.name}-v{scenario.version}-seed{seed}-rec{index}.txt"
+
+
+def is_simulated(recording_name: str) -> bool:
+    """Whether a cache recording was written by `ded simulate` (by the name it gives its files)."""
+    return SIMULATED_NAME.fullmatch(recording_name) is not None
 
 
 def simulate(

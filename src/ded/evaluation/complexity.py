@@ -1,424 +1,29 @@
 """Model complexity for the paper's table II: parameters, FLOPs and CPU latency per scene.
 
-Works on any ``TrajectoryModel`` (indeed any ``nn.Module``): it walks the module tree and counts the
-operators that run, so nothing is special-cased per model.
-
-Convention: FLOPs = 2 x multiply-accumulates of the matrix products (mm, addmm, bmm, baddbmm,
-convolutions, attention, matrix-vector and dot products), as ``torch.utils.flop_counter`` counts
-them; bias additions, activations, normalisations, softmax and other element-wise work are not
-counted, for every model alike. One forward pass in inference mode (``model.eval()``,
-``torch.no_grad()``), so diffusion models are charged for every one of their ``S`` steps over all
-``M`` samples: the whole sampling loop runs under the counter.
-
-What ``FlopCounterMode`` misses on CPU (torch 2.13, checked in tests/test_complexity.py) and how it
-is made up for:
-
-* ``nn.LSTM`` runs as one ``aten::lstm`` kernel that has no formula and does not decompose: the
-  counter reports 0. Every call of an ``nn.RNNBase`` / ``nn.RNNCellBase`` module is counted
-  analytically by a forward hook, ``2 x tokens x gates x hidden x (input + hidden)`` per layer and
-  direction (the matrix products only, as above) and added to that module's count, but only when
-  the counter saw nothing inside that call (``nn.GRU``, ``nn.RNN`` and the cells do decompose into
-  counted ``mm`` on CPU, so they are not counted twice).
-* ``nn.MultiheadAttention`` and ``nn.TransformerEncoderLayer`` in eval mode take the fused "fast
-  path" (``aten::_native_multi_head_attention``, ``aten::_transformer_encoder_layer_fwd``): 0. The
-  fast path is switched off (``torch.backends.mha.set_fastpath_enabled(False)``) while counting and
-  restored afterwards; it computes the same products, so the count holds for it.
-* Scaled dot-product attention on CPU runs ``aten::_scaled_dot_product_flash_attention_for_cpu``,
-  which has no formula either (0 even with the fast path off): a formula is added, the same as
-  the counter's own for the CUDA kernels (``Q K^T`` and ``A V``, the full L x S score matrix,
-  masked or not); it equals the count of the math attention path.
-* ``aten::mv``, ``aten::addmv``, ``aten::dot`` and ``aten::vdot`` get formulas too.
-
-Operators that do arithmetic beyond element-wise work and still have no formula (e.g. the 2 x 2
-Cholesky factorisations and triangular solves of DED's kernel density) are listed with their call
-counts in ``FlopReport.uncounted_ops``, so that nothing is dropped silently.
-
-Latency is measured separately, with the model's ordinary inference path (fast path as configured),
-on ``threads`` CPU threads.
+FLOPs are counted by ``ded.evaluation.flops`` (its docstring states the convention and what torch's
+counter misses). Latency is measured separately, with the model's ordinary inference path (fast path
+as configured), on ``threads`` CPU threads. The scene is ``ded.data.synthetic.synthetic_scene``
+unless the caller gives one.
 """
 
 from __future__ import annotations
 
-import contextlib
-import math
 import time
-from collections import Counter, defaultdict
-from collections.abc import Iterator
-from dataclasses import dataclass, field
 
 import numpy as np
 import torch
 from torch import nn
-from torch.nn.utils.rnn import PackedSequence
-from torch.utils._python_dispatch import TorchDispatchMode
-from torch.utils.flop_counter import FlopCounterMode, flop_registry, sdpa_flop_count
 
 from ded.data.batch import Batch
-from ded.data.scenes import collate_scenes
-from ded.units import FUTURE_POINTS, HISTORY_POINTS, STEP_DT_S
-
-FLOP_CONVENTION = (
-    "FLOPs = 2 x multiply-accumulates of matrix products (linear, matmul, conv, attention, RNN gates), "
-    "as torch.utils.flop_counter counts them; element-wise work (bias, activations, norms, softmax) "
-    "not counted; one inference forward pass including every diffusion sampling step"
-)
-ROOT = ""  # the fully qualified name of the model itself
-_aten = torch.ops.aten
-# operator names that do more than element-wise work: any of them without a formula is reported
-_HEAVY_OP_WORDS = ("mm", "mv", "dot", "matmul", "conv", "lstm", "gru", "rnn", "attention", "linear", "einsum",
-                   "linalg", "cholesky", "solve", "transformer", "multi_head", "fft", "tensordot")
-_RNN_GATES = {"LSTM": 4, "GRU": 3, "RNN_TANH": 1, "RNN_RELU": 1}
+from ded.data.synthetic import synthetic_scene
+from ded.evaluation.flops import count_flops, seeded_inference
+from ded.models.base import TrajectoryModel
 
 
 # ----------------------------------------------------------------------------- parameters
 def count_parameters(model: nn.Module, trainable_only: bool = True) -> int:
     """Number of parameters (trainable ones only by default; buffers never count)."""
     return sum(p.numel() for p in model.parameters() if p.requires_grad or not trainable_only)
-
-
-# ----------------------------------------------------------------------------- the scene
-def synthetic_scene(
-    num_agents: int = 100,
-    seed: int = 0,
-    lanes: int = 5,
-    lane_width_m: float = 3.7,
-    speed_range_m_s: tuple[float, float] = (10.0, 30.0),
-    mean_gap_m: float = 30.0,
-    lane_change_share: float = 0.1,
-    partition: str = "test",
-) -> Batch:
-    """One deterministic highway scene of ``num_agents`` vehicles, every one a target of ``partition``.
-
-    The vehicles are spread over ``lanes`` lanes ``lane_width_m`` apart, about ``mean_gap_m`` apart
-    along each lane (gaps uniform in [0.5, 1.5] x mean), so that the default neighbour window
-    (+-30 m, +-8 m) holds a few vehicles of the own and the adjacent lanes. Each drives at a speed
-    drawn in ``speed_range_m_s`` (slower lanes on the right) with a small constant acceleration,
-    and ``lane_change_share`` of them change lane smoothly over 4 s around the anchor. Every agent
-    has its full 16-point history and 25-point future; the Batch is made by the project's own
-    ``collate_scenes`` from one scene record, exactly as ``SceneDataset`` produces them.
-    """
-    from ded.data.batch import PARTITION_CODES
-
-    if num_agents < 1 or lanes < 1:
-        raise ValueError(f"need at least one agent and one lane, got {num_agents} agents and {lanes} lanes")
-    rng = np.random.default_rng(seed)
-    lane = np.arange(num_agents) % lanes  # round robin: the lanes fill evenly
-    rng.shuffle(lane)
-    y0 = np.zeros(num_agents)
-    for index in range(lanes):  # positions along the road, lane by lane
-        members = np.flatnonzero(lane == index)
-        if len(members) == 0:  # fewer agents than lanes
-            continue
-        gaps = rng.uniform(0.5, 1.5, size=len(members)) * mean_gap_m
-        y0[members] = rng.uniform(0.0, mean_gap_m) + np.cumsum(gaps) - gaps[0]
-    low, high = speed_range_m_s
-    lane_mean = low + (high - low) * (0.3 + 0.4 * lane / max(lanes - 1, 1))  # faster to the left
-    speed = np.clip(lane_mean + rng.normal(0.0, 0.12 * (high - low), size=num_agents), low, high)
-    accel = rng.normal(0.0, 0.4, size=num_agents)  # m/s^2
-    # keep the speed inside the range over the whole 8 s window (-3 s .. 5 s)
-    accel = np.clip(accel, (low - speed) / 5.0, (high - speed) / 5.0)
-    accel = np.clip(accel, (speed - high) / 3.0, (speed - low) / 3.0)
-
-    t = np.concatenate([np.arange(-(HISTORY_POINTS - 1), 1), np.arange(1, FUTURE_POINTS + 1)]) * STEP_DT_S  # (41,)
-    y = y0[:, None] + speed[:, None] * t + 0.5 * accel[:, None] * t**2  # (N, 41)
-    x = np.repeat(((lane + 0.5) * lane_width_m)[:, None], len(t), axis=1)
-    changing = rng.random(num_agents) < lane_change_share
-    direction = np.where(lane == 0, 1.0, np.where(lane == lanes - 1, -1.0, rng.choice([-1.0, 1.0], num_agents)))
-    if lanes == 1:
-        changing[:] = False
-    start = rng.uniform(-2.0, 1.0, size=num_agents)  # s: the manoeuvre spans [start, start + 4]
-    ramp = np.clip((t[None, :] - start[:, None]) / 4.0, 0.0, 1.0)
-    x = x + np.where(changing, direction, 0.0)[:, None] * lane_width_m * (3 * ramp**2 - 2 * ramp**3)
-    points = np.stack([x, y], axis=-1)  # (N, 41, 2) recording frame, m
-    anchor = points[:, HISTORY_POINTS - 1]  # (N, 2)
-    relative = (points - anchor[:, None]).astype(np.float32)
-    scene = {
-        "history": relative[:, :HISTORY_POINTS],
-        "history_valid": np.ones((num_agents, HISTORY_POINTS), dtype=bool),
-        "future": relative[:, HISTORY_POINTS:],
-        "future_valid": np.ones((num_agents, FUTURE_POINTS), dtype=bool),
-        "anchor_position": anchor.astype(np.float64),
-        "is_target": np.ones(num_agents, dtype=bool),
-        "partition": np.full(num_agents, PARTITION_CODES[partition], dtype=np.int64),
-        "lane_id": (lane + 1).astype(np.int64),
-        "vehicle_id": np.arange(1, num_agents + 1, dtype=np.int64),
-        "track": np.arange(num_agents, dtype=np.int64),
-        "recording": np.int64(0),
-        "frame": np.int64(1000),
-    }
-    return collate_scenes([scene])
-
-
-# ----------------------------------------------------------------------------- FLOPs
-@dataclass
-class FlopReport:
-    """FLOPs of one forward pass, in total and per module (fully qualified names, ``""`` the model).
-
-    ``inclusive[name]`` is a module's whole subtree (what ran inside it and its children, whether
-    or not the module's own ``forward`` was called: DED's ``diffusion`` is reached only through its
-    ``denoiser``); ``exclusive[name]`` what ran while it was the innermost module running (the
-    model's own entry holds the work outside every submodule, e.g. DED's kernel density).
-    """
-
-    total: int
-    inclusive: dict[str, int]
-    exclusive: dict[str, int]
-    analytic: dict[str, int]  # per module, the analytic RNN FLOPs included above
-    counter_total: int  # FlopCounterMode's own total (extra formulas included, analytic RNNs not)
-    by_operator: dict[str, int]  # operator -> FLOPs ("analytic:LSTM" for the hooks' counts)
-    uncounted_ops: dict[str, int]  # operators with arithmetic but no formula -> calls
-    called: list[str]  # modules whose forward ran
-    top_level: list[str] = field(default_factory=list)  # names of the model's direct children
-
-    @property
-    def gflops(self) -> float:
-        return self.total / 1e9
-
-    def submodules(self, depth: int = 1) -> dict[str, int]:
-        """Inclusive FLOPs of the modules up to ``depth`` levels below the model (1: its children),
-        plus ``"(outside submodules)"`` for the model's own work."""
-        out = {name: flops for name, flops in self.inclusive.items()
-               if name and name.count(".") < depth}
-        out["(outside submodules)"] = self.exclusive.get(ROOT, 0)
-        return out
-
-    def used(self, name: str) -> bool:
-        """Whether ``name`` or any module below it ran."""
-        return any(c == name or c.startswith(name + ".") for c in self.called)
-
-    def zero_flop_modules(self, depth: int = 1) -> list[str]:
-        """Modules (up to ``depth``) that ran and hold parameters but were charged 0 FLOPs."""
-        return [name for name, flops in self.submodules(depth).items()
-                if name in self.inclusive and flops == 0 and self.used(name) and name in self._with_parameters]
-
-    _with_parameters: set[str] = field(default_factory=set, repr=False)
-
-    def to_dict(self, depth: int = 1) -> dict:
-        return {
-            "flops": self.total,
-            "gflops": self.gflops,
-            "flops_by_submodule": self.submodules(depth),
-            "flops_analytic": dict(self.analytic),
-            "flops_counter_total": self.counter_total,
-            "flops_by_operator": dict(self.by_operator),
-            "uncounted_ops": dict(self.uncounted_ops),
-            "convention": FLOP_CONVENTION,
-        }
-
-
-def rnn_flops(module: nn.Module, inputs: tuple) -> int:
-    """Analytic FLOPs (2 x MACs of the gate products) of one call of an RNN or RNN cell module.
-
-    ``nn.LSTM`` / ``nn.GRU`` / ``nn.RNN``: ``2 T B sum_{layer, direction} G H (I_l + H_r)``, with G
-    the gates (4, 3, 1), I_l the layer's input width (``input_size``, then ``D x H_out``), H_r the
-    recurrent width (``proj_size`` or H) and, with a projection, ``+ 2 T B H P`` per layer and
-    direction. Cells: the same for one step, one layer. Element-wise gate work is not counted.
-    """
-    x = inputs[0]
-    if isinstance(module, nn.RNNCellBase):
-        tokens = x.numel() // module.input_size
-        gates = {nn.LSTMCell: 4, nn.GRUCell: 3}.get(type(module), 1)
-        return 2 * tokens * gates * module.hidden_size * (module.input_size + module.hidden_size)
-    if not isinstance(module, nn.RNNBase):
-        raise TypeError(f"not an RNN module: {type(module).__name__}")
-    data = x.data if isinstance(x, PackedSequence) else x
-    tokens = data.numel() // module.input_size  # T x B (or the packed rows)
-    gates = _RNN_GATES[module.mode]
-    hidden, proj = module.hidden_size, getattr(module, "proj_size", 0)
-    out_width = proj or hidden
-    directions = 2 if module.bidirectional else 1
-    per_token = 0
-    for layer in range(module.num_layers):
-        width_in = module.input_size if layer == 0 else directions * out_width
-        per_token += directions * gates * hidden * (width_in + out_width)
-        if proj:
-            per_token += directions * hidden * proj
-    return 2 * tokens * per_token
-
-
-def _sdpa_cpu_flop(query, key, value, *args, out_val=None, **kwargs) -> int:
-    """``aten::_scaled_dot_product_flash_attention_for_cpu``: the counter's own SDPA formula."""
-    return sdpa_flop_count(query.shape, key.shape, value.shape)
-
-
-def _mv_flop(matrix, vector, *args, out_val=None, **kwargs) -> int:
-    return 2 * matrix.shape[-2] * matrix.shape[-1]
-
-
-def _addmv_flop(bias, matrix, vector, *args, out_val=None, **kwargs) -> int:
-    return 2 * matrix.shape[-2] * matrix.shape[-1]
-
-
-def _dot_flop(a, b, *args, out_val=None, **kwargs) -> int:
-    return 2 * a.numel()
-
-
-EXTRA_FORMULAS = {
-    _aten._scaled_dot_product_flash_attention_for_cpu: _sdpa_cpu_flop,
-    _aten.mv: _mv_flop,
-    _aten.addmv: _addmv_flop,
-    _aten.dot: _dot_flop,
-    _aten.vdot: _dot_flop,
-}
-
-
-class _ModuleStack:
-    """Which module of the model is running (innermost last), kept by global forward hooks."""
-
-    def __init__(self, model: nn.Module) -> None:
-        self.names = {id(m): name for name, m in model.named_modules()}
-        self.stack: list[str] = [ROOT]
-        self.called: set[str] = set()
-        self.on_enter = None
-        self.on_exit = None
-
-    @property
-    def current(self) -> str:
-        return self.stack[-1]
-
-    def _pre(self, module: nn.Module, inputs) -> None:
-        name = self.names.get(id(module))
-        if name is None:
-            return
-        self.stack.append(name)
-        self.called.add(name)
-        if self.on_enter is not None:
-            self.on_enter(module, name, inputs)
-
-    def _post(self, module: nn.Module, inputs, output) -> None:
-        name = self.names.get(id(module))
-        if name is None:
-            return
-        if self.on_exit is not None:
-            self.on_exit(module, name, inputs)
-        if len(self.stack) > 1 and self.stack[-1] == name:
-            self.stack.pop()
-        elif name in self.stack[1:]:  # an inner forward raised: unwind to this module
-            del self.stack[len(self.stack) - 1 - self.stack[::-1].index(name):]
-
-    @contextlib.contextmanager
-    def tracking(self) -> Iterator[_ModuleStack]:
-        pre = nn.modules.module.register_module_forward_pre_hook(self._pre)
-        post = nn.modules.module.register_module_forward_hook(self._post, always_call=True)
-        try:
-            yield self
-        finally:
-            pre.remove()
-            post.remove()
-
-
-class _LeafOps(TorchDispatchMode):
-    """Records the operators that actually execute (after the counter's decompositions)."""
-
-    def __init__(self) -> None:
-        super().__init__()
-        self.calls: Counter[str] = Counter()
-
-    def __torch_dispatch__(self, func, types, args=(), kwargs=None):
-        self.calls[str(func._overloadpacket)] += 1
-        return func(*args, **(kwargs or {}))
-
-
-@contextlib.contextmanager
-def mha_fastpath(enabled: bool) -> Iterator[None]:
-    """Set ``torch.backends.mha``'s fast path within the block, restored afterwards."""
-    before = torch.backends.mha.get_fastpath_enabled()
-    torch.backends.mha.set_fastpath_enabled(enabled)
-    try:
-        yield
-    finally:
-        torch.backends.mha.set_fastpath_enabled(before)
-
-
-@contextlib.contextmanager
-def _inference(model: nn.Module, seed: int | None) -> Iterator[None]:
-    """eval mode and no_grad, the global RNG seeded and restored, training mode restored."""
-    was_training = model.training
-    model.eval()
-    try:
-        with torch.random.fork_rng(devices=[]), torch.no_grad():
-            if seed is not None:
-                torch.manual_seed(seed)
-            yield
-    finally:
-        model.train(was_training)
-
-
-def count_flops(model: nn.Module, batch, *more_inputs, seed: int | None = 0, **kwargs) -> FlopReport:
-    """FLOPs of one inference forward pass ``model(batch, *more_inputs, **kwargs)`` (module docstring).
-
-    ``seed`` seeds the global RNG for the pass (diffusion noise; the caller's RNG state is restored).
-    """
-    ledger: dict[str, int] = defaultdict(int)
-    by_operator: dict[str, int] = defaultdict(int)
-    stack = _ModuleStack(model)
-
-    def attributed(formula):
-        def count(*args, **kw) -> int:
-            flops = int(formula(*args, **kw))
-            ledger[stack.current] += flops
-            return flops
-
-        count._get_raw = True  # the registry's formulas are already shape-wrapped; ours take raw args
-        return count
-
-    mapping = {op: attributed(formula) for op, formula in {**flop_registry, **EXTRA_FORMULAS}.items()}
-    analytic: dict[str, int] = defaultdict(int)
-    open_calls: list[tuple[str, int]] = []
-
-    def enter(module, name, inputs) -> None:
-        if isinstance(module, (nn.RNNBase, nn.RNNCellBase)):
-            open_calls.append((name, ledger[name]))
-
-    def leave(module, name, inputs) -> None:
-        if isinstance(module, (nn.RNNBase, nn.RNNCellBase)) and open_calls and open_calls[-1][0] == name:
-            _, before = open_calls.pop()
-            if ledger[name] == before:  # the counter saw nothing of this call (nn.LSTM on CPU)
-                flops = rnn_flops(module, inputs)
-                ledger[name] += flops
-                analytic[name] += flops
-                by_operator[f"analytic:{type(module).__name__}"] += flops
-
-    stack.on_enter, stack.on_exit = enter, leave
-    leaf_ops = _LeafOps()
-    counter = FlopCounterMode(display=False, custom_mapping=mapping)
-    with _inference(model, seed), mha_fastpath(False), stack.tracking(), leaf_ops, counter:
-        model(batch, *more_inputs, **kwargs)
-
-    for name, per_op in counter.get_flop_counts().get("Global", {}).items():
-        by_operator[str(name)] += per_op
-    known = {str(op) for op in mapping}
-    # the RNN kernels (aten.lstm, aten.mkldnn_rnn_layer, ...) are what the analytic hooks stand in for
-    analytic_words = ("lstm", "rnn", "gru") if analytic else ()
-
-    def uncounted_op(op: str) -> bool:
-        word = op.split(".")[-1]
-        return (op not in known and any(w in word for w in _HEAVY_OP_WORDS)
-                and not any(w in word for w in analytic_words))
-
-    uncounted = {op: calls for op, calls in sorted(leaf_ops.calls.items()) if uncounted_op(op)}
-    names = [name for name, _ in model.named_modules()]
-    exclusive = {name: ledger.get(name, 0) for name in names}
-    inclusive = {name: 0 for name in names}
-    for owner, flops in ledger.items():
-        for name in names:
-            if name == ROOT or owner == name or owner.startswith(name + "."):
-                inclusive[name] += flops
-    total = sum(ledger.values())
-    if total != counter.get_total_flops() + sum(analytic.values()):  # every counted op was attributed once
-        raise AssertionError(f"FLOP attribution mismatch: {total} vs {counter.get_total_flops()} + analytic")
-    return FlopReport(
-        total=total,
-        inclusive=inclusive,
-        exclusive=exclusive,
-        analytic=dict(analytic),
-        counter_total=counter.get_total_flops(),
-        by_operator=dict(by_operator),
-        uncounted_ops=uncounted,
-        called=sorted(stack.called),
-        top_level=[name for name, _ in model.named_children()],
-        _with_parameters={name for name, m in model.named_modules() if any(True for _ in m.parameters())},
-    )
 
 
 # ----------------------------------------------------------------------------- latency
@@ -439,7 +44,7 @@ def measure_latency(
     times = []
     try:
         torch.set_num_threads(threads)
-        with _inference(model, seed):
+        with seeded_inference(model, seed):
             for index in range(warmup + repeats):
                 start = time.perf_counter()
                 model(batch)
@@ -463,7 +68,7 @@ def measure_latency(
 
 # ----------------------------------------------------------------------------- table II
 def complexity_report(
-    model: nn.Module,
+    model: TrajectoryModel,
     num_agents: int = 100,
     seed: int = 0,
     threads: int = 1,
@@ -479,10 +84,10 @@ def complexity_report(
     batch = synthetic_scene(num_agents, seed=seed) if batch is None else batch
     flops = count_flops(model, batch, seed=seed)
     latency = measure_latency(model, batch, threads=threads, repeats=repeats, warmup=warmup, seed=seed)
-    describe = model.describe() if callable(getattr(model, "describe", None)) else None
+    describe = model.describe()
     scenes = batch.num_scenes
     return {
-        "model": getattr(model, "name", type(model).__name__),
+        "model": model.name,
         "parameters": count_parameters(model),
         "flops_per_scene": flops.total / scenes,
         "gflops_per_scene": flops.gflops / scenes,
@@ -502,14 +107,4 @@ def complexity_report(
     }
 
 
-def format_flops(flops: float) -> str:
-    """A FLOP count with a unit: 1.23 GFLOPs."""
-    if flops <= 0:
-        return "0 FLOPs"
-    exponent = min(int(math.log10(flops) // 3), 4)
-    unit = ["", "K", "M", "G", "T"][exponent]
-    return f"{flops / 10 ** (3 * exponent):.3g} {unit}FLOPs"
-
-
-__all__ = ["FLOP_CONVENTION", "FlopReport", "complexity_report", "count_flops", "count_parameters", "format_flops",
-           "measure_latency", "mha_fastpath", "rnn_flops", "synthetic_scene"]
+__all__ = ["complexity_report", "count_parameters", "measure_latency"]

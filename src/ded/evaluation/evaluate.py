@@ -102,7 +102,7 @@ def evaluate(
         "bootstrap": {"unit": "vehicle", "n_boot": n_boot, "seed": seed, "level": 0.95},
         "sampler": sampler,
         "seed": seed,
-        "model_details": model.describe() if hasattr(model, "describe") else {},
+        "model_details": model.describe(),
         "elapsed_s": round(elapsed, 3),
         **provenance(),
     }

@@ -2,12 +2,16 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import contextlib
+from collections.abc import Iterator
+from dataclasses import dataclass, fields, replace
 
 import torch
 from torch import Tensor, nn
 
 from ded.data.batch import Batch
+from ded.models.diffusion import SAMPLER_FIELDS, DiffusionConfig
+from ded.models.standardiser import ResidualStandardiser
 
 
 @dataclass
@@ -76,16 +80,86 @@ class LossTerms:
 
 
 class TrajectoryModel(nn.Module):
-    """Base class of every model: ``forward(batch) -> Prediction`` for all agents of each scene."""
+    """Base class of every model: ``forward(batch) -> Prediction`` for all agents of each scene.
+
+    The interface training, evaluation and the bench read (never ``hasattr``):
+
+    - ``name``, ``describe()``: what is printed beside a result; ``most_likely``: how the single
+      prediction is chosen (the bench's tables say it).
+    - ``standardiser``: the model's ``ResidualStandardiser`` when it standardises its outputs by
+      train statistics; ``fit_statistics`` fits it, ``statistics`` reports it.
+    - ``diffusion_settings()``: the diffusion config of a model that samples (None otherwise);
+      ``set_sampler(**changes)`` and the ``sampling(**changes)`` block change its sampling fields only,
+      ``sampler_description()`` is how a result names them.
+    - ``set_epoch``: told at every training epoch (the regimes of DED and the LSTM baselines).
+    """
 
     name: str = "model"
+    most_likely: str = "the mode of highest probability"
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.standardiser: ResidualStandardiser | None = None  # a model that standardises sets its own
 
     def forward(self, batch: Batch) -> Prediction:  # pragma: no cover - interface
         raise NotImplementedError
 
+    def describe(self) -> dict:
+        """The model's details printed and stored beside a result (none for a model without settings)."""
+        return {}
+
     def set_epoch(self, epoch: int) -> str | None:
         """Told at the start of every training epoch; returns a line to log when the regime changes."""
         return None
+
+    # ----------------------------------------------------------------- train statistics
+    def fit_statistics(self, batches, partition: str = "train") -> dict | None:
+        """Fit the standardiser on the targets of ``partition``; None for a model that has none."""
+        return None if self.standardiser is None else self.standardiser.fit(batches, partition)
+
+    def statistics(self) -> dict | None:
+        """The fitted statistics (e.g. of a checkpoint a fine-tune starts from), or None."""
+        return None if self.standardiser is None else self.standardiser.summary()
+
+    # ----------------------------------------------------------------- sampler
+    def diffusion_settings(self) -> DiffusionConfig | None:
+        """The diffusion config of a model that samples; None for one that does not."""
+        return None
+
+    def _store_diffusion_settings(self, settings: DiffusionConfig) -> None:
+        self.config = replace(self.config, diffusion=settings)
+
+    def set_sampler(self, **changes) -> None:
+        """Change sampling fields (``sampler``, ``sample_steps``, ``eta``, ``num_samples``, ...) of a
+        trained model; weights, schedule and T stay. Unknown or structural fields are refused."""
+        current = self.diffusion_settings()
+        if current is None:
+            raise ValueError(f"the {self.name} model has no diffusion sampler")
+        known = {f.name for f in fields(DiffusionConfig)}
+        if unknown := sorted(set(changes) - known):
+            raise ValueError(f"unknown sampler field(s) {', '.join(unknown)}; sampling fields are "
+                             f"{', '.join(SAMPLER_FIELDS)}")
+        if structural := sorted(k for k, v in changes.items() if k not in SAMPLER_FIELDS and getattr(current, k) != v):
+            raise ValueError(f"only sampling settings may change on a trained model, not {', '.join(structural)}")
+        updated = replace(current, **changes)
+        updated.validate()
+        self._store_diffusion_settings(updated)
+
+    @contextlib.contextmanager
+    def sampling(self, **changes) -> Iterator[dict | None]:
+        """The sampler with ``changes`` applied inside the block, the configured one restored after;
+        yields the sampler's description."""
+        configured = self.diffusion_settings()
+        self.set_sampler(**changes)
+        try:
+            yield self.sampler_description()
+        finally:
+            self._store_diffusion_settings(configured)
+
+    def sampler_description(self) -> dict | None:
+        """``{"sampler", "S", "eta", "M", "diffusion_steps"}`` of a sampling model, else None."""
+        settings = self.diffusion_settings()
+        return None if settings is None else settings.describe_sampler()
 
     @torch.no_grad()
     def predict(self, batch: Batch) -> Prediction:

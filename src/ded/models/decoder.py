@@ -7,29 +7,9 @@ from torch import Tensor, nn
 
 from ded.models.ded_config import DecoderConfig
 from ded.models.gaussian import gaussian_head
+from ded.models.paths import path_prior
 from ded.models.transformer import HistoryTokens, encoder
-from ded.units import FUTURE_POINTS, STEP_DT_S
-
-HORIZON_S = FUTURE_POINTS * STEP_DT_S  # 5.0
-
-
-def future_times(device: torch.device, dtype: torch.dtype) -> Tensor:
-    """(25,) seconds after the anchor: 0.2 .. 5.0."""
-    return torch.arange(1, FUTURE_POINTS + 1, device=device, dtype=dtype) * STEP_DT_S
-
-
-def path_prior(velocity: Tensor, endpoint: Tensor | None) -> Tensor:
-    """The path TP refines: constant acceleration from the current velocity to the endpoint.
-
-    ``p(t) = v t + (e - v T) (t / T)^2`` meets p(0) = 0, p'(0) = v and p(T) = e; with no endpoint
-    (ablation variant 3) it is constant velocity, ``p(t) = v t``.
-    velocity (A, 2) m/s, endpoint (A, 2) m or None -> (A, 25, 2) m.
-    """
-    t = future_times(velocity.device, velocity.dtype)[:, None]  # (25, 1)
-    prior = velocity[:, None] * t
-    if endpoint is None:
-        return prior
-    return prior + (endpoint - velocity * HORIZON_S)[:, None] * (t / HORIZON_S).square()
+from ded.units import FUTURE_POINTS
 
 
 class TrajectoryDecoder(nn.Module):

@@ -6,7 +6,7 @@ whose losses count.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 import torch
 import torch.nn.functional as F
@@ -15,13 +15,14 @@ from torch import Tensor
 from ded.data.batch import Batch
 from ded.models.base import LossTerms, Prediction, TrajectoryModel, scatter_modes
 from ded.models.calibration import calibrate
-from ded.models.decoder import HORIZON_S, TrajectoryDecoder
+from ded.models.decoder import TrajectoryDecoder
 from ded.models.ded_config import DEDConfig
-from ded.models.diffusion import DiffusionConfig, EndpointDiffusion, GaussianKDE
+from ded.models.diffusion import Denoiser, DiffusionConfig, GaussianDiffusion, GaussianKDE
 from ded.models.endpoint import EndpointProposer, winner_takes_all_loss
-from ded.models.features import last_step_velocity, scaled_features, target_statistics
+from ded.models.features import last_step_velocity, scaled_features
 from ded.models.gaussian import bivariate_normal_log_prob
 from ded.models.guidance import GuidanceExtractor
+from ded.models.standardiser import ResidualStandardiser
 
 
 @dataclass
@@ -51,22 +52,27 @@ class DED(TrajectoryModel):
     """
 
     name = "ded"
+    most_likely = "the mode of highest calibrated probability"
 
     def __init__(self, config: DEDConfig) -> None:
         super().__init__()
         self.config = config
         self.guidance = GuidanceExtractor(config.guidance)
         g = self.guidance.output_dim
-        self.diffusion = EndpointDiffusion(config.diffusion, g) if config.use_ed else None
+        d = config.diffusion
+        self.diffusion = GaussianDiffusion(
+            d, Denoiser(g, hidden=d.hidden, depth=d.depth, conditioning=d.conditioning, step_embedding=d.step_embedding),
+            event_shape=(2,),
+        ) if config.use_ed else None
         self.proposer = EndpointProposer(config.endpoint, config.num_modes) if config.use_ep else None
         use_endpoint = config.use_ep or config.use_ed
         self.decoder = TrajectoryDecoder(config.decoder, g, use_endpoint=use_endpoint)
-        # standardisation of the endpoint representation, fitted on train targets (fit_endpoint_statistics)
-        self.register_buffer("endpoint_mean", torch.zeros(2))
-        self.register_buffer("endpoint_std", torch.ones(2))
+        # the endpoint representation (CV residual by default), standardised by train statistics
+        self.standardiser = ResidualStandardiser("endpoint", config.endpoint_representation == "cv_residual")
         self.register_buffer("epoch", torch.zeros((), dtype=torch.long))  # training epoch, for the regime
         if not config.variant == "full":
             self.name = f"ded-{config.variant}"
+            self.most_likely = "one mode" if self.num_modes == 1 else "the mode of highest probability"
 
     def set_epoch(self, epoch: int) -> str | None:
         """Keep the epoch for the training regime; say when TP's loss or conditioning changes."""
@@ -82,38 +88,17 @@ class DED(TrajectoryModel):
     def num_modes(self) -> int:
         return self.config.num_modes if (self.config.use_ep or self.config.use_ed) else 1
 
-    def set_sampler(self, diffusion: DiffusionConfig) -> None:
-        """Change the sampling settings (sampler, S, eta, M) of a trained model; weights unchanged."""
-        diffusion.validate()
-        self.config = replace(self.config, diffusion=diffusion)
-        if self.diffusion is not None:
-            self.diffusion.config = diffusion
+    def diffusion_settings(self) -> DiffusionConfig | None:
+        return self.config.diffusion if self.config.use_ed else None
 
     # ----------------------------------------------------------------- representation
     def encode_endpoint(self, endpoint_m: Tensor, velocity: Tensor) -> Tensor:
         """Endpoint (..., 2) m -> the standardised representation (CV residual by default)."""
-        if self.config.endpoint_representation == "cv_residual":
-            endpoint_m = endpoint_m - velocity * HORIZON_S
-        return (endpoint_m - self.endpoint_mean) / self.endpoint_std
+        return self.standardiser.encode(endpoint_m, velocity)
 
     def decode_endpoint(self, representation: Tensor, velocity: Tensor) -> Tensor:
         """Inverse of ``encode_endpoint``; velocity broadcasts over sample axes: (A, 2) with (A, M, 2)."""
-        endpoint_m = representation * self.endpoint_std + self.endpoint_mean
-        if self.config.endpoint_representation == "cv_residual":
-            endpoint_m = endpoint_m + (velocity[:, None] if representation.dim() == 3 else velocity) * HORIZON_S
-        return endpoint_m
-
-    @torch.no_grad()
-    def fit_endpoint_statistics(self, batches, partition: str = "train", max_targets: int = 200_000) -> dict:
-        """Per-axis mean and std of the representation over the targets of ``partition``."""
-        self.endpoint_mean.zero_()
-        self.endpoint_std.fill_(1.0)
-        mean, std, count = target_statistics(
-            batches, partition, lambda future, velocity: self.encode_endpoint(future[:, -1], velocity), max_targets
-        )
-        self.endpoint_mean.copy_(mean)
-        self.endpoint_std.copy_(std)
-        return {"mean": self.endpoint_mean.tolist(), "std": self.endpoint_std.tolist(), "targets": count}
+        return self.standardiser.decode(representation, velocity)
 
     # ----------------------------------------------------------------- shared encoding
     def guidance_inputs(self, batch: Batch) -> tuple[Tensor, Tensor, Tensor, Tensor]:
@@ -147,7 +132,7 @@ class DED(TrajectoryModel):
         """ED's M endpoint samples (A, M, 2) in metres and their kernel density."""
         assert self.diffusion is not None
         cond = self._guidance_for("ed", inputs.guidance)
-        samples = self.diffusion.sample(cond, num_samples=num_samples, sample_steps=steps)  # (A, M, 2)
+        samples = self.diffusion.sample(cond, self.config.diffusion, num_samples=num_samples, sample_steps=steps)
         samples_m = self.decode_endpoint(samples, inputs.velocity)
         return samples_m, GaussianKDE(samples_m, floor=self.config.diffusion.bandwidth_floor_m)
 
@@ -239,13 +224,11 @@ class DED(TrajectoryModel):
 
     def describe(self) -> dict:
         """What is printed beside a result: variant, K, sampler, endpoint statistics."""
-        d = self.config.diffusion
         return {
             "variant": self.config.variant,
             "k": self.num_modes,
-            "sampler": {"sampler": d.sampler, "S": d.sample_steps, "eta": d.eta, "M": d.num_samples,
-                        "diffusion_steps": d.diffusion_steps} if self.config.use_ed else None,
+            "sampler": self.sampler_description(),
             "endpoint_representation": self.config.endpoint_representation,
-            "endpoint_mean": self.endpoint_mean.tolist(),
-            "endpoint_std": self.endpoint_std.tolist(),
+            "endpoint_mean": self.standardiser.mean.tolist(),
+            "endpoint_std": self.standardiser.std.tolist(),
         }

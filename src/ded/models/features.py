@@ -65,22 +65,3 @@ def last_step_velocity(history: Tensor, valid: Tensor) -> Tensor:
     step = history[..., -1, :] - history[..., -2, :]
     has_previous = valid[..., -2:].all(dim=-1, keepdim=True)
     return torch.where(has_previous, step / STEP_DT_S, torch.zeros_like(step))
-
-
-@torch.no_grad()
-def target_statistics(batches, partition: str, represent, max_targets: int = 200_000) -> tuple[Tensor, Tensor, int]:
-    """Mean and std over the targets of ``partition`` (at most about ``max_targets``) of
-    ``represent(future (T, 25, 2), velocity (T, 2))``, per trailing element, with the target count;
-    the std is floored at 1e-3. The statistics every model standardises its outputs by."""
-    values, count = [], 0
-    for batch in batches:
-        mask = batch.target_mask(partition)
-        velocity = last_step_velocity(batch.history[mask], batch.history_valid[mask])
-        values.append(represent(batch.future[mask], velocity))
-        count += int(mask.sum())
-        if count >= max_targets:
-            break
-    if count < 2:
-        raise ValueError(f"need at least two {partition} targets to fit the statistics, got {count}")
-    stacked = torch.cat(values).double()
-    return stacked.mean(0).float(), stacked.std(0).clamp_min(1e-3).float(), count

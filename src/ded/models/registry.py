@@ -1,78 +1,67 @@
-"""The trainable models by name: each with its typed config, its run config and its default preset."""
+"""Every model by name: one line each. The command line's ``--model`` choices, the bench's Table I
+and the contract test are all read from here, so adding a trained baseline means its model file,
+its preset (``ded/configs/NAME-cpu.yaml``) and one line below."""
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
-from typing import Any
+from dataclasses import dataclass
 
 from ded.errors import DedError
+from ded.models.base import TrajectoryModel
 from ded.models.baselines.cslstm import ConvSocialLSTM, CSLSTMConfig
+from ded.models.baselines.cv import ConstantVelocity
+from ded.models.baselines.cv_kalman import CVKalman
 from ded.models.baselines.mid import MIDConfig, MIDStyle
 from ded.models.baselines.pecnet import PECNetConfig, PECNetStyle
 from ded.models.baselines.vlstm import VanillaLSTM, VLSTMConfig
 from ded.models.ded import DED
 from ded.models.ded_config import DEDConfig
-from ded.training.config import RunConfig, TrainConfig
-
-
-@dataclass
-class VLSTMRunConfig:
-    """`ded train --model vlstm`: the V-LSTM and how to train it."""
-
-    model: VLSTMConfig = field(default_factory=VLSTMConfig)
-    train: TrainConfig = field(default_factory=TrainConfig)
-
-
-@dataclass
-class CSLSTMRunConfig:
-    """`ded train --model cslstm`: the CS-LSTM and how to train it."""
-
-    model: CSLSTMConfig = field(default_factory=CSLSTMConfig)
-    train: TrainConfig = field(default_factory=TrainConfig)
-
-
-@dataclass
-class PECNetRunConfig:
-    """`ded train --model pecnet`: the PECNet-style model and how to train it."""
-
-    model: PECNetConfig = field(default_factory=PECNetConfig)
-    train: TrainConfig = field(default_factory=TrainConfig)
-
-
-@dataclass
-class MIDRunConfig:
-    """`ded train --model mid`: the MID-style model and how to train it."""
-
-    model: MIDConfig = field(default_factory=MIDConfig)
-    train: TrainConfig = field(default_factory=TrainConfig)
 
 
 @dataclass(frozen=True)
 class Architecture:
-    """How to build one trainable model."""
+    """How to build one model.
 
-    run_config: type
-    build: Any
-    default_preset: str
-    fits_statistics: bool  # whether the model fits data statistics on train before training
+    ``config`` is the typed model config of a trained model (None: an untrained baseline, built from
+    the cache's train partition by ``ded.evaluation.baselines.build_untrained``); ``preset`` its default YAML in ``ded/configs``.
+    """
+
+    name: str
+    label: str  # as printed in tables
+    model: type[TrajectoryModel]
+    config: type | None = None
+    preset: str | None = None
+    fits_on_train: bool = False  # an untrained baseline whose parameters are fitted on train (cv-kalman)
+
+    @property
+    def trained(self) -> bool:
+        return self.config is not None
 
 
-ARCHITECTURES = {
-    "ded": Architecture(RunConfig, DED, "ded-cpu", True),
-    "vlstm": Architecture(VLSTMRunConfig, VanillaLSTM, "vlstm-cpu", False),
-    "cslstm": Architecture(CSLSTMRunConfig, ConvSocialLSTM, "cslstm-cpu", False),
-    "cslstm-m": Architecture(CSLSTMRunConfig, ConvSocialLSTM, "cslstm-m-cpu", False),
-    "pecnet": Architecture(PECNetRunConfig, PECNetStyle, "pecnet-cpu", True),
-    "mid": Architecture(MIDRunConfig, MIDStyle, "mid-cpu", True),
-}
+ARCHITECTURES: dict[str, Architecture] = {a.name: a for a in (
+    Architecture("cv", "CV", ConstantVelocity),
+    Architecture("cv-kalman", "CV-Kalman", CVKalman, fits_on_train=True),
+    Architecture("vlstm", "V-LSTM", VanillaLSTM, VLSTMConfig, "vlstm-cpu"),
+    Architecture("cslstm", "CS-LSTM", ConvSocialLSTM, CSLSTMConfig, "cslstm-cpu"),
+    Architecture("cslstm-m", "CS-LSTM(M)", ConvSocialLSTM, CSLSTMConfig, "cslstm-m-cpu"),
+    Architecture("pecnet", "PECNet-style", PECNetStyle, PECNetConfig, "pecnet-cpu"),
+    Architecture("mid", "MID-style", MIDStyle, MIDConfig, "mid-cpu"),
+    Architecture("ded", "DED (ours)", DED, DEDConfig, "ded-cpu"),
+)}
+TRAINED = tuple(name for name, a in ARCHITECTURES.items() if a.trained)
+UNTRAINED = tuple(name for name, a in ARCHITECTURES.items() if not a.trained)
 
 
 def architecture(name: str) -> Architecture:
     """The architecture called ``name``; unknown names are a user error."""
     if name not in ARCHITECTURES:
-        raise DedError(f"unknown model {name!r}; trainable models are {', '.join(ARCHITECTURES)}.")
+        raise DedError(f"unknown model {name!r}; models are {', '.join(ARCHITECTURES)}.")
     return ARCHITECTURES[name]
 
 
-__all__ = ["ARCHITECTURES", "Architecture", "CSLSTMConfig", "CSLSTMRunConfig", "DEDConfig", "MIDConfig",
-           "MIDRunConfig", "PECNetConfig", "PECNetRunConfig", "VLSTMConfig", "VLSTMRunConfig", "architecture"]
+def build(name: str, config) -> TrajectoryModel:
+    """A trained architecture's model, freshly initialised from its typed ``config``."""
+    arch = architecture(name)
+    if not arch.trained:
+        raise DedError(f"{name} is not trained; build it with build_untrained.")
+    return arch.model(config)

@@ -1,10 +1,30 @@
-"""Training settings and the run config (model + training) that a YAML preset fills."""
+"""The run config of every trained model, and the one path that resolves it.
+
+A run config is a model block (the architecture's typed config, from its preset in ``ded/configs``)
+and a train block (``TrainConfig``). The train block is written once per kind of data in
+``ded/configs/train/NAME.yaml`` and merged under every preset, so every model trains with the same
+block on the same data: ``real`` for real NGSIM, ``sim`` for ``ded simulate`` recordings (chosen
+from the cache's recordings), or the one a preset names (``train_block: demo``), or ``--train-block``.
+
+``resolve_run_config`` is the one merge: dataclass defaults <- train block <- preset <- a base
+(a run's own config on resume, a checkpoint's model on init-from) <- ``key=value`` overrides, every
+step validated by OmegaConf against the typed schema.
+"""
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+import functools
+from dataclasses import dataclass, field, make_dataclass
+from typing import Any
 
-from ded.models.ded_config import DEDConfig
+from omegaconf import OmegaConf
+
+from ded.config import PACKAGE_CONFIGS, load_config, resolve_config_path
+from ded.data.simulator import is_simulated
+from ded.errors import DedError
+from ded.models.registry import architecture
+
+TRAIN_BLOCKS = PACKAGE_CONFIGS / "train"
 
 
 @dataclass
@@ -32,7 +52,72 @@ class TrainConfig:
 
 @dataclass
 class RunConfig:
-    """Everything `ded train` needs: the model and how to train it."""
+    """Everything `ded train` needs: the model (its architecture's typed config) and how to train it."""
 
-    model: DEDConfig = field(default_factory=DEDConfig)
+    model: Any = None
     train: TrainConfig = field(default_factory=TrainConfig)
+
+
+@functools.cache
+def run_config_schema(architecture_name: str) -> type[RunConfig]:
+    """``RunConfig`` with its model block typed by the architecture's config, so that OmegaConf checks it."""
+    model_config = architecture(architecture_name).config
+    if model_config is None:
+        raise DedError(f"{architecture_name} is not a trained model; it has no run config.")
+    return make_dataclass(
+        f"RunConfig_{architecture_name.replace('-', '_')}", [("model", model_config, field(default_factory=model_config))],
+        bases=(RunConfig,),
+    )
+
+
+def train_block_names() -> list[str]:
+    return sorted(path.stem for path in TRAIN_BLOCKS.glob("*.yaml"))
+
+
+def default_train_block(recording_names: list[str]) -> str:
+    """``sim`` for a cache whose recordings all come from `ded simulate`, else ``real``."""
+    return "sim" if recording_names and all(is_simulated(name) for name in recording_names) else "real"
+
+
+def _train_block(name: str) -> dict:
+    path = TRAIN_BLOCKS / f"{name}.yaml"
+    if not path.is_file():
+        raise DedError(f"unknown train block {name!r}; the train blocks are {', '.join(train_block_names())}.")
+    return {"train": OmegaConf.to_container(OmegaConf.load(path))}
+
+
+def resolve_run_config(
+    architecture_name: str,
+    preset: str | None = None,
+    train_block: str | None = None,
+    recording_names: list[str] | None = None,
+    base: dict | None = None,
+    overrides: list[str] | None = None,
+) -> RunConfig:
+    """The run config of ``architecture_name``: see the module docstring for the order of the merge.
+
+    Args:
+        preset: a preset name or YAML file (default: the architecture's); None with a ``base`` that
+            holds a whole run config (resume) uses no preset.
+        train_block: a name in ``ded/configs/train`` (default: the preset's ``train_block``, else by data).
+        recording_names: the cache's recordings, to choose the train block by data.
+        base: a run config (or part of one) as plain dicts, merged over the preset.
+        overrides: ``section.key=value`` strings (``model.num_modes=3``, ``train.max_minutes=6``).
+    """
+    sources: list[dict | str] = []
+    preset_config: dict = {}
+    if preset is not None or base is None:
+        path = resolve_config_path(preset or architecture(architecture_name).preset)
+        preset_config = OmegaConf.to_container(OmegaConf.load(path)) or {}
+        named_block = preset_config.pop("train_block", None)
+        train_block = train_block or named_block
+    if base is None or "train" not in base or train_block is not None:
+        sources.append(_train_block(train_block or default_train_block(recording_names or [])))
+    sources.append(preset_config)
+    if base is not None:
+        sources.append(base)
+    return load_config(run_config_schema(architecture_name), sources, overrides=overrides)
+
+
+__all__ = ["RunConfig", "TrainConfig", "default_train_block", "resolve_run_config", "run_config_schema",
+           "train_block_names"]

@@ -7,7 +7,7 @@ import json
 import logging
 import time
 import warnings
-from dataclasses import replace
+from dataclasses import dataclass
 from pathlib import Path
 
 import lightning as L
@@ -19,11 +19,12 @@ from ded.config import to_dict
 from ded.data.cache import TrajectoryCache
 from ded.data.scenes import SceneDataset, scene_loader
 from ded.errors import DedError
+from ded.evaluation.evaluate import score_loader
 from ded.io import atomic_path
-from ded.models.base import TrajectoryModel
-from ded.models.registry import architecture
-from ded.training.checkpoint import load_checkpoint, save_checkpoint
-from ded.training.config import RunConfig
+from ded.models.baselines.cv import ConstantVelocity
+from ded.models.checkpoint import load_checkpoint, save_checkpoint
+from ded.models.registry import TRAINED, build
+from ded.training.config import RunConfig, resolve_run_config
 from ded.training.module import TrajectoryLightning
 
 MONITOR = "val_rmse_5s"
@@ -38,8 +39,9 @@ class ExportBest(Callback):
         extra: provenance stored beside it (data, cache key, endpoint statistics).
     """
 
-    def __init__(self, path: Path, run_config: RunConfig, extra: dict) -> None:
+    def __init__(self, path: Path, architecture: str, run_config: RunConfig, extra: dict) -> None:
         self.path = path
+        self.architecture = architecture
         self.run_config = run_config
         self.extra = extra
         self.best = float("inf")
@@ -60,39 +62,79 @@ class ExportBest(Callback):
         val_rmse = [float(trainer.callback_metrics[f"val_rmse_{h}s"]) for h in range(1, 6)]
         train = {**self.extra, "epoch": trainer.current_epoch, "val_rmse_m": val_rmse,
                  "train_seconds_so_far": round(time.perf_counter() - self.started, 1)}
-        save_checkpoint(self.path, module.model.name, module.model, to_dict(self.run_config), {"train": train})
+        save_checkpoint(self.path, self.architecture, module.model, to_dict(self.run_config), {"train": train})
 
 
-def train(
+@dataclass(frozen=True)
+class RunPlan:
+    """A training run, resolved: what to train, with which config, from which weights."""
+
+    data: Path
+    out: Path
+    architecture: str
+    config: RunConfig
+    resume: bool = False
+    init_from: Path | None = None
+    init_state: dict | None = None  # the weights a fine-tune starts from
+
+
+def plan_run(
     data: str | Path,
     out: str | Path,
-    run_config,
+    model: str | None = None,
+    preset: str | None = None,
+    train_block: str | None = None,
+    overrides: list[str] | None = None,
     resume: bool = False,
     init_from: str | Path | None = None,
-    model_name: str = "ded",
-    max_epochs: int | None = None,
-    max_minutes: float | None = None,
-    progress: bool = True,
-) -> dict:
+) -> RunPlan:
+    """The one path from what a user asked for to a run config (`ded train`, `ded bench`, `ded demo`).
+
+    A new run merges the train block (chosen by the cache's data, or named), the preset (default: the
+    model's) and ``overrides``. ``resume`` continues ``out`` with the run's own config (plus
+    overrides); ``init_from`` keeps that checkpoint's architecture and model config, and takes the
+    training settings from the block and preset. Each checkpoint is read once.
+    """
+    data, out = Path(data), Path(out)
+    if resume and init_from is not None:
+        raise DedError("--resume continues a run and --init-from starts one; give one of them.")
+    recordings = TrajectoryCache.open(data).recording_names
+    base, init_state, source = None, None, None
+    if resume:
+        if not (out / "best.pt").is_file():
+            raise DedError(f"{out}: nothing to resume (no best.pt); start without --resume.")
+        source = out / "best.pt"
+        payload = load_checkpoint(source)
+        base = payload["config"]
+    elif init_from is not None:
+        source = Path(init_from)
+        payload = load_checkpoint(source)
+        base, init_state = {"model": payload["config"]["model"]}, payload["state_dict"]
+    if source is not None:
+        if model is not None and model != payload["architecture"]:
+            raise DedError(f"{source}: holds a {payload['architecture']} model, not {model}; drop --model.")
+        model = payload["architecture"]
+    model = model or "ded"
+    if model not in TRAINED:
+        raise DedError(f"unknown trainable model {model!r}; trainable models are {', '.join(TRAINED)}.")
+    config = resolve_run_config(model, preset=preset, train_block=train_block, recording_names=recordings,
+                                base=base, overrides=overrides)
+    return RunPlan(data, out, model, config, resume, Path(init_from) if init_from else None, init_state)
+
+
+def train(plan: RunPlan, progress: bool = True) -> dict:
     """Train, validate each epoch on a strided val subset, early-stop, and export ``OUT/best.pt``.
 
-    With ``init_from``, training starts from the weights (and endpoint statistics) of that checkpoint
-    (fine-tuning, e.g. from a model trained on simulated data); ``run_config.model`` must describe
-    the same architecture (the command line takes it from the checkpoint).
+    With ``plan.init_state``, training starts from those weights and endpoint statistics
+    (fine-tuning, e.g. from a model trained on simulated data).
 
     Returns the training summary that is also written to ``OUT/train-summary.json``.
     """
-    out = Path(out)
-    cfg = run_config.train
-    if max_epochs is not None:
-        cfg = replace(cfg, max_epochs=max_epochs)
-    if max_minutes is not None:
-        cfg = replace(cfg, max_minutes=max_minutes)
-    run_config = replace(run_config, train=cfg)
+    data, out, run_config, cfg = plan.data, plan.out, plan.config, plan.config.train
     last = out / "lightning" / "last.ckpt"
-    if resume and not last.is_file():
+    if plan.resume and not last.is_file():
         raise DedError(f"{out}: nothing to resume (no lightning/last.ckpt); start without --resume.")
-    if not resume and (out / "best.pt").exists():
+    if not plan.resume and (out / "best.pt").exists():
         raise DedError(f"{out}: already holds a trained run (best.pt); pass --resume or choose another --out.")
     if cfg.threads > 0:
         torch.set_num_threads(cfg.threads)
@@ -112,45 +154,39 @@ def train(
         f"{cfg.val_stride}), where constant velocity scores RMSE {' / '.join(f'{v:.2f}' for v in cv_val_rmse)} m",
         flush=True,
     )
-    arch = architecture(model_name)
-    model = arch.build(run_config.model)
-    if init_from is not None:
+    model = build(plan.architecture, run_config.model)
+    if plan.init_state is not None:
         try:
-            model.load_state_dict(load_checkpoint(init_from)["state_dict"], strict=True)
+            model.load_state_dict(plan.init_state, strict=True)
         except RuntimeError as error:
             raise DedError(
-                f"{init_from}: its weights do not fit this run's model config ({str(error).splitlines()[0]}); "
+                f"{plan.init_from}: its weights do not fit this run's model config ({str(error).splitlines()[0]}); "
                 "only settings that keep the architecture (regime, calibration, sampler) may change."
             ) from None
-        statistics = {"from_checkpoint": str(init_from)}
-        if hasattr(model, "endpoint_mean"):
-            statistics.update(mean=model.endpoint_mean.tolist(), std=model.endpoint_std.tolist())
-    elif arch.fits_statistics:
-        statistics = model.fit_endpoint_statistics(
-            scene_loader(SceneDataset(cache, "train", stride=5), batch_size=32)
-        )
+        fitted = model.statistics()
+        statistics = None if fitted is None else {"from_checkpoint": str(plan.init_from), **fitted}
     else:
-        statistics = None
+        statistics = model.fit_statistics(scene_loader(SceneDataset(cache, "train", stride=5), batch_size=32))
     module = TrajectoryLightning(model, cfg)
     extra = {
-        "architecture": model_name,
+        "architecture": plan.architecture,
         "data_files": cache.meta["files"], "cache_key": cache.meta["key"], "split_rule": cache.meta["split_rule"],
         "train_scenes": len(train_set), "val_scenes": len(val_set), "endpoint_statistics": statistics,
         "parameters": int(sum(p.numel() for p in model.parameters())),
         "cv_val_rmse_m": cv_val_rmse,
-        "init_from": str(init_from) if init_from is not None else None,
+        "init_from": str(plan.init_from) if plan.init_from is not None else None,
     }
     out.mkdir(parents=True, exist_ok=True)
     callbacks = [
         ModelCheckpoint(dirpath=out / "lightning", filename="best", monitor=MONITOR, mode="min", save_last=True),
         EarlyStopping(monitor=MONITOR, mode="min", patience=cfg.patience),
-        ExportBest(out / "best.pt", run_config, extra),
+        ExportBest(out / "best.pt", plan.architecture, run_config, extra),
     ]
     # Lightning's start-up chatter (accelerator lines, tips) is not ours to print
     logging.getLogger("lightning.pytorch.utilities.rank_zero").setLevel(logging.WARNING)
     logging.getLogger("lightning.fabric").setLevel(logging.WARNING)
     # a resumed run logs beside the earlier logs (logs/resume-1/metrics.csv, ...), never over them
-    log_version = f"resume-{len(list((out / 'logs').glob('resume-*'))) + 1}" if resume else ""
+    log_version = f"resume-{len(list((out / 'logs').glob('resume-*'))) + 1}" if plan.resume else ""
     trainer = L.Trainer(
         max_epochs=cfg.max_epochs,
         max_time=dt.timedelta(minutes=cfg.max_minutes) if cfg.max_minutes > 0 else None,
@@ -174,7 +210,7 @@ def train(
             module,
             scene_loader(train_set, batch_size=cfg.batch_size, shuffle=True, num_workers=cfg.num_workers, seed=cfg.seed),
             val_loader,
-            ckpt_path=str(last) if resume else None,
+            ckpt_path=str(last) if plan.resume else None,
         )
         if not (out / "best.pt").is_file():  # the time budget ran out before the first validation
             trainer.validate(module, val_loader, verbose=False)
@@ -195,24 +231,5 @@ def train(
 
 def constant_velocity_rmse(dataset: SceneDataset, batch_size: int) -> list[float]:
     """RMSE at 1..5 s of constant velocity on the targets of ``dataset``'s partition (the bar to beat)."""
-    from ded.evaluation.evaluate import score_loader
-    from ded.models.baselines.cv import ConstantVelocity
-
     scores = score_loader(ConstantVelocity(), scene_loader(dataset, batch_size=batch_size), dataset.partition)
     return [round(v, 4) for v in scores["rmse_m"]]
-
-
-def load_model(path: str | Path) -> tuple[TrajectoryModel, dict]:
-    """Rebuild a trained model from a checkpoint written by `ded train`; returns it and the payload."""
-    from ded.config import load_config
-
-    payload = load_checkpoint(path)
-    arch = architecture(payload.get("train", {}).get("architecture", "ded"))
-    run_config = load_config(arch.run_config, payload["config"])
-    model = arch.build(run_config.model)
-    try:
-        model.load_state_dict(payload["state_dict"], strict=True)
-    except RuntimeError as error:
-        raise DedError(f"{path}: its weights do not fit its config ({str(error).splitlines()[0]}).") from None
-    model.eval()
-    return model, payload

@@ -90,6 +90,7 @@ class ConvSocialLSTM(LSTMGaussianBaseline):
     def __init__(self, config: CSLSTMConfig) -> None:
         super().__init__(config)
         self.name = "cslstm-m" if config.manoeuvres else "cslstm"
+        self.most_likely = "the manoeuvre with the highest predicted probability" if config.manoeuvres else "one mode"
         extra = LATERAL + LONGITUDINAL if config.manoeuvres else 0
         self.dynamics = nn.Sequential(nn.Linear(config.encoder_hidden, config.dynamics), nn.LeakyReLU(0.1))
         self.social = nn.Sequential(

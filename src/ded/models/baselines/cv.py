@@ -17,6 +17,7 @@ class ConstantVelocity(TrajectoryModel):
     """
 
     name = "cv"
+    most_likely = "one mode: the last velocity held"
 
     def forward(self, batch: Batch) -> Prediction:
         last_step = batch.history[:, :, -1] - batch.history[:, :, -2]  # (B, N, 2) m per 0.2 s

@@ -9,9 +9,9 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from ded.models.base import TrajectoryModel
-from ded.models.decoder import path_prior
 from ded.models.features import last_step_velocity
 from ded.models.gaussian import bivariate_normal_log_prob, gaussian_head
+from ded.models.paths import path_prior
 
 
 @dataclass

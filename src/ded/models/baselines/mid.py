@@ -3,7 +3,7 @@ Trajectory Prediction via Motion Indeterminacy Diffusion"; DESIGN, Baselines).
 
 A GE-like encoder (the same LSTM + windowed graph attention as DED's GE) conditions a Transformer
 denoiser ``eps_theta(Y_k, k, gi)`` over the 25 future points of each agent, with
-``diffusion_steps = 100`` and the DDPM and DDIM samplers shared with DED's endpoint diffusion.
+``diffusion_steps = 100`` and the one Gaussian diffusion (schedule, loss, DDPM and DDIM samplers) that DED's ED uses too.
 
 The diffused variable is the future's residual from constant velocity, standardised per step and
 axis with training-set statistics stored in the checkpoint (as DED's endpoint representation;
@@ -14,22 +14,18 @@ standard deviation), so that an NLL can be reported beside its RMSE.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 
 import torch
-import torch.nn.functional as F
 from torch import Tensor, nn
 
 from ded.data.batch import Batch
 from ded.models.base import LossTerms, Prediction, TrajectoryModel, scatter_modes
-from ded.models.decoder import future_times
 from ded.models.ded_config import GuidanceConfig
-from ded.models.diffusion import DiffusionConfig
-from ded.models.diffusion.denoiser import sinusoidal_embedding
-from ded.models.diffusion.samplers import ddim_sample, ddpm_sample, q_sample
-from ded.models.diffusion.schedule import make_schedule
-from ded.models.features import last_step_velocity, scaled_features, target_statistics
+from ded.models.diffusion import DiffusionConfig, GaussianDiffusion, sinusoidal_embedding
+from ded.models.features import last_step_velocity, scaled_features
 from ded.models.guidance import GuidanceExtractor
+from ded.models.standardiser import ResidualStandardiser
 from ded.models.transformer import encoder
 from ded.units import FUTURE_POINTS
 
@@ -94,51 +90,28 @@ class MIDStyle(TrajectoryModel):
     """
 
     name = "mid"
+    most_likely = "one mode: the mean of the M sampled futures"
 
     def __init__(self, config: MIDConfig) -> None:
         super().__init__()
-        config.diffusion.validate()
         self.config = config
         self.guidance = GuidanceExtractor(config.guidance)
-        self.denoiser = PathDenoiser(config.denoiser, self.guidance.output_dim)
-        self.schedule = make_schedule(config.diffusion.schedule, config.diffusion.diffusion_steps)
-        self._schedule_key = (config.diffusion.schedule, config.diffusion.diffusion_steps)
-        # standardisation of the CV residual per (step, axis), fitted on train (fit_endpoint_statistics)
-        self.register_buffer("residual_mean", torch.zeros(FUTURE_POINTS, 2))
-        self.register_buffer("residual_std", torch.ones(FUTURE_POINTS, 2))
+        denoiser = PathDenoiser(config.denoiser, self.guidance.output_dim)
+        self.diffusion = GaussianDiffusion(config.diffusion, denoiser, event_shape=(FUTURE_POINTS * 2,))
+        # the CV residual of the whole future, standardised per (step, axis) by train statistics
+        self.standardiser = ResidualStandardiser("path")
+
+    def diffusion_settings(self) -> DiffusionConfig:
+        return self.config.diffusion
 
     # ----------------------------------------------------------------- representation
-    def _cv_path(self, velocity: Tensor) -> Tensor:
-        """(A, 2) m/s -> (A, 25, 2) m, the constant-velocity path."""
-        return velocity[:, None] * future_times(velocity.device, velocity.dtype)[:, None]
-
     def encode_future(self, future: Tensor, velocity: Tensor) -> Tensor:
         """(A, 25, 2) m -> (A, 50) standardised residual from constant velocity."""
-        return ((future - self._cv_path(velocity) - self.residual_mean) / self.residual_std).flatten(1)
+        return self.standardiser.encode(future, velocity).flatten(1)
 
     def decode_future(self, representation: Tensor, velocity: Tensor) -> Tensor:
         """(A, M, 50) -> (A, M, 25, 2) m."""
-        residual = representation.unflatten(-1, (FUTURE_POINTS, 2)) * self.residual_std + self.residual_mean
-        return residual + self._cv_path(velocity)[:, None]
-
-    @torch.no_grad()
-    def fit_endpoint_statistics(self, batches, partition: str = "train", max_targets: int = 200_000) -> dict:
-        """Per-step, per-axis mean and std of the CV residual of the whole future over ``partition``
-        (the name is the one every statistics-fitting model answers to in training)."""
-        mean, std, count = target_statistics(
-            batches, partition, lambda future, velocity: future - self._cv_path(velocity), max_targets
-        )
-        self.residual_mean.copy_(mean)
-        self.residual_std.copy_(std)
-        return {"mean_at_5s": self.residual_mean[-1].tolist(), "std_at_5s": self.residual_std[-1].tolist(),
-                "targets": count}
-
-    def set_sampler(self, diffusion: DiffusionConfig) -> None:
-        """Change the sampling settings (sampler, S, eta, M) of a trained model; weights unchanged."""
-        diffusion.validate()
-        if (diffusion.schedule, diffusion.diffusion_steps) != self._schedule_key:
-            raise ValueError("only sampling settings may change on a trained model, not its schedule or T")
-        self.config = replace(self.config, diffusion=diffusion)
+        return self.standardiser.decode(representation.unflatten(-1, (FUTURE_POINTS, 2)), velocity)
 
     # ----------------------------------------------------------------- model
     def _guidance(self, batch: Batch, select: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor]:
@@ -151,15 +124,7 @@ class MIDStyle(TrajectoryModel):
     @torch.no_grad()
     def sample(self, guidance: Tensor, velocity: Tensor, num_samples: int | None = None) -> Tensor:
         """M future samples per agent with the configured sampler: (A, M, 25, 2) m."""
-        d = self.config.diffusion
-        m = d.num_samples if num_samples is None else num_samples
-        schedule = self.schedule.to(guidance.device)
-        if d.sampler == "ddpm":
-            samples = ddpm_sample(self.denoiser, schedule, guidance, m, d.ddpm_variance, None, d.clip_denoised,
-                                  event_shape=(FUTURE_POINTS * 2,))
-        else:
-            samples = ddim_sample(self.denoiser, schedule, guidance, m, d.sample_steps, d.eta, None,
-                                  d.clip_denoised, event_shape=(FUTURE_POINTS * 2,))
+        samples = self.diffusion.sample(guidance, self.config.diffusion, num_samples=num_samples)
         return self.decode_future(samples, velocity)
 
     def forward(self, batch: Batch) -> Prediction:
@@ -184,16 +149,10 @@ class MIDStyle(TrajectoryModel):
             zero = batch.future.new_zeros((), requires_grad=True)
             return LossTerms(zero, {"noise_mse": zero.detach()}, 0)
         y0 = self.encode_future(batch.future[mask], velocity)  # (A, 50)
-        k = torch.randint(0, self.config.diffusion.diffusion_steps, (len(y0),), device=y0.device)
-        noise = torch.randn_like(y0)
-        y_k = q_sample(self.schedule.to(y0.device), y0, k, noise)
-        loss = F.mse_loss(self.denoiser(y_k, k, guidance), noise)
+        loss = self.diffusion.loss(y0, guidance)
         return LossTerms(loss, {"noise_mse": loss.detach()}, int(mask.sum()))
 
     def describe(self) -> dict:
-        d = self.config.diffusion
-        return {"model": "mid", "k": 1,
-                "sampler": {"sampler": d.sampler, "S": d.sample_steps if d.sampler == "ddim" else d.diffusion_steps,
-                            "eta": d.eta, "M": d.num_samples, "diffusion_steps": d.diffusion_steps},
+        return {"model": "mid", "k": 1, "sampler": self.sampler_description(),
                 "most_likely": "the mean of the M sampled futures; sigma and rho are the samples' moments",
                 "representation": "CV residual of the 25-point future, standardised per step and axis on train"}

@@ -29,9 +29,10 @@ from torch import Tensor, nn
 
 from ded.data.batch import Batch
 from ded.models.base import LossTerms, Prediction, TrajectoryModel
-from ded.models.decoder import HORIZON_S, path_prior
-from ded.models.features import last_step_velocity, scaled_features, target_statistics
+from ded.models.features import last_step_velocity, scaled_features
 from ded.models.guidance import window_neighbours
+from ded.models.paths import path_prior
+from ded.models.standardiser import ResidualStandardiser
 from ded.units import FUTURE_POINTS, HISTORY_POINTS
 
 
@@ -102,6 +103,7 @@ class PECNetStyle(TrajectoryModel):
     """
 
     name = "pecnet"
+    most_likely = "the mode decoded from the latent z = 0 (the prior's mode)"
 
     def __init__(self, config: PECNetConfig) -> None:
         super().__init__()
@@ -115,27 +117,14 @@ class PECNetStyle(TrajectoryModel):
         self.pooling = SocialPooling(past_dim + endpoint_dim, config.pooling_dim, config.pooling_rounds)
         self.predictor = mlp([past_dim + endpoint_dim, *config.predictor_hidden, (FUTURE_POINTS - 1) * 2],
                              zero_last=True)
-        self.register_buffer("endpoint_mean", torch.zeros(2))
-        self.register_buffer("endpoint_std", torch.ones(2))
+        self.standardiser = ResidualStandardiser("endpoint")  # the endpoint's CV residual, train statistics
 
     # ----------------------------------------------------------------- representation
     def to_representation(self, endpoint_m: Tensor, velocity: Tensor) -> Tensor:
-        return (endpoint_m - velocity * HORIZON_S - self.endpoint_mean) / self.endpoint_std
+        return self.standardiser.encode(endpoint_m, velocity)
 
     def from_representation(self, representation: Tensor, velocity: Tensor) -> Tensor:
-        return representation * self.endpoint_std + self.endpoint_mean + velocity * HORIZON_S
-
-    @torch.no_grad()
-    def fit_endpoint_statistics(self, batches, partition: str = "train", max_targets: int = 200_000) -> dict:
-        """Per-axis mean and std of the endpoint's residual from constant velocity over ``partition``."""
-        self.endpoint_mean.zero_()
-        self.endpoint_std.fill_(1.0)
-        mean, std, count = target_statistics(
-            batches, partition, lambda future, velocity: self.to_representation(future[:, -1], velocity), max_targets
-        )
-        self.endpoint_mean.copy_(mean)
-        self.endpoint_std.copy_(std)
-        return {"mean": self.endpoint_mean.tolist(), "std": self.endpoint_std.tolist(), "targets": count}
+        return self.standardiser.decode(representation, velocity)
 
     # ----------------------------------------------------------------- parts
     def _scene_inputs(self, batch: Batch) -> tuple[Tensor, Tensor, Tensor, Tensor]:
@@ -155,7 +144,7 @@ class PECNetStyle(TrajectoryModel):
         endpoint_m = self.from_representation(endpoint_repr, velocity)
         lead = velocity.shape[:-1]
         prior = path_prior(velocity.reshape(-1, 2), endpoint_m.reshape(-1, 2)).reshape(*lead, FUTURE_POINTS, 2)
-        residual = self.predictor(pooled).unflatten(-1, (FUTURE_POINTS - 1, 2)) * self.endpoint_std
+        residual = self.predictor(pooled).unflatten(-1, (FUTURE_POINTS - 1, 2)) * self.standardiser.std
         residual = torch.cat([residual, residual.new_zeros(*lead, 1, 2)], dim=-2)  # the endpoint is the guess
         return prior + residual
 
@@ -198,7 +187,7 @@ class PECNetStyle(TrajectoryModel):
         trajectory = self._trajectory(past, guess, velocity, index, valid)
         endpoint_loss = F.mse_loss(guess[mask], target_repr[mask])
         kl = (-0.5 * (1 + log_var - mean.square() - log_var.exp()).sum(-1))[mask].mean()
-        scale = self.endpoint_std.clamp_min(0.1)
+        scale = self.standardiser.std.clamp_min(0.1)
         trajectory_loss = F.mse_loss(trajectory[mask] / scale, batch.future[mask] / scale)
         total = endpoint_loss + cfg.kl_weight * kl + cfg.trajectory_weight * trajectory_loss
         return LossTerms(total, {"endpoint": endpoint_loss.detach(), "kl": kl.detach(),
@@ -210,4 +199,4 @@ class PECNetStyle(TrajectoryModel):
                 "sample_sigma": cfg.sample_sigma,
                 "most_likely": "the decoding at the prior mean z = 0 (probabilities follow the latents' density)",
                 "representation": "endpoint as CV residual, standardised per axis on train",
-                "endpoint_mean": self.endpoint_mean.tolist(), "endpoint_std": self.endpoint_std.tolist()}
+                "endpoint_mean": self.standardiser.mean.tolist(), "endpoint_std": self.standardiser.std.tolist()}

@@ -31,6 +31,7 @@ class VanillaLSTM(LSTMGaussianBaseline):
     """
 
     name = "vlstm"
+    most_likely = "one mode"
 
     def __init__(self, config: VLSTMConfig) -> None:
         super().__init__(config)

@@ -1,8 +1,12 @@
-"""ED, the endpoint diffusion: schedules, denoiser, samplers, kernel density and the module."""
+"""The diffusion of DED's ED and of MID: schedules, denoiser, samplers, kernel density and the module."""
 
 from ded.models.diffusion.denoiser import Denoiser, sinusoidal_embedding
 from ded.models.diffusion.density import GaussianKDE, scott_factor
-from ded.models.diffusion.endpoint_diffusion import DiffusionConfig, EndpointDiffusion
+from ded.models.diffusion.gaussian_diffusion import (
+    SAMPLER_FIELDS,
+    DiffusionConfig,
+    GaussianDiffusion,
+)
 from ded.models.diffusion.samplers import (
     StepOutput,
     ddim_sample,
@@ -23,7 +27,8 @@ from ded.models.diffusion.schedule import (
 __all__ = [
     "Denoiser",
     "DiffusionConfig",
-    "EndpointDiffusion",
+    "GaussianDiffusion",
+    "SAMPLER_FIELDS",
     "GaussianKDE",
     "Schedule",
     "StepOutput",

@@ -1,0 +1,79 @@
+"""What the bench runs: its settings and the rows of the paper's tables.
+
+The rows: Table I is every model of the registry, Table III the ablations.
+
+The labels come from ``ded.models.registry`` and each model says how it picks its most likely
+prediction (``TrajectoryModel.most_likely``); this file keeps only what is the bench's own: the
+paper's figures beside ours and the ablation variants.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+from ded.models.registry import ARCHITECTURES
+
+
+@dataclass(frozen=True)
+class Entry:
+    """One row of the paper's tables: how to build, train and label it."""
+
+    name: str
+    label: str
+    table: str  # "I" or "III"
+    arch: str | None  # a trainable architecture, or None for an untrained baseline (cv, cv-kalman)
+    preset: str | None = None
+    overrides: tuple[str, ...] = ()
+    paper: tuple[float, ...] | None = None  # the paper's RMSE (m) at 1..5 s on full NGSIM
+
+
+# the paper's Table I, RMSE (m) at 1..5 s on full NGSIM; a model it does not have gets no figures
+PAPER_RMSE = {
+    "cv": (0.73, 1.78, 3.13, 4.78, 6.68),
+    "vlstm": (0.68, 1.65, 2.91, 4.46, 6.27),
+    "cslstm": (0.61, 1.27, 2.09, 3.10, 4.37),
+    "cslstm-m": (0.62, 1.29, 2.13, 3.20, 4.52),
+    "pecnet": (0.53, 1.13, 1.90, 2.96, 4.26),
+    "mid": (0.48, 1.01, 1.75, 2.84, 3.99),
+    "ded": (0.32, 0.83, 1.59, 2.46, 3.52),
+}
+ABLATIONS = (
+    Entry("ded-variant1", "variant 1 (without EP)", "III", "ded", "ded-cpu", ("model.variant=variant1",),
+          paper=(0.45, 1.04, 1.78, 2.71, 3.84)),
+    Entry("ded-variant2", "variant 2 (without ED)", "III", "ded", "ded-cpu", ("model.variant=variant2",),
+          paper=(0.51, 1.07, 2.06, 3.04, 4.33)),
+    Entry("ded-variant3", "variant 3 (without both)", "III", "ded", "ded-cpu", ("model.variant=variant3",),
+          paper=(0.59, 1.30, 2.23, 3.25, 4.47)),
+)
+ENTRIES: tuple[Entry, ...] = tuple(
+    Entry(a.name, a.label, "I", a.name if a.trained else None, a.preset, paper=PAPER_RMSE.get(a.name))
+    for a in ARCHITECTURES.values()
+) + ABLATIONS
+ENTRY_NAMES = tuple(entry.name for entry in ENTRIES)
+# table II: the paper's relative FLOPs and parameters (DED = 1)
+PAPER_COMPLEXITY = {"ded": (1.0, 1.0), "pecnet": (1.07, 6.12), "mid": (5.61, 2.94)}
+SAMPLING_MODELS = ("ded", "mid")  # the ones scored with DDIM and, on a subsample, with DDPM
+
+
+def entry_named(name: str) -> Entry:
+    return next(e for e in ENTRIES if e.name == name)
+
+
+@dataclass(frozen=True)
+class BenchSettings:
+    data: Path
+    out: Path
+    name: str
+    minutes_per_model: float = 5.0
+    seed: int = 0
+    test_stride: int = 1
+    ddpm_stride: int = 20
+    models: tuple[str, ...] = ENTRY_NAMES
+    results: Path | None = None
+    quick: bool = False
+    batch_size: int = 16
+    bootstrap: int = 1000
+    latency_agents: int = 100
+    latency_repeats: int = 10
+    command: str = ""

@@ -1,0 +1,69 @@
+"""What every command group shares: argument types, output checks, the cache's counts table."""
+
+from __future__ import annotations
+
+import argparse
+import os
+from pathlib import Path
+
+from ded.errors import DedError
+
+
+def positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {value}")
+    return value
+
+
+def positive_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a positive number, got {text!r}") from None
+    if not value > 0:
+        raise argparse.ArgumentTypeError(f"expected a positive number, got {value}")
+    return value
+
+
+def check_output_file(path: Path | None, flag: str, suffixes: tuple[str, ...]) -> None:
+    """Fail before the work, not after it: an output path must be a writable file of a known kind."""
+    if path is None:
+        return
+    if path.suffix.lower() not in suffixes:
+        raise DedError(f"{path}: {flag} must end in {' or '.join(suffixes)}.")
+    if path.is_dir():
+        raise DedError(f"{path}: {flag} names a folder; give a file name.")
+    parent = path.parent if str(path.parent) else Path(".")
+    existing = next((p for p in (parent, *parent.parents) if p.exists()), Path("."))
+    if not existing.is_dir() or not os.access(existing, os.W_OK):
+        raise DedError(f"{path}: {flag} cannot be written ({existing} is not a writable folder).")
+
+
+def format_counts(meta: dict) -> str:
+    """The counts of a prepared cache as a small table."""
+    counts = meta["counts"]
+    lines = [
+        f"recordings {counts['recordings']} | rows {counts['rows']:,} | vehicles {counts['vehicles']:,} | "
+        f"segments {counts['segments']:,} ({counts['segment_splits']} splits at frame gaps) | "
+        f"split rule {meta['split_rule']}",
+        f"{'partition':<10}{'vehicles':>10}{'segments':>10}{'anchors':>10}{'targets':>12}",
+    ]
+    for name, row in counts["partitions"].items():
+        lines.append(
+            f"{name:<10}{row['vehicles']:>10,}{row['segments']:>10,}{row['anchors']:>10,}{row['targets']:>12,}"
+        )
+    return "\n".join(lines)
+
+
+def sampler_overrides(samples: int | None, steps: int | None) -> list[str]:
+    """``--samples`` / ``--steps`` as the model-config overrides every other setting uses."""
+    overrides = []
+    if samples is not None:
+        overrides.append(f"diffusion.num_samples={samples}")
+    if steps is not None:
+        overrides.append(f"diffusion.sample_steps={steps}")
+    return overrides

@@ -1,0 +1,92 @@
+"""`ded evaluate` and `ded predict`: inference only (nothing here imports the training layer or Lightning)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from ded.cli.common import check_output_file, positive_int, sampler_overrides
+from ded.models.registry import UNTRAINED
+
+
+def add_parsers(commands) -> None:
+    evaluate = commands.add_parser("evaluate", help="score a model on a partition of a cache")
+    evaluate.add_argument("--data", required=True, type=Path, metavar="CACHE")
+    source = evaluate.add_mutually_exclusive_group(required=True)
+    source.add_argument("--model", choices=UNTRAINED, help="an untrained baseline")
+    source.add_argument("--checkpoint", type=Path, metavar="CKPT", help="a model trained by `ded train`")
+    evaluate.add_argument("--samples", type=positive_int, help="ED samples per agent M (default: the config's)")
+    evaluate.add_argument("--steps", type=positive_int, help="DDIM sampling steps S (default: the config's)")
+    evaluate.add_argument("--split", choices=("train", "val", "test", "all"), default="test")
+    evaluate.add_argument("--stride", type=positive_int, default=1, help="anchor stride (default 1)")
+    evaluate.add_argument("--export", type=Path, metavar="FILE", help="predictions, .csv or .parquet")
+    evaluate.add_argument("--json", type=Path, metavar="FILE", help="write the metrics JSON here")
+    evaluate.add_argument("--batch-size", type=positive_int, default=16, help="scenes per batch")
+    evaluate.add_argument("--seed", type=int, default=0)
+    evaluate.add_argument("--bootstrap", type=positive_int, default=1000, help="bootstrap resamples")
+    evaluate.set_defaults(run=run_evaluate)
+
+    predict = commands.add_parser("predict", help="predict every agent with a full history in raw NGSIM files")
+    predict.add_argument("files", nargs="+", type=Path, metavar="FILE")
+    predict.add_argument("--checkpoint", required=True, type=Path, metavar="CKPT")
+    predict.add_argument("--out", required=True, type=Path, metavar="F", help=".csv or .parquet")
+    predict.add_argument("--stride", type=positive_int, default=1, help="anchor stride (default 1)")
+    predict.add_argument("--samples", type=positive_int, help="ED samples per agent M")
+    predict.add_argument("--steps", type=positive_int, help="DDIM sampling steps S")
+    predict.add_argument("--batch-size", type=positive_int, default=16, help="scenes per batch")
+    predict.add_argument("--seed", type=int, default=0)
+    predict.add_argument("--all-locations", action="store_true")
+    predict.set_defaults(run=run_predict)
+
+
+def run_evaluate(args: argparse.Namespace) -> int:
+    from ded.data.cache import TrajectoryCache
+    from ded.evaluation.baselines import build_untrained
+    from ded.evaluation.evaluate import evaluate, format_result, write_result_json
+    from ded.models.checkpoint import load_model
+
+    check_output_file(args.json, "--json", (".json",))
+    check_output_file(args.export, "--export", (".csv", ".parquet"))
+    cache = TrajectoryCache.open(args.data)
+    if args.checkpoint is not None:
+        model, _ = load_model(args.checkpoint, sampler_overrides(args.samples, args.steps))
+    else:
+        model = build_untrained(args.model, cache)
+    result = evaluate(
+        model, cache, partition=args.split, stride=args.stride, batch_size=args.batch_size,
+        export=args.export, n_boot=args.bootstrap, seed=args.seed, progress=sys.stderr.isatty(),
+        checkpoint=str(args.checkpoint) if args.checkpoint else None, sampler=model.sampler_description(),
+    )
+    print(format_result(result))
+    if result["model_details"]:
+        print("model: " + json.dumps(result["model_details"]))
+    if args.export:
+        print(f"predictions: {args.export} ({result['export']['rows']:,} rows)")
+    if args.json:
+        write_result_json(result, args.json)
+        print(f"metrics JSON: {args.json}")
+    return 0
+
+
+def run_predict(args: argparse.Namespace) -> int:
+    import tempfile
+
+    from ded.data.cache import TrajectoryCache, prepare
+    from ded.data.readers import BENCHMARK_LOCATIONS
+    from ded.evaluation.predict import predict_cache
+    from ded.models.checkpoint import load_model
+
+    check_output_file(args.out, "--out", (".csv", ".parquet"))
+    model, _ = load_model(args.checkpoint, sampler_overrides(args.samples, args.steps))
+    with tempfile.TemporaryDirectory(prefix="ded-predict-") as work:
+        prepare(args.files, Path(work) / "cache", locations=None if args.all_locations else BENCHMARK_LOCATIONS)
+        cache = TrajectoryCache.open(Path(work) / "cache")
+        summary = predict_cache(model, cache, args.out, stride=args.stride, batch_size=args.batch_size,
+                                seed=args.seed, progress=sys.stderr.isatty())
+    print(
+        f"predicted {summary['agents']:,} agent-anchors in {summary['scenes']:,} scenes "
+        f"({summary['rows']:,} rows, K={model.describe().get('k')}, sampler {model.sampler_description()}) -> {args.out}"
+    )
+    return 0

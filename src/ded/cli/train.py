@@ -1,0 +1,51 @@
+"""`ded train`: one learned model on the train partition of a cache, selected on val."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from ded.cli.common import positive_float, positive_int
+from ded.models.registry import TRAINED
+
+
+def add_parsers(commands) -> None:
+    train = commands.add_parser("train", help="train DED or a learned baseline on train, select on val")
+    train.add_argument("--data", required=True, type=Path, metavar="CACHE")
+    train.add_argument("--model", choices=TRAINED,
+                       help="the architecture (default: ded, or the one of --resume's run / --init-from's checkpoint)")
+    train.add_argument("--config", help="model preset or YAML file (default: MODEL-cpu; with --resume, the run's own)")
+    train.add_argument("--train-block", metavar="NAME",
+                       help="training settings from configs/train/NAME.yaml (default: the preset's, else real or "
+                            "sim by the cache's recordings)")
+    train.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                       help="override a config value, e.g. --set model.num_modes=3 (repeatable)")
+    train.add_argument("--out", required=True, type=Path, metavar="RUN")
+    budget = train.add_mutually_exclusive_group()
+    budget.add_argument("--max-epochs", type=positive_int, help="the same as --set train.max_epochs=N")
+    budget.add_argument("--max-minutes", type=positive_float, help="the same as --set train.max_minutes=M")
+    train.add_argument("--resume", action="store_true", help="continue RUN from its last epoch")
+    train.add_argument("--init-from", type=Path, metavar="CKPT",
+                       help="start from this checkpoint's weights (fine-tuning); its model config is kept")
+    train.add_argument("--no-progress", action="store_true", help="no progress bar")
+    train.set_defaults(run=run_train)
+
+
+def run_train(args: argparse.Namespace) -> int:
+    from ded.training.train import plan_run, train
+
+    overrides = list(args.set)
+    if args.max_epochs is not None:
+        overrides.append(f"train.max_epochs={args.max_epochs}")
+    if args.max_minutes is not None:
+        overrides.append(f"train.max_minutes={args.max_minutes:g}")
+    plan = plan_run(args.data, args.out, model=args.model, preset=args.config, train_block=args.train_block,
+                    overrides=overrides, resume=args.resume, init_from=args.init_from)
+    summary = train(plan, progress=not args.no_progress and sys.stderr.isatty())
+    print(
+        f"trained {summary['parameters']:,}-parameter {plan.architecture} for {summary['epochs_run']} epochs in "
+        f"{summary['train_seconds']:.0f} s; best val RMSE at 5 s {summary['best_val_rmse_5s_m']:.2f} m "
+        f"-> {summary['best_checkpoint']}"
+    )
+    return 0

@@ -1,0 +1,158 @@
+"""One conditional Gaussian diffusion over samples of any event shape (DESIGN, item 2; paper III-B).
+
+DED's ED diffuses each agent's 2-D endpoint, the MID-style baseline the whole 25-point future; both
+are this module with their own denoiser ``eps_theta(x_k, k, cond)`` and event shape. It owns the
+schedule, the noise-MSE loss and the DDPM / DDIM samplers. It works in whatever space it is given
+(the callers diffuse a standardised residual from constant velocity, ``ded.models.standardiser``).
+
+Its sampling settings are not stored here: the model's ``config.diffusion`` is the one place they
+live, changed through ``TrajectoryModel.set_sampler`` / ``sampling`` and passed to ``sample``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from torch import Tensor, nn
+from torch.nn import functional as F
+
+from ded.models.diffusion.denoiser import CONDITIONINGS
+from ded.models.diffusion.samplers import DDPM_VARIANCES, ddim_sample, ddpm_sample, q_sample
+from ded.models.diffusion.schedule import SCHEDULES, Schedule, make_schedule
+
+SAMPLERS = ("ddpm", "ddim")
+# the fields of DiffusionConfig that may change on a trained model (all others shape its weights or schedule)
+SAMPLER_FIELDS = ("sampler", "sample_steps", "eta", "ddpm_variance", "num_samples", "clip_denoised")
+
+
+@dataclass
+class DiffusionConfig:
+    """Hyper-parameters of a diffusion; the sampling defaults (DDIM, S = 10, M = 32) are DESIGN's.
+
+    ``hidden``, ``depth``, ``conditioning`` and ``step_embedding`` size ED's MLP denoiser (MID has its own).
+    """
+
+    diffusion_steps: int = 100  # T
+    schedule: str = "linear"  # "linear" (the paper's "decreases uniformly") | "cosine"
+    sampler: str = "ddim"  # "ddpm" | "ddim"
+    sample_steps: int = 10  # S, DDIM only
+    eta: float = 0.0  # DDIM only: 0 deterministic given x_T, 1 = DDPM with beta_tilde at S = T
+    ddpm_variance: str = "beta_tilde"  # DDPM only: "beta" (the paper's) | "beta_tilde"
+    num_samples: int = 32  # M samples per agent
+    hidden: int = 128  # denoiser MLP width
+    depth: int = 3  # denoiser residual blocks
+    conditioning: str = "film"  # "film" | "concat"
+    step_embedding: int = 64  # sinusoidal step embedding width
+    bandwidth_floor_m: float = 0.1  # KDE floor per axis, metres (the caller converts it)
+    clip_denoised: float = 5.0  # clamp the predicted x_0 to +-this (standardised units); 0: off
+
+    def __post_init__(self) -> None:
+        self.validate()
+
+    def validate(self) -> None:
+        """Raise ValueError on any choice outside its list or any out-of-range number."""
+        _check_choice("schedule", self.schedule, tuple(SCHEDULES))
+        _check_choice("sampler", self.sampler, SAMPLERS)
+        _check_choice("ddpm_variance", self.ddpm_variance, DDPM_VARIANCES)
+        _check_choice("conditioning", self.conditioning, CONDITIONINGS)
+        if self.diffusion_steps < 1:
+            raise ValueError(f"diffusion_steps must be positive, got {self.diffusion_steps}")
+        if not 1 <= self.sample_steps <= self.diffusion_steps:
+            raise ValueError(
+                f"sample_steps must be in [1, diffusion_steps={self.diffusion_steps}], "
+                f"got {self.sample_steps}"
+            )
+        if self.eta < 0:
+            raise ValueError(f"eta must be non-negative, got {self.eta}")
+        if self.num_samples < 1:
+            raise ValueError(f"num_samples must be positive, got {self.num_samples}")
+        if self.bandwidth_floor_m < 0:
+            raise ValueError(
+                f"bandwidth_floor_m must be non-negative, got {self.bandwidth_floor_m}"
+            )
+
+    def describe_sampler(self) -> dict:
+        """The sampling settings as printed beside a result (S is T for DDPM, which runs every step)."""
+        steps = self.sample_steps if self.sampler == "ddim" else self.diffusion_steps
+        return {"sampler": self.sampler, "S": steps, "eta": self.eta, "M": self.num_samples,
+                "diffusion_steps": self.diffusion_steps}
+
+
+class GaussianDiffusion(nn.Module):
+    """Conditional DDPM over samples of ``event_shape``: the noise-MSE loss and DDPM / DDIM sampling.
+
+    Args:
+        config: the diffusion's hyper-parameters (validated here); its schedule and T are fixed at build.
+        denoiser: ``eps_theta(x_k (..., *E), k (...) int64, cond (..., C)) -> (..., *E)``.
+        event_shape: the shape of one diffused sample: (2,) for an endpoint, (50,) for MID's future.
+    """
+
+    def __init__(self, config: DiffusionConfig, denoiser: nn.Module, event_shape: tuple[int, ...]) -> None:
+        super().__init__()
+        config.validate()
+        self.schedule_key = (config.schedule, config.diffusion_steps)
+        self.schedule = make_schedule(config.schedule, config.diffusion_steps)  # float64, CPU
+        self._schedules: dict[torch.device, Schedule] = {self.schedule.betas.device: self.schedule}
+        self.denoiser = denoiser
+        self.event_shape = tuple(event_shape)
+
+    def check_settings(self, settings: DiffusionConfig) -> None:
+        """Refuse settings whose schedule or T differ from the ones this diffusion was built (trained) with."""
+        if (settings.schedule, settings.diffusion_steps) != self.schedule_key:
+            raise ValueError(
+                "only sampling settings may change on a trained model, not its schedule or diffusion_steps "
+                f"({self.schedule_key} -> {(settings.schedule, settings.diffusion_steps)})"
+            )
+
+    def loss(self, x0: Tensor, cond: Tensor, generator: torch.Generator | None = None) -> Tensor:
+        """The simple loss ``E ||eps - eps_theta(sqrt(abar_k) x0 + sqrt(1-abar_k) eps, k, f)||^2``.
+
+        Ho et al. 2020, eq. 14: k uniform over the T steps, one (k, eps) draw per sample.
+        x0 (A, *E) clean samples, cond (A, C) -> scalar mean over samples and elements.
+        """
+        k = torch.randint(0, self.schedule.steps, (x0.shape[0],), generator=generator, device=x0.device)  # (A,)
+        noise = torch.randn(x0.shape, generator=generator, device=x0.device, dtype=x0.dtype)
+        x_k = q_sample(self._schedule_on(x0.device), x0, k, noise)
+        return F.mse_loss(self.denoiser(x_k, k, cond), noise)
+
+    @torch.no_grad()
+    def sample(
+        self,
+        cond: Tensor,
+        settings: DiffusionConfig,
+        num_samples: int | None = None,
+        sample_steps: int | None = None,
+        generator: torch.Generator | None = None,
+    ) -> Tensor:
+        """M samples per condition with the sampler of ``settings``: cond (A, C) -> (A, M, *E).
+
+        ``num_samples`` and ``sample_steps`` (DDIM's S) override ``settings`` for this call; DDPM
+        always runs all T steps, so it refuses any other ``sample_steps``.
+        """
+        self.check_settings(settings)
+        num_samples = settings.num_samples if num_samples is None else num_samples
+        if settings.sampler == "ddpm":
+            if sample_steps is not None and sample_steps != settings.diffusion_steps:
+                raise ValueError(
+                    f"the DDPM sampler runs all {settings.diffusion_steps} steps; "
+                    f"sample_steps={sample_steps} needs sampler='ddim'"
+                )
+            return ddpm_sample(self.denoiser, self.schedule, cond, num_samples, settings.ddpm_variance, generator,
+                               settings.clip_denoised, event_shape=self.event_shape)
+        if settings.sampler == "ddim":
+            steps = settings.sample_steps if sample_steps is None else sample_steps
+            return ddim_sample(self.denoiser, self.schedule, cond, num_samples, steps, settings.eta, generator,
+                               settings.clip_denoised, event_shape=self.event_shape)
+        raise ValueError(f"unknown sampler {settings.sampler!r}; choose one of {', '.join(SAMPLERS)}")
+
+    def _schedule_on(self, device: torch.device) -> Schedule:
+        """The schedule's tensors on ``device``, copied there once."""
+        if device not in self._schedules:
+            self._schedules[device] = self.schedule.to(device)
+        return self._schedules[device]
+
+
+def _check_choice(name: str, value: str, choices: tuple[str, ...]) -> None:
+    if value not in choices:
+        raise ValueError(f"unknown {name} {value!r}; choose one of {', '.join(choices)}")
