@@ -111,3 +111,14 @@ def test_the_standardiser_round_trips_with_sample_axes(event, shape):
     torch.testing.assert_close(decoded[:, 1], standardiser.decode(2 * z, velocity))
     absolute = ResidualStandardiser(event, from_constant_velocity=False)
     torch.testing.assert_close(absolute.encode(x, velocity), x)
+
+
+def test_a_step_budget_stops_inside_an_epoch_and_validates_the_last_steps(tiny_cache, tmp_path):
+    from ded.training.train import plan_run, train
+
+    plan = plan_run(tiny_cache.root, tmp_path / "run", model="vlstm", overrides=[
+        "model.encoder_hidden=8", "model.decoder_hidden=16", "train.max_steps=3", "train.batch_size=2",
+        "train.max_minutes=0", "train.train_stride=4", "train.val_stride=20", "train.threads=1"])
+    summary = train(plan, progress=False)
+    assert summary["optimiser_steps"] == 3 and summary["train_scenes"] > 3 * 2  # stopped inside the first epoch
+    assert (tmp_path / "run" / "best.pt").is_file() and summary["best_val_rmse_5s_m"] < float("inf")

@@ -12,13 +12,14 @@ from omegaconf import OmegaConf
 
 pytest.importorskip("sumo", reason="the simulator needs eclipse-sumo (pip install 'ded[sim]')")
 
+from ded.data.readers import read_ngsim  # noqa: E402
 from ded.data.simulator import (  # noqa: E402
     NGSIM_COLUMNS,
-    scenario_statistics,
     simulate,
     smoothed_noise,
 )
 from ded.data.sumo_scenario import load_scenario, scenario_path  # noqa: E402
+from ded.data.traffic_stats import traffic_statistics  # noqa: E402
 from ded.errors import DedError  # noqa: E402
 from ded.units import FEET_TO_METRES  # noqa: E402
 
@@ -152,7 +153,8 @@ def test_lanes_and_lane_changes(clean):
 
 
 def test_statistics(clean_txt, clean):
-    stats = scenario_statistics(clean_txt)
+    (recording,) = read_ngsim(clean_txt)
+    stats = traffic_statistics(recording)
     assert stats["rows"] == len(clean) and stats["vehicles"] == clean["Vehicle_ID"].nunique()
     assert 3.0 < stats["speed_mean_mps"] < 25.0
     assert 0.0 < stats["share_below_15_mps"] < 1.0
@@ -189,7 +191,8 @@ def test_same_seed_same_bytes_and_recordings_differ(tmp_path, quick_scenario):
     a = simulate(tmp_path / "a", scenario=str(quick_scenario), minutes=0.5, seed=3, recordings=2)
     b = simulate(tmp_path / "b", scenario=str(quick_scenario), minutes=0.5, seed=3)
     c = simulate(tmp_path / "c", scenario=str(quick_scenario), minutes=0.5, seed=4)
-    assert [p.name for p in a] == ["quick-v1-seed3-rec0.txt", "quick-v1-seed3-rec1.txt"]
+    version = load_scenario(quick_scenario).version
+    assert [p.name for p in a] == [f"quick-v{version}-seed3-rec0.txt", f"quick-v{version}-seed3-rec1.txt"]
     assert a[0].read_bytes() == b[0].read_bytes()
     assert a[0].read_bytes() != a[1].read_bytes()
     assert a[0].read_bytes() != c[0].read_bytes()
@@ -230,7 +233,7 @@ def test_missing_sumo_is_a_user_error(tmp_path, monkeypatch):
 def test_slow_zone_schedule():
     from ded.data.sumo_scenario import _slow_zone_xml
 
-    scenario = load_scenario("us101-like")
+    scenario = load_scenario("us101-like-v1")  # a constant slow zone
     constant = _slow_zone_xml(scenario, end_s=1140.0)
     assert constant.count("<step ") == 1
     scenario.network.slow_zone_release_period_s = 300.0
@@ -239,3 +242,59 @@ def test_slow_zone_schedule():
     times = [float(part.split('"')[1]) for part in lifted.split('time=')[1:]]
     warmup = scenario.simulation.warmup_s
     assert times == [0.0, warmup + 240, warmup + 300, warmup + 540, warmup + 600, warmup + 840, warmup + 900]
+
+
+# sha256 of `ded simulate --scenario us101-like-v1 --minutes 2 --seed 3` as written by commit acb4d61 (when
+# version 1 was the default), per SUMO release: version 1 must keep writing exactly these bytes
+V1_SHA256 = {"1.28.0": "f77d89df377cdae090633e0790b7d66f917586e6617d5e0f3aaaaa29671f4306"}
+
+
+def test_version_1_stays_runnable_by_name_with_the_same_bytes(tmp_path):
+    import hashlib
+    import importlib.metadata
+
+    sumo_version = importlib.metadata.version("eclipse-sumo")
+    if sumo_version not in V1_SHA256:
+        pytest.skip(f"the version-1 bytes are pinned for SUMO {', '.join(V1_SHA256)}, not {sumo_version}")
+    (path,) = simulate(tmp_path, scenario="us101-like-v1", minutes=2, seed=3)
+    assert path.name == "us101-like-v1-seed3-rec0.txt"
+    assert hashlib.sha256(path.read_bytes()).hexdigest() == V1_SHA256[sumo_version]
+    assert load_scenario("us101-like").version >= 2  # the default is the newer scenario
+
+
+def test_a_corpus_of_seeds_and_demand_levels_is_one_call(tmp_path, quick_scenario):
+    paths = simulate(tmp_path, scenario=str(quick_scenario), minutes=0.2, seed=[1, 2], demand=[0.8, 1.0])
+    version = load_scenario(quick_scenario).version
+    assert sorted(p.name for p in paths) == sorted(
+        f"quick-v{version}-seed{s}{d}-rec0.txt" for s in (1, 2) for d in ("-demand0.8", ""))
+    from ded.data.simulator import is_simulated
+
+    assert all(is_simulated(p.stem) for p in paths)
+    low, high = (len(_read(tmp_path / f"quick-v{version}-seed1{d}-rec0.txt")) for d in ("-demand0.8", ""))
+    assert low < high  # less demand, fewer vehicle-frames
+    with pytest.raises(DedError, match="demand levels"):
+        simulate(tmp_path, scenario=str(quick_scenario), minutes=0.2, demand=[0.0])
+
+
+def test_demand_variation_slices_follow_the_sinusoid():
+    from ded.data.sumo_scenario import _routes_xml, demand_slices
+
+    scenario = load_scenario("us101-like-v1")
+    assert demand_slices(scenario.demand, 600.0, 0.0) == [(0.0, 600.0, None)]
+    scenario.demand.variation, scenario.demand.variation_period_s, scenario.demand.variation_slice_s = 0.2, 400, 100
+    slices = demand_slices(scenario.demand, 400.0, 0.0)
+    assert [(b, e) for b, e, _ in slices] == [(0, 100), (100, 200), (200, 300), (300, 400)]
+    np.testing.assert_allclose([f for *_, f in slices], [1 + 0.2 * np.sin(np.pi / 4 * k) for k in (1, 3, 5, 7)])
+    xml = _routes_xml(scenario, 400.0, 0.0)
+    assert xml.count('route="main_through"') == 4 and 'id="main_through_3"' in xml
+
+
+def test_seed_ranges_and_demand_levels_on_the_command_line():
+    from ded.cli import build_parser
+
+    args = build_parser().parse_args(["simulate", "--out", "x", "--seed", "0-3", "--demand", "0.8,1.2"])
+    assert args.seed == [0, 1, 2, 3] and args.demand == [0.8, 1.2]
+    assert build_parser().parse_args(["simulate", "--out", "x", "--seed", "4,9"]).seed == [4, 9]
+    for bad in (["--seed", "5-2"], ["--seed", "a"], ["--demand", "0"], ["--demand", "1,-1"]):
+        with pytest.raises(SystemExit):
+            build_parser().parse_args(["simulate", "--out", "x", *bad])

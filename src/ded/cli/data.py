@@ -9,13 +9,37 @@ from pathlib import Path
 from ded.cli.common import format_counts, positive_float, positive_int
 
 
+def seed_list(text: str) -> list[int]:
+    """``3``, ``0-19`` (inclusive) or ``1,4,7``."""
+    try:
+        if "-" in text.strip("-"):
+            first, last = (int(part) for part in text.split("-"))
+            if last < first:
+                raise ValueError
+            return list(range(first, last + 1))
+        return [int(part) for part in text.split(",")]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a seed, a range A-B or a list A,B,..., got {text!r}") from None
+
+
+def level_list(text: str) -> list[float]:
+    """``1``, ``0.8,1.0,1.2``: demand levels, each a positive multiple of the scenario's demand."""
+    try:
+        return [positive_float(part) for part in text.split(",")]
+    except argparse.ArgumentTypeError:
+        raise argparse.ArgumentTypeError(f"expected demand levels > 0 like 0.8,1,1.2, got {text!r}") from None
+
+
 def add_parsers(commands) -> None:
     simulate = commands.add_parser("simulate", help="simulate NGSIM-format highway traffic with SUMO")
     simulate.add_argument("--out", required=True, type=Path, help="folder for the .txt recordings")
     simulate.add_argument("--scenario", default="us101-like", help="scenario name or YAML file")
     simulate.add_argument("--recordings", type=positive_int, default=1)
     simulate.add_argument("--minutes", type=positive_float, default=15.0, help="recorded minutes each")
-    simulate.add_argument("--seed", type=int, default=0)
+    simulate.add_argument("--seed", type=seed_list, default=[0], metavar="S|A-B|A,B,...",
+                          help="one seed, a range (0-19) or a list: recordings for each (a pretraining corpus)")
+    simulate.add_argument("--demand", type=level_list, default=[1.0], metavar="LEVEL[,LEVEL...]",
+                          help="demand as a multiple of the scenario's (default 1); several levels: each seed at each")
     simulate.add_argument(
         "--noise", action=argparse.BooleanOptionalAction, default=None,
         help="NGSIM-sized position noise (default: as the scenario says)",
@@ -49,11 +73,14 @@ def run_simulate(args: argparse.Namespace) -> int:
     started = time.perf_counter()
     paths = simulate(
         args.out, scenario=args.scenario, recordings=args.recordings, minutes=args.minutes,
-        seed=args.seed, noise=args.noise,
+        seed=args.seed, noise=args.noise, demand=args.demand,
     )
     for path in paths:
         print(path)
-    print(f"simulated {len(paths)} recording(s) in {time.perf_counter() - started:.1f} s")
+    elapsed = time.perf_counter() - started
+    simulated = len(paths) * args.minutes
+    print(f"simulated {len(paths)} recording(s), {simulated:g} recorded minutes, in {elapsed:.1f} s "
+          f"({simulated / max(elapsed / 60, 1e-9):.0f} simulated minutes per wall-clock minute)")
     return 0
 
 

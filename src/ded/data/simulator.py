@@ -19,6 +19,7 @@ import subprocess
 import tempfile
 import xml.etree.ElementTree as ET
 from concurrent.futures import ThreadPoolExecutor
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -32,9 +33,9 @@ from ded.data.sumo_scenario import (
 )
 from ded.errors import DedError
 from ded.io import atomic_path
-from ded.units import FEET_TO_METRES, FRAME_DT_S, FRAME_RATE_HZ, FUTURE_FRAMES, HISTORY_FRAMES
+from ded.units import FEET_TO_METRES, FRAME_DT_S, FRAME_RATE_HZ
 
-__all__ = ["ScenarioConfig", "load_scenario", "scenario_statistics", "simulate", "sumo_binaries"]
+__all__ = ["ScenarioConfig", "load_scenario", "simulate", "sumo_binaries"]
 
 log = logging.getLogger(__name__)
 
@@ -83,12 +84,15 @@ def recording_seeds(scenario_seed: int, seed: int, recordings: int) -> list[tupl
     return [(int(s[0]) % (2**31 - 1), int(s[1])) for s in states]
 
 
-SIMULATED_NAME = re.compile(r".+-v\d+-seed\d+-rec\d+")  # the stem recording_path gives
+SIMULATED_NAME = re.compile(r".+-v\d+-seed\d+(-demand[0-9.]+)?-rec\d+")  # the stem recording_path gives
 
 
 def recording_path(out_dir: Path, scenario: ScenarioConfig, seed: int, index: int) -> Path:
-    """Where recording ``index`` of a run is written (its stem matches ``SIMULATED_NAME``)."""
-    return Path(out_dir) / f"{scenario.name}-v{scenario.version}-seed{seed}-rec{index}.txt"
+    """Where recording ``index`` of a run is written (its stem matches ``SIMULATED_NAME``); a demand
+    level other than the scenario's own 1 is part of the name."""
+    level = scenario.demand.level
+    demand = "" if level == 1.0 else f"-demand{level:g}"
+    return Path(out_dir) / f"{scenario.name}-v{scenario.version}-seed{seed}{demand}-rec{index}.txt"
 
 
 def is_simulated(recording_name: str) -> bool:
@@ -101,11 +105,21 @@ def simulate(
     scenario: str = "us101-like",
     recordings: int = 1,
     minutes: float = 15.0,
-    seed: int = 0,
+    seed: int | list[int] = 0,
     noise: bool | None = None,
+    demand: float | list[float] = 1.0,
 ) -> list[Path]:
-    """Writes out_dir/<scenario>-v<version>-seed<seed>-rec<i>.txt (classic NGSIM) and returns the paths."""
+    """Writes out_dir/<scenario>-v<version>-seed<seed>[-demand<level>]-rec<i>.txt (classic NGSIM) and
+    returns the paths: ``recordings`` per seed and demand level (a list of either makes a corpus of
+    every combination, run in parallel)."""
+    seeds = list(dict.fromkeys([seed] if isinstance(seed, int) else seed))
+    levels = list(dict.fromkeys([demand] if isinstance(demand, (int, float)) else demand))
+    if not seeds or not levels:
+        raise DedError("give at least one seed and one demand level.")
+    if any(not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0) for v in levels):
+        raise DedError(f"demand levels must be finite numbers > 0, got {levels!r}.")
     config = load_scenario(scenario)
+    configs = [replace(config, demand=replace(config.demand, level=config.demand.level * float(v))) for v in levels]
     if isinstance(recordings, bool) or int(recordings) != recordings or recordings < 1:
         raise DedError(f"recordings must be a whole number >= 1, got {recordings!r}.")
     try:
@@ -120,18 +134,19 @@ def simulate(
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     use_noise = config.noise.enabled if noise is None else bool(noise)
-    seeds = recording_seeds(config.seed, seed, int(recordings))
     jobs = [
-        (recording_path(out_dir, config, seed, i), sumo_seed, noise_seed,
+        (level_config, recording_path(out_dir, level_config, run_seed, i), sumo_seed, noise_seed,
          config.output.base_time_ms + i * config.output.recording_spacing_ms)
-        for i, (sumo_seed, noise_seed) in enumerate(seeds)
+        for level_config in configs
+        for run_seed in seeds
+        for i, (sumo_seed, noise_seed) in enumerate(recording_seeds(config.seed, run_seed, int(recordings)))
     ]
     workers = max(1, min(len(jobs), os.cpu_count() or 1))
 
-    def run(job: tuple[Path, int, int, int]) -> Path:
-        path, sumo_seed, noise_seed, base_ms = job
-        return _simulate_recording(config, binaries, path, minutes, sumo_seed, noise_seed if use_noise else None,
-                                   base_ms)
+    def run(job: tuple[ScenarioConfig, Path, int, int, int]) -> Path:
+        job_config, path, sumo_seed, noise_seed, base_ms = job
+        return _simulate_recording(job_config, binaries, path, minutes, sumo_seed,
+                                   noise_seed if use_noise else None, base_ms)
 
     if workers == 1:
         return [run(job) for job in jobs]
@@ -150,7 +165,8 @@ def _simulate_recording(
     end_s = (warmup_frames + n_frames) * FRAME_DT_S
     with tempfile.TemporaryDirectory(prefix="ded-sumo-") as tmp:
         folder = Path(tmp)
-        files = write_sumo_inputs(config, folder, end_s)
+        phase = float(np.random.default_rng(sumo_seed).uniform(0.0, 2 * math.pi))  # of the demand's variation
+        files = write_sumo_inputs(config, folder, end_s, phase)
         _run([str(netconvert), "--node-files", str(files["nodes"]), "--edge-files", str(files["edges"]),
               "--connection-files", str(files["connections"]), "--output-file", str(files["net"]),
               "--no-turnarounds", "true", "--offset.disable-normalization", "true", "--no-warnings", "true",
@@ -169,7 +185,8 @@ def _simulate_recording(
               "--no-step-log", "true", "--no-warnings", "true", "--duration-log.disable", "true"],
              env, folder, "sumo")
         _log_sumo_statistics(folder / "statistics.xml", path.name)
-        columns = fcd_to_ngsim(pd.read_parquet(fcd), config, warmup_frames, n_frames, noise_seed, base_time_ms)
+        columns = fcd_to_ngsim(pd.read_parquet(fcd), config, warmup_frames, n_frames, noise_seed, base_time_ms,
+                               behaviour_seed=sumo_seed)
     with atomic_path(path) as temporary:
         write_classic_txt(temporary, columns)
     return path
@@ -201,9 +218,11 @@ def _run(command: list[str], env: dict[str, str], cwd: Path, name: str) -> None:
 
 def fcd_to_ngsim(
     fcd: pd.DataFrame, config: ScenarioConfig, warmup_frames: int, n_frames: int,
-    noise_seed: int | None, base_time_ms: int,
+    noise_seed: int | None, base_time_ms: int, behaviour_seed: int = 0,
 ) -> dict[str, np.ndarray]:
-    """NGSIM classic columns (feet) from SUMO FCD rows (metres), vectorised; rows sorted by vehicle, frame."""
+    """NGSIM classic columns (feet) from SUMO FCD rows (metres), vectorised; rows sorted by vehicle, frame.
+
+    ``behaviour_seed`` draws the lane-keeping wander (behaviour: it applies with or without noise)."""
     net, out = config.network, config.output
     step = np.rint(fcd["timestep_time"].to_numpy() * FRAME_RATE_HZ).astype(np.int64) - warmup_frames
     x = fcd["vehicle_x"].to_numpy(np.float64)
@@ -243,18 +262,36 @@ def fcd_to_ngsim(
 
     # NGSIM lanes from the true lateral position: 1 = median lane .. main_lanes, then aux, on-, off-ramp.
     lateral_m = -y
+    first_rows = np.flatnonzero(np.r_[True, vehicle[1:] != vehicle[:-1]])
     lanes, width = net.main_lanes, net.lane_width_m
     on_main = lateral_m < lanes * width
     outside = np.where(x < net.merge_m, lanes + 2, np.where(x < net.diverge_m, lanes + 1, lanes + 3))
     lane = np.where(on_main, np.clip(np.floor(lateral_m / width).astype(np.int64) + 1, 1, lanes), outside)
 
     local_x_m, local_y_m = lateral_m.copy(), x.copy()
+    if config.lane_keeping.wander_m > 0:
+        # inside the main lanes: full at the lane centre, fading to 0 at its lines, so that the motion
+        # stays continuous through a lane change and the wander never moves a vehicle out of its Lane_ID
+        wander = config.lane_keeping.wander_m * smoothed_noise(
+            np.random.default_rng(behaviour_seed), first_rows, n,
+            config.lane_keeping.wander_correlation_s * FRAME_RATE_HZ)
+        half = 0.5 * width
+        fade = np.clip(1.0 - np.abs(lateral_m - (lane - 0.5) * width) / half, 0.0, 1.0)
+        local_x_m += np.where(on_main, fade * np.clip(wander, -0.99 * half, 0.99 * half), 0.0)
     if noise_seed is not None:
         rng = np.random.default_rng(noise_seed)
-        order_start = np.flatnonzero(np.r_[True, vehicle[1:] != vehicle[:-1]])
         sigma_frames = config.noise.correlation_s * FRAME_RATE_HZ
-        local_y_m += config.noise.longitudinal_m * smoothed_noise(rng, order_start, n, sigma_frames)
-        local_x_m += config.noise.lateral_m * smoothed_noise(rng, order_start, n, sigma_frames)
+        local_y_m += config.noise.longitudinal_m * smoothed_noise(rng, first_rows, n, sigma_frames)
+        lateral_frames = (config.noise.lateral_correlation_s or config.noise.correlation_s) * FRAME_RATE_HZ
+        local_x_m += config.noise.lateral_m * smoothed_noise(rng, first_rows, n, lateral_frames)
+        noise = config.noise
+        if noise.white_longitudinal_m > 0 or noise.white_lateral_m > 0:
+            local_y_m += noise.white_longitudinal_m * rng.standard_normal(n)
+            local_x_m += noise.white_lateral_m * rng.standard_normal(n)
+        if noise.jitter_share > 0:
+            hit = rng.random(n) < noise.jitter_share
+            local_y_m += np.where(hit, noise.jitter_longitudinal_m * rng.standard_normal(n), 0.0)
+            local_x_m += np.where(hit, noise.jitter_lateral_m * rng.standard_normal(n), 0.0)
 
     ft = 1.0 / FEET_TO_METRES
     local_x, local_y = local_x_m * ft, local_y_m * ft
@@ -326,56 +363,3 @@ def write_classic_txt(path: Path, columns: dict[str, np.ndarray]) -> None:
     table = pa.Table.from_arrays(arrays, names=NGSIM_COLUMNS)
     options = pa_csv.WriteOptions(include_header=False, delimiter=" ", quoting_style="none")
     pa_csv.write_csv(table, str(path), write_options=options)
-
-
-# ---------------------------------------------------------------------------------------------
-# Statistics
-# ---------------------------------------------------------------------------------------------
-
-
-def scenario_statistics(path: Path) -> dict:
-    """Speed stats, share below 15 m/s, lane changes per vehicle-km, CV RMSE, rows and vehicles of a classic .txt."""
-    table = pd.read_csv(path, sep=r"\s+", header=None, usecols=[0, 1, 4, 5, 11, 13],
-                        names=["vid", "frame", "lx", "ly", "vel", "lane"])
-    table = table.sort_values(["vid", "frame"], kind="stable")
-    vid, frame = table["vid"].to_numpy(), table["frame"].to_numpy()
-    x_m, y_m = table["lx"].to_numpy() * FEET_TO_METRES, table["ly"].to_numpy() * FEET_TO_METRES
-    speed = table["vel"].to_numpy() * FEET_TO_METRES
-    lane = table["lane"].to_numpy()
-    same = (vid[1:] == vid[:-1]) & (frame[1:] == frame[:-1] + 1)
-    lane_changes = int((same & (lane[1:] != lane[:-1])).sum())
-    vehicle_km = float(np.abs(np.diff(y_m))[same].sum() / 1000.0)
-    percentiles = np.percentile(speed, [5, 25, 50, 75, 95]) if len(speed) else np.full(5, np.nan)
-    rmse, targets = cv_rmse(vid, frame, x_m, y_m)
-    n_frames = len(np.unique(frame))
-    return {
-        "file": str(path), "rows": int(len(table)), "vehicles": int(len(np.unique(vid))), "frames": n_frames,
-        "vehicles_per_frame": float(len(table) / max(n_frames, 1)),
-        "speed_mean_mps": float(speed.mean()), "speed_std_mps": float(speed.std()),
-        "speed_percentiles_mps": {p: float(v) for p, v in zip(("p5", "p25", "p50", "p75", "p95"), percentiles, strict=True)},
-        "share_below_15_mps": float((speed < 15.0).mean()),
-        "lane_changes": lane_changes, "vehicle_km": vehicle_km,
-        "lane_changes_per_vehicle_km": float(lane_changes / vehicle_km) if vehicle_km > 0 else float("nan"),
-        "cv_rmse_m": rmse, "cv_targets": targets,
-    }
-
-
-def cv_rmse(vid: np.ndarray, frame: np.ndarray, x_m: np.ndarray, y_m: np.ndarray) -> tuple[list[float], int]:
-    """Constant-velocity RMSE at 1..5 s (PROTOCOL section 4 check), rows sorted by vehicle then frame."""
-    n = len(frame)
-    index = np.arange(n)
-
-    def present(offset: int) -> np.ndarray:
-        j = np.clip(index + offset, 0, max(n - 1, 0))
-        return (index + offset >= 0) & (index + offset < n) & (vid[j] == vid) & (frame[j] == frame + offset)
-
-    # Frames are contiguous within a vehicle's rows when f-30 and f+50 are both where expected.
-    anchors = index[present(-HISTORY_FRAMES) & present(FUTURE_FRAMES)]
-    result = []
-    for seconds in range(1, 6):
-        h = seconds * FRAME_RATE_HZ
-        scale = h / 2.0  # the velocity is (p(f) - p(f-2)) / 0.2 s
-        ex = x_m[anchors] + scale * (x_m[anchors] - x_m[anchors - 2]) - x_m[anchors + h]
-        ey = y_m[anchors] + scale * (y_m[anchors] - y_m[anchors - 2]) - y_m[anchors + h]
-        result.append(float(np.sqrt(np.mean(ex**2 + ey**2))) if len(anchors) else float("nan"))
-    return result, int(len(anchors))

@@ -11,6 +11,7 @@ lanes, 6 the auxiliary lane between the on-ramp merge and the off-ramp diverge, 
 from __future__ import annotations
 
 import importlib.resources
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from xml.sax.saxutils import quoteattr
@@ -21,6 +22,7 @@ from ded.errors import DedError
 SCENARIO_PACKAGE_DIR = ("configs", "scenarios")
 V_CLASSES = {"car": ("passenger", 2), "truck": ("truck", 3)}  # ded name -> (SUMO vClass, NGSIM v_Class)
 LANE_AUX, LANE_ONRAMP, LANE_OFFRAMP = 6, 7, 8
+CAR_FOLLOW_MODELS = ("Krauss", "IDM")
 SECTION_EDGES = ("a", "b", "c", "ramp", "off")  # edges whose vehicles are recorded (then cut to 0 <= x <= L)
 
 
@@ -48,6 +50,8 @@ class VehicleTypeConfig:
     emergency_decel_mps2: float = 9.0
     sigma: float = 0.3  # Krauss driver imperfection, 0..1
     tau_s: float = 1.4  # desired time headway
+    car_follow_model: str = "Krauss"  # Krauss | IDM (SUMO's names)
+    idm_delta: float = 4.0  # IDM only: the acceleration exponent
     min_gap_m: float = 2.0  # standstill gap
     max_speed_mps: float = 45.0
     speed_factor: SpeedFactorConfig = field(default_factory=SpeedFactorConfig)
@@ -88,6 +92,10 @@ class NetworkConfig:
     offramp_parallel_m: float = 60.0  # off-ramp length beside the main lanes (lane 8)
     ramp_offset_m: float = 2.0  # the ramps' lateral taper beside the main lanes
     ramp_speed_limit_mps: float = 22.0
+    # speed limits that rise along the section (0: speed_limit_mps), as traffic leaves a queue upstream:
+    entry_speed_mps: float = 0.0  # up to the merge
+    weave_speed_mps: float = 0.0  # from the merge to the diverge
+    exit_speed_mps: float = 0.0  # from the diverge to the slow zone
     slow_zone_length_m: float = 150.0
     slow_zone_speed_mps: float = 13.5  # downstream congestion; = speed_limit_mps for none
     slow_zone_release_period_s: float = 0.0  # > 0: every period the slow zone lifts for a while
@@ -96,12 +104,21 @@ class NetworkConfig:
 
 @dataclass
 class DemandConfig:
-    """Vehicles per hour entering at the upstream end and on the on-ramp."""
+    """Vehicles per hour entering at the upstream end and on the on-ramp, and how they vary in time.
+
+    The rates are multiplied by ``level`` (``ded simulate --demand``) and, when ``variation`` > 0, by
+    ``1 + variation * sin(2 pi t / variation_period_s + phase)`` in slices of ``variation_slice_s``,
+    the phase drawn from the recording's seed (so that recordings of one seed range differ).
+    """
 
     mainline_vph: float = 10000.0
     onramp_vph: float = 500.0
     offramp_share_mainline: float = 0.03  # share of mainline vehicles that take the off-ramp
     offramp_share_onramp: float = 0.10
+    level: float = 1.0
+    variation: float = 0.0  # relative amplitude of the demand's slow variation (0: constant)
+    variation_period_s: float = 600.0
+    variation_slice_s: float = 60.0
 
 
 @dataclass
@@ -116,12 +133,32 @@ class SimulationConfig:
 
 @dataclass
 class NoiseConfig:
-    """Position noise of NGSIM's size: Gaussian-smoothed white noise, independent per vehicle."""
+    """Position noise of NGSIM's size, independent per vehicle: Gaussian-smoothed white noise plus,
+    optionally, a white (per-frame) part and sparse jitter, NGSIM's video-tracking errors."""
 
     enabled: bool = True
     longitudinal_m: float = 0.3  # standard deviation on Local_Y
     lateral_m: float = 0.2  # standard deviation on Local_X
     correlation_s: float = 0.5  # standard deviation of the Gaussian smoothing kernel
+    lateral_correlation_s: float = 0.0  # the lateral part's kernel (0: correlation_s)
+    white_longitudinal_m: float = 0.0  # standard deviation of the per-frame part on Local_Y
+    white_lateral_m: float = 0.0  # on Local_X
+    # NGSIM's tracking errors are sparse and heavy-tailed: on a share of the frames, an extra
+    # Gaussian error of these sizes (0: none)
+    jitter_share: float = 0.0
+    jitter_longitudinal_m: float = 0.0
+    jitter_lateral_m: float = 0.0
+
+
+@dataclass
+class LaneKeepingConfig:
+    """Drivers' slow, smooth wander around the lane centre, which SUMO (centre alignment) does not
+    model: a per-vehicle Gaussian-smoothed offset (autocorrelation exp(-lag^2 / (4 corr^2))) added to
+    the lateral position in the main lanes after lanes are assigned, full at the lane centre and
+    fading to 0 at the lane lines, so that it never changes a Lane_ID and lane changes stay smooth."""
+
+    wander_m: float = 0.0  # standard deviation (0: none)
+    wander_correlation_s: float = 2.0  # standard deviation of the Gaussian smoothing kernel
 
 
 @dataclass
@@ -149,6 +186,7 @@ class ScenarioConfig:
     lane_change: LaneChangeConfig = field(default_factory=LaneChangeConfig)
     simulation: SimulationConfig = field(default_factory=SimulationConfig)
     noise: NoiseConfig = field(default_factory=NoiseConfig)
+    lane_keeping: LaneKeepingConfig = field(default_factory=LaneKeepingConfig)
     output: OutputConfig = field(default_factory=OutputConfig)
 
 
@@ -205,13 +243,27 @@ def _validate(s: ScenarioConfig, path: Path) -> None:
         problems.append(f"unknown v_class {bad_class} (use {', '.join(V_CLASSES)})")
     if s.demand.mainline_vph < 0 or s.demand.onramp_vph < 0 or s.demand.mainline_vph + s.demand.onramp_vph <= 0:
         problems.append("demand must be >= 0 and not all zero")
+    if not s.demand.level > 0 or not 0 <= s.demand.variation < 1:
+        problems.append("demand needs level > 0 and 0 <= variation < 1")
+    if s.demand.variation_period_s <= 0 or s.demand.variation_slice_s <= 0:
+        problems.append("demand needs variation_period_s > 0 and variation_slice_s > 0")
+    bad_model = sorted({t.car_follow_model for t in s.vehicle_types} - set(CAR_FOLLOW_MODELS))
+    if bad_model:
+        problems.append(f"unknown car_follow_model {bad_model} (use {', '.join(CAR_FOLLOW_MODELS)})")
     for share in (s.demand.offramp_share_mainline, s.demand.offramp_share_onramp):
         if not 0 <= share <= 1:
             problems.append("off-ramp shares must lie in [0, 1]")
     if s.simulation.warmup_s < 0 or s.simulation.action_step_s < s.simulation.step_length_s:
         problems.append("simulation needs warmup_s >= 0 and action_step_s >= step_length_s")
-    if s.noise.longitudinal_m < 0 or s.noise.lateral_m < 0 or s.noise.correlation_s <= 0:
+    if min(s.noise.longitudinal_m, s.noise.lateral_m, s.noise.white_longitudinal_m, s.noise.white_lateral_m) < 0 \
+            or s.noise.correlation_s <= 0 or s.noise.lateral_correlation_s < 0:
         problems.append("noise needs standard deviations >= 0 and correlation_s > 0")
+    if s.lane_keeping.wander_m < 0 or s.lane_keeping.wander_correlation_s <= 0:
+        problems.append("lane_keeping needs wander_m >= 0 and wander_correlation_s > 0")
+    if not 0 <= s.noise.jitter_share <= 1 or min(s.noise.jitter_longitudinal_m, s.noise.jitter_lateral_m) < 0:
+        problems.append("noise needs 0 <= jitter_share <= 1 and jitter sizes >= 0")
+    if min(net.entry_speed_mps, net.weave_speed_mps, net.exit_speed_mps) < 0:
+        problems.append("network needs entry, weave and exit speeds >= 0 (0: the speed limit)")
     if len(s.output.global_origin_ft) != 2:
         problems.append("output.global_origin_ft must be [x, y]")
     if problems:
@@ -223,8 +275,9 @@ def _validate(s: ScenarioConfig, path: Path) -> None:
 # ---------------------------------------------------------------------------------------------
 
 
-def write_sumo_inputs(s: ScenarioConfig, folder: Path, end_s: float) -> dict[str, Path]:
-    """Write the plain network files, the routes and the FCD edge filter for one run into ``folder``."""
+def write_sumo_inputs(s: ScenarioConfig, folder: Path, end_s: float, phase: float = 0.0) -> dict[str, Path]:
+    """Write the plain network files, the routes and the FCD edge filter for one run into ``folder``
+    (``phase``: of the demand's variation, radians)."""
     files = {
         "nodes": folder / "net.nod.xml",
         "edges": folder / "net.edg.xml",
@@ -238,7 +291,7 @@ def write_sumo_inputs(s: ScenarioConfig, folder: Path, end_s: float) -> dict[str
     files["nodes"].write_text(nodes)
     files["edges"].write_text(edges)
     files["connections"].write_text(connections)
-    files["routes"].write_text(_routes_xml(s, end_s))
+    files["routes"].write_text(_routes_xml(s, end_s, phase))
     files["fcd_edges"].write_text("".join(f"edge:{e}\n" for e in SECTION_EDGES))
     files["additional"].write_text(_slow_zone_xml(s, end_s))
     return files
@@ -260,12 +313,12 @@ def _network_xml(n: NetworkConfig) -> tuple[str, str, str]:
     nodes = "<nodes>\n" + "".join(
         f'    <node id="{i}" x="{x:.2f}" y="{y:.2f}" type="priority"/>\n' for i, x, y in node_list
     ) + "</nodes>\n"
-    main = f'numLanes="{lanes}" speed="{n.speed_limit_mps:.2f}" width="{w:.2f}"'
+    entry, weave, exit_ = (v or n.speed_limit_mps for v in (n.entry_speed_mps, n.weave_speed_mps, n.exit_speed_mps))
     one = f'numLanes="1" width="{w:.2f}"'
     edge_list = [
-        f'<edge id="a" from="up" to="merge" {main}/>',
-        f'<edge id="b" from="merge" to="diverge" numLanes="{lanes + 1}" speed="{n.speed_limit_mps:.2f}" width="{w:.2f}"/>',
-        f'<edge id="c" from="diverge" to="slow" {main}/>',
+        f'<edge id="a" from="up" to="merge" numLanes="{lanes}" speed="{entry:.2f}" width="{w:.2f}"/>',
+        f'<edge id="b" from="merge" to="diverge" numLanes="{lanes + 1}" speed="{weave:.2f}" width="{w:.2f}"/>',
+        f'<edge id="c" from="diverge" to="slow" numLanes="{lanes}" speed="{exit_:.2f}" width="{w:.2f}"/>',
         f'<edge id="slowzone" from="slow" to="end" numLanes="{lanes}" speed="{n.slow_zone_speed_mps:.2f}" width="{w:.2f}"/>',
         f'<edge id="ramp_in" from="ramp_start" to="ramp_par" {one} speed="{n.ramp_speed_limit_mps:.2f}"/>',
         f'<edge id="ramp" from="ramp_par" to="merge" {one} speed="{n.ramp_speed_limit_mps:.2f}" '
@@ -302,7 +355,21 @@ def _slow_zone_xml(s: ScenarioConfig, end_s: float) -> str:
     return f'<additional>\n    <variableSpeedSign id="slowzone" lanes="{lanes}">\n{body}    </variableSpeedSign>\n</additional>\n'
 
 
-def _routes_xml(s: ScenarioConfig, end_s: float) -> str:
+def demand_slices(d: DemandConfig, end_s: float, phase: float) -> list[tuple[float, float, float | None]]:
+    """(begin, end, factor) of the flows: one constant flow (factor None) without variation, else
+    slices whose rate follows the slow sinusoid at each slice's middle."""
+    if d.variation <= 0:
+        return [(0.0, end_s, None)]
+    slices, begin = [], 0.0
+    while begin < end_s:
+        end = min(begin + d.variation_slice_s, end_s)
+        middle = 0.5 * (begin + end)
+        slices.append((begin, end, 1.0 + d.variation * math.sin(2 * math.pi * middle / d.variation_period_s + phase)))
+        begin = end
+    return slices
+
+
+def _routes_xml(s: ScenarioConfig, end_s: float, phase: float = 0.0) -> str:
     lc, sim = s.lane_change, s.simulation
     total = sum(t.probability for t in s.vehicle_types)
     lines = ["<routes>", '    <vTypeDistribution id="mix">']
@@ -314,12 +381,14 @@ def _routes_xml(s: ScenarioConfig, end_s: float) -> str:
             "maxSpeed": f"{t.max_speed_mps:.3f}", "accel": f"{t.accel_mps2:.3f}", "decel": f"{t.decel_mps2:.3f}",
             "emergencyDecel": f"{t.emergency_decel_mps2:.3f}", "sigma": f"{t.sigma:.3f}", "tau": f"{t.tau_s:.3f}",
             "speedFactor": f"normc({sf.mean:g},{sf.dev:g},{sf.min:g},{sf.max:g})",
-            "carFollowModel": "Krauss", "actionStepLength": f"{sim.action_step_s:g}",
+            "carFollowModel": t.car_follow_model, "actionStepLength": f"{sim.action_step_s:g}",
             "laneChangeModel": lc.model, "latAlignment": lc.lat_alignment,
             "maxSpeedLat": f"{lc.max_speed_lat_mps:g}", "minGapLat": f"{lc.min_gap_lat_m:g}",
             "lcStrategic": f"{lc.strategic:g}", "lcCooperative": f"{lc.cooperative:g}",
             "lcSpeedGain": f"{lc.speed_gain:g}", "lcKeepRight": f"{lc.keep_right:g}",
         }
+        if t.car_follow_model == "IDM":
+            attributes["delta"] = f"{t.idm_delta:g}"
         if lc.model == "SL2015":
             attributes.update(lcSublane=f"{lc.sublane:g}", lcImpatience=f"{lc.impatience:g}",
                               lcAssertive=f"{lc.assertive:g}", lcLaneDiscipline=f"{lc.lane_discipline:g}")
@@ -341,9 +410,12 @@ def _routes_xml(s: ScenarioConfig, end_s: float) -> str:
         if vph <= 0:
             continue
         depart_lane = "best" if route.endswith("exit") else "random"
-        lines.append(
-            f'    <flow id="{route}" type="mix" route="{route}" begin="0" end="{end_s:g}" '
-            f'vehsPerHour="{vph:.3f}" departLane="{depart_lane}" departSpeed="max" departPos="base"/>'
-        )
+        for index, (begin, end, factor) in enumerate(demand_slices(d, end_s, phase)):
+            name = route if factor is None else f"{route}_{index}"
+            lines.append(
+                f'    <flow id="{name}" type="mix" route="{route}" begin="{begin:g}" end="{end:g}" '
+                f'vehsPerHour="{vph * d.level * (1.0 if factor is None else factor):.3f}" '
+                f'departLane="{depart_lane}" departSpeed="max" departPos="base"/>'
+            )
     lines.append("</routes>")
     return "\n".join(lines) + "\n"

@@ -43,6 +43,7 @@ class TrainConfig:
     lr_decay: float = 0.5
     gradient_clip: float = 1.0
     max_epochs: int = 30
+    max_steps: int = 0  # > 0: stop after this many optimiser steps (then max_epochs does not bound the run)
     max_minutes: float = 0.0  # wall-clock budget (0: none)
     patience: int = 6  # early stopping on val RMSE at 5 s
     mirror_lateral: bool = True  # augment: flip the lateral axis of a random half of the training batches

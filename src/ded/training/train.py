@@ -179,7 +179,7 @@ def train(plan: RunPlan, progress: bool = True) -> dict:
     out.mkdir(parents=True, exist_ok=True)
     callbacks = [
         ModelCheckpoint(dirpath=out / "lightning", filename="best", monitor=MONITOR, mode="min", save_last=True),
-        EarlyStopping(monitor=MONITOR, mode="min", patience=cfg.patience),
+        EarlyStopping(monitor=MONITOR, mode="min", patience=cfg.patience, check_on_train_epoch_end=False),
         ExportBest(out / "best.pt", plan.architecture, run_config, extra),
     ]
     # Lightning's start-up chatter (accelerator lines, tips) is not ours to print
@@ -188,7 +188,8 @@ def train(plan: RunPlan, progress: bool = True) -> dict:
     # a resumed run logs beside the earlier logs (logs/resume-1/metrics.csv, ...), never over them
     log_version = f"resume-{len(list((out / 'logs').glob('resume-*'))) + 1}" if plan.resume else ""
     trainer = L.Trainer(
-        max_epochs=cfg.max_epochs,
+        max_epochs=-1 if cfg.max_steps > 0 else cfg.max_epochs,
+        max_steps=cfg.max_steps if cfg.max_steps > 0 else -1,
         max_time=dt.timedelta(minutes=cfg.max_minutes) if cfg.max_minutes > 0 else None,
         gradient_clip_val=cfg.gradient_clip,
         accelerator="auto",
@@ -212,12 +213,15 @@ def train(plan: RunPlan, progress: bool = True) -> dict:
             val_loader,
             ckpt_path=str(last) if plan.resume else None,
         )
-        if not (out / "best.pt").is_file():  # the time budget ran out before the first validation
+        # the time budget ran out before the first validation, or a step budget ended inside an epoch
+        # (its last steps are validated too, so that the final weights can be selected)
+        if not (out / "best.pt").is_file() or (cfg.max_steps > 0 and trainer.global_step % max(int(trainer.num_training_batches), 1) != 0):
             trainer.validate(module, val_loader, verbose=False)
     summary = {
         "out": str(out),
         "best_checkpoint": str(out / "best.pt"),
         "epochs_run": trainer.current_epoch,
+        "optimiser_steps": trainer.global_step,
         "best_val_rmse_5s_m": callbacks[2].best,
         "train_seconds": round(time.perf_counter() - started, 1),
         "stopped_early": bool(callbacks[1].stopped_epoch),
