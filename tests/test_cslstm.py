@@ -7,8 +7,10 @@ from dataclasses import replace
 import torch
 
 from ded.cli import main
-from ded.models.baselines.cslstm import ConvSocialLSTM, CSLSTMConfig, grid_cells
+from ded.data.batch import Batch
+from ded.models.baselines.cslstm import GRID_COLUMNS, ConvSocialLSTM, CSLSTMConfig, grid_cells
 from ded.models.checkpoint import load_model
+from ded.training.module import mirror_lateral
 from ded.units import FEET_TO_METRES
 
 
@@ -21,6 +23,53 @@ def test_grid_cells_by_lane_and_by_offset():
     cells = grid_cells(position, lane, torch.ones(1, 5, dtype=torch.bool))[0, 0]
     row = lambda dy_ft: int((dy_ft / 15 + 6.5) // 1)  # noqa: E731 - 13 rows of 15 ft, row 6 is level
     assert cells.tolist() == [-1, row(20) * 3 + 1, row(-40) * 3 + 2, -1, row(0) * 3 + 2]
+
+
+def _scene(position: torch.Tensor, lane: list[int]) -> Batch:
+    """One scene of N agents at ``position`` (N, 2) m with lanes ``lane``; histories and futures at rest."""
+    n = len(lane)
+    return Batch(
+        history=torch.zeros(1, n, 16, 2), history_valid=torch.ones(1, n, 16, dtype=torch.bool),
+        future=torch.zeros(1, n, 25, 2), future_valid=torch.ones(1, n, 25, dtype=torch.bool),
+        position=position[None].float(), scene_origin=torch.zeros(1, 2, dtype=torch.float64),
+        agent_valid=torch.ones(1, n, dtype=torch.bool), is_target=torch.ones(1, n, dtype=torch.bool),
+        partition=torch.zeros(1, n, dtype=torch.int64), lane_id=torch.tensor([lane]),
+        vehicle_id=torch.arange(n)[None], track=torch.arange(n)[None], recording=torch.zeros(1, dtype=torch.int64),
+        frame=torch.zeros(1, dtype=torch.int64),
+    )
+
+
+def test_mirrored_neighbour_moves_from_the_left_column_to_the_right():
+    ft = FEET_TO_METRES
+    # agent 0 in lane 3; agent 1 in lane 2 (to its left: NGSIM lanes count from the left), 12 ft left
+    # and 30 ft ahead; agent 2 of unknown lane 11 ft to the right (the 12 ft column fallback)
+    batch = _scene(torch.tensor([[0.0, 0.0], [-12 * ft, 30 * ft], [11 * ft, 0.0]]), [3, 2, -1])
+    left, own, right = 0, 1, 2
+    row = lambda dy_ft: int((dy_ft / 15 + 6.5) // 1)  # noqa: E731 - 13 rows of 15 ft, row 6 is level
+    before = grid_cells(batch.position, batch.lane_id, batch.agent_valid)[0]
+    assert before[0].tolist() == [-1, row(30) * 3 + left, row(0) * 3 + right]
+    assert before[1, 0] == row(-30) * 3 + right  # and agent 0 is to the right of agent 1
+
+    mirrored = mirror_lateral(batch)
+    assert mirrored.lane_id.tolist() == [[2, 3, -1]]  # 3 + 2 - lane over the lanes present; unknown stays -1
+    after = grid_cells(mirrored.position, mirrored.lane_id, mirrored.agent_valid)[0]
+    assert after[0].tolist() == [-1, row(30) * 3 + right, row(0) * 3 + left]
+    assert after[1, 0] == row(-30) * 3 + left
+    assert own == 1 and mirror_lateral(mirrored).lane_id.equal(batch.lane_id)
+
+
+def test_mirroring_a_real_batch_swaps_the_left_and_right_columns_of_every_grid(tiny_cache):
+    from ded.data.scenes import SceneDataset, scene_loader
+
+    batch = next(iter(scene_loader(SceneDataset(tiny_cache, "all", stride=7), batch_size=8)))
+    assert (batch.lane_id >= 0).any() and batch.lane_id[batch.agent_valid].unique().numel() > 1
+    before = grid_cells(batch.position, batch.lane_id, batch.agent_valid)  # (B, N, N)
+    mirrored = mirror_lateral(batch)
+    after = grid_cells(mirrored.position, mirrored.lane_id, mirrored.agent_valid)
+    column = before % GRID_COLUMNS
+    swapped = torch.where(before >= 0, before - column + (GRID_COLUMNS - 1 - column), before)
+    assert after.equal(swapped)
+    assert ((column == 0) & (before >= 0)).any() and ((column == 2) & (before >= 0)).any()  # both sides occur
 
 
 def test_neighbours_in_the_grid_change_the_prediction(tiny_cache):

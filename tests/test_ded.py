@@ -269,6 +269,14 @@ def test_mirror_augmentation_flips_only_the_lateral_axis(model_and_batch):
     torch.testing.assert_close(mirrored.future[..., 1], batch.future[..., 1])
     torch.testing.assert_close(mirror_lateral(mirrored).position, batch.position)
     assert mirrored.is_target.equal(batch.is_target)
+    # lanes are mirrored too: every lane difference in a scene changes sign, unknown lanes stay unknown
+    known = batch.lane_id >= 0  # (B, N)
+    assert known.any() and mirrored.lane_id[~known].eq(-1).all() and mirrored.lane_id[known].ge(0).all()
+    both = known[:, :, None] & known[:, None, :]
+    delta = batch.lane_id[:, None, :] - batch.lane_id[:, :, None]  # (B, N, N)
+    mirrored_delta = mirrored.lane_id[:, None, :] - mirrored.lane_id[:, :, None]
+    assert mirrored_delta[both].equal(-delta[both]) and delta[both].ne(0).any()
+    assert mirror_lateral(mirrored).lane_id.equal(batch.lane_id)
 
 
 def test_fine_tuning_starts_from_a_checkpoint(tmp_path, tiny_cache, model_and_batch):

@@ -12,7 +12,9 @@ from scipy.stats import multivariate_normal
 
 from ded.evaluation.bootstrap import bootstrap_rmse_ci
 from ded.evaluation.metrics import (
+    CHI2_2DOF_95,
     TrajectoryMetrics,
+    horizon_mahalanobis_squared,
     horizon_squared_errors,
     mixture_log_likelihood,
 )
@@ -215,6 +217,109 @@ def test_nll_zero_probability_mode_is_ignored() -> None:
     torch.testing.assert_close(mixture_log_likelihood(**batch), mixture_log_likelihood(**single))
 
 
+# --------------------------------------------------------------------------- 95 % ellipse coverage
+
+
+def _at_radius(mu: torch.Tensor, sd: tuple[float, float], rho: float, u: torch.Tensor) -> torch.Tensor:
+    """mu + L u with L the Cholesky factor of the covariance: a point at Mahalanobis distance |u|."""
+    sx, sy = sd
+    chol = torch.tensor([[sx, 0.0], [rho * sy, sy * math.sqrt(1 - rho * rho)]], dtype=torch.float64)
+    return mu + u @ chol.T
+
+
+def test_coverage_ellipse_exact_just_inside_and_just_outside() -> None:
+    # two targets, two modes; mode 1 is the most likely. sx = 2, sy = 0.5, rho = 0.6 (a tilted ellipse).
+    # The targets sit on the 95 % ellipse of mode 1 scaled by 0.999 (inside) or 1.001 (outside),
+    # in directions where the correlation matters (the axis-aligned ellipse would say the opposite).
+    sd, r = (2.0, 0.5), 0.6
+    radius = math.sqrt(CHI2_2DOF_95)
+    direction = torch.tensor([1.0, -1.0], dtype=torch.float64) / math.sqrt(2)
+    inside = [True, False, True, False, True]  # target 0 at 1..5 s
+    mu = torch.tensor([3.0, 40.0], dtype=torch.float64)
+    future = torch.zeros(2, 25, 2, dtype=torch.float64)
+    for h, is_in in zip(HORIZON_IDX, inside, strict=True):
+        scale = 0.999 if is_in else 1.001
+        future[0, h] = _at_radius(mu, sd, r, direction * radius * scale)
+        future[1, h] = _at_radius(mu, sd, r, -direction.flip(0) * radius * (2.0 - scale))  # the other way
+    traj = torch.stack([torch.zeros(25, 2, dtype=torch.float64), mu.expand(25, 2)])[None].repeat(2, 1, 1, 1)
+    probs = torch.tensor([[0.3, 0.7], [0.3, 0.7]], dtype=torch.float64)
+    sigma = torch.tensor(sd, dtype=torch.float64).expand(2, 2, 25, 2).clone()
+    sigma[:, 0] = 100.0  # the less likely mode would cover every target: it must not be used
+    rho = torch.full((2, 2, 25), r, dtype=torch.float64)
+
+    d2 = horizon_mahalanobis_squared(traj, probs, sigma, rho, future)  # (2, 5)
+    scales = torch.tensor([0.999 if is_in else 1.001 for is_in in inside], dtype=torch.float64)
+    torch.testing.assert_close(d2[0], CHI2_2DOF_95 * scales.square(), rtol=1e-12, atol=0)
+    torch.testing.assert_close(d2[1], CHI2_2DOF_95 * (2.0 - scales).square(), rtol=1e-12, atol=0)
+    cov = np.array([[sd[0] ** 2, r * sd[0] * sd[1]], [r * sd[0] * sd[1], sd[1] ** 2]])
+    by_scipy = -2 * (multivariate_normal(mu.numpy(), cov).logpdf(future[0, HORIZON_IDX].numpy())
+                     - multivariate_normal(mu.numpy(), cov).logpdf(mu.numpy()))
+    np.testing.assert_allclose(d2[0].numpy(), by_scipy, rtol=1e-10)
+    # without the correlation the first target would be inside at every horizon (d^2 about 3.1)
+    assert (horizon_mahalanobis_squared(traj, probs, sigma, rho * 0, future)[0] < 0.6 * CHI2_2DOF_95).all()
+
+    metric = TrajectoryMetrics()
+    metric.update(traj, probs, future, sigma, rho)
+    out = metric.compute()
+    assert out["coverage95"] == [0.5] * 5  # target 0 inside at 1, 3, 5 s, target 1 at 2, 4 s
+    metric = TrajectoryMetrics()
+    metric.update(traj[:1], probs[:1], future[:1], sigma[:1], rho[:1])
+    assert metric.compute()["coverage95"] == [1.0 if is_in else 0.0 for is_in in inside]
+    assert CHI2_2DOF_95 == pytest.approx(5.991464547, abs=1e-9)
+
+
+def test_coverage_of_a_calibrated_gaussian_is_095_and_of_an_overconfident_one_is_lower() -> None:
+    g = torch.Generator().manual_seed(0)
+    t = 20_000
+    mu = torch.randn(t, 1, 25, 2, generator=g, dtype=torch.float64) * 5
+    sigma = 0.2 + 3 * torch.rand(t, 1, 25, 2, generator=g, dtype=torch.float64)
+    rho = 1.8 * torch.rand(t, 1, 25, generator=g, dtype=torch.float64) - 0.9
+    u = torch.randn(t, 25, 2, generator=g, dtype=torch.float64)  # standard normal -> N(mu, Sigma) by L u
+    sx, sy, r = sigma[:, 0, :, 0], sigma[:, 0, :, 1], rho[:, 0]
+    future = mu[:, 0] + torch.stack([sx * u[..., 0], sy * (r * u[..., 0] + (1 - r * r).sqrt() * u[..., 1])], -1)
+    metric = TrajectoryMetrics()
+    metric.update(mu, torch.ones(t, 1, dtype=torch.float64), future, sigma, rho)
+    # binomial standard error sqrt(0.95 * 0.05 / 20000) = 0.0015: 0.006 is four of them
+    np.testing.assert_allclose(metric.compute()["coverage95"], [0.95] * 5, atol=0.006)
+    metric = TrajectoryMetrics()  # sigma halved: P(d^2 <= 5.991 / 4) = 1 - exp(-5.991 / 8) = 0.527
+    metric.update(mu, torch.ones(t, 1, dtype=torch.float64), future, sigma / 2, rho)
+    np.testing.assert_allclose(metric.compute()["coverage95"], [1 - math.exp(-CHI2_2DOF_95 / 8)] * 5, atol=0.015)
+
+
+def test_coverage_is_none_without_gaussians_and_nan_without_targets() -> None:
+    metric = TrajectoryMetrics()
+    metric.update(**_random_batch(4, 2, seed=3, gauss=False))
+    assert metric.compute()["coverage95"] is None
+    empty = TrajectoryMetrics()
+    empty.update(**{key: v[:0] for key, v in _random_batch(4, 2, seed=3).items()})
+    assert all(math.isnan(v) for v in empty.compute()["coverage95"])
+
+
+def test_coverage_pools_targets_over_updates() -> None:
+    # batch a: 1 target inside at every horizon; batch b: 3 targets outside everywhere.
+    # Pooled over targets 1 / 4 = 0.25 (a mean of the two batches' shares would say 0.5).
+    def batch(t: int, offset_sd: float) -> dict[str, torch.Tensor]:
+        return {"trajectories": torch.zeros(t, 1, 25, 2, dtype=torch.float64),
+                "probs": torch.ones(t, 1, dtype=torch.float64),
+                "future": torch.full((t, 25, 2), offset_sd, dtype=torch.float64),
+                "sigma": torch.ones(t, 1, 25, 2, dtype=torch.float64),
+                "rho": torch.full((t, 1, 25), -0.3, dtype=torch.float64)}
+
+    a, b = batch(1, 0.5), batch(3, 4.0)
+    two = TrajectoryMetrics()
+    two.update(**a)
+    two.update(**b)
+    one = TrajectoryMetrics()
+    one.update(**{key: torch.cat([a[key], b[key]]) for key in a})
+    assert two.compute()["coverage95"] == one.compute()["coverage95"] == [0.25] * 5
+    left, right = TrajectoryMetrics(), TrajectoryMetrics()
+    left.update(**a)
+    right.update(**b)
+    left.merge_state(right)
+    assert left.compute()["coverage95"] == [0.25] * 5
+    assert left.covered_sum.dtype == torch.float64 and left.covered_sum.tolist() == [1.0] * 5
+
+
 # --------------------------------------------------------------------------- errors
 
 
@@ -286,6 +391,7 @@ def test_two_updates_and_merged_metrics_equal_one_update_on_the_concatenation(ga
     left.merge_state(right)
     _assert_same_result(left.compute(), expected)
     assert expected["n_targets"] == 16 and (expected["nll"] is None) != gauss
+    assert (expected["coverage95"] is None) != gauss
 
 
 def test_every_state_reduces_by_sum_except_k() -> None:

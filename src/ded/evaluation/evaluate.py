@@ -161,6 +161,15 @@ def write_result_json(result: dict, path: str | Path) -> None:
         temporary.write_text(json.dumps(_finite_or_none(result), indent=2, allow_nan=False) + "\n")
 
 
+def _coverage_line(coverage: list | None) -> str:
+    """The printed line of the 95 % ellipse coverage at 1..5 s (0.95 is calibrated), n/a without Gaussians."""
+    label = "coverage of the 95% ellipse (1..5 s)"
+    if coverage is None:
+        return f"{label}  n/a (no Gaussians)"
+    shares = ["n/a" if v is None or not math.isfinite(v) else f"{v:.2f}" for v in coverage]
+    return f"{label}  " + " / ".join(shares) + "  (0.95 is calibrated)"
+
+
 def format_result(result: dict) -> str:
     """The human-readable table of a result: RMSE row with its interval, then the other metrics."""
     lines = [
@@ -177,6 +186,7 @@ def format_result(result: dict) -> str:
         f"{result['min_ade_m']:.2f} m | minFDE@{result['k']} {result['min_fde_m']:.2f} m | "
         f"MR@2m {result['mr_2m']:.3f} | NLL "
         + ("n/a (no Gaussians)" if result["nll"] is None else f"{result['nll']:.3f}"),
+        _coverage_line(result.get("coverage95")),
     ]
     if result.get("test_evaluations") is not None:
         lines.append(f"test partition evaluations for this model on this cache: {result['test_evaluations']}")

@@ -1,4 +1,5 @@
-"""Trajectory metrics of PROTOCOL section 4: pooled RMSE at 1..5 s, ADE/FDE, minADE/minFDE@K, MR@2m, NLL.
+"""Trajectory metrics of PROTOCOL section 4: pooled RMSE at 1..5 s, ADE/FDE, minADE/minFDE@K, MR@2m, NLL,
+and the coverage of the most likely mode's 95 % ellipse at 1..5 s (calibrated Gaussians give 0.95).
 
 All inputs are the already-flattened scored targets (T of them), in metres relative to each
 agent's anchor position. The most likely mode is ``argmax(probs)`` (first maximum on ties, as
@@ -8,6 +9,7 @@ for ``k``), so the metric is exact across DDP processes and under ``merge_state`
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import torch
@@ -19,6 +21,9 @@ from ded.units import FUTURE_POINTS, HORIZON_STEPS
 
 HORIZON_INDEX = tuple(step - 1 for step in HORIZON_STEPS)  # 0-based: (4, 9, 14, 19, 24)
 MISS_THRESHOLD_M = 2.0  # MR@2m: best-of-K FDE above this is a miss
+COVERAGE_LEVEL = 0.95
+# chi2 quantile with 2 degrees of freedom: P(d^2 <= c) = 1 - exp(-c / 2), so c = -2 ln(1 - level) = 5.991
+CHI2_2DOF_95 = -2.0 * math.log(1.0 - COVERAGE_LEVEL)
 
 
 def _check_shapes(trajectories: Tensor, probs: Tensor, future: Tensor) -> None:
@@ -52,11 +57,8 @@ def horizon_squared_errors(trajectories: Tensor, probs: Tensor, future: Tensor) 
     return diff.square().sum(dim=-1)  # (T, 5)
 
 
-def mixture_log_likelihood(
-    trajectories: Tensor, probs: Tensor, sigma: Tensor, rho: Tensor, future: Tensor
-) -> Tensor:
-    """(T, 5) float64 log density of the ground truth under the K-mode bivariate Gaussian mixture at 1..5 s."""
-    _check_shapes(trajectories, probs, future)
+def _check_gaussians(trajectories: Tensor, sigma: Tensor, rho: Tensor) -> None:
+    """Raise ValueError unless sigma (T, K, 25, 2) > 0 and rho (T, K, 25) in (-1, 1) at the scored horizons."""
     if sigma.shape != trajectories.shape:
         raise ValueError(
             f"sigma must be (T, K, 25, 2) = {tuple(trajectories.shape)}, got {tuple(sigma.shape)}"
@@ -66,17 +68,47 @@ def mixture_log_likelihood(
             f"rho must be (T, K, 25) = {tuple(trajectories.shape[:3])}, got {tuple(rho.shape)}"
         )
     idx = list(HORIZON_INDEX)
-    mu = trajectories[:, :, idx].to(torch.float64)  # (T, K, 5, 2)
-    sd = sigma[:, :, idx].to(torch.float64)  # (T, K, 5, 2)
-    r = rho[:, :, idx].to(torch.float64)  # (T, K, 5)
-    y = future[:, None, idx].to(torch.float64)  # (T, 1, 5, 2)
+    sd, r = sigma[:, :, idx], rho[:, :, idx]
     if sd.numel() and not bool((sd > 0).all()):
         raise ValueError("sigma must be strictly positive at the scored horizons")
     if r.numel() and not bool((r.abs() < 1).all()):
         raise ValueError("rho must lie strictly inside (-1, 1) at the scored horizons")
+
+
+def mixture_log_likelihood(
+    trajectories: Tensor, probs: Tensor, sigma: Tensor, rho: Tensor, future: Tensor
+) -> Tensor:
+    """(T, 5) float64 log density of the ground truth under the K-mode bivariate Gaussian mixture at 1..5 s."""
+    _check_shapes(trajectories, probs, future)
+    _check_gaussians(trajectories, sigma, rho)
+    idx = list(HORIZON_INDEX)
+    mu = trajectories[:, :, idx].to(torch.float64)  # (T, K, 5, 2)
+    sd = sigma[:, :, idx].to(torch.float64)  # (T, K, 5, 2)
+    r = rho[:, :, idx].to(torch.float64)  # (T, K, 5)
+    y = future[:, None, idx].to(torch.float64)  # (T, 1, 5, 2)
     log_normal = bivariate_normal_log_prob(mu, sd, r, y)  # (T, K, 5)
     log_p = probs.to(torch.float64).log()[:, :, None]  # (T, K, 1); log 0 = -inf drops a mode
     return torch.logsumexp(log_p + log_normal, dim=1)  # (T, 5)
+
+
+def horizon_mahalanobis_squared(
+    trajectories: Tensor, probs: Tensor, sigma: Tensor, rho: Tensor, future: Tensor
+) -> Tensor:
+    """(T, 5) float64 squared Mahalanobis distance of the ground truth from the most likely mode's Gaussian at 1..5 s.
+
+    d^2 = (zx^2 - 2 rho zx zy + zy^2) / (1 - rho^2) with z = (y - mu) / sigma; the 95 % ellipse is
+    d^2 <= CHI2_2DOF_95. The mode is the one of largest probability, as for RMSE (no ground truth).
+    """
+    _check_shapes(trajectories, probs, future)
+    _check_gaussians(trajectories, sigma, rho)
+    rows = torch.arange(trajectories.shape[0], device=trajectories.device)
+    index = probs.argmax(dim=-1)  # (T,)
+    idx = list(HORIZON_INDEX)
+    mu = trajectories[rows, index][:, idx].to(torch.float64)  # (T, 5, 2)
+    sd = sigma[rows, index][:, idx].to(torch.float64)  # (T, 5, 2)
+    r = rho[rows, index][:, idx].to(torch.float64)  # (T, 5)
+    z = (future[:, idx].to(torch.float64) - mu) / sd  # (T, 5, 2) standardised errors
+    return (z[..., 0].square() - 2.0 * r * z[..., 0] * z[..., 1] + z[..., 1].square()) / (1.0 - r.square())
 
 
 class TrajectoryMetrics(Metric):
@@ -100,6 +132,9 @@ class TrajectoryMetrics(Metric):
         self.add_state(
             "nll_sum", torch.zeros((), dtype=f64), dist_reduce_fx="sum"
         )  # sum_i mean_h -log p
+        self.add_state(
+            "covered_sum", torch.zeros(len(HORIZON_INDEX), dtype=f64), dist_reduce_fx="sum"
+        )  # (5,) targets inside the most likely mode's 95 % ellipse
         self.add_state("n_targets", torch.zeros((), dtype=torch.int64), dist_reduce_fx="sum")
         self.add_state(
             "k_target_sum", torch.zeros((), dtype=torch.int64), dist_reduce_fx="sum"
@@ -158,12 +193,15 @@ class TrajectoryMetrics(Metric):
             assert sigma is not None and rho is not None
             log_lik = mixture_log_likelihood(trajectories, probs, sigma, rho, future)  # (T, 5)
             self.nll_sum += -log_lik.mean(dim=-1).sum()
+            d2 = horizon_mahalanobis_squared(trajectories, probs, sigma, rho, future)  # (T, 5)
+            self.covered_sum += (d2 <= CHI2_2DOF_95).sum(dim=0)
             self.gauss_batches += 1
         else:
             self.plain_batches += 1
 
     def compute(self) -> dict[str, Any]:
-        """The pooled metrics: rmse_m (5 floats), ade_m, fde_m, min_ade_m, min_fde_m, k, mr_2m, nll, n_targets."""
+        """The pooled metrics: rmse_m (5 floats), ade_m, fde_m, min_ade_m, min_fde_m, k, mr_2m, nll,
+        coverage95 (5 shares at 1..5 s; None without Gaussians, like nll), n_targets."""
         if int(self.gauss_batches) > 0 and int(self.plain_batches) > 0:
             raise ValueError(
                 "a mix of batches with and without Gaussians (sigma, rho) cannot be scored"
@@ -185,6 +223,7 @@ class TrajectoryMetrics(Metric):
                 "k": k,
                 "mr_2m": nan,
                 "nll": None if int(self.gauss_batches) == 0 else nan,
+                "coverage95": None if int(self.gauss_batches) == 0 else [nan] * len(HORIZON_INDEX),
                 "n_targets": 0,
             }
         return {
@@ -196,5 +235,6 @@ class TrajectoryMetrics(Metric):
             "k": k,
             "mr_2m": float(self.miss_sum) / n,
             "nll": float(self.nll_sum) / n if int(self.gauss_batches) > 0 else None,
+            "coverage95": [float(v) / n for v in self.covered_sum] if int(self.gauss_batches) > 0 else None,
             "n_targets": n,
         }

@@ -15,11 +15,26 @@ from ded.training.config import TrainConfig
 
 def mirror_lateral(batch: Batch) -> Batch:
     """The same scenes seen in a mirror across the road's axis: x -> -x (a left lane change becomes a
-    right one); longitudinal motion is untouched. Lane ids are left as they are (no model reads them)."""
+    right one); longitudinal motion is untouched.
+
+    Lane ids are mirrored with the positions, so that a vehicle in the lane to the left of another is
+    in the lane to its right afterwards (CS-LSTM builds its grid columns from lane differences). Each
+    scene's known lanes are reflected within their own range, lane -> (L_min + L_max) - lane: every
+    lane difference inside a scene changes sign, the ids stay within the lanes of the scene (so they
+    remain valid, non-negative ids), and mirroring twice gives the scene back. Unknown lanes (-1, and
+    padding) stay unknown; where they are, CS-LSTM falls back to columns by lateral offset, which the
+    flipped x already mirrors.
+    """
     flip = torch.tensor([-1.0, 1.0], dtype=batch.history.dtype, device=batch.history.device)
+    lane = batch.lane_id  # (B, N), -1 unknown
+    known = lane >= 0  # (B, N)
+    big = torch.iinfo(lane.dtype).max
+    lane_min = torch.where(known, lane, torch.full_like(lane, big)).amin(dim=1, keepdim=True)  # (B, 1)
+    lane_max = torch.where(known, lane, torch.full_like(lane, -1)).amax(dim=1, keepdim=True)  # (B, 1)
+    mirrored_lane = torch.where(known, lane_min + lane_max - lane, lane)  # (B, N); a scene without known lanes keeps -1
     return replace(
         batch, history=batch.history * flip, future=batch.future * flip, position=batch.position * flip,
-        scene_origin=batch.scene_origin * flip.double(),
+        scene_origin=batch.scene_origin * flip.double(), lane_id=mirrored_lane,
     )
 
 
@@ -66,6 +81,8 @@ class TrajectoryLightning(L.LightningModule):
         logged["val_min_fde"] = torch.tensor(scores["min_fde_m"])
         if scores["nll"] is not None:
             logged["val_nll"] = torch.tensor(scores["nll"])
+        if scores["coverage95"] is not None:  # share inside the most likely mode's 95 % ellipse at 5 s
+            logged["val_coverage95_5s"] = torch.tensor(scores["coverage95"][-1])
         self.log("val_rmse_5s", logged.pop("val_rmse_5s"), prog_bar=True)
         self.log_dict(logged, prog_bar=False)
 
