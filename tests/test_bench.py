@@ -2,12 +2,18 @@
 
 from __future__ import annotations
 
+import filecmp
 import json
 
+import pandas as pd
 import pytest
 
 from ded.bench import ENTRY_NAMES, write_section
+from ded.bench.entries import entry_named
 from ded.cli import main
+from ded.evaluation.export import EXPORT_SCHEMA
+from ded.models.checkpoint import load_model
+from ded.units import FUTURE_POINTS
 
 
 @pytest.fixture(scope="module")
@@ -47,6 +53,44 @@ def test_quick_bench_writes_every_table(quick_bench):
     counts = {json.loads((folder / "bench" / "results" / f"{n}.json").read_text())["result"]["n_targets"]
               for n in ENTRY_NAMES}
     assert len(counts) == 1
+
+
+def _assert_rescorable(bench, name: str) -> None:
+    """``name``'s predictions hold one row per test target x mode x step; a trained entry's checkpoint loads."""
+    result = json.loads((bench / "results" / f"{name}.json").read_text())["result"]
+    predictions = pd.read_parquet(bench / "predictions" / f"{name}.parquet")
+    assert list(predictions.columns) == EXPORT_SCHEMA.names
+    assert len(predictions) == result["n_targets"] * result["k"] * FUTURE_POINTS
+    assert result["anchor_stride"] == 4 and result["export"]["rows"] == len(predictions)
+    checkpoint = bench / "checkpoints" / f"{name}.pt"
+    if entry_named(name).arch is None:
+        assert not checkpoint.exists()
+    else:
+        _, payload = load_model(checkpoint)
+        assert payload["architecture"] == entry_named(name).arch
+        assert filecmp.cmp(checkpoint, bench / "runs" / name / "best.pt", shallow=False)
+
+
+def test_every_row_can_be_scored_again(quick_bench):
+    folder, _, results = quick_bench
+    for name in ENTRY_NAMES:
+        _assert_rescorable(folder / "bench", name)
+    text = results.read_text()
+    assert f"`{folder / 'bench'}/predictions/ENTRY.parquet`" in text and "checkpoints/ENTRY.pt" in text
+
+
+def test_lost_predictions_or_checkpoint_come_back_without_training(quick_bench, capsys):
+    folder, argv, results = quick_bench
+    bench = folder / "bench"
+    (bench / "predictions" / "ded-variant1.parquet").unlink()
+    (bench / "checkpoints" / "ded-variant2.pt").unlink()
+    capsys.readouterr()
+    assert main(argv + ["--models", "ded-variant1", "ded-variant2"]) == 0
+    out = capsys.readouterr().out
+    assert "training" not in out and out.count("finished earlier, but without") == 2
+    for name in ("ded-variant1", "ded-variant2"):
+        _assert_rescorable(bench, name)
+    assert "Not finished yet" not in results.read_text()
 
 
 def test_rerun_skips_finished_entries_and_a_changed_input_reruns(quick_bench, capsys):

@@ -12,8 +12,12 @@ Resumable: each finished entry is kept as ``OUT/results/ENTRY.json`` under a key
 depends on (the cache, the model's resolved config with the budget, the seed, the test stride, the
 evaluation settings, ``--quick``); a re-run with the same key skips it, a changed one redoes it. A
 training run that was interrupted is started again from scratch, so every model gets the same
-budget in one piece. The tables are written to ``OUT/tables.md`` and, between the markers
-``<!-- bench:NAME:begin -->`` and ``<!-- bench:NAME:end -->``, into the results file.
+budget in one piece. Every row can be scored again by anyone: each entry's test predictions (the
+format of ``ded evaluate --export``) go to ``OUT/predictions/ENTRY.parquet`` and each trained entry's
+checkpoint, the one it was scored with, to ``OUT/checkpoints/ENTRY.pt``; a kept entry missing either
+is run again (its training kept when its run folder is). The tables are written to
+``OUT/tables.md`` and, between the markers ``<!-- bench:NAME:begin -->`` and
+``<!-- bench:NAME:end -->``, into the results file.
 """
 
 from __future__ import annotations
@@ -56,6 +60,24 @@ def _write_json(path: Path, payload: dict) -> None:
         temporary.write_text(json.dumps(payload, indent=2, default=str) + "\n")
 
 
+def predictions_path(settings: BenchSettings, name: str) -> Path:
+    """Where entry ``name``'s test predictions go, in the export format of ``ded evaluate --export``."""
+    return settings.out / "predictions" / f"{name}.parquet"
+
+
+def checkpoint_path(settings: BenchSettings, name: str) -> Path:
+    """Where trained entry ``name``'s checkpoint goes (a copy of its run's ``best.pt``)."""
+    return settings.out / "checkpoints" / f"{name}.pt"
+
+
+def entry_files(entry: Entry, settings: BenchSettings) -> list[Path]:
+    """The files a finished entry leaves beside its result: its predictions and, if it learns, its checkpoint."""
+    files = [predictions_path(settings, entry.name)]
+    if entry.arch is not None:
+        files.append(checkpoint_path(settings, entry.name))
+    return files
+
+
 def plan_for(entry: Entry, settings: BenchSettings) -> RunPlan:
     """The training run of a trainable entry: its preset under the data's train block, its overrides,
     the bench's seed and budget (and the quick overrides), through `ded train`'s own path."""
@@ -89,13 +111,15 @@ def entry_key(entry: Entry, settings: BenchSettings, cache_key: str) -> tuple[st
 
 
 def _train_entry(entry: Entry, settings: BenchSettings, key: str, log) -> tuple[Path, dict]:
-    """Train ``entry`` from scratch (or reuse a finished run of the same key); returns best.pt and the summary."""
+    """Train ``entry`` from scratch (or reuse a finished run of the same key); returns its best.pt and summary."""
 
     run = settings.out / "runs" / entry.name
     marker = run / "bench-key.txt"
     summary_path = run / "train-summary.json"
-    if marker.is_file() and marker.read_text().strip() == key and summary_path.is_file():
-        log(f"  training of {entry.name} already finished, kept ({run})")
+    finished = marker.is_file() and marker.read_text().strip() == key
+    if finished and summary_path.is_file() and (run / "best.pt").is_file():
+        # no "training" in this line: the log says "training" only when a model is trained
+        log(f"  {entry.name}: its run with this key finished earlier, kept ({run})")
         return run / "best.pt", json.loads(summary_path.read_text())
     if run.exists():  # another key or an interrupted run: start again from scratch
         shutil.rmtree(run)
@@ -146,7 +170,10 @@ def run_entry(entry: Entry, settings: BenchSettings, cache, log) -> dict:
     if entry.arch is None:
         model, checkpoint = build_untrained(entry.name, cache), None
     else:
-        checkpoint, summary = _train_entry(entry, settings, key, log)
+        best, summary = _train_entry(entry, settings, key, log)
+        checkpoint = checkpoint_path(settings, entry.name)
+        with atomic_path(checkpoint) as temporary:  # the published copy is the one scored below
+            shutil.copyfile(best, temporary)
         model, _ = load_model(checkpoint)
         record["train"] = {k: summary.get(k) for k in (
             "epochs_run", "train_seconds", "best_val_rmse_5s_m", "stopped_early", "train_scenes", "val_scenes",
@@ -157,7 +184,7 @@ def run_entry(entry: Entry, settings: BenchSettings, cache, log) -> dict:
     torch.manual_seed(settings.seed)
     result = evaluate(model, cache, "test", stride=settings.test_stride, batch_size=settings.batch_size,
                       n_boot=settings.bootstrap, seed=settings.seed, checkpoint=str(checkpoint) if checkpoint else None,
-                      sampler=sampler)
+                      sampler=sampler, export=predictions_path(settings, entry.name))
     record["result"] = result
     if entry.arch in SAMPLING_MODELS and entry.table == "I":  # the variants' samplers are DED's
         log(f"  {entry.name}: DDIM vs DDPM (all steps) on test anchor stride {settings.ddpm_stride} ...")
@@ -169,9 +196,13 @@ def run_entry(entry: Entry, settings: BenchSettings, cache, log) -> dict:
     return record
 
 
-def finished_record(entry: Entry, settings: BenchSettings, cache_key: str) -> dict | None:
+def _result_path(settings: BenchSettings, name: str) -> Path:
+    return settings.out / "results" / f"{name}.json"
+
+
+def _kept_record(entry: Entry, settings: BenchSettings, cache_key: str) -> dict | None:
     """The kept result of ``entry`` if it was finished with exactly these inputs, else None."""
-    path = settings.out / "results" / f"{entry.name}.json"
+    path = _result_path(settings, entry.name)
     if not path.is_file():
         return None
     try:
@@ -179,6 +210,13 @@ def finished_record(entry: Entry, settings: BenchSettings, cache_key: str) -> di
     except json.JSONDecodeError:
         return None
     return kept if kept.get("key") == entry_key(entry, settings, cache_key)[0] else None
+
+
+def finished_record(entry: Entry, settings: BenchSettings, cache_key: str) -> dict | None:
+    """The kept result of ``entry`` if it was finished with exactly these inputs and its predictions
+    (and checkpoint) are still beside it, else None: a row nobody can score again is not finished."""
+    kept = _kept_record(entry, settings, cache_key)
+    return kept if kept is not None and all(path.is_file() for path in entry_files(entry, settings)) else None
 
 
 def run_bench(settings: BenchSettings, log=print) -> dict[str, dict]:
@@ -197,9 +235,18 @@ def run_bench(settings: BenchSettings, log=print) -> dict[str, dict]:
             log(f"[{entry.name}] finished earlier with the same data, config, budget and seed: kept")
             records[entry.name] = kept
             continue
-        log(f"[{entry.name}] {entry.label}")
+        if _kept_record(entry, settings, cache.meta["key"]) is not None:
+            lost = ", ".join(str(path.relative_to(settings.out)) for path in entry_files(entry, settings)
+                             if not path.is_file())
+            log(f"[{entry.name}] finished earlier, but without {lost}: run again")
+        else:
+            log(f"[{entry.name}] {entry.label}")
+        # what an earlier key (or an interrupted sitting) left goes first, so that a result is never
+        # kept beside predictions or a checkpoint of another run
+        for path in (_result_path(settings, entry.name), *entry_files(entry, settings)):
+            path.unlink(missing_ok=True)
         record = run_entry(entry, settings, cache, log)
-        _write_json(settings.out / "results" / f"{entry.name}.json", record)
+        _write_json(_result_path(settings, entry.name), record)
         rmse = record["result"]["rmse_m"]
         log(f"  RMSE {' / '.join(f'{v:.2f}' for v in rmse)} m ({record['bench_seconds']:.0f} s)")
         records[entry.name] = record

@@ -39,6 +39,10 @@ def render_tables(records: dict[str, dict], settings: BenchSettings, meta: dict)
         "",
         f"Command: `{settings.command}`",
         "",
+        f"To score a row again: its test predictions, in the format of `ded evaluate --export`, are in "
+        f"`{settings.out}/predictions/ENTRY.parquet` and each trained model's checkpoint, the one scored here, in "
+        f"`{settings.out}/checkpoints/ENTRY.pt` (ENTRY the name the bench gives the model: `cv`, `cslstm`, `ded`, ...).",
+        "",
         f"Not finished yet: {', '.join(missing)}." if missing else None,
         "" if missing else None,
         f"Commit{'s' if len(commits) > 1 else ''}: {', '.join(f'`{c[:12]}`' for c in commits)}. "
