@@ -58,3 +58,43 @@ def test_unknown_and_newer_formats_are_refused(tmp_path, version, message):
     torch.save(payload, tmp_path / "future.pt")
     with pytest.raises(DedError, match=message):
         load_checkpoint(tmp_path / "future.pt")
+
+
+def test_only_sampling_settings_of_a_trained_model_may_be_overridden():
+    model, _ = load_model(FIXTURES / "ded.pt", ["diffusion.sample_steps=3", "diffusion.num_samples=4"])
+    assert model.sampler_description()["S"] == 3 and model.sampler_description()["M"] == 4
+    with pytest.raises(DedError, match="only sampling settings.*diffusion.diffusion_steps=50"):
+        load_model(FIXTURES / "ded.pt", ["diffusion.diffusion_steps=50"])
+    with pytest.raises(DedError, match="only sampling settings"):
+        load_model(FIXTURES / "ded.pt", ["num_modes=3"])
+    with pytest.raises(DedError, match="no diffusion sampler"):
+        load_model(FIXTURES / "pecnet.pt", ["diffusion.sample_steps=3"])
+
+
+def test_a_format_1_run_is_not_resumed_but_can_be_fine_tuned(tiny_cache, tmp_path):
+    from ded.training.train import plan_run
+
+    run = tmp_path / "old-run"
+    (run / "lightning").mkdir(parents=True)
+    (run / "best.pt").write_bytes((FIXTURES / "mid.pt").read_bytes())
+    (run / "lightning" / "last.ckpt").write_bytes(b"")
+    with pytest.raises(DedError, match="older ded.*--init-from"):
+        plan_run(tiny_cache.root, run, resume=True)
+    plan = plan_run(tiny_cache.root, tmp_path / "new-run", init_from=run / "best.pt")
+    assert plan.architecture == "mid" and "diffusion.denoiser.out.weight" in plan.init_state
+
+
+def test_resume_keeps_the_run_config_unless_a_block_or_preset_is_named(tiny_cache, tmp_path):
+    from ded.config import to_dict
+    from ded.training.config import resolve_run_config
+    from ded.training.train import plan_run
+
+    run = tmp_path / "run"
+    config = resolve_run_config("ded", preset="ded-demo", overrides=["train.max_epochs=1", "model.num_modes=2"])
+    save_checkpoint(run / "best.pt", "ded", DED(config.model), to_dict(config))
+    kept = plan_run(tiny_cache.root, run, resume=True).config
+    assert kept.train.max_epochs == 1 and kept.model.num_modes == 2
+    blocked = plan_run(tiny_cache.root, run, resume=True, train_block="real").config
+    assert blocked.train.max_minutes == 28 and blocked.model.num_modes == 2  # the run's model, the real block
+    preset = plan_run(tiny_cache.root, run, resume=True, preset="ded-demo").config
+    assert preset.train.max_epochs == 6 and preset.model.num_modes == 6  # the preset, as a new run

@@ -18,6 +18,7 @@ it is read by renaming those keys. A file of an unknown or newer format is refus
 from __future__ import annotations
 
 import pickle
+from dataclasses import fields
 from pathlib import Path
 from typing import Any
 
@@ -27,6 +28,7 @@ from ded.config import load_config
 from ded.errors import DedError
 from ded.io import atomic_path
 from ded.models.base import TrajectoryModel
+from ded.models.diffusion import SAMPLER_FIELDS
 from ded.models.registry import architecture, build
 from ded.provenance import provenance
 
@@ -108,17 +110,26 @@ def upgrade(payload: dict, path: str | Path = "checkpoint") -> dict:
 def load_model(path: str | Path, overrides: list[str] | None = None) -> tuple[TrajectoryModel, dict]:
     """Rebuild a trained model from a checkpoint; returns it (in eval mode) and the payload.
 
-    ``overrides`` are ``KEY=VALUE`` changes of the model config (``diffusion.num_samples=8``), merged
-    and validated like every other config; only settings that keep the weights (the sampler) can work.
+    ``overrides`` are ``KEY=VALUE`` changes of the model config's sampling fields
+    (``diffusion.num_samples=8``), merged and validated like every other config; any other key is refused.
     """
     payload = load_checkpoint(path)
     arch = architecture(payload["architecture"])
+    overrides = list(overrides or [])
+    if overrides and "diffusion" not in {f.name for f in fields(arch.config)}:
+        raise DedError(f"{path}: this {payload.get('model', arch.name)} model has no diffusion sampler; "
+                       "drop --samples/--steps.")
+    structural = [o for o in overrides if o.split("=", 1)[0].removeprefix("diffusion.") not in SAMPLER_FIELDS
+                  or not o.startswith("diffusion.")]
+    if structural:
+        raise DedError(f"{path}: only sampling settings of a trained model may change "
+                       f"(diffusion.{{{', '.join(SAMPLER_FIELDS)}}}), not {', '.join(structural)}.")
     config = load_config(arch.config, payload["config"]["model"], overrides=overrides)
     try:
         model = build(arch.name, config)
     except ValueError as error:
         raise DedError(f"{path}: {error}.") from None
-    if overrides and any(o.startswith("diffusion.") for o in overrides) and model.diffusion_settings() is None:
+    if overrides and model.diffusion_settings() is None:
         raise DedError(f"{path}: this {model.name} model has no diffusion sampler; drop --samples/--steps.")
     try:
         model.load_state_dict(payload["state_dict"], strict=True)

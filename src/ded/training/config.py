@@ -112,7 +112,7 @@ def resolve_run_config(
         preset_config = OmegaConf.to_container(OmegaConf.load(path)) or {}
         named_block = preset_config.pop("train_block", None)
         train_block = train_block or named_block
-    if base is None or "train" not in base or train_block is not None:
+    if base is None or "train" not in base:
         sources.append(_train_block(train_block or default_train_block(recording_names or [])))
     sources.append(preset_config)
     if base is not None:

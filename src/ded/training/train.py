@@ -91,9 +91,10 @@ def plan_run(
     """The one path from what a user asked for to a run config (`ded train`, `ded bench`, `ded demo`).
 
     A new run merges the train block (chosen by the cache's data, or named), the preset (default: the
-    model's) and ``overrides``. ``resume`` continues ``out`` with the run's own config (plus
-    overrides); ``init_from`` keeps that checkpoint's architecture and model config, and takes the
-    training settings from the block and preset. Each checkpoint is read once.
+    model's) and ``overrides``. ``resume`` continues ``out`` with the run's own config (or the named
+    preset's, or the run's model with the named train block), plus overrides; ``init_from`` keeps
+    that checkpoint's architecture and model config, and takes the training settings from the block
+    and preset.
     """
     data, out = Path(data), Path(out)
     if resume and init_from is not None:
@@ -105,7 +106,12 @@ def plan_run(
             raise DedError(f"{out}: nothing to resume (no best.pt); start without --resume.")
         source = out / "best.pt"
         payload = load_checkpoint(source)
-        base = payload["config"]
+        if payload.get("upgraded_from_format"):  # Lightning's last.ckpt of such a run holds the old key names
+            raise DedError(f"{out}: was written by an older ded (checkpoint format {payload['upgraded_from_format']}) "
+                           f"and cannot be resumed; start a new run with --init-from {source}.")
+        # the run's own config; a named preset replaces it (as for a new run), a named train block
+        # replaces only its training settings
+        base = None if preset else payload["config"] if train_block is None else {"model": payload["config"]["model"]}
     elif init_from is not None:
         source = Path(init_from)
         payload = load_checkpoint(source)
