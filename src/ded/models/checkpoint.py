@@ -119,8 +119,8 @@ def load_model(path: str | Path, overrides: list[str] | None = None) -> tuple[Tr
     if overrides and "diffusion" not in {f.name for f in fields(arch.config)}:
         raise DedError(f"{path}: this {payload.get('model', arch.name)} model has no diffusion sampler; "
                        "drop --samples/--steps.")
-    structural = [o for o in overrides if o.split("=", 1)[0].removeprefix("diffusion.") not in SAMPLER_FIELDS
-                  or not o.startswith("diffusion.")]
+    sampling = {f"diffusion.{name}" for name in SAMPLER_FIELDS}
+    structural = [o for o in overrides if o.split("=", 1)[0] not in sampling]
     if structural:
         raise DedError(f"{path}: only sampling settings of a trained model may change "
                        f"(diffusion.{{{', '.join(SAMPLER_FIELDS)}}}), not {', '.join(structural)}.")

@@ -37,20 +37,17 @@ class ExportBest(Callback):
         path: where the best checkpoint goes.
         run_config: the resolved config stored in the checkpoint.
         extra: provenance stored beside it (data, cache key, endpoint statistics).
+        best: the val RMSE at 5 s to beat (a resumed run's best so far).
     """
 
-    def __init__(self, path: Path, architecture: str, run_config: RunConfig, extra: dict) -> None:
+    def __init__(self, path: Path, architecture: str, run_config: RunConfig, extra: dict,
+                 best: float = float("inf")) -> None:
         self.path = path
         self.architecture = architecture
         self.run_config = run_config
         self.extra = extra
-        self.best = float("inf")
+        self.best = best
         self.started = time.perf_counter()
-        if path.is_file():  # resuming: the best so far stays the best until beaten
-            try:
-                self.best = float(load_checkpoint(path)["train"]["val_rmse_m"][4])
-            except (DedError, KeyError, IndexError, TypeError):
-                pass
 
     def on_validation_end(self, trainer: L.Trainer, module: TrajectoryLightning) -> None:
         if trainer.sanity_checking or MONITOR not in trainer.callback_metrics:
@@ -76,6 +73,7 @@ class RunPlan:
     resume: bool = False
     init_from: Path | None = None
     init_state: dict | None = None  # the weights a fine-tune starts from
+    best_val_rmse_5s: float = float("inf")  # a resumed run's best so far, to beat
 
 
 def plan_run(
@@ -100,7 +98,7 @@ def plan_run(
     if resume and init_from is not None:
         raise DedError("--resume continues a run and --init-from starts one; give one of them.")
     recordings = TrajectoryCache.open(data).recording_names
-    base, init_state, source = None, None, None
+    base, init_state, source, best = None, None, None, float("inf")
     if resume:
         if not (out / "best.pt").is_file():
             raise DedError(f"{out}: nothing to resume (no best.pt); start without --resume.")
@@ -112,6 +110,10 @@ def plan_run(
         # the run's own config; a named preset replaces it (as for a new run), a named train block
         # replaces only its training settings
         base = None if preset else payload["config"] if train_block is None else {"model": payload["config"]["model"]}
+        try:
+            best = float(payload["train"]["val_rmse_m"][4])
+        except (KeyError, IndexError, TypeError, ValueError):
+            pass
     elif init_from is not None:
         source = Path(init_from)
         payload = load_checkpoint(source)
@@ -125,7 +127,7 @@ def plan_run(
         raise DedError(f"unknown trainable model {model!r}; trainable models are {', '.join(TRAINED)}.")
     config = resolve_run_config(model, preset=preset, train_block=train_block, recording_names=recordings,
                                 base=base, overrides=overrides)
-    return RunPlan(data, out, model, config, resume, Path(init_from) if init_from else None, init_state)
+    return RunPlan(data, out, model, config, resume, Path(init_from) if init_from else None, init_state, best)
 
 
 def train(plan: RunPlan, progress: bool = True) -> dict:
@@ -186,7 +188,7 @@ def train(plan: RunPlan, progress: bool = True) -> dict:
     callbacks = [
         ModelCheckpoint(dirpath=out / "lightning", filename="best", monitor=MONITOR, mode="min", save_last=True),
         EarlyStopping(monitor=MONITOR, mode="min", patience=cfg.patience, check_on_train_epoch_end=False),
-        ExportBest(out / "best.pt", plan.architecture, run_config, extra),
+        ExportBest(out / "best.pt", plan.architecture, run_config, extra, best=plan.best_val_rmse_5s),
     ]
     # Lightning's start-up chatter (accelerator lines, tips) is not ours to print
     logging.getLogger("lightning.pytorch.utilities.rank_zero").setLevel(logging.WARNING)
@@ -221,7 +223,8 @@ def train(plan: RunPlan, progress: bool = True) -> dict:
         )
         # the time budget ran out before the first validation, or a step budget ended inside an epoch
         # (its last steps are validated too, so that the final weights can be selected)
-        if not (out / "best.pt").is_file() or (cfg.max_steps > 0 and trainer.global_step % max(int(trainer.num_training_batches), 1) != 0):
+        inside_an_epoch = cfg.max_steps > 0 and trainer.global_step % max(int(trainer.num_training_batches), 1) != 0
+        if not (out / "best.pt").is_file() or inside_an_epoch:
             trainer.validate(module, val_loader, verbose=False)
     summary = {
         "out": str(out),
