@@ -35,7 +35,7 @@ def test_quick_bench_writes_every_table(quick_bench):
     for heading in ("Table I", "Table II", "Table III", "Sampling cost: DDIM at S vs DDPM"):
         assert heading in text
     for label in ("CV", "CV-Kalman", "V-LSTM", "CS-LSTM", "CS-LSTM(M)", "PECNet-style", "MID-style", "DED (ours)",
-                  "variant 1 (without EP)", "variant 2 (without ED)", "variant 3 (without both)"):
+                  "DED (calibration tuned on val)", "variant 1 (without EP)", "variant 2 (without ED)", "variant 3 (without both)"):
         assert f"| {label} |" in text
     assert "0.32 / 0.83 / 1.59 / 2.46 / 3.52" in text  # the paper's DED row, labelled as the paper's
     assert "paper rel. FLOPs" in text and "`--quick`" in text
@@ -66,9 +66,17 @@ def _assert_rescorable(bench, name: str) -> None:
     if entry_named(name).arch is None:
         assert not checkpoint.exists()
     else:
-        _, payload = load_model(checkpoint)
+        model, payload = load_model(checkpoint)
         assert payload["architecture"] == entry_named(name).arch
-        assert filecmp.cmp(checkpoint, bench / "runs" / name / "best.pt", shallow=False)
+        if entry_named(name).derived_from is None:
+            assert filecmp.cmp(checkpoint, bench / "runs" / name / "best.pt", shallow=False)
+        else:  # DED's weights with the calibration chosen on val, written into the checkpoint's config
+            parent, _ = load_model(bench / "checkpoints" / f"{entry_named(name).derived_from}.pt")
+            tuned = json.loads((bench / "results" / f"{name}.json").read_text())["calibration_tuning"]["best"]
+            assert model.config.calibration.logit_weight == tuned["logit_weight"]
+            assert model.config.calibration.temperature == tuned["temperature"]
+            for key, value in parent.state_dict().items():
+                assert (model.state_dict()[key] == value).all(), key
 
 
 def test_every_row_can_be_scored_again(quick_bench):
@@ -137,3 +145,35 @@ def test_write_section_replaces_only_its_block(tmp_path):
     text = path.read_text()
     assert "second" in text and "first" not in text and "other" in text
     assert text.index("bench:a:begin") < text.index("bench:b:begin")
+
+
+def test_ranking_only_where_intervals_do_not_overlap():
+    from ded.bench.tables import ranking_with_ties
+
+    rows = [("A", 3.0, (2.8, 3.2)), ("B", 3.5, (3.3, 3.7)), ("C", 3.6, (3.4, 3.8)), ("D", 5.0, (4.5, 5.5))]
+    assert ranking_with_ties(rows) == "A < {B = C} < D"
+    assert ranking_with_ties([("A", 1.0, (0.5, 2.0)), ("B", 1.5, (1.9, 2.2))]) == "{A = B}"
+
+
+def test_pretrained_bench_with_extra_seeds(tiny_cache, tmp_path, capsys):
+    """--pretrain-data trains every learned model there first and fine-tunes from it; --extra-seeds
+    runs the seed models again, each seed its own row; the tables say both."""
+    results = tmp_path / "results.md"
+    argv = ["bench", "--data", str(tiny_cache.root), "--out", str(tmp_path / "b"), "--name", "pre", "--quick",
+            "--test-stride", "8", "--ddpm-stride", "16", "--results", str(results), "--models", "cv", "vlstm",
+            "--pretrain-data", str(tiny_cache.root), "--extra-seeds", "1", "--seed-models", "vlstm"]
+    assert main(argv) == 0
+    out = capsys.readouterr().out
+    assert "training vlstm (pretraining on" in out and "training vlstm-seed1 (pretraining on" in out
+    for name in ("vlstm", "vlstm-seed1"):
+        summary = json.loads((tmp_path / "b" / "runs" / name / "train-summary.json").read_text())
+        assert summary["init_from"] == str(tmp_path / "b" / "pretrain" / name / "best.pt")
+        assert summary["trained_steps"] > summary["optimiser_steps"]  # the count goes on from the pretraining
+        record = json.loads((tmp_path / "b" / "results" / f"{name}.json").read_text())
+        assert record["pretrain"]["optimiser_steps"] > 0 and record["seed"] == (1 if name.endswith("1") else 0)
+    text = results.read_text()
+    assert "pretrained on simulated traffic" in text and "#### Seeds: vlstm with seeds 0, 1" in text
+    assert "| V-LSTM, seed 1 |" in text and "mean of 2 seeds" in text
+    capsys.readouterr()
+    assert main(argv) == 0  # all kept
+    assert "training" not in capsys.readouterr().out

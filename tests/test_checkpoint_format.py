@@ -1,4 +1,4 @@
-"""The checkpoint format: format 2 at the top level, format 1 (commit c8276d5) still loads and scores
+"""The checkpoint format: format 3 at the top level, format 1 (commit c8276d5) still loads and scores
 exactly as it did, unknown and newer formats are refused with their version."""
 
 from __future__ import annotations
@@ -31,7 +31,8 @@ def test_a_format_1_checkpoint_scores_as_it_did_at_c8276d5(tiny_cache, name):
     assert payload["upgraded_from_format"] == 1
     call = EXPECTED[name]["evaluate"]
     result = evaluate(model, tiny_cache, call["partition"], stride=call["stride"], batch_size=call["batch_size"],
-                      n_boot=call["n_boot"], seed=call["seed"], sampler=model.sampler_description())
+                      n_boot=call["n_boot"], seed=call["seed"], sampler=model.sampler_description(),
+                      all_agents=True)  # heads for every agent, as then, so the sampling noise is the same
     for key in METRICS:
         expected = EXPECTED[name][key]
         if expected is None:
@@ -42,16 +43,16 @@ def test_a_format_1_checkpoint_scores_as_it_did_at_c8276d5(tiny_cache, name):
         assert result["sampler"]["sampler"] == "ddim" and result["sampler"]["S"] == 10
 
 
-def test_format_2_is_written_with_the_architecture_on_top(tmp_path):
+def test_format_3_is_written_with_the_architecture_on_top(tmp_path):
     model = DED(small_ded_config(variant="variant2"))
     save_checkpoint(tmp_path / "m.pt", "ded", model, {"model": {}, "train": {}})
     payload = torch.load(tmp_path / "m.pt", weights_only=True)
-    assert payload["format_version"] == 2 and payload["architecture"] == "ded"
+    assert payload["format_version"] == 3 and payload["architecture"] == "ded"
     assert payload["model"] == "ded-variant2"
-    assert "standardiser.mean" in payload["state_dict"]
+    assert "standardiser.mean" in payload["state_dict"] and "trained_steps" in payload["state_dict"]
 
 
-@pytest.mark.parametrize("version, message", [(3, "newer than the format 2"), ("x", "'x' is not the format 2")])
+@pytest.mark.parametrize("version, message", [(4, "newer than the format 3"), ("x", "'x' is not the format 3")])
 def test_unknown_and_newer_formats_are_refused(tmp_path, version, message):
     payload = torch.load(FIXTURES / "pecnet.pt", weights_only=True)
     payload["format_version"] = version
@@ -95,6 +96,6 @@ def test_resume_keeps_the_run_config_unless_a_block_or_preset_is_named(tiny_cach
     kept = plan_run(tiny_cache.root, run, resume=True).config
     assert kept.train.max_epochs == 1 and kept.model.num_modes == 2
     blocked = plan_run(tiny_cache.root, run, resume=True, train_block="real").config
-    assert blocked.train.max_minutes == 28 and blocked.model.num_modes == 2  # the run's model, the real block
+    assert blocked.train.max_steps == 3000 and blocked.model.num_modes == 2  # the run's model, the real block
     preset = plan_run(tiny_cache.root, run, resume=True, preset="ded-demo").config
     assert preset.train.max_epochs == 6 and preset.model.num_modes == 6  # the preset, as a new run

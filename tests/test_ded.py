@@ -183,7 +183,7 @@ def overfit(tmp_path_factory):
         diffusion=DiffusionConfig(diffusion_steps=40, sample_steps=4, num_samples=16, hidden=64, depth=2),
         endpoint=EndpointConfig(d_model=32, heads=2, layers=1, feedforward=64),
         decoder=DecoderConfig(d_model=32, heads=2, layers=1, feedforward=64),
-        regime=RegimeConfig(switch_epoch=10**9, mse_warmup_epochs=0),
+        regime=RegimeConfig(own_endpoint_share=0.0, mse_warmup_steps=0),
     )
     model = DED(config)
     model.fit_statistics([batch], partition="all")
@@ -230,8 +230,9 @@ def test_true_endpoints_beat_shuffled_ones(overfit):
     with torch.no_grad():
         nll = {}
         for name, endpoint in (("true", future[:, -1]), ("shuffled", shuffled)):
-            mu, sigma, rho = model.decoder(inputs.features, inputs.valid, inputs.guidance, inputs.velocity, endpoint)
-            nll[name] = float(-bivariate_normal_log_prob(mu, sigma, rho, future).mean())
+            mu, sigma, rho = model.decoder(inputs.features, inputs.valid, inputs.guidance, inputs.velocity,
+                                           endpoint[:, None])
+            nll[name] = float(-bivariate_normal_log_prob(mu[:, 0], sigma[:, 0], rho[:, 0], future).mean())
     assert nll["true"] + 5.0 < nll["shuffled"], nll
 
 
@@ -292,7 +293,7 @@ def test_fine_tuning_starts_from_a_checkpoint(tmp_path, tiny_cache, model_and_ba
     # settings that keep the architecture may change; ones that change it are refused
     assert main(["train", "--data", str(tiny_cache.root), "--config", "ded-demo", "--out", str(tmp_path / "ft2"),
                  "--init-from", str(tmp_path / "start.pt"), "--max-epochs", "1", "--no-progress",
-                 "--set", "model.regime.mse_warmup_epochs=0", "--set", "train.val_stride=10"]) == 0
-    assert load_model(tmp_path / "ft2" / "best.pt")[0].config.regime.mse_warmup_epochs == 0
+                 "--set", "model.regime.mse_warmup_steps=0", "--set", "train.val_stride=10"]) == 0
+    assert load_model(tmp_path / "ft2" / "best.pt")[0].config.regime.mse_warmup_steps == 0
     assert main(["train", "--data", str(tiny_cache.root), "--out", str(tmp_path / "ft3"), "--init-from",
                  str(tmp_path / "start.pt"), "--set", "model.guidance.hidden=24", "--no-progress"]) == 2

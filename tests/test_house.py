@@ -51,7 +51,7 @@ def test_the_train_block_is_chosen_by_the_data_and_shared_by_every_model():
     blocks = {name: resolve_run_config(name, recording_names=["x"]).train for name in TRAINED}
     assert len({repr(block) for block in blocks.values()}) == 1  # the same block under every preset
     real = blocks["ded"]
-    assert (real.learning_rate, real.max_minutes, real.threads) == (5e-4, 28.0, 1)
+    assert (real.learning_rate, real.max_steps, real.lr_schedule, real.threads) == (5e-4, 3000, "cosine", 1)
     demo = resolve_run_config("ded", preset="ded-demo", recording_names=["x"]).train  # the preset names it
     assert (demo.max_minutes, demo.max_train_scenes) == (3.0, 300)
     named = resolve_run_config("mid", train_block="demo", recording_names=["x"]).train

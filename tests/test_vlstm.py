@@ -25,7 +25,7 @@ def test_vlstm_ignores_neighbours_and_learns(tiny_cache):
     dataset = SceneDataset(tiny_cache, "all", stride=4, max_scenes=20)
     batch = collate_scenes([dataset[i] for i in range(len(dataset))])
     torch.manual_seed(0)
-    model = VanillaLSTM(VLSTMConfig(encoder_hidden=32, decoder_hidden=64, mse_warmup_epochs=0))
+    model = VanillaLSTM(VLSTMConfig(encoder_hidden=32, decoder_hidden=64, mse_warmup_steps=0))
     optimiser = torch.optim.Adam(model.parameters(), lr=3e-3)
     first = None
     for _ in range(60):

@@ -26,6 +26,7 @@ class Entry:
     preset: str | None = None
     overrides: tuple[str, ...] = ()
     paper: tuple[float, ...] | None = None  # the paper's RMSE (m) at 1..5 s on full NGSIM
+    derived_from: str | None = None  # an entry whose trained model this one re-uses (no training of its own)
 
 
 # the paper's Table I, RMSE (m) at 1..5 s on full NGSIM; a model it does not have gets no figures
@@ -46,10 +47,13 @@ ABLATIONS = (
     Entry("ded-variant3", "variant 3 (without both)", "III", "ded", "ded-cpu", ("model.variant=variant3",),
           paper=(0.59, 1.30, 2.23, 3.25, 4.47)),
 )
+# DED's model with its calibration (temperature, EP-logit weight) chosen on val; the row called DED
+# keeps the paper's rule
+TUNED = Entry("ded-tuned", "DED (calibration tuned on val)", "I", "ded", "ded-cpu", derived_from="ded")
 ENTRIES: tuple[Entry, ...] = tuple(
     Entry(a.name, a.label, "I", a.name if a.trained else None, a.preset, paper=PAPER_RMSE.get(a.name))
     for a in ARCHITECTURES.values()
-) + ABLATIONS
+) + (TUNED,) + ABLATIONS
 ENTRY_NAMES = tuple(entry.name for entry in ENTRIES)
 # table II: the paper's relative FLOPs and parameters (DED = 1)
 PAPER_COMPLEXITY = {"ded": (1.0, 1.0), "pecnet": (1.07, 6.12), "mid": (5.61, 2.94)}
@@ -62,11 +66,19 @@ def entry_named(name: str) -> Entry:
 
 @dataclass(frozen=True)
 class BenchSettings:
+    """One bench: its data, budget (optimiser steps, the same for every learned model), seeds, and
+    optionally the simulated cache every learned model is pretrained on first."""
+
     data: Path
     out: Path
     name: str
-    minutes_per_model: float = 5.0
+    steps_per_model: int = 3000
+    max_minutes_per_model: float = 25.0  # a safety cap on each training run (the tables say if one hit it)
     seed: int = 0
+    extra_seeds: tuple[int, ...] = ()  # further seeds for the seed_models, each reported
+    seed_models: tuple[str, ...] = ("ded",)
+    pretrain_data: Path | None = None  # a simulated cache: pretrain every learned model there first
+    pretrain_steps: int = 3000
     test_stride: int = 1
     ddpm_stride: int = 20
     models: tuple[str, ...] = ENTRY_NAMES

@@ -1,21 +1,24 @@
 """`ded bench`: the paper's tables I, II and III from one command, on one cache, budget and seed.
 
 Every model of table I (and the three ablation variants of table III) is trained from scratch with
-the same wall-clock budget and seed on the train partition of one cache, early-stopped on its val
-partition, and evaluated on the same test targets (one anchor stride for all). Table II counts the
+the same number of optimiser steps, batch size and seed on the train partition of one cache
+(validated on the scored val targets, the best checkpoint past every warm-up kept), and evaluated on
+the same test targets (one anchor stride for all). ``DED (calibration tuned on val)`` re-uses DED's
+model with its calibration chosen on val. With ``pretrain_data`` every learned model is first
+trained on that simulated cache for ``pretrain_steps``, then fine-tuned from those weights. The
+``seed_models`` are run again with each of ``extra_seeds`` (each seed reported). Table II counts the
 parameters and FLOPs of one 100-agent scene (every sampling step included) and times it on one CPU
 thread. Sampling-heavy models are scored with DDIM at their configured ``S``; DDPM with all ``T``
-steps is run on a stated subsample of the test anchors, beside DDIM on the same subsample, so the
-cost of full sampling is on record too.
+steps is run on a stated subsample of the test anchors, beside DDIM on the same subsample.
 
 Resumable: each finished entry is kept as ``OUT/results/ENTRY.json`` under a key of everything it
-depends on (the cache, the model's resolved config with the budget, the seed, the test stride, the
-evaluation settings, ``--quick``); a re-run with the same key skips it, a changed one redoes it. A
-training run that was interrupted is started again from scratch, so every model gets the same
-budget in one piece. Every row can be scored again by anyone: each entry's test predictions (the
-format of ``ded evaluate --export``) go to ``OUT/predictions/ENTRY.parquet`` and each trained entry's
-checkpoint, the one it was scored with, to ``OUT/checkpoints/ENTRY.pt``; a kept entry missing either
-is run again (its training kept when its run folder is). The tables are written to
+depends on (the bench version, the cache, the model's resolved config with the budget, the seed, the
+pretraining, the test stride, the evaluation settings, ``--quick``); a re-run with the same key skips
+it, a changed one redoes it. A training run that was interrupted is started again from scratch, so
+every model gets its budget in one piece. Every row can be scored again by anyone: each entry's test
+predictions (the format of ``ded evaluate --export``) go to ``OUT/predictions/ENTRY.parquet`` and each
+trained entry's checkpoint, the one it was scored with, to ``OUT/checkpoints/ENTRY.pt``; a kept entry
+missing either is run again (its training kept when its run folder is). The tables are written to
 ``OUT/tables.md`` and, between the markers ``<!-- bench:NAME:begin -->`` and
 ``<!-- bench:NAME:end -->``, into the results file.
 """
@@ -26,12 +29,20 @@ import hashlib
 import json
 import shutil
 import time
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import torch
 
-from ded.bench.entries import ENTRIES, ENTRY_NAMES, SAMPLING_MODELS, BenchSettings, Entry
+from ded.bench.entries import (
+    ENTRIES,
+    ENTRY_NAMES,
+    SAMPLING_MODELS,
+    BenchSettings,
+    Entry,
+    entry_named,
+)
 from ded.bench.tables import render_tables, write_section
 from ded.config import to_dict
 from ded.data.cache import TrajectoryCache
@@ -42,13 +53,32 @@ from ded.evaluation.complexity import complexity_report
 from ded.evaluation.evaluate import evaluate
 from ded.evaluation.flops import count_flops
 from ded.io import atomic_path
-from ded.models.checkpoint import load_model
+from ded.models.checkpoint import load_model, save_checkpoint
 from ded.provenance import provenance
 from ded.training.train import RunPlan, plan_run, train
 
-BENCH_VERSION = 1
+BENCH_VERSION = 2  # 2: step budgets, targets-only validation, DED's step regime (no row of version 1 is reused)
 # --quick: the whole pipeline on a tiny budget (CI); numbers from it are not results
-QUICK_OVERRIDES = ("train.max_epochs=1", "train.max_train_scenes=12", "train.val_max_scenes=6")
+QUICK_OVERRIDES = ("train.max_steps=2", "train.max_train_scenes=12", "train.val_max_scenes=6",
+                   "train.val_every_steps=0", "train.lr_warmup_steps=1")
+
+
+@dataclass(frozen=True)
+class Job:
+    """One entry trained and scored with one seed; ``name`` is the entry's, with ``-seedS`` for an extra seed."""
+
+    entry: Entry
+    seed: int
+    name: str
+
+
+def jobs_for(settings: BenchSettings) -> list[Job]:
+    """Every selected entry with the bench's seed, then the seed models with each extra seed."""
+    selected = [e for e in ENTRIES if e.name in settings.models]
+    jobs = [Job(e, settings.seed, e.name) for e in selected]
+    for seed in settings.extra_seeds:
+        jobs += [Job(e, seed, f"{e.name}-seed{seed}") for e in selected if e.name in settings.seed_models]
+    return jobs
 
 
 def _digest(payload: Any) -> str:
@@ -70,64 +100,99 @@ def checkpoint_path(settings: BenchSettings, name: str) -> Path:
     return settings.out / "checkpoints" / f"{name}.pt"
 
 
-def entry_files(entry: Entry, settings: BenchSettings) -> list[Path]:
+def entry_files(job: Job, settings: BenchSettings) -> list[Path]:
     """The files a finished entry leaves beside its result: its predictions and, if it learns, its checkpoint."""
-    files = [predictions_path(settings, entry.name)]
-    if entry.arch is not None:
-        files.append(checkpoint_path(settings, entry.name))
+    files = [predictions_path(settings, job.name)]
+    if job.entry.arch is not None:
+        files.append(checkpoint_path(settings, job.name))
     return files
 
 
-def plan_for(entry: Entry, settings: BenchSettings) -> RunPlan:
-    """The training run of a trainable entry: its preset under the data's train block, its overrides,
-    the bench's seed and budget (and the quick overrides), through `ded train`'s own path."""
-    overrides = [*entry.overrides, f"train.seed={settings.seed}"]
+def _budget_overrides(settings: BenchSettings, seed: int, steps: int) -> list[str]:
     if settings.quick:
-        overrides += QUICK_OVERRIDES
-    else:
-        overrides += [f"train.max_minutes={settings.minutes_per_model:g}"]
-    return plan_run(settings.data, settings.out / "runs" / entry.name, model=entry.arch, preset=entry.preset,
-                    overrides=overrides)
+        return [f"train.seed={seed}", *QUICK_OVERRIDES]
+    return [f"train.seed={seed}", f"train.max_steps={steps}", f"train.max_minutes={settings.max_minutes_per_model:g}"]
 
 
-def entry_key(entry: Entry, settings: BenchSettings, cache_key: str) -> tuple[str, dict]:
+def pretrain_plan(job: Job, settings: BenchSettings) -> RunPlan:
+    """The pretraining run of a trainable entry on the simulated cache (its train block by the data)."""
+    entry = job.entry
+    return plan_run(settings.pretrain_data, settings.out / "pretrain" / job.name, model=entry.arch,
+                    preset=entry.preset,
+                    overrides=[*entry.overrides, *_budget_overrides(settings, job.seed, settings.pretrain_steps)])
+
+
+def plan_for(job: Job, settings: BenchSettings, for_key: bool = False) -> RunPlan:
+    """The training run of a trainable entry: its preset under the data's train block, its overrides,
+    the bench's seed and step budget (and the quick overrides), through `ded train`'s own path; from
+    the pretrained weights when the bench pretrains (the path they will have)."""
+    entry = job.entry
+    init_from = settings.out / "pretrain" / job.name / "best.pt" if settings.pretrain_data else None
+    overrides = [*entry.overrides, *_budget_overrides(settings, job.seed, settings.steps_per_model)]
+    if init_from is None or not init_from.is_file() or for_key:
+        # (and a fine-tune's config before its pretraining exists, or for the key: the same merge,
+        # from the preset, so the key never depends on whether the pretraining has run)
+        plan = plan_run(settings.data, settings.out / "runs" / job.name, model=entry.arch, preset=entry.preset,
+                        overrides=overrides)
+        return plan if init_from is None else RunPlan(plan.data, plan.out, plan.architecture, plan.config,
+                                                      init_from=init_from)
+    return plan_run(settings.data, settings.out / "runs" / job.name, model=None if init_from else entry.arch,
+                    preset=entry.preset, overrides=overrides, init_from=init_from)
+
+
+def entry_key(job: Job, settings: BenchSettings, cache_key: str, pretrain_key: str | None = None) -> tuple[str, dict]:
     """The key of everything an entry's result depends on, and what went into it."""
-
+    entry = job.entry
+    trained = entry.arch is not None
     payload = {
         "bench_version": BENCH_VERSION,
         "entry": entry.name,
         "arch": entry.arch,
-        "config": to_dict(plan_for(entry, settings).config) if entry.arch else None,
+        "derived_from": entry.derived_from,
+        "config": to_dict(plan_for(job, settings, for_key=True).config) if trained else None,
+        "pretrain": {"cache_key": pretrain_key, "steps": settings.pretrain_steps,
+                     "config": to_dict(pretrain_plan(job, settings).config)}
+        if trained and settings.pretrain_data else None,
         "cache_key": cache_key,
-        "seed": settings.seed,
+        "seed": job.seed,
         "test_stride": settings.test_stride,
         "ddpm_stride": settings.ddpm_stride if entry.arch in SAMPLING_MODELS else None,
         "bootstrap": settings.bootstrap,
         "batch_size": settings.batch_size,
-        "latency": (settings.latency_agents, settings.latency_repeats) if entry.arch else None,
+        "latency": (settings.latency_agents, settings.latency_repeats) if trained else None,
         "quick": settings.quick,
     }
     return _digest(payload), payload
 
 
-def _train_entry(entry: Entry, settings: BenchSettings, key: str, log) -> tuple[Path, dict]:
-    """Train ``entry`` from scratch (or reuse a finished run of the same key); returns its best.pt and summary."""
-
-    run = settings.out / "runs" / entry.name
+def _train_once(plan: RunPlan, key: str, label: str, log) -> tuple[Path, dict]:
+    """Run ``plan`` (or keep a finished run of the same key); returns its best.pt and summary."""
+    run = plan.out
     marker = run / "bench-key.txt"
     summary_path = run / "train-summary.json"
     finished = marker.is_file() and marker.read_text().strip() == key
     if finished and summary_path.is_file() and (run / "best.pt").is_file():
         # no "training" in this line: the log says "training" only when a model is trained
-        log(f"  {entry.name}: its run with this key finished earlier, kept ({run})")
+        log(f"  {label}: its run with this key finished earlier, kept ({run})")
         return run / "best.pt", json.loads(summary_path.read_text())
     if run.exists():  # another key or an interrupted run: start again from scratch
         shutil.rmtree(run)
-    budget = "quick: 1 epoch" if settings.quick else f"{settings.minutes_per_model:g} min"
-    log(f"  training {entry.name} ({budget}, seed {settings.seed}) ...")
-    summary = train(plan_for(entry, settings), progress=False)
+    cfg = plan.config.train
+    log(f"  training {label} ({cfg.max_steps} steps of {cfg.batch_size} scenes, seed {cfg.seed}) ...")
+    summary = train(plan, progress=False)
     marker.write_text(key + "\n")
     return run / "best.pt", summary
+
+
+def _train_entry(job: Job, settings: BenchSettings, key: str, log) -> tuple[Path, dict, dict | None]:
+    """Train ``job`` (pretraining first when the bench pretrains); returns best.pt, its summary and
+    the pretraining's summary."""
+    pretrained = None
+    if settings.pretrain_data is not None:
+        _, pretrained = _train_once(pretrain_plan(job, settings), key, f"{job.name} (pretraining on "
+                                    f"{Path(settings.pretrain_data).name})", log)
+    best, summary = _train_once(plan_for(job, settings), key, job.name, log)
+    return best, summary, pretrained
 
 
 def _sampling_comparison(model, cache, settings: BenchSettings) -> list[dict]:
@@ -160,99 +225,159 @@ def _complexity(model, settings: BenchSettings) -> dict:
     return report
 
 
-def run_entry(entry: Entry, settings: BenchSettings, cache, log) -> dict:
-    """Train (where it learns), evaluate, time: one finished entry's record."""
+def _tune(model, cache, settings: BenchSettings, seed: int, log) -> dict:
+    """DED's calibration chosen on val (the scored val subset of its training run's train block)."""
+    from ded.data.scenes import SceneDataset
+    from ded.evaluation.calibration_tuning import tune_calibration
 
-    key, inputs = entry_key(entry, settings, cache.meta["key"])
+    stride = 50 if settings.quick else 10
+    log(f"  tuning the calibration on val (anchor stride {stride}) ...")
+    return tune_calibration(model, SceneDataset(cache, "val", stride=stride), batch_size=settings.batch_size,
+                            seed=seed)
+
+
+def run_entry(job: Job, settings: BenchSettings, cache, log, parent: dict | None = None) -> dict:
+    """Train (where it learns), evaluate, time: one finished entry's record. ``parent``: the record of
+    the entry a derived entry re-uses."""
+    entry = job.entry
+    key, inputs = entry_key(job, settings, cache.meta["key"], _pretrain_key(settings))
     started = time.perf_counter()
-    record: dict[str, Any] = {"entry": entry.name, "label": entry.label, "table": entry.table, "key": key,
-                              "inputs": inputs, **provenance()}
+    record: dict[str, Any] = {"entry": entry.name, "job": job.name, "seed": job.seed, "label": entry.label,
+                              "table": entry.table, "key": key, "inputs": inputs, **provenance()}
+    checkpoint = checkpoint_path(settings, job.name) if entry.arch is not None else None
     if entry.arch is None:
-        model, checkpoint = build_untrained(entry.name, cache), None
+        model = build_untrained(entry.name, cache)
+    elif entry.derived_from is not None:
+        source = checkpoint_path(settings, parent["job"])
+        base, _ = load_model(source)
+        tuning = _tune(base, cache, settings, job.seed, log)
+        best = tuning["best"]
+        calibration = [f"calibration.temperature={best['temperature']}",
+                       f"calibration.logit_weight={best['logit_weight']}"]
+        model, payload = load_model(source, calibration)
+        payload["config"]["model"]["calibration"] = {"temperature": best["temperature"],
+                                                     "logit_weight": best["logit_weight"]}
+        payload["train"] = {**payload.get("train", {}), "calibration_tuning": tuning, "derived_from": str(source)}
+        save_checkpoint(checkpoint, payload["architecture"], model, payload["config"], {"train": payload["train"]})
+        record["train"] = parent.get("train")
+        record["calibration_tuning"] = tuning
     else:
-        best, summary = _train_entry(entry, settings, key, log)
-        checkpoint = checkpoint_path(settings, entry.name)
+        best_path, summary, pretrained = _train_entry(job, settings, key, log)
         with atomic_path(checkpoint) as temporary:  # the published copy is the one scored below
-            shutil.copyfile(best, temporary)
+            shutil.copyfile(best_path, temporary)
         model, _ = load_model(checkpoint)
-        record["train"] = {k: summary.get(k) for k in (
-            "epochs_run", "train_seconds", "best_val_rmse_5s_m", "stopped_early", "train_scenes", "val_scenes",
-            "parameters", "cv_val_rmse_m")}
+        record["train"] = _train_record(summary)
+        if pretrained is not None:
+            record["pretrain"] = _train_record(pretrained)
     sampler = model.sampler_description()
     record["most_likely"] = model.most_likely
-    log(f"  evaluating {entry.name} on test (anchor stride {settings.test_stride}) ...")
-    torch.manual_seed(settings.seed)
+    log(f"  evaluating {job.name} on test (anchor stride {settings.test_stride}) ...")
+    torch.manual_seed(job.seed)
     result = evaluate(model, cache, "test", stride=settings.test_stride, batch_size=settings.batch_size,
-                      n_boot=settings.bootstrap, seed=settings.seed, checkpoint=str(checkpoint) if checkpoint else None,
-                      sampler=sampler, export=predictions_path(settings, entry.name))
+                      n_boot=settings.bootstrap, seed=job.seed, checkpoint=str(checkpoint) if checkpoint else None,
+                      sampler=sampler, export=predictions_path(settings, job.name))
     record["result"] = result
-    if entry.arch in SAMPLING_MODELS and entry.table == "I":  # the variants' samplers are DED's
-        log(f"  {entry.name}: DDIM vs DDPM (all steps) on test anchor stride {settings.ddpm_stride} ...")
+    main = job.seed == settings.seed and entry.derived_from is None
+    if entry.arch in SAMPLING_MODELS and entry.table == "I" and main:  # the variants' samplers are DED's
+        log(f"  {job.name}: DDIM vs DDPM (all steps) on test anchor stride {settings.ddpm_stride} ...")
         record["sampling"] = _sampling_comparison(model, cache, settings)
-    if entry.arch is not None and entry.table == "I":
-        log(f"  {entry.name}: parameters, FLOPs and latency of a {settings.latency_agents}-agent scene ...")
+    if entry.arch is not None and entry.table == "I" and main:
+        log(f"  {job.name}: parameters, FLOPs and latency of a {settings.latency_agents}-agent scene ...")
         record["complexity"] = _complexity(model, settings)
     record["bench_seconds"] = round(time.perf_counter() - started, 1)
     return record
+
+
+def _train_record(summary: dict) -> dict:
+    record = {k: summary.get(k) for k in (
+        "epochs_run", "optimiser_steps", "trained_steps", "train_seconds", "val_seconds", "best_val_rmse_5s_m",
+        "stopped_early", "train_scenes", "val_scenes", "parameters", "cv_val_rmse_m", "hit_time_cap")}
+    config = summary.get("config", {}).get("train", {})
+    record["batch_size"] = config.get("batch_size")
+    steps, batch = summary.get("optimiser_steps") or 0, config.get("batch_size") or 0
+    record["scenes_seen"] = steps * batch
+    busy = (summary.get("train_seconds") or 0) - (summary.get("val_seconds") or 0)
+    record["train_scenes_per_s"] = round(steps * batch / busy, 2) if busy > 0 else None
+    return record
+
+
+def _pretrain_key(settings: BenchSettings) -> str | None:
+    if settings.pretrain_data is None:
+        return None
+    return TrajectoryCache.open(settings.pretrain_data).meta["key"]
 
 
 def _result_path(settings: BenchSettings, name: str) -> Path:
     return settings.out / "results" / f"{name}.json"
 
 
-def _kept_record(entry: Entry, settings: BenchSettings, cache_key: str) -> dict | None:
-    """The kept result of ``entry`` if it was finished with exactly these inputs, else None."""
-    path = _result_path(settings, entry.name)
+def _kept_record(job: Job, settings: BenchSettings, cache_key: str) -> dict | None:
+    """The kept result of ``job`` if it was finished with exactly these inputs, else None."""
+    path = _result_path(settings, job.name)
     if not path.is_file():
         return None
     try:
         kept = json.loads(path.read_text())
     except json.JSONDecodeError:
         return None
-    return kept if kept.get("key") == entry_key(entry, settings, cache_key)[0] else None
+    return kept if kept.get("key") == entry_key(job, settings, cache_key, _pretrain_key(settings))[0] else None
 
 
-def finished_record(entry: Entry, settings: BenchSettings, cache_key: str) -> dict | None:
-    """The kept result of ``entry`` if it was finished with exactly these inputs and its predictions
+def finished_record(job: Job, settings: BenchSettings, cache_key: str) -> dict | None:
+    """The kept result of ``job`` if it was finished with exactly these inputs and its predictions
     (and checkpoint) are still beside it, else None: a row nobody can score again is not finished."""
-    kept = _kept_record(entry, settings, cache_key)
-    return kept if kept is not None and all(path.is_file() for path in entry_files(entry, settings)) else None
+    kept = _kept_record(job, settings, cache_key)
+    return kept if kept is not None and all(path.is_file() for path in entry_files(job, settings)) else None
 
 
 def run_bench(settings: BenchSettings, log=print) -> dict[str, dict]:
-    """Run (or resume) every selected entry; write the tables; returns the records by entry name."""
+    """Run (or resume) every selected entry; write the tables; returns the records by job name."""
 
-    unknown = [name for name in settings.models if name not in ENTRY_NAMES]
+    unknown = [name for name in (*settings.models, *settings.seed_models) if name not in ENTRY_NAMES]
     if unknown:
         raise DedError(f"unknown bench model(s) {', '.join(unknown)}; expected some of {', '.join(ENTRY_NAMES)}.")
     if not settings.name or any(c in settings.name for c in " /\\<>"):
         raise DedError(f"--name {settings.name!r}: expected a short name without spaces, slashes or brackets.")
     cache = TrajectoryCache.open(settings.data)
+    if settings.pretrain_data is not None:
+        TrajectoryCache.open(settings.pretrain_data)  # a clear error now, not after the first model
     records: dict[str, dict] = {}
-    for entry in (e for e in ENTRIES if e.name in settings.models):
-        kept = finished_record(entry, settings, cache.meta["key"])
-        if kept is not None:
-            log(f"[{entry.name}] finished earlier with the same data, config, budget and seed: kept")
-            records[entry.name] = kept
+    for job in jobs_for(settings):
+        entry = job.entry
+        parent = None
+        if entry.derived_from is not None:
+            parent_name = entry.derived_from if job.seed == settings.seed else f"{entry.derived_from}-seed{job.seed}"
+            parent = records.get(parent_name) or finished_record(
+                Job(entry_named(entry.derived_from), job.seed, parent_name), settings, cache.meta["key"])
+            if parent is None:
+                log(f"[{job.name}] skipped: it re-uses {parent_name}, which is not in this run")
+                continue
+        kept = finished_record(job, settings, cache.meta["key"])
+        if kept is not None and (parent is None or kept.get("train") == parent.get("train")):
+            log(f"[{job.name}] finished earlier with the same data, config, budget and seed: kept")
+            records[job.name] = kept
             continue
-        if _kept_record(entry, settings, cache.meta["key"]) is not None:
-            lost = ", ".join(str(path.relative_to(settings.out)) for path in entry_files(entry, settings)
+        if _kept_record(job, settings, cache.meta["key"]) is not None:
+            lost = ", ".join(str(path.relative_to(settings.out)) for path in entry_files(job, settings)
                              if not path.is_file())
-            log(f"[{entry.name}] finished earlier, but without {lost}: run again")
+            log(f"[{job.name}] finished earlier, but without {lost or 'its parent run'}: run again")
         else:
-            log(f"[{entry.name}] {entry.label}")
+            log(f"[{job.name}] {entry.label}" + (f" (seed {job.seed})" if job.seed != settings.seed else ""))
         # what an earlier key (or an interrupted sitting) left goes first, so that a result is never
         # kept beside predictions or a checkpoint of another run
-        for path in (_result_path(settings, entry.name), *entry_files(entry, settings)):
+        for path in (_result_path(settings, job.name), *entry_files(job, settings)):
             path.unlink(missing_ok=True)
-        record = run_entry(entry, settings, cache, log)
-        _write_json(_result_path(settings, entry.name), record)
+        record = run_entry(job, settings, cache, log, parent)
+        _write_json(_result_path(settings, job.name), record)
         rmse = record["result"]["rmse_m"]
         log(f"  RMSE {' / '.join(f'{v:.2f}' for v in rmse)} m ({record['bench_seconds']:.0f} s)")
-        records[entry.name] = record
+        records[job.name] = record
     # the tables hold every entry finished with these settings, run now or in an earlier sitting
-    records = {e.name: records.get(e.name) or finished_record(e, settings, cache.meta["key"]) for e in ENTRIES}
-    records = {name: record for name, record in records.items() if record is not None}
+    for job in jobs_for(_all_models(settings)):
+        if job.name not in records and (kept := finished_record(job, settings, cache.meta["key"])) is not None:
+            records[job.name] = kept
+    order = [job.name for job in jobs_for(_all_models(settings))]
+    records = {name: records[name] for name in order if name in records}
     text = render_tables(records, settings, cache.meta)
     with atomic_path(settings.out / "tables.md") as temporary:
         temporary.write_text(text)
@@ -261,3 +386,7 @@ def run_bench(settings: BenchSettings, log=print) -> dict[str, dict]:
     return records
 
 
+def _all_models(settings: BenchSettings) -> BenchSettings:
+    from dataclasses import replace
+
+    return replace(settings, models=ENTRY_NAMES)

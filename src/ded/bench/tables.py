@@ -23,6 +23,19 @@ def _ranking(rows: list[tuple[str, float]]) -> str:
     return " < ".join(label for label, _ in sorted(rows, key=lambda row: row[1]))
 
 
+def ranking_with_ties(rows: list[tuple[str, float, tuple[float, float]]]) -> str:
+    """Rank by RMSE, but only where the 95 % intervals do not overlap: each group holds the models whose
+    intervals overlap a neighbour's (``A < {B = C} < D``: B and C tied, each clear of A and D)."""
+    ordered = sorted(rows, key=lambda row: row[1])
+    groups: list[list[tuple[str, float, tuple[float, float]]]] = []
+    for row in ordered:
+        if groups and any(row[2][0] <= member[2][1] for member in groups[-1]):
+            groups[-1].append(row)
+        else:
+            groups.append([row])
+    return " < ".join(g[0][0] if len(g) == 1 else "{" + " = ".join(m[0] for m in g) + "}" for g in groups)
+
+
 def render_tables(records: dict[str, dict], settings: BenchSettings, meta: dict) -> str:
     """The markdown of tables I, II and III (and the sampling cost) from the finished records."""
     first = next(iter(records.values()), None)
@@ -31,9 +44,15 @@ def render_tables(records: dict[str, dict], settings: BenchSettings, meta: dict)
     result = first["result"]
     commits = sorted({r.get("git_commit", "unknown") for r in records.values()})
     files = ", ".join(Path(f["path"]).name if isinstance(f, dict) else Path(str(f)).name for f in meta["files"])
-    budget = "`--quick` (1 epoch on 12 train scenes: a pipeline check, not a result)" if settings.quick else (
-        f"{settings.minutes_per_model:g} minutes of training per model (wall clock, 1 thread), early stopping on val")
+    budget = "`--quick` (2 steps on 12 train scenes: a pipeline check, not a result)" if settings.quick else (
+        f"{settings.steps_per_model:,} optimiser steps per learned model (batch size and schedule in the columns and "
+        f"the train block), validated on the scored val targets, the best checkpoint past every warm-up kept; "
+        f"at most {settings.max_minutes_per_model:g} minutes each (1 thread)")
+    if settings.pretrain_data is not None:
+        budget = (f"pretrained on simulated traffic (`{settings.pretrain_data}`, {settings.pretrain_steps:,} steps, "
+                  f"selected on its val), then fine-tuned on this cache's train partition: ") + budget
     missing = [e.label for e in ENTRIES if e.name not in records]
+    result = next((r["result"] for r in records.values() if r.get("seed", settings.seed) == settings.seed), result)
     lines = [
         f"### Bench `{settings.name}`: {files}",
         "",
@@ -52,26 +71,35 @@ def render_tables(records: dict[str, dict], settings: BenchSettings, meta: dict)
         f"{settings.bootstrap} bootstrap resamples of the test vehicles. The paper's figures are the paper's "
         "own, on full NGSIM (US-101 and I-80), not reproduced here.",
         "",
-        "#### Table I: RMSE (m) of the most likely prediction",
+        "#### Table I: RMSE (m) of the most likely prediction"
+        + (", pretrained on simulated traffic" if settings.pretrain_data is not None else ""),
         "",
-        "| model | 1 s | 2 s | 3 s | 4 s | 5 s | NLL | epochs | train s | paper 1..5 s (full NGSIM) |",
-        "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | --- |",
+        HEADER,
+        RULE,
     ]
-    table_one = [r for r in records.values() if r["table"] == "I"]
+    main = {name: r for name, r in records.items() if r.get("seed", settings.seed) == settings.seed}
+    table_one = [r for r in main.values() if r["table"] == "I"]
     for record in table_one:
         lines.append(_table_row(record))
-    ours = [(r["label"], r["result"]["rmse_m"][-1]) for r in table_one]
+    ours = [(r["label"], r["result"]["rmse_m"][-1], tuple(r["result"]["rmse_ci95_m"][-1])) for r in table_one]
     theirs = [(r["label"], _entry(r).paper[-1]) for r in table_one if _entry(r).paper]
-    lines += ["", f"Ranking at 5 s, here: {_ranking(ours)}.",
+    lines += ["", f"Ranking at 5 s, here (ranked only where the 95 % intervals do not overlap; `=` is a tie): "
+              f"{ranking_with_ties(ours)}.",
               f"Ranking at 5 s, paper: {_ranking(theirs)}." if theirs else "", ""]
+    tuned = next((r for r in table_one if r.get("calibration_tuning")), None)
+    if tuned is not None:
+        t = tuned["calibration_tuning"]
+        lines += [f"{tuned['label']}: DED's model, its calibration chosen on val ({t['targets']:,} targets at anchor "
+                  f"stride {t['stride']}) from a grid of temperatures and EP-logit weights: temperature "
+                  f"{t['best']['temperature']:g}, logit weight {t['best']['logit_weight']:g} (val RMSE at 5 s "
+                  f"{t['best']['val_rmse_5s_m']:.2f} m; the paper's rule {t['paper_rule_val_rmse_5s_m']:.2f} m).", ""]
+    lines += _seeds_table(records, settings)
     lines += ["How each model picks its most likely prediction: "
               + "; ".join(f"{r['label']}: {r['most_likely']}" for r in table_one) + ".", ""]
     lines += _table_two(records, settings)
-    table_three = [r for r in records.values() if r["table"] == "III"]
+    table_three = [r for r in main.values() if r["table"] == "III"]
     if table_three:
-        lines += ["#### Table III: ablations (each trained from scratch with the same budget)", "",
-                  "| variant | 1 s | 2 s | 3 s | 4 s | 5 s | NLL | epochs | train s | paper 1..5 s (full NGSIM) |",
-                  "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | --- |"]
+        lines += ["#### Table III: ablations (each trained with the same budget)", "", HEADER, RULE]
         if "ded" in records:
             lines.append(_table_row(records["ded"]))
         lines += [_table_row(record) for record in table_three]
@@ -84,15 +112,48 @@ def _entry(record: dict) -> Entry:
     return entry_named(record["entry"])
 
 
-def _table_row(record: dict) -> str:
+HEADER = ("| model | 1 s | 2 s | 3 s | 4 s | 5 s | NLL | coverage 95 % at 5 s | steps | scenes seen | "
+          "train scenes / s | train s | paper 1..5 s (full NGSIM) |")
+RULE = "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | --- |"
+
+
+def _number(value, form: str) -> str:
+    return format(value, form) if isinstance(value, (int, float)) else "-"
+
+
+def _table_row(record: dict, label: str | None = None) -> str:
     result = record["result"]
     train = record.get("train") or {}
     nll = result.get("nll")
-    cells = [record["label"], *_cells(result["rmse_m"], result["rmse_ci95_m"]),
+    coverage = result.get("coverage95")
+    capped = " (time cap)" if train.get("hit_time_cap") else ""
+    cells = [label or record["label"], *_cells(result["rmse_m"], result["rmse_ci95_m"]),
              f"{nll:.2f}" if isinstance(nll, (int, float)) else "n/a",
-             str(train.get("epochs_run", "-")), f"{train['train_seconds']:.0f}" if train else "-",
+             f"{coverage[-1]:.2f}" if coverage else "n/a",
+             _number(train.get("optimiser_steps", train.get("epochs_run")), ",") + capped,
+             _number(train.get("scenes_seen"), ","), _number(train.get("train_scenes_per_s"), ".1f"),
+             _number(train.get("train_seconds"), ".0f"),
              _paper(_entry(record).paper)]
     return "| " + " | ".join(cells) + " |"
+
+
+def _seeds_table(records: dict[str, dict], settings: BenchSettings) -> list[str]:
+    """Every seed of the seed models, each reported, with the mean and spread at 5 s."""
+    if not settings.extra_seeds:
+        return []
+    lines = [f"#### Seeds: {', '.join(settings.seed_models)} with seeds "
+             f"{', '.join(str(s) for s in (settings.seed, *settings.extra_seeds))}", "", HEADER, RULE]
+    for name in settings.seed_models:
+        runs = [r for r in records.values() if r["entry"] == name]
+        for record in sorted(runs, key=lambda r: r.get("seed", settings.seed)):
+            lines.append(_table_row(record, f"{record['label']}, seed {record.get('seed', settings.seed)}"))
+        if len(runs) > 1:
+            values = [r["result"]["rmse_m"][-1] for r in runs]
+            mean = sum(values) / len(values)
+            spread = (sum((v - mean) ** 2 for v in values) / (len(values) - 1)) ** 0.5
+            lines.append(f"| {runs[0]['label']}: mean of {len(values)} seeds at 5 s | | | | | {mean:.2f} "
+                         f"(sd {spread:.2f}) | | | | | | | |")
+    return [*lines, ""]
 
 
 def _table_two(records: dict[str, dict], settings: BenchSettings) -> list[str]:

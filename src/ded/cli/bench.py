@@ -17,8 +17,19 @@ def add_parsers(commands) -> None:
     bench.add_argument("--data", required=True, type=Path, metavar="CACHE")
     bench.add_argument("--out", required=True, type=Path, metavar="DIR", help="runs and per-model results (kept)")
     bench.add_argument("--name", required=True, help="the section's name in the results file, e.g. real-partial")
-    bench.add_argument("--minutes-per-model", type=positive_float, default=5.0, help="training budget (default 5)")
+    bench.add_argument("--steps-per-model", type=positive_int, default=3000,
+                       help="optimiser steps of every learned model (default 3000; batch size from the train block)")
+    bench.add_argument("--max-minutes-per-model", type=positive_float, default=25.0,
+                       help="a safety cap on each training run's wall clock (default 25; the tables mark a run that hit it)")
     bench.add_argument("--seed", type=int, default=0)
+    bench.add_argument("--extra-seeds", type=int, nargs="+", default=[], metavar="SEED",
+                       help="run the --seed-models again with each of these seeds (each reported)")
+    bench.add_argument("--seed-models", nargs="+", default=["ded"], metavar="MODEL",
+                       help="the entries the extra seeds are for (default: ded)")
+    bench.add_argument("--pretrain-data", type=Path, metavar="SIMCACHE",
+                       help="pretrain every learned model on this simulated cache, then fine-tune on --data")
+    bench.add_argument("--pretrain-steps", type=positive_int, default=3000,
+                       help="optimiser steps of the pretraining (default 3000)")
     bench.add_argument("--test-stride", type=positive_int, default=1, help="test anchor stride (default 1)")
     bench.add_argument("--ddpm-stride", type=positive_int, default=20,
                        help="test anchor stride of the DDPM (all steps) vs DDIM subsample (default 20)")
@@ -36,12 +47,19 @@ def run_bench_command(args: argparse.Namespace) -> int:
     if args.quick:
         words.append("--quick")
     else:
-        words += ["--minutes-per-model", f"{args.minutes_per_model:g}"]
+        words += ["--steps-per-model", str(args.steps_per_model), "--max-minutes-per-model",
+                  f"{args.max_minutes_per_model:g}"]
+    if args.pretrain_data is not None:
+        words += ["--pretrain-data", str(args.pretrain_data), "--pretrain-steps", str(args.pretrain_steps)]
+    if args.extra_seeds:
+        words += ["--extra-seeds", *map(str, args.extra_seeds), "--seed-models", *args.seed_models]
     # the command that makes every table (a --models subset only runs part of it)
     words += ["--seed", str(args.seed), "--test-stride", str(args.test_stride), "--ddpm-stride", str(args.ddpm_stride)]
     quick = {"latency_agents": 20, "latency_repeats": 1, "bootstrap": 100} if args.quick else {}
     settings = BenchSettings(
-        data=args.data, out=args.out, name=args.name, minutes_per_model=args.minutes_per_model, seed=args.seed,
+        data=args.data, out=args.out, name=args.name, steps_per_model=args.steps_per_model,
+        max_minutes_per_model=args.max_minutes_per_model, seed=args.seed, extra_seeds=tuple(args.extra_seeds),
+        seed_models=tuple(args.seed_models), pretrain_data=args.pretrain_data, pretrain_steps=args.pretrain_steps,
         test_stride=args.test_stride, ddpm_stride=args.ddpm_stride, models=tuple(args.models or ENTRY_NAMES),
         results=args.results, quick=args.quick, command=shlex.join(words), **quick,
     )

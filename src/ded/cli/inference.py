@@ -1,4 +1,4 @@
-"""`ded evaluate` and `ded predict`: inference only (nothing here imports the training layer or Lightning)."""
+"""`ded evaluate`, `ded diagnose` and `ded predict`: inference only (nothing here imports the training layer or Lightning)."""
 
 from __future__ import annotations
 
@@ -27,6 +27,19 @@ def add_parsers(commands) -> None:
     evaluate.add_argument("--seed", type=int, default=0)
     evaluate.add_argument("--bootstrap", type=positive_int, default=1000, help="bootstrap resamples")
     evaluate.set_defaults(run=run_evaluate)
+
+    diagnose = commands.add_parser(
+        "diagnose", help="where a DED's error comes from: its stages and oracles on a partition (not a ranking)")
+    diagnose.add_argument("--checkpoint", required=True, type=Path, metavar="CKPT", help="a full DED from `ded train`")
+    diagnose.add_argument("--data", required=True, type=Path, metavar="CACHE")
+    diagnose.add_argument("--split", choices=("train", "val", "test", "all"), default="val")
+    diagnose.add_argument("--stride", type=positive_int, default=10, help="anchor stride (default 10)")
+    diagnose.add_argument("--samples", type=positive_int, help="ED samples per agent M (default: the config's)")
+    diagnose.add_argument("--steps", type=positive_int, help="DDIM sampling steps S (default: the config's)")
+    diagnose.add_argument("--batch-size", type=positive_int, default=8, help="scenes per batch")
+    diagnose.add_argument("--seed", type=int, default=0)
+    diagnose.add_argument("--json", type=Path, metavar="FILE", help="write the table as JSON here")
+    diagnose.set_defaults(run=run_diagnose)
 
     predict = commands.add_parser("predict", help="predict every agent with a full history in raw NGSIM files")
     predict.add_argument("files", nargs="+", type=Path, metavar="FILE")
@@ -67,6 +80,32 @@ def run_evaluate(args: argparse.Namespace) -> int:
     if args.json:
         write_result_json(result, args.json)
         print(f"metrics JSON: {args.json}")
+    return 0
+
+
+def run_diagnose(args: argparse.Namespace) -> int:
+    from ded.data.cache import TrajectoryCache
+    from ded.data.scenes import SceneDataset
+    from ded.errors import DedError
+    from ded.evaluation.diagnostics import diagnose, format_diagnostics
+    from ded.io import atomic_path
+    from ded.models.checkpoint import load_model
+
+    check_output_file(args.json, "--json", (".json",))
+    model, payload = load_model(args.checkpoint, sampler_overrides(args.samples, args.steps))
+    if payload["architecture"] != "ded" or not (model.config.use_ep and model.config.use_ed):
+        raise DedError(f"{args.checkpoint}: holds a {model.name} model; the diagnostics need a full DED (EP and ED).")
+    cache = TrajectoryCache.open(args.data)
+    dataset = SceneDataset(cache, args.split, stride=args.stride)
+    if len(dataset) == 0:
+        raise DedError(f"{args.data}: the {args.split} partition has no targets at anchor stride {args.stride}.")
+    table = diagnose(model, dataset, batch_size=args.batch_size, seed=args.seed)
+    table["checkpoint"] = str(args.checkpoint)
+    print(format_diagnostics(table))
+    if args.json:
+        with atomic_path(args.json) as temporary:
+            temporary.write_text(json.dumps(table, indent=2) + "\n")
+        print(f"diagnostics JSON: {args.json}")
     return 0
 
 

@@ -25,6 +25,7 @@ def add_parsers(commands) -> None:
     budget = train.add_mutually_exclusive_group()
     budget.add_argument("--max-epochs", type=positive_int, help="the same as --set train.max_epochs=N")
     budget.add_argument("--max-minutes", type=positive_float, help="the same as --set train.max_minutes=M")
+    budget.add_argument("--max-steps", type=positive_int, help="the same as --set train.max_steps=N (optimiser steps)")
     train.add_argument("--resume", action="store_true", help="continue RUN from its last epoch")
     train.add_argument("--init-from", type=Path, metavar="CKPT",
                        help="start from this checkpoint's weights (fine-tuning); its model config is kept")
@@ -40,6 +41,8 @@ def run_train(args: argparse.Namespace) -> int:
         overrides.append(f"train.max_epochs={args.max_epochs}")
     if args.max_minutes is not None:
         overrides.append(f"train.max_minutes={args.max_minutes:g}")
+    if args.max_steps is not None:
+        overrides.append(f"train.max_steps={args.max_steps}")
     plan = plan_run(args.data, args.out, model=args.model, preset=args.config, train_block=args.train_block,
                     overrides=overrides, resume=args.resume, init_from=args.init_from)
     summary = train(plan, progress=not args.no_progress and sys.stderr.isatty())

@@ -5,4 +5,4 @@ model:
   decoder_hidden: 128
   conv1: 64
   conv2: 16
-  mse_warmup_epochs: 1
+  mse_warmup_steps: 200

@@ -6,4 +6,4 @@ model:
   conv1: 64
   conv2: 16
   manoeuvres: true
-  mse_warmup_epochs: 1
+  mse_warmup_steps: 200

@@ -1,6 +1,7 @@
-# DED sized for a 2-core laptop CPU: training on the shared real file (us101 partial csv, ~110 k
-# train targets) in at most 30 minutes, evaluating its test partition in at most 5 minutes with the
-# default sampler (DDIM, S = 10, M = 32). Unknown keys are errors (checked against DEDConfig; the train block comes from configs/train/).
+# DED sized for a 2-core laptop CPU. The sampler (DDIM, S = 5, M = 16) and the sizes (TP's cross-attention
+# with one query per mode, a 64-wide denoiser) were chosen on simulated val: 0.67 GFLOPs per 100-agent
+# scene, 14x fewer than at 87d840e, with val RMSE at 5 s within 0.02 m of M = 32, S = 10 (docs/results.md,
+# "DED's cost"). Unknown keys are errors (checked against DEDConfig; the train block comes from configs/train/).
 model:
   variant: full
   num_modes: 6
@@ -10,19 +11,20 @@ model:
     diffusion_steps: 100
     schedule: linear
     sampler: ddim
-    sample_steps: 10
+    sample_steps: 5
     eta: 0.0
-    num_samples: 32
-    hidden: 96
+    num_samples: 16
+    hidden: 64
     depth: 2
     conditioning: film
     bandwidth_floor_m: 0.1
-  endpoint: {d_model: 48, heads: 4, layers: 2, feedforward: 96, dropout: 0.1}
-  decoder: {d_model: 48, heads: 4, layers: 2, feedforward: 96, dropout: 0.1}
+  endpoint: {d_model: 48, heads: 4, layers: 2, feedforward: 96, dropout: 0.0}
+  decoder: {d_model: 48, heads: 4, layers: 2, feedforward: 96, dropout: 0.0, attention: cross, prior: anchored, queries: 1}
   calibration: {temperature: 1.0, logit_weight: 0.0}
   regime:
     endpoint_noise_m: [0.2, 1.0]
-    switch_epoch: 2
-    mse_warmup_epochs: 1
+    own_endpoint_share: 0.5
+    fit_noise: true
+    mse_warmup_steps: 200
     train_num_samples: 16
     train_sample_steps: 5

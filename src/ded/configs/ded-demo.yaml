@@ -5,5 +5,5 @@ model:
   diffusion: {diffusion_steps: 100, sample_steps: 10, num_samples: 32, hidden: 64, depth: 2}
   endpoint: {d_model: 32, heads: 4, layers: 1, feedforward: 64}
   decoder: {d_model: 32, heads: 4, layers: 1, feedforward: 64}
-  regime: {switch_epoch: 3, mse_warmup_epochs: 1, train_num_samples: 16, train_sample_steps: 5}
+  regime: {own_endpoint_share: 0.5, mse_warmup_steps: 100, train_num_samples: 16, train_sample_steps: 5}
 train_block: demo  # configs/train/demo.yaml

@@ -24,8 +24,9 @@ model:
     weight_ep: 1.0
     weight_tp: 1.0
     endpoint_noise_m: [0.2, 1.0]
-    switch_epoch: 6
-    mse_warmup_epochs: 1
+    own_endpoint_share: 0.5
+    fit_noise: true
+    mse_warmup_steps: 500
     train_num_samples: 16
     train_sample_steps: 5
 train_block: full  # configs/train/full.yaml, unless --train-block says otherwise

@@ -3,4 +3,4 @@ model:
   embedding: 32
   encoder_hidden: 64
   decoder_hidden: 128
-  mse_warmup_epochs: 1
+  mse_warmup_steps: 200

@@ -36,8 +36,13 @@ def evaluate(
     checkpoint: str | None = None,
     sampler: dict | None = None,
     progress: bool = False,
+    all_agents: bool = False,
 ) -> dict[str, Any]:
     """Score ``model`` on the targets of ``partition`` at every ``stride``-th anchor; returns the result dict.
+
+    The model's heads run for the scored targets only, unless ``all_agents``: then for every agent of
+    each scene, as ``ded predict`` does (slower; a sampling model then draws its noise in the same
+    stream as a whole-scene prediction, and as ded did up to checkpoint format 2).
 
     The result holds the keys PROTOCOL section 4 lists (``rmse_m``, ``rmse_ci95_m``, ``ade_m``, ...)
     and the provenance fields. With ``export``, the targets' predictions are written as PROTOCOL
@@ -60,8 +65,8 @@ def evaluate(
         loader = tqdm(loader, desc=f"evaluate {model.name} on {partition}", unit="batch", leave=False)
     try:
         for batch in loader:
-            prediction = model.predict(batch)
             mask = batch.target_mask(partition)  # (B, N)
+            prediction = model.predict(batch, None if all_agents else mask)
             scored = prediction.select(mask)
             future = batch.future[mask]  # (T, 25, 2)
             metrics.update(scored.trajectories, scored.probs, future, scored.sigma, scored.rho)
@@ -121,7 +126,7 @@ def score_loader(model: TrajectoryModel, loader, partition: str) -> dict[str, An
     metrics = TrajectoryMetrics()
     for batch in loader:
         mask = batch.target_mask(partition)
-        scored = model.predict(batch).select(mask)
+        scored = model.predict(batch, mask).select(mask)
         metrics.update(scored.trajectories, scored.probs, batch.future[mask], scored.sigma, scored.rho)
     return metrics.compute()
 

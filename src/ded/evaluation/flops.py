@@ -247,11 +247,11 @@ def mha_fastpath(enabled: bool) -> Iterator[None]:
 
 @contextlib.contextmanager
 def seeded_inference(model: nn.Module, seed: int | None) -> Iterator[None]:
-    """eval mode and no_grad, the global RNG seeded and restored, training mode restored."""
+    """eval mode and inference_mode, the global RNG seeded and restored, training mode restored."""
     was_training = model.training
     model.eval()
     try:
-        with torch.random.fork_rng(devices=[]), torch.no_grad():
+        with torch.random.fork_rng(devices=[]), torch.inference_mode():
             if seed is not None:
                 torch.manual_seed(seed)
             yield

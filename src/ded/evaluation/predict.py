@@ -38,8 +38,8 @@ def predict_cache(
     agents = 0
     with PredictionWriter(out, cache.recording_names) as writer:
         for batch in loader:
-            prediction = model.predict(batch)
             full_history = batch.agent_valid & batch.history_valid.all(dim=-1)  # (B, N)
+            prediction = model.predict(batch, full_history)
             writer.write(batch, prediction, full_history)
             agents += int(full_history.sum())
     return {"scenes": len(dataset), "agents": agents, "rows": writer.rows}

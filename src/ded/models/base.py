@@ -91,7 +91,15 @@ class TrajectoryModel(nn.Module):
     - ``diffusion_settings()``: the diffusion config of a model that samples (None otherwise);
       ``set_sampler(**changes)`` and the ``sampling(**changes)`` block change its sampling fields only,
       ``sampler_description()`` is how a result names them.
-    - ``set_epoch``: told at every training epoch (the regimes of DED and the LSTM baselines).
+    - ``trained_steps``: a buffer counting the optimiser steps these weights have had (training
+      increments it; it travels in the checkpoint, so a fine-tune from ``--init-from`` continues the
+      count and never repeats a warm-up). Regimes (MSE warm-ups, DED's endpoint mix) read it.
+    - ``final_regime()``: whether the weights are past every warm-up; only such weights are
+      selected as a run's best checkpoint. ``regime_change(step)``: a line to log at a step where
+      the regime changes.
+    - ``forward(batch, select)``: ``select`` (B, N) bool names the agents whose prediction is used
+      (validation and evaluation pass the scored targets); a model may skip the others (they get
+      padding), and must handle every agent when it is None.
     """
 
     name: str = "model"
@@ -100,16 +108,26 @@ class TrajectoryModel(nn.Module):
     def __init__(self) -> None:
         super().__init__()
         self.standardiser: ResidualStandardiser | None = None  # a model that standardises sets its own
+        self.register_buffer("trained_steps", torch.zeros((), dtype=torch.long))
 
-    def forward(self, batch: Batch) -> Prediction:  # pragma: no cover - interface
+    def forward(self, batch: Batch, select: Tensor | None = None) -> Prediction:  # pragma: no cover - interface
         raise NotImplementedError
 
     def describe(self) -> dict:
         """The model's details printed and stored beside a result (none for a model without settings)."""
         return {}
 
-    def set_epoch(self, epoch: int) -> str | None:
-        """Told at the start of every training epoch; returns a line to log when the regime changes."""
+    @property
+    def steps(self) -> int:
+        """Optimiser steps these weights have had."""
+        return int(self.trained_steps)
+
+    def final_regime(self) -> bool:
+        """True once every warm-up of the training regime is over (always, for a model without one)."""
+        return True
+
+    def regime_change(self, step: int) -> str | None:
+        """A line to log when the regime changes at ``step`` (optimiser steps so far), else None."""
         return None
 
     # ----------------------------------------------------------------- train statistics
@@ -161,12 +179,12 @@ class TrajectoryModel(nn.Module):
         settings = self.diffusion_settings()
         return None if settings is None else settings.describe_sampler()
 
-    @torch.no_grad()
-    def predict(self, batch: Batch) -> Prediction:
-        """Inference-mode forward pass."""
+    def predict(self, batch: Batch, select: Tensor | None = None) -> Prediction:
+        """Forward pass in eval mode under ``torch.inference_mode`` (no autograd bookkeeping)."""
         was_training = self.training
         self.eval()
         try:
-            return self(batch)
+            with torch.inference_mode():
+                return self(batch, select)
         finally:
             self.train(was_training)

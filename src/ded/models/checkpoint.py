@@ -9,14 +9,24 @@ handed: ``torch.load(weights_only=True)`` refuses anything else, and so do we):
   config (``model`` and ``train`` blocks); ``state_dict``; ``ded_version`` and ``git_commit``;
 - ``train``: what training recorded (data, cache key, val RMSE, endpoint statistics, ...).
 
-Compatibility, in one place (``upgrade``): format 1 (written up to commit c8276d5) kept the
-architecture in ``train.architecture`` (absent before the baselines came, meaning DED) and stored the
-standardisers' statistics under per-model buffer names, and MID's denoiser outside its diffusion;
-it is read by renaming those keys. A file of an unknown or newer format is refused with its version.
+Compatibility, in one place (``upgrade``), one step per format:
+
+- format 1 (written up to commit c8276d5) kept the architecture in ``train.architecture`` (absent
+  before the baselines came, meaning DED) and stored the standardisers' statistics under per-model
+  buffer names, and MID's denoiser outside its diffusion; it is read by renaming those keys.
+- format 2 (up to the step-counted regimes) counted regimes in epochs (an ``epoch`` buffer,
+  ``mse_warmup_epochs``, DED's ``switch_epoch``) and had only DED's self-attention TP with the
+  anchored prior. It is read with its decoder layout and prior written into the config (the
+  layout the weights were trained for), the epoch settings dropped for the step-counted ones'
+  defaults, ``trained_steps`` = 0 (not counted then) and DED's endpoint noise at its configured
+  value. Inference is unchanged.
+
+A file of an unknown or newer format is refused with its version.
 """
 
 from __future__ import annotations
 
+import copy
 import pickle
 from dataclasses import fields
 from pathlib import Path
@@ -33,7 +43,7 @@ from ded.models.registry import architecture, build
 from ded.provenance import provenance
 
 FORMAT = "ded-checkpoint"
-FORMAT_VERSION = 2
+FORMAT_VERSION = 3
 # format 1 -> 2: state_dict keys renamed per architecture (old prefix -> new prefix)
 V1_RENAMES = {
     "ded": {"endpoint_mean": "standardiser.mean", "endpoint_std": "standardiser.std"},
@@ -82,17 +92,25 @@ def load_checkpoint(path: str | Path) -> dict[str, Any]:
 
 
 def upgrade(payload: dict, path: str | Path = "checkpoint") -> dict:
-    """The payload in the current format: format 1 is converted (see the module docstring), the current
-    one is returned as it is, any other is refused with its version named."""
+    """The payload in the current format: older formats are converted step by step (see the module
+    docstring), the current one is returned as it is, any other is refused with its version named."""
     version = payload.get("format_version")
     if version == FORMAT_VERSION:
         return payload
-    if version != 1:
+    if version not in (1, 2):
         newer = isinstance(version, int) and version > FORMAT_VERSION
         raise DedError(
             f"{path}: checkpoint format {version!r} is {'newer than' if newer else 'not'} the format "
             f"{FORMAT_VERSION} this version of ded reads" + ("; upgrade ded to read it." if newer else ".")
         )
+    original = version
+    if version == 1:
+        payload, version = _upgrade_1_to_2(payload), 2
+    payload = _upgrade_2_to_3(payload)
+    return {**payload, "upgraded_from_format": original}
+
+
+def _upgrade_1_to_2(payload: dict) -> dict:
     train = payload.get("train") if isinstance(payload.get("train"), dict) else {}
     name = train.get("architecture", "ded")
     renames = V1_RENAMES.get(name, {})
@@ -103,33 +121,61 @@ def upgrade(payload: dict, path: str | Path = "checkpoint") -> dict:
                 key = new + key[len(old):]
                 break
         state[key] = value
-    return {**payload, "format_version": FORMAT_VERSION, "architecture": name, "state_dict": state,
-            "upgraded_from_format": 1}
+    return {**payload, "format_version": 2, "architecture": name, "state_dict": state}
+
+
+def _upgrade_2_to_3(payload: dict) -> dict:
+    name = payload["architecture"]
+    config = copy.deepcopy(payload.get("config") or {})
+    model = config.setdefault("model", {}) or {}
+    config["model"] = model
+    model.pop("mse_warmup_epochs", None)  # the LSTM baselines
+    state = {k: v for k, v in payload["state_dict"].items() if k != "epoch"}
+    state["trained_steps"] = torch.zeros((), dtype=torch.long)
+    if name == "ded":
+        regime = model.setdefault("regime", {}) or {}
+        model["regime"] = regime
+        for key in ("switch_epoch", "mse_warmup_epochs"):
+            regime.pop(key, None)
+        decoder = model.setdefault("decoder", {}) or {}
+        model["decoder"] = decoder
+        decoder.setdefault("attention", "self")
+        decoder.setdefault("prior", "anchored")
+        noise = regime.get("endpoint_noise_m", [0.2, 1.0])
+        state["endpoint_noise"] = torch.tensor(noise, dtype=torch.float32)
+    return {**payload, "format_version": 3, "config": config, "state_dict": state}
 
 
 def load_model(path: str | Path, overrides: list[str] | None = None) -> tuple[TrajectoryModel, dict]:
     """Rebuild a trained model from a checkpoint; returns it (in eval mode) and the payload.
 
-    ``overrides`` are ``KEY=VALUE`` changes of the model config's sampling fields
-    (``diffusion.num_samples=8``), merged and validated like every other config; any other key is refused.
+    ``overrides`` are ``KEY=VALUE`` changes of settings that change no weights: the sampling fields
+    (``diffusion.num_samples=8``) and, for DED, the calibration (``calibration.logit_weight=1``),
+    merged and validated like every other config; any other key is refused.
     """
     payload = load_checkpoint(path)
     arch = architecture(payload["architecture"])
     overrides = list(overrides or [])
-    if overrides and "diffusion" not in {f.name for f in fields(arch.config)}:
+    sections = {f.name for f in fields(arch.config)}
+    keys = [o.split("=", 1)[0] for o in overrides]
+    if any(k.startswith("diffusion.") for k in keys) and "diffusion" not in sections:
         raise DedError(f"{path}: this {payload.get('model', arch.name)} model has no diffusion sampler; "
                        "drop --samples/--steps.")
-    sampling = {f"diffusion.{name}" for name in SAMPLER_FIELDS}
-    structural = [o for o in overrides if o.split("=", 1)[0] not in sampling]
+    allowed = {f"diffusion.{name}" for name in SAMPLER_FIELDS}
+    if "calibration" in sections:
+        allowed |= {"calibration.temperature", "calibration.logit_weight"}
+    structural = [o for o, k in zip(overrides, keys, strict=True) if k not in allowed]
     if structural:
         raise DedError(f"{path}: only sampling settings of a trained model may change "
-                       f"(diffusion.{{{', '.join(SAMPLER_FIELDS)}}}), not {', '.join(structural)}.")
+                       f"(diffusion.{{{', '.join(SAMPLER_FIELDS)}}}"
+                       + (", calibration.{temperature, logit_weight}" if "calibration" in sections else "")
+                       + f"), not {', '.join(structural)}.")
     config = load_config(arch.config, payload["config"]["model"], overrides=overrides)
     try:
         model = build(arch.name, config)
     except ValueError as error:
         raise DedError(f"{path}: {error}.") from None
-    if overrides and model.diffusion_settings() is None:
+    if any(k.startswith("diffusion.") for k in keys) and model.diffusion_settings() is None:
         raise DedError(f"{path}: this {model.name} model has no diffusion sampler; drop --samples/--steps.")
     try:
         model.load_state_dict(payload["state_dict"], strict=True)

@@ -7,20 +7,56 @@ from torch import Tensor, nn
 
 from ded.models.ded_config import DecoderConfig
 from ded.models.gaussian import gaussian_head
-from ded.models.paths import path_prior
+from ded.models.paths import constant_velocity_endpoint, path_prior
 from ded.models.transformer import HistoryTokens, encoder
 from ded.units import FUTURE_POINTS
 
 
+class QueryLayer(nn.Module):
+    """One pre-norm decoder layer of TP's mode queries: self-attention among the queries of each mode,
+    cross-attention from all of an agent's K x Q queries to that agent's context tokens (encoded once,
+    not once per mode), then a feed-forward block.
+
+    Args:
+        d_model, heads, feedforward, dropout: the usual Transformer sizes.
+    """
+
+    def __init__(self, d_model: int, heads: int, feedforward: int, dropout: float) -> None:
+        super().__init__()
+        self.norm_self = nn.LayerNorm(d_model)
+        self.self_attention = nn.MultiheadAttention(d_model, heads, dropout=dropout, batch_first=True)
+        self.norm_cross = nn.LayerNorm(d_model)
+        self.cross_attention = nn.MultiheadAttention(d_model, heads, dropout=dropout, batch_first=True)
+        self.norm_ff = nn.LayerNorm(d_model)
+        self.feedforward = nn.Sequential(
+            nn.Linear(d_model, feedforward), nn.GELU(), nn.Dropout(dropout), nn.Linear(feedforward, d_model)
+        )
+        self.dropout = nn.Dropout(dropout)
+
+    def forward(self, x: Tensor, context: Tensor, context_padding: Tensor) -> Tensor:
+        """x (A, K, Q, d) queries, context (A, C, d), context_padding (A, C) bool -> (A, K, Q, d)."""
+        a, k, q, d = x.shape
+        h = self.norm_self(x).reshape(a * k, q, d)
+        x = x + self.dropout(self.self_attention(h, h, h, need_weights=False)[0]).reshape(a, k, q, d)
+        h = self.norm_cross(x).reshape(a, k * q, d)
+        attended = self.cross_attention(h, context, context, key_padding_mask=context_padding, need_weights=False)[0]
+        x = x + self.dropout(attended).reshape(a, k, q, d)
+        return x + self.dropout(self.feedforward(self.norm_ff(x)))
+
+
 class TrajectoryDecoder(nn.Module):
-    """Tokens: 16 history points, one guidance token, one endpoint token (unless ablated), and 25
-    future-step queries; the queries are read out as Gaussian residuals around the path prior.
+    """TP: from an agent's history, guidance and K endpoints to K trajectories of 25 Gaussians.
+
+    ``config.attention`` picks the layout (``DecoderConfig``): ``cross`` encodes the 17 context tokens
+    (16 history points, one guidance token) once per agent and decodes every mode's query tokens
+    against them; ``self`` is the earlier layout (history, guidance, endpoint and 25 query tokens in
+    one self-attention stack per mode). ``config.prior`` is the path the means refine.
 
     Args:
         config: the TP settings.
         guidance_dim: width of gi.
         use_endpoint: False for ablation variant 3 (no endpoint token, constant-velocity prior).
-        endpoint_scale_m: (x, y) scale of the endpoint token's input.
+        endpoint_scale_m: (x, y) scale of the endpoint token's input in the ``self`` layout.
         feature_dim: features per history point.
     """
 
@@ -35,15 +71,27 @@ class TrajectoryDecoder(nn.Module):
         super().__init__()
         self.config = config
         self.use_endpoint = use_endpoint
+        self.cross = config.attention == "cross"
+        self.channels = 6 if config.prior == "gated" else 5  # the Gaussian's 5, and the gate's logit
         d = config.d_model
         self.history = HistoryTokens(feature_dim, d)
         self.guidance = nn.Linear(guidance_dim, d)
         self.endpoint = nn.Linear(2, d) if use_endpoint else None
-        self.queries = nn.Parameter(nn.init.normal_(torch.empty(FUTURE_POINTS, d), std=0.02))
-        self.type_embedding = nn.Parameter(torch.zeros(3, d))  # guidance, endpoint, query
-        self.encoder = encoder(d, config.heads, config.layers, config.feedforward, config.dropout)
         self.norm = nn.LayerNorm(d)
-        self.out = nn.Linear(d, 5)
+        if self.cross:
+            self.points_per_query = FUTURE_POINTS // config.queries
+            self.queries = nn.Parameter(nn.init.normal_(torch.empty(config.queries, d), std=0.02))
+            self.context = encoder(d, config.heads, config.context_layers, config.feedforward, config.dropout)
+            self.layers = nn.ModuleList(
+                QueryLayer(d, config.heads, config.feedforward, config.dropout) for _ in range(config.layers)
+            )
+            self.out = nn.Linear(d, self.channels * self.points_per_query)
+            endpoint_scale_m = tuple(config.endpoint_input_scale_m)
+        else:
+            self.queries = nn.Parameter(nn.init.normal_(torch.empty(FUTURE_POINTS, d), std=0.02))
+            self.type_embedding = nn.Parameter(torch.zeros(3, d))  # guidance, endpoint, query
+            self.encoder = encoder(d, config.heads, config.layers, config.feedforward, config.dropout)
+            self.out = nn.Linear(d, self.channels)
         nn.init.zeros_(self.out.weight)
         nn.init.zeros_(self.out.bias)
         self.register_buffer("endpoint_scale", torch.tensor(endpoint_scale_m), persistent=False)
@@ -51,31 +99,66 @@ class TrajectoryDecoder(nn.Module):
         self.register_buffer("sigma_scale", torch.tensor(config.sigma_scale_m), persistent=False)
 
     def forward(
-        self, features: Tensor, valid: Tensor, guidance: Tensor, velocity: Tensor, endpoint: Tensor | None
+        self, features: Tensor, valid: Tensor, guidance: Tensor, velocity: Tensor, endpoints: Tensor | None
     ) -> tuple[Tensor, Tensor, Tensor]:
-        """Decode one trajectory per row.
+        """Decode K trajectories per agent, one per endpoint.
 
         Args:
             features: (A, 16, F) history features; valid: (A, 16) bool.
             guidance: (A, G) gi; velocity: (A, 2) last-step velocity, m/s.
-            endpoint: (A, 2) the endpoint to condition on, m relative to the agent (None without).
+            endpoints: (A, K, 2) the endpoints to condition on, m relative to the agent (None without:
+                one trajectory per agent).
 
         Returns:
-            mu (A, 25, 2) m, sigma (A, 25, 2) m, rho (A, 25).
+            mu (A, K, 25, 2) m, sigma (A, K, 25, 2) m, rho (A, K, 25).
         """
+        if self.use_endpoint and endpoints is None:
+            raise ValueError("this decoder was built with an endpoint token; pass endpoints")
+        if not self.use_endpoint:
+            endpoints = None
         a = features.shape[0]
-        tokens = [self.history(features), (self.guidance(guidance) + self.type_embedding[0])[:, None]]
-        padding = [~valid, torch.zeros(a, 1, dtype=torch.bool, device=valid.device)]
-        if self.use_endpoint:
-            if endpoint is None:
-                raise ValueError("this decoder was built with an endpoint token; pass an endpoint")
-            tokens.append((self.endpoint(endpoint / self.endpoint_scale) + self.type_embedding[1])[:, None])
-            padding.append(padding[-1])
-        tokens.append((self.queries + self.type_embedding[2]).expand(a, -1, -1))
-        padding.append(torch.zeros(a, FUTURE_POINTS, dtype=torch.bool, device=valid.device))
-        encoded = self.encoder(torch.cat(tokens, dim=1), src_key_padding_mask=torch.cat(padding, dim=1))
-        out = self.out(self.norm(encoded[:, -FUTURE_POINTS:]))  # (A, 25, 5)
-        prior = path_prior(velocity, endpoint if self.use_endpoint else None)
+        k = 1 if endpoints is None else endpoints.shape[1]
+        out = self._cross(features, valid, guidance, velocity, endpoints) if self.cross else \
+            self._self(features, valid, guidance, endpoints)  # (A, K, 25, channels)
+        repeated_velocity = velocity[:, None].expand(a, k, 2).reshape(a * k, 2)
+        prior = path_prior(repeated_velocity, None).reshape(a, k, FUTURE_POINTS, 2)  # constant velocity
+        if endpoints is not None and self.config.prior != "cv":
+            bend = path_prior(repeated_velocity, endpoints.reshape(a * k, 2)).reshape(prior.shape) - prior
+            if self.config.prior == "gated":
+                bend = bend * torch.sigmoid(out[..., 5:])  # g_t: 0.5 at initialisation
+            prior = prior + bend
         return gaussian_head(
             out, prior, self.residual_scale, self.sigma_scale, self.config.min_sigma_m, self.config.max_abs_rho
         )
+
+    def _cross(self, features: Tensor, valid: Tensor, guidance: Tensor, velocity: Tensor,
+               endpoints: Tensor | None) -> Tensor:
+        a = features.shape[0]
+        context = torch.cat([self.history(features), self.guidance(guidance)[:, None]], dim=1)  # (A, 17, d)
+        padding = torch.cat([~valid, torch.zeros(a, 1, dtype=torch.bool, device=valid.device)], dim=1)
+        context = self.context(context, src_key_padding_mask=padding)
+        x = self.queries.expand(a, 1, *self.queries.shape)  # (A, 1, Q, d)
+        if endpoints is not None:  # the endpoint as the CV residual it is, scaled
+            residual = (endpoints - constant_velocity_endpoint(velocity)[:, None]) / self.endpoint_scale
+            x = x + self.endpoint(residual)[:, :, None]  # (A, K, Q, d)
+        for layer in self.layers:
+            x = layer(x, context, padding)
+        k, q = x.shape[1], x.shape[2]
+        return self.out(self.norm(x)).reshape(a, k, q * self.points_per_query, self.channels)
+
+    def _self(self, features: Tensor, valid: Tensor, guidance: Tensor, endpoints: Tensor | None) -> Tensor:
+        a = features.shape[0]
+        k = 1 if endpoints is None else endpoints.shape[1]
+        repeat = lambda x: x.repeat_interleave(k, dim=0)  # noqa: E731 - (A, ...) -> (A * K, ...)
+        features, valid, guidance = repeat(features), repeat(valid), repeat(guidance)
+        rows = a * k
+        tokens = [self.history(features), (self.guidance(guidance) + self.type_embedding[0])[:, None]]
+        padding = [~valid, torch.zeros(rows, 1, dtype=torch.bool, device=valid.device)]
+        if endpoints is not None:
+            endpoint = endpoints.reshape(rows, 2)
+            tokens.append((self.endpoint(endpoint / self.endpoint_scale) + self.type_embedding[1])[:, None])
+            padding.append(padding[-1])
+        tokens.append((self.queries + self.type_embedding[2]).expand(rows, -1, -1))
+        padding.append(torch.zeros(rows, FUTURE_POINTS, dtype=torch.bool, device=valid.device))
+        encoded = self.encoder(torch.cat(tokens, dim=1), src_key_padding_mask=torch.cat(padding, dim=1))
+        return self.out(self.norm(encoded[:, -FUTURE_POINTS:])).reshape(a, k, FUTURE_POINTS, self.channels)

@@ -69,19 +69,18 @@ class DED(TrajectoryModel):
         self.decoder = TrajectoryDecoder(config.decoder, g, use_endpoint=use_endpoint)
         # the endpoint representation (CV residual by default), standardised by train statistics
         self.standardiser = ResidualStandardiser("endpoint", config.endpoint_representation == "cv_residual")
-        self.register_buffer("epoch", torch.zeros((), dtype=torch.long))  # training epoch, for the regime
+        # the (x, y) std of the noise on the true endpoint TP is trained with; fitted to EP's error
+        self.register_buffer("endpoint_noise", torch.tensor(config.regime.endpoint_noise_m, dtype=torch.float32))
         if not config.variant == "full":
             self.name = f"ded-{config.variant}"
             self.most_likely = "one mode" if self.num_modes == 1 else "the mode of highest probability"
 
-    def set_epoch(self, epoch: int) -> str | None:
-        """Keep the epoch for the training regime; say when TP's loss or conditioning changes."""
-        self.epoch.fill_(epoch)
-        regime = self.config.regime
-        if epoch == regime.switch_epoch and (self.config.use_ep or self.config.use_ed):
-            return f"epoch {epoch}: TP now conditioned on its own calibrated endpoints"
-        if epoch == regime.mse_warmup_epochs:
-            return f"epoch {epoch}: TP loss switched from MSE warm-up to the exact Gaussian NLL"
+    def final_regime(self) -> bool:
+        return self.steps >= self.config.regime.mse_warmup_steps
+
+    def regime_change(self, step: int) -> str | None:
+        if step == self.config.regime.mse_warmup_steps and step > 0:
+            return f"step {step}: TP loss switched from MSE warm-up to the exact Gaussian NLL"
         return None
 
     @property
@@ -159,31 +158,26 @@ class DED(TrajectoryModel):
         return Candidates(endpoints, probs, probs.argmax(dim=-1))
 
     # ----------------------------------------------------------------- inference
-    def forward(self, batch: Batch) -> Prediction:
-        """K modes for every agent of every scene (padding gets zeros and uniform probabilities)."""
-        select = batch.agent_valid
+    def forward(self, batch: Batch, select: Tensor | None = None) -> Prediction:
+        """K modes for the ``select``ed agents (default: every agent); GE always sees every agent of the
+        scene, ED, EP and TP run only for the selected ones (the others get padding: zeros and
+        uniform probabilities)."""
+        select = batch.agent_valid if select is None else select & batch.agent_valid
         inputs = self.encode(batch, select)
         a = inputs.features.shape[0]
-        k = self.num_modes
         if self.config.use_ep or self.config.use_ed:
             cands = self.candidates(inputs)
-            repeat = lambda x: x.repeat_interleave(k, dim=0)  # noqa: E731 - (A, ...) -> (A * K, ...)
-            mu, sigma, rho = self.decoder(
-                repeat(inputs.features), repeat(inputs.valid), repeat(inputs.guidance), repeat(inputs.velocity),
-                cands.endpoints.reshape(a * k, 2),
-            )
-            probs = cands.probs
+            endpoints, probs = cands.endpoints, cands.probs
         else:
-            mu, sigma, rho = self.decoder(inputs.features, inputs.valid, inputs.guidance, inputs.velocity, None)
-            probs = torch.ones(a, 1, device=mu.device, dtype=mu.dtype)
-        return scatter_modes(select, mu.reshape(a, k, *mu.shape[1:]), sigma.reshape(a, k, *mu.shape[1:]),
-                             rho.reshape(a, k, mu.shape[1]), probs)
+            endpoints, probs = None, inputs.features.new_ones(a, 1)
+        mu, sigma, rho = self.decoder(inputs.features, inputs.valid, inputs.guidance, inputs.velocity, endpoints)
+        return scatter_modes(select, mu, sigma, rho, probs)
 
     # ----------------------------------------------------------------- training
-    def loss(self, batch: Batch, partition: str = "train", epoch: int | None = None) -> LossTerms:
-        """The joint loss ``w_ED L_ED + w_EP L_EP + w_TP L_TP`` over the targets of ``partition``."""
+    def loss(self, batch: Batch, partition: str = "train") -> LossTerms:
+        """The joint loss ``w_ED L_ED + w_EP L_EP + w_TP L_TP`` over the targets of ``partition``
+        (the regime: ``RegimeConfig``)."""
         cfg, regime = self.config, self.config.regime
-        epoch = int(self.epoch) if epoch is None else epoch
         mask = batch.target_mask(partition)
         inputs = self.encode(batch, mask)
         zero = inputs.features.new_zeros(())
@@ -201,26 +195,60 @@ class DED(TrajectoryModel):
             proposals, logits = self.proposer(ep_inputs, inputs.valid)
             loss_ep, _ = winner_takes_all_loss(proposals, logits, target, cfg.endpoint.ce_weight)
 
-        condition = None
+        condition, own_share = None, zero
         if cfg.use_ep or cfg.use_ed:
-            if epoch < regime.switch_epoch:
-                noise = torch.randn_like(endpoint_m) * endpoint_m.new_tensor(regime.endpoint_noise_m)
-                condition = endpoint_m + noise
-            else:  # its own calibrated endpoints, so that training matches test
-                with torch.no_grad():
-                    cands = self.candidates(inputs, regime.train_num_samples, regime.train_sample_steps)
-                condition = cands.endpoints[torch.arange(len(cands.best)), cands.best]
+            condition, own = self._training_condition(inputs, endpoint_m)
+            own_share = zero + own.float().mean()
         mu, sigma, rho = self.decoder(
-            inputs.features, inputs.valid, self._guidance_for("tp", inputs.guidance), inputs.velocity, condition
+            inputs.features, inputs.valid, self._guidance_for("tp", inputs.guidance), inputs.velocity,
+            None if condition is None else condition[:, None],
         )
-        if epoch < regime.mse_warmup_epochs:
-            loss_tp = F.mse_loss(mu, future)
-        else:
+        mu, sigma, rho = mu[:, 0], sigma[:, 0], rho[:, 0]
+        if self.final_regime():
             loss_tp = -bivariate_normal_log_prob(mu, sigma, rho, future).mean()
+        else:
+            loss_tp = F.mse_loss(mu, future)
         total = regime.weight_ed * loss_ed + regime.weight_ep * loss_ep + regime.weight_tp * loss_tp
-        parts = {"ed": loss_ed.detach(), "ep": loss_ep.detach(), "tp": loss_tp.detach(),
-                 "own_endpoints": zero + float(epoch >= regime.switch_epoch)}
+        parts = {"ed": loss_ed.detach(), "ep": loss_ep.detach(), "tp": loss_tp.detach(), "own_endpoints": own_share,
+                 "noise_x": self.endpoint_noise[0].detach().clone(), "noise_y": self.endpoint_noise[1].detach().clone()}
         return LossTerms(total, parts, int(mask.sum()))
+
+    def _training_condition(self, inputs: AgentInputs, endpoint_m: Tensor) -> tuple[Tensor, Tensor]:
+        """The endpoint TP is conditioned on in training, per target (A, 2), and which targets got
+        their own calibrated endpoint (A,) bool; the others get the truth plus the noise.
+
+        The own endpoints are computed as at test time (eval mode, no gradient: dropout off); while
+        training, their error updates the noise's moving average (``fit_noise``).
+        """
+        regime = self.config.regime
+        own = torch.rand(endpoint_m.shape[0], device=endpoint_m.device) < regime.own_endpoint_share
+        condition = endpoint_m + torch.randn_like(endpoint_m) * self.endpoint_noise.to(endpoint_m.dtype)
+        if own.any():
+            chosen = self._calibrated_choice(inputs, own)  # (R, 2)
+            condition = condition.index_put((own.nonzero().squeeze(1),), chosen)
+            if regime.fit_noise and self.training:
+                error = (chosen - endpoint_m[own]).square().mean(dim=0)  # (2,) mean squared error per axis
+                m = regime.noise_momentum
+                self.endpoint_noise.copy_((m * self.endpoint_noise.square() + (1 - m) * error).sqrt())
+        return condition, own
+
+    @torch.no_grad()
+    def _calibrated_choice(self, inputs: AgentInputs, rows: Tensor) -> Tensor:
+        """The most likely calibrated endpoint (R, 2) of the ``rows`` of ``inputs``, computed in eval
+        mode (dropout off) with the training-time sampler, detached."""
+        regime = self.config.regime
+        subset = AgentInputs(inputs.features[rows].detach(), inputs.valid[rows], inputs.velocity[rows].detach(),
+                             inputs.guidance[rows].detach())
+        modules = [m for m in (self.proposer, self.diffusion) if m is not None]
+        states = [m.training for m in modules]
+        for m in modules:
+            m.eval()
+        try:
+            cands = self.candidates(subset, regime.train_num_samples, regime.train_sample_steps)
+        finally:
+            for m, state in zip(modules, states, strict=True):
+                m.train(state)
+        return cands.endpoints[torch.arange(len(cands.best), device=cands.best.device), cands.best]
 
     def describe(self) -> dict:
         """What is printed beside a result: variant, K, sampler, endpoint statistics."""
@@ -228,6 +256,10 @@ class DED(TrajectoryModel):
             "variant": self.config.variant,
             "k": self.num_modes,
             "sampler": self.sampler_description(),
+            "decoder": {"attention": self.config.decoder.attention, "prior": self.config.decoder.prior},
+            "calibration": {"temperature": self.config.calibration.temperature,
+                            "logit_weight": self.config.calibration.logit_weight},
+            "trained_steps": self.steps,
             "endpoint_representation": self.config.endpoint_representation,
             "endpoint_mean": self.standardiser.mean.tolist(),
             "endpoint_std": self.standardiser.std.tolist(),

@@ -40,19 +40,51 @@ class EndpointConfig:
     ce_weight: float = 0.5  # weight of the logits' cross-entropy beside the winner-takes-all L2
 
 
+ATTENTIONS = ("cross", "self")
+PRIORS = ("cv", "anchored", "gated")
+
+
 @dataclass
 class DecoderConfig:
-    """TP: a Transformer over history, guidance and endpoint tokens, 25 bivariate Gaussians out."""
+    """TP: a Transformer decoder from history, guidance and endpoint to 25 bivariate Gaussians.
+
+    ``attention: cross`` (default): the 16 history tokens and the guidance token are encoded once per
+    agent (``context_layers``); each mode's ``queries`` query tokens (each reads out 25 / queries
+    future points) carry the endpoint's embedding, attend to each other within the mode and
+    cross-attend to the agent's context, for all K modes as one batch. ``attention: self`` is the
+    design up to format-2 checkpoints: history, guidance, endpoint and 25 query tokens in one
+    self-attention stack per mode.
+
+    ``prior`` is the path the Gaussian means are residuals around: ``anchored`` (default), a
+    constant-acceleration path through the endpoint that the decoder refines; ``cv``, constant
+    velocity, with the endpoint entering only as a conditioning token, so that a wrong endpoint is
+    not copied into the prediction; ``gated``, constant velocity plus a learned share g_t in (0, 1)
+    per future point of the anchored path's bend, ``v t + g_t (e - v T)(t / T)^2``. Chosen on val
+    (docs/results.md, "TP's prior": anchored 4.71 m, gated 4.76 m, cv 4.79 m at 5 s on simulated val).
+    """
 
     d_model: int = 64
     heads: int = 4
-    layers: int = 2
+    layers: int = 2  # query layers (cross) or self-attention layers (self)
     feedforward: int = 128
     dropout: float = 0.0
+    attention: str = "cross"  # cross | self
+    prior: str = "anchored"  # cv | anchored | gated
+    context_layers: int = 1  # cross: encoder layers over the 17 context tokens, once per agent
+    queries: int = 1  # cross: query tokens per mode (each reads out 25 / queries points); must divide 25
+    endpoint_input_scale_m: list[float] = field(default_factory=lambda: [2.0, 10.0])  # cross: of e - v T
     residual_scale_m: list[float] = field(default_factory=lambda: [0.5, 2.0])  # (x, y)
     sigma_scale_m: list[float] = field(default_factory=lambda: [0.5, 2.0])
     min_sigma_m: float = 0.05
     max_abs_rho: float = 0.95
+
+    def __post_init__(self) -> None:
+        if self.attention not in ATTENTIONS:
+            raise ValueError(f"unknown decoder attention {self.attention!r}; expected one of {', '.join(ATTENTIONS)}")
+        if self.prior not in PRIORS:
+            raise ValueError(f"unknown decoder prior {self.prior!r}; expected one of {', '.join(PRIORS)}")
+        if self.queries < 1 or 25 % self.queries:
+            raise ValueError(f"decoder queries must divide the 25 future points, got {self.queries}")
 
 
 @dataclass
@@ -65,17 +97,37 @@ class CalibrationConfig:
 
 @dataclass
 class RegimeConfig:
-    """The training regime: loss weights, TP conditioning, the cheaper sampler used during training."""
+    """The training regime, counted in optimiser steps of the weights (``trained_steps``), so that it
+    means the same under any budget and a fine-tune continues it instead of repeating it.
+
+    From the first step TP is conditioned, for a share ``own_endpoint_share`` of each batch's targets,
+    on its own calibrated endpoint (EP's candidates ranked by ED, computed in eval mode and detached:
+    what TP receives at test time), and for the others on the true endpoint plus Gaussian noise. The
+    noise starts at ``endpoint_noise_m`` and, with ``fit_noise``, follows the RMS error of the
+    calibrated endpoints along each axis (a moving average), so the perturbed truth looks like what
+    EP actually delivers. TP's loss is the mean squared error for ``mse_warmup_steps``, then the exact
+    Gaussian NLL; only weights past the warm-up are selected as a run's best.
+    """
 
     weight_ed: float = 1.0
     weight_ep: float = 1.0
     weight_tp: float = 1.0
     stop_gradient: list[str] = field(default_factory=list)  # heads ("ed", "ep", "tp") that do not train GE
-    endpoint_noise_m: list[float] = field(default_factory=lambda: [0.2, 1.0])  # (x, y) std on the true endpoint
-    switch_epoch: int = 4  # from this epoch TP is conditioned on its own calibrated endpoints
-    mse_warmup_epochs: int = 1  # TP trained on the mean squared error first, then the exact NLL
+    own_endpoint_share: float = 0.5  # share of targets conditioned on their own calibrated endpoint
+    endpoint_noise_m: list[float] = field(default_factory=lambda: [0.2, 1.0])  # initial (x, y) std on the truth
+    fit_noise: bool = True  # the noise follows the calibrated endpoints' RMS error
+    noise_momentum: float = 0.98  # of that moving average, per optimiser step
+    mse_warmup_steps: int = 200  # TP trained on the mean squared error first, then the exact NLL
     train_num_samples: int = 16  # ED samples per agent when calibrating during training
     train_sample_steps: int = 5  # DDIM steps when calibrating during training
+
+    def __post_init__(self) -> None:
+        if not 0.0 <= self.own_endpoint_share <= 1.0:
+            raise ValueError(f"own_endpoint_share must be in [0, 1], got {self.own_endpoint_share}")
+        if not 0.0 <= self.noise_momentum < 1.0:
+            raise ValueError(f"noise_momentum must be in [0, 1), got {self.noise_momentum}")
+        if self.mse_warmup_steps < 0:
+            raise ValueError(f"mse_warmup_steps must be >= 0, got {self.mse_warmup_steps}")
 
 
 @dataclass

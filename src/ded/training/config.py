@@ -44,11 +44,21 @@ class TrainConfig:
     gradient_clip: float = 1.0
     max_epochs: int = 30
     max_steps: int = 0  # > 0: stop after this many optimiser steps (then max_epochs does not bound the run)
+    val_every_steps: int = 0  # > 0: validate every this many optimiser steps (else once per epoch)
+    lr_schedule: str = "step"  # step: StepLR every lr_decay_epochs; cosine: warm-up, then cosine to the end of max_steps
+    lr_warmup_steps: int = 100  # cosine: linear warm-up of the learning rate
+    lr_final_ratio: float = 0.05  # cosine: final learning rate / learning_rate
     max_minutes: float = 0.0  # wall-clock budget (0: none)
     patience: int = 6  # early stopping on val RMSE at 5 s
     mirror_lateral: bool = True  # augment: flip the lateral axis of a random half of the training batches
     num_workers: int = 0
     threads: int = 0  # torch threads (0: torch's default)
+
+    def __post_init__(self) -> None:
+        if self.lr_schedule not in ("step", "cosine"):
+            raise ValueError(f"unknown lr_schedule {self.lr_schedule!r}; expected step or cosine")
+        if self.lr_schedule == "cosine" and self.max_steps <= 0:
+            raise ValueError("lr_schedule cosine needs train.max_steps > 0 (the schedule ends there)")
 
 
 @dataclass

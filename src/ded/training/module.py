@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+import time
 from dataclasses import replace
 
 import lightning as L
@@ -51,9 +53,12 @@ class TrajectoryLightning(L.LightningModule):
         self.model = model
         self.train_config = train_config
         self.val_metrics = TrajectoryMetrics()
+        self.validation_seconds = 0.0  # wall clock spent validating (inside the training time)
 
-    def on_train_epoch_start(self) -> None:
-        message = self.model.set_epoch(self.current_epoch)
+    def on_train_batch_end(self, outputs, batch: Batch, batch_index: int) -> None:
+        """One optimiser step more on the weights' own count (``trained_steps``, which the regimes read)."""
+        self.model.trained_steps += 1
+        message = self.model.regime_change(self.model.steps)
         if message:
             self.print(message)
 
@@ -67,15 +72,19 @@ class TrajectoryLightning(L.LightningModule):
                       on_step=False)
         return terms.total
 
+    def on_validation_epoch_start(self) -> None:
+        self._validation_started = time.perf_counter()
+
     def validation_step(self, batch: Batch, batch_index: int) -> None:
-        prediction = self.model(batch)
         mask = batch.target_mask("val")
+        prediction = self.model(batch, mask)  # the heads run for the scored targets only
         scored = prediction.select(mask)
         self.val_metrics.update(scored.trajectories, scored.probs, batch.future[mask], scored.sigma, scored.rho)
 
     def on_validation_epoch_end(self) -> None:
         scores = self.val_metrics.compute()
         self.val_metrics.reset()
+        self.validation_seconds += time.perf_counter() - getattr(self, "_validation_started", time.perf_counter())
         logged = {f"val_rmse_{h}s": torch.tensor(v) for h, v in zip(range(1, 6), scores["rmse_m"], strict=True)}
         logged["val_ade"] = torch.tensor(scores["ade_m"])
         logged["val_min_fde"] = torch.tensor(scores["min_fde_m"])
@@ -89,6 +98,15 @@ class TrajectoryLightning(L.LightningModule):
     def configure_optimizers(self):
         cfg = self.train_config
         optimiser = torch.optim.AdamW(self.model.parameters(), lr=cfg.learning_rate, weight_decay=cfg.weight_decay)
+        if cfg.lr_schedule == "cosine":
+            def factor(step: int) -> float:
+                if step < cfg.lr_warmup_steps:
+                    return (step + 1) / cfg.lr_warmup_steps
+                progress = min((step - cfg.lr_warmup_steps) / max(cfg.max_steps - cfg.lr_warmup_steps, 1), 1.0)
+                return cfg.lr_final_ratio + (1 - cfg.lr_final_ratio) * 0.5 * (1 + math.cos(math.pi * progress))
+
+            scheduler = torch.optim.lr_scheduler.LambdaLR(optimiser, factor)
+            return {"optimizer": optimiser, "lr_scheduler": {"scheduler": scheduler, "interval": "step"}}
         if cfg.lr_decay_epochs <= 0:
             return optimiser
         scheduler = torch.optim.lr_scheduler.StepLR(optimiser, step_size=cfg.lr_decay_epochs, gamma=cfg.lr_decay)

@@ -52,13 +52,23 @@ class ExportBest(Callback):
     def on_validation_end(self, trainer: L.Trainer, module: TrajectoryLightning) -> None:
         if trainer.sanity_checking or MONITOR not in trainer.callback_metrics:
             return
+        if not module.model.final_regime():  # weights inside a warm-up are never selected
+            return
         value = float(trainer.callback_metrics[MONITOR])
         if not value < self.best or not trainer.is_global_zero:
             return
         self.best = value
+        self.export(trainer, module)
+
+    def export(self, trainer: L.Trainer, module: TrajectoryLightning, note: str | None = None) -> None:
         val_rmse = [float(trainer.callback_metrics[f"val_rmse_{h}s"]) for h in range(1, 6)]
-        train = {**self.extra, "epoch": trainer.current_epoch, "val_rmse_m": val_rmse,
+        val = {key[4:]: float(value) for key, value in trainer.callback_metrics.items()
+               if key.startswith("val_") and not key.startswith("val_rmse_")}
+        train = {**self.extra, "epoch": trainer.current_epoch, "optimiser_steps": module.model.steps,
+                 "val_rmse_m": val_rmse, "val": val,
                  "train_seconds_so_far": round(time.perf_counter() - self.started, 1)}
+        if note:
+            train["selection_note"] = note
         save_checkpoint(self.path, self.architecture, module.model, to_dict(self.run_config), {"train": train})
 
 
@@ -207,6 +217,8 @@ def train(plan: RunPlan, progress: bool = True) -> dict:
         enable_progress_bar=progress,
         enable_model_summary=False,
         num_sanity_val_steps=0,
+        val_check_interval=cfg.val_every_steps if cfg.val_every_steps > 0 else None,
+        check_val_every_n_epoch=None if cfg.val_every_steps > 0 else 1,
         log_every_n_steps=10,
         deterministic=False,
     )
@@ -224,15 +236,23 @@ def train(plan: RunPlan, progress: bool = True) -> dict:
         # the time budget ran out before the first validation, or a step budget ended inside an epoch
         # (its last steps are validated too, so that the final weights can be selected)
         inside_an_epoch = cfg.max_steps > 0 and trainer.global_step % max(int(trainer.num_training_batches), 1) != 0
-        if not (out / "best.pt").is_file() or inside_an_epoch:
+        if MONITOR not in trainer.callback_metrics or inside_an_epoch:
             trainer.validate(module, val_loader, verbose=False)
+        if not (out / "best.pt").is_file():  # the budget ended inside a warm-up: the final weights, said so
+            callbacks[2].best = float(trainer.callback_metrics[MONITOR])
+            callbacks[2].export(trainer, module, note=f"the budget ended inside the warm-up (step {model.steps}): "
+                                "these are the final weights, not a selection")
     summary = {
         "out": str(out),
         "best_checkpoint": str(out / "best.pt"),
         "epochs_run": trainer.current_epoch,
         "optimiser_steps": trainer.global_step,
+        "trained_steps": model.steps,  # the weights' own count (a fine-tune continues it)
         "best_val_rmse_5s_m": callbacks[2].best,
         "train_seconds": round(time.perf_counter() - started, 1),
+        "val_seconds": round(module.validation_seconds, 1),
+        "hit_time_cap": bool(cfg.max_steps > 0 and trainer.global_step < cfg.max_steps and cfg.max_minutes > 0
+                             and not callbacks[1].stopped_epoch),
         "stopped_early": bool(callbacks[1].stopped_epoch),
         **extra,
         "config": to_dict(run_config),

@@ -1,18 +1,23 @@
-# How every learned model trains on simulated traffic (a cache of `ded simulate` recordings). For now the
-# same settings as the real block (they were tuned on real val); merged under each *-cpu preset, so that
-# every model trains with the same block on the same data (TrainConfig, ded.training.config).
+# How every learned model trains on simulated traffic (a cache of `ded simulate` recordings): a stated
+# number of optimiser steps with a cosine learning-rate schedule, validated every 500 steps on the
+# scored val targets. Lighter regularisation than the real block: the simulated train partition is
+# ten times larger (1.2 M targets for 2 x 15 min), and the real block's settings, tuned on real val,
+# made DED under-fit here. Merged under each *-cpu preset (TrainConfig, ded.training.config).
 seed: 0
 batch_size: 8
 train_stride: 2
 val_stride: 10
 val_max_scenes: 200
-learning_rate: 5.0e-4
-weight_decay: 0.05
-lr_decay_epochs: 6
-lr_decay: 0.5
+learning_rate: 1.0e-3
+weight_decay: 1.0e-4
+lr_schedule: cosine
+lr_warmup_steps: 100
+lr_final_ratio: 0.05
 gradient_clip: 1.0
-max_epochs: 15
-max_minutes: 28
-patience: 4
+max_epochs: 1000
+max_steps: 3000
+val_every_steps: 500
+max_minutes: 0
+patience: 1000
 num_workers: 0
 threads: 1

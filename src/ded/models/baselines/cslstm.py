@@ -139,8 +139,8 @@ class ConvSocialLSTM(LSTMGaussianBaseline):
         longitudinal = torch.log_softmax(self.longitudinal(context), dim=-1)  # (A, 2)
         return (lateral[:, :, None] + longitudinal[:, None, :]).reshape(len(context), -1)
 
-    def forward(self, batch: Batch) -> Prediction:
-        select = batch.agent_valid
+    def forward(self, batch: Batch, select: Tensor | None = None) -> Prediction:
+        select = batch.agent_valid if select is None else select & batch.agent_valid
         context = self.context(batch, select)
         history, valid = batch.history[select], batch.history_valid[select]
         a = len(context)
@@ -157,11 +157,10 @@ class ConvSocialLSTM(LSTMGaussianBaseline):
         return scatter_modes(select, mu.reshape(a, k, FUTURE_POINTS, 2), sigma.reshape(a, k, FUTURE_POINTS, 2),
                              rho.reshape(a, k, FUTURE_POINTS), probs)
 
-    def loss(self, batch: Batch, partition: str = "train", epoch: int | None = None) -> LossTerms:
+    def loss(self, batch: Batch, partition: str = "train") -> LossTerms:
         """Exact Gaussian NLL of the targets' future (MSE during the warm-up); with manoeuvres the
         decoder is conditioned on the true manoeuvre and the classifiers add their cross-entropy."""
         cfg = self.config
-        epoch = int(self.epoch) if epoch is None else epoch
         mask = batch.target_mask(partition)
         future = batch.future[mask]
         if len(future) == 0:
@@ -171,7 +170,7 @@ class ConvSocialLSTM(LSTMGaussianBaseline):
         history, valid = batch.history[mask], batch.history_valid[mask]
         manoeuvre = manoeuvre_labels(history, future, cfg.lane_change_m, cfg.braking_ratio) if cfg.manoeuvres else None
         mu, sigma, rho = self.decode(context, history, valid, manoeuvre)
-        total, nll = self.trajectory_loss(mu, sigma, rho, future, epoch)
+        total, nll = self.trajectory_loss(mu, sigma, rho, future)
         parts = {"nll": nll.detach()}
         if cfg.manoeuvres:
             classification = F.nll_loss(self.manoeuvre_log_probs(context), manoeuvre)

@@ -26,7 +26,7 @@ class LSTMBaselineConfig:
     sigma_scale_m: list[float] = field(default_factory=lambda: [0.5, 2.0])
     min_sigma_m: float = 0.05
     max_abs_rho: float = 0.95
-    mse_warmup_epochs: int = 1
+    mse_warmup_steps: int = 200  # optimiser steps of MSE before the exact Gaussian NLL
 
 
 class LSTMGaussianBaseline(TrajectoryModel):
@@ -45,19 +45,20 @@ class LSTMGaussianBaseline(TrajectoryModel):
         self.encoder = nn.LSTM(config.embedding, config.encoder_hidden, batch_first=True)
 
     def _init_output(self) -> None:
-        """The zero-initialised 5-parameter head, its scales and the epoch counter."""
+        """The zero-initialised 5-parameter head and its scales."""
         cfg = self.config
         self.out = nn.Linear(cfg.decoder_hidden, 5)
         nn.init.zeros_(self.out.weight)
         nn.init.zeros_(self.out.bias)
         self.register_buffer("residual_scale", torch.tensor(cfg.residual_scale_m), persistent=False)
         self.register_buffer("sigma_scale", torch.tensor(cfg.sigma_scale_m), persistent=False)
-        self.register_buffer("epoch", torch.zeros((), dtype=torch.long))
 
-    def set_epoch(self, epoch: int) -> str | None:
-        self.epoch.fill_(epoch)
-        if epoch == self.config.mse_warmup_epochs:
-            return f"epoch {epoch}: loss switched from MSE warm-up to the exact Gaussian NLL"
+    def final_regime(self) -> bool:
+        return self.steps >= self.config.mse_warmup_steps
+
+    def regime_change(self, step: int) -> str | None:
+        if step == self.config.mse_warmup_steps and step > 0:
+            return f"step {step}: loss switched from MSE warm-up to the exact Gaussian NLL"
         return None
 
     def encode_history(self, features: Tensor) -> Tensor:
@@ -73,8 +74,9 @@ class LSTMGaussianBaseline(TrajectoryModel):
                              cfg.max_abs_rho)
 
     def trajectory_loss(
-        self, mu: Tensor, sigma: Tensor, rho: Tensor, future: Tensor, epoch: int
+        self, mu: Tensor, sigma: Tensor, rho: Tensor, future: Tensor
     ) -> tuple[Tensor, Tensor]:
-        """(the loss to optimise, the exact NLL) of the true future (A, 25, 2)."""
+        """(the loss to optimise, the exact NLL) of the true future (A, 25, 2): MSE for the first
+        ``mse_warmup_steps`` optimiser steps of the weights, then the NLL."""
         nll = -bivariate_normal_log_prob(mu, sigma, rho, future).mean()
-        return (F.mse_loss(mu, future) if epoch < self.config.mse_warmup_epochs else nll), nll
+        return (nll if self.final_regime() else F.mse_loss(mu, future)), nll

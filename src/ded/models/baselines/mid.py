@@ -72,11 +72,14 @@ class PathDenoiser(nn.Module):
         nn.init.zeros_(self.out.bias)
 
     def forward(self, y_k: Tensor, k: Tensor, cond: Tensor) -> Tensor:
-        """y_k (..., 50) flattened noisy path, k (...) int64, cond (..., C) -> eps (..., 50)."""
+        """y_k (..., 50) flattened noisy path, k (...) int64, cond (..., C) -> eps (..., 50); k and cond
+        broadcast against y_k (the samplers pass one scalar k and cond as (A, 1, C)), and the context is
+        computed at their own shapes before it is repeated per sample."""
         lead = y_k.shape[:-1]
         points = y_k.reshape(-1, FUTURE_POINTS, 2)
-        step = self.step_mlp(sinusoidal_embedding(k.reshape(-1), self.config.step_embedding).to(y_k.dtype))
-        context = step + self.context(cond.reshape(-1, cond.shape[-1]))  # (L, d)
+        step = self.step_mlp(sinusoidal_embedding(k, self.config.step_embedding).to(y_k.dtype))
+        context = step + self.context(cond.to(y_k.dtype))  # (broadcast of k and cond..., d)
+        context = context.expand(*lead, context.shape[-1]).reshape(-1, context.shape[-1])  # (L, d)
         tokens = self.point(points) + self.position + context[:, None]
         eps = self.out(self.norm(self.encoder(tokens)))  # (L, 25, 2)
         return eps.reshape(*lead, FUTURE_POINTS * 2)
@@ -127,9 +130,9 @@ class MIDStyle(TrajectoryModel):
         samples = self.diffusion.sample(guidance, self.config.diffusion, num_samples=num_samples)
         return self.decode_future(samples, velocity)
 
-    def forward(self, batch: Batch) -> Prediction:
+    def forward(self, batch: Batch, select: Tensor | None = None) -> Prediction:
         """One mode per agent: the mean of the M samples, with their per-step covariance."""
-        select = batch.agent_valid
+        select = batch.agent_valid if select is None else select & batch.agent_valid
         guidance, velocity, _, _ = self._guidance(batch, select)
         samples = self.sample(guidance, velocity)  # (A, M, 25, 2)
         mu = samples.mean(dim=1)
@@ -141,7 +144,7 @@ class MIDStyle(TrajectoryModel):
         rho = (covariance / (sigma[..., 0] * sigma[..., 1])).clamp(-self.config.max_abs_rho, self.config.max_abs_rho)
         return scatter_modes(select, mu[:, None], sigma[:, None], rho[:, None], mu.new_ones(len(mu), 1))
 
-    def loss(self, batch: Batch, partition: str = "train", epoch: int | None = None) -> LossTerms:
+    def loss(self, batch: Batch, partition: str = "train") -> LossTerms:
         """The simple diffusion loss over the targets' whole futures (Ho et al. 2020, eq. 14)."""
         mask = batch.target_mask(partition)
         guidance, velocity, _, _ = self._guidance(batch, mask)

@@ -149,7 +149,7 @@ class PECNetStyle(TrajectoryModel):
         return prior + residual
 
     # ----------------------------------------------------------------- inference
-    def forward(self, batch: Batch) -> Prediction:
+    def forward(self, batch: Batch, select: Tensor | None = None) -> Prediction:
         cfg = self.config
         past, velocity, index, valid = self._scene_inputs(batch)
         b, n = batch.agent_valid.shape
@@ -168,7 +168,7 @@ class PECNetStyle(TrajectoryModel):
         return Prediction(trajectories=trajectories, probs=probs)
 
     # ----------------------------------------------------------------- training
-    def loss(self, batch: Batch, partition: str = "train", epoch: int | None = None) -> LossTerms:
+    def loss(self, batch: Batch, partition: str = "train") -> LossTerms:
         """Endpoint reconstruction + KL + trajectory MSE (PECNet's three terms) over the targets."""
         cfg = self.config
         mask = batch.target_mask(partition)

@@ -44,21 +44,20 @@ class VanillaLSTM(LSTMGaussianBaseline):
         decoded, _ = self.decoder(encoding[:, None].expand(-1, FUTURE_POINTS, -1))  # (A, 25, 128)
         return self.head(decoded, history, valid)
 
-    def forward(self, batch: Batch) -> Prediction:
-        select = batch.agent_valid
+    def forward(self, batch: Batch, select: Tensor | None = None) -> Prediction:
+        select = batch.agent_valid if select is None else select & batch.agent_valid
         mu, sigma, rho = self.decode(batch.history[select], batch.history_valid[select])
         return scatter_modes(select, mu[:, None], sigma[:, None], rho[:, None], mu.new_ones(len(mu), 1))
 
-    def loss(self, batch: Batch, partition: str = "train", epoch: int | None = None) -> LossTerms:
+    def loss(self, batch: Batch, partition: str = "train") -> LossTerms:
         """Exact Gaussian NLL of the 25 future points of the targets (MSE during the warm-up)."""
-        epoch = int(self.epoch) if epoch is None else epoch
         mask = batch.target_mask(partition)
         future = batch.future[mask]
         if len(future) == 0:
             zero = batch.future.new_zeros((), requires_grad=True)
             return LossTerms(zero, {"nll": zero.detach()}, 0)
         mu, sigma, rho = self.decode(batch.history[mask], batch.history_valid[mask])
-        total, nll = self.trajectory_loss(mu, sigma, rho, future, epoch)
+        total, nll = self.trajectory_loss(mu, sigma, rho, future)
         return LossTerms(total, {"nll": nll.detach()}, int(mask.sum()))
 
     def describe(self) -> dict:

@@ -52,12 +52,24 @@ class ResidualBlock(nn.Module):
         self.fc2 = nn.Linear(hidden, hidden)
 
     def forward(self, h: Tensor, context: Tensor) -> Tensor:
-        """h (..., hidden), context (..., context_dim) -> (..., hidden)."""
+        """h (..., hidden), context (..., context_dim) -> (..., hidden); context broadcasts against h."""
+        return self.modulated(h, self.context_terms(context))
+
+    def context_terms(self, context: Tensor) -> Tensor:
+        """The block's linear terms in the context alone (bias included): (..., hidden) for concat,
+        (..., 2 hidden) for FiLM. Computed once per condition, they are shared by every sample of it."""
+        if self.conditioning == "concat":
+            hidden = self.fc1.in_features - context.shape[-1]
+            return F.linear(context, self.fc1.weight[:, hidden:], self.fc1.bias)
+        return self.film(context)
+
+    def modulated(self, h: Tensor, terms: Tensor) -> Tensor:
+        """The block given its context terms (``context_terms``), which broadcast against h."""
         x = F.silu(self.norm(h))
         if self.conditioning == "concat":
-            x = self.fc1(torch.cat([x, context], dim=-1))
+            x = F.linear(x, self.fc1.weight[:, : x.shape[-1]]) + terms
         else:
-            scale, shift = self.film(context).chunk(2, dim=-1)  # (..., hidden) each
+            scale, shift = terms.chunk(2, dim=-1)  # (..., hidden) each
             x = self.fc1(x) * (1 + scale) + shift
         return h + self.fc2(F.silu(x))
 
@@ -108,18 +120,18 @@ class Denoiser(nn.Module):
     def forward(self, e_k: Tensor, k: Tensor, cond: Tensor) -> Tensor:
         """e_k (..., 2) noisy endpoint, k (...) int64 step index, cond (..., C) -> eps (..., 2).
 
-        The leading shapes broadcast against each other (e.g. one scalar ``k`` for every point).
+        The leading shapes broadcast against each other: the samplers pass one scalar ``k`` and
+        ``cond`` as (A, 1, C) for (A, M, 2) samples, so that the step embedding and each block's
+        conditioning terms are computed once per agent and step, not once per sample (the same
+        numbers, a fraction of the work).
         """
-        lead = torch.broadcast_shapes(e_k.shape[:-1], k.shape, cond.shape[:-1])
-        e_k = e_k.expand(*lead, e_k.shape[-1])
-        step = self.step_mlp(sinusoidal_embedding(k, self.step_embedding).to(e_k.dtype))  # (..., E)
-        context = torch.cat(
-            [step.expand(*lead, step.shape[-1]), cond.to(e_k.dtype).expand(*lead, cond.shape[-1])],
-            dim=-1,
-        )  # (..., E + C)
+        step = self.step_mlp(sinusoidal_embedding(k, self.step_embedding).to(e_k.dtype))  # (k..., E)
+        cond = cond.to(e_k.dtype)
+        lead = torch.broadcast_shapes(step.shape[:-1], cond.shape[:-1])
+        context = torch.cat([step.expand(*lead, step.shape[-1]), cond.expand(*lead, cond.shape[-1])], dim=-1)
         h = self.input(e_k)  # (..., hidden)
         for block in self.blocks:
-            h = block(h, context)
+            h = block.modulated(h, block.context_terms(context))
         return self.output(F.silu(self.output_norm(h)))  # (..., 2)
 
 

@@ -152,7 +152,7 @@ def ddpm_sample(
     ``event_shape`` is the shape of one diffused sample ((2,) for an endpoint, (25, 2) for a path).
     """
     _check_variance(variance)
-    x, cond_m = _start(cond, num_samples, generator, event_shape)  # (A, M, *E), (A, M, C)
+    x, cond_m = _start(cond, num_samples, generator, event_shape)  # (A, M, *E), (A, 1, C)
     for k in reversed(range(schedule.steps)):
         eps = _predict_noise(denoiser, x, k, cond_m)
         noise = _noise_like(x, generator) if k > 0 else None
@@ -179,7 +179,7 @@ def ddim_sample(
     if eta < 0:
         raise ValueError(f"DDIM needs eta >= 0, got {eta}")
     timesteps = ddim_timesteps(schedule.steps, sample_steps)
-    x, cond_m = _start(cond, num_samples, generator, event_shape)  # (A, M, *E), (A, M, C)
+    x, cond_m = _start(cond, num_samples, generator, event_shape)  # (A, M, *E), (A, 1, C)
     for i, k in enumerate(timesteps):
         k_prev = timesteps[i + 1] if i + 1 < len(timesteps) else -1
         eps = _predict_noise(denoiser, x, k, cond_m)
@@ -191,7 +191,8 @@ def ddim_sample(
 def _start(
     cond: Tensor, num_samples: int, generator: torch.Generator | None, event_shape: tuple[int, ...] = (2,)
 ) -> tuple[Tensor, Tensor]:
-    """x_T ~ N(0, I) of shape (A, M, *event_shape) and the guidance repeated per sample (A, M, C)."""
+    """x_T ~ N(0, I) of shape (A, M, *event_shape) and the guidance as (A, 1, C), which the denoiser
+    broadcasts over the M samples."""
     if cond.ndim != 2:
         raise ValueError(f"cond must be (A, C), got shape {tuple(cond.shape)}")
     if num_samples < 1:
@@ -200,13 +201,13 @@ def _start(
     x_T = torch.randn(
         num_agents, num_samples, *event_shape, generator=generator, device=cond.device, dtype=cond.dtype
     )
-    return x_T, cond[:, None, :].expand(num_agents, num_samples, cond.shape[1])
+    return x_T, cond[:, None, :]
 
 
 def _predict_noise(denoiser: NoisePredictor, x: Tensor, k: int, cond_m: Tensor) -> Tensor:
-    """eps_theta on all A * M samples at once: x (A, M, *E), cond_m (A, M, C) -> (A, M, *E)."""
-    k_batch = torch.full(cond_m.shape[:-1], k, dtype=torch.int64, device=x.device)  # (A, M)
-    return denoiser(x, k_batch, cond_m)
+    """eps_theta on all A * M samples at once: x (A, M, *E), cond_m (A, 1, C) -> (A, M, *E); one
+    scalar step index for all of them (the denoiser broadcasts k and the condition)."""
+    return denoiser(x, torch.tensor(k, dtype=torch.int64, device=x.device), cond_m)
 
 
 def _noise_like(x: Tensor, generator: torch.Generator | None) -> Tensor:

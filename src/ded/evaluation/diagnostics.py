@@ -1,0 +1,143 @@
+"""Where DED's error comes from: its stages scored one by one, with oracles beside them.
+
+A diagnostic, never a ranking: several rows use the ground truth (marked ``oracle``). For every
+scored target of a partition, the 5-s trajectory of each row is decoded by the same TP and its error
+pooled as RMSE at 1..5 s (PROTOCOL section 4), over all targets and split into those that change
+lane within the 5 s (lateral displacement at 5 s beyond ``LANE_CHANGE_M``, the rule of CS-LSTM's
+manoeuvre labels) and those that keep it.
+
+Rows (each a choice of endpoint, then TP decoded from it, unless said otherwise):
+
+- ``cv``: constant velocity (no model);
+- ``tp_true_endpoint`` (oracle): TP decoded from the true endpoint, the most TP can do;
+- ``nearest_candidate`` (oracle): of TP's K decoded modes, the one nearest the truth at 5 s;
+- ``ep_min_fde`` (oracle): EP's K raw endpoints, the nearest one (an endpoint error, minFDE@K);
+- ``calibrated`` (the DED row): the candidate of highest calibrated probability (paper's Select);
+- ``ep_logits``: the candidate EP's own logits rank first;
+- ``ed_mean``: the mean of ED's M samples, as the endpoint.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import Tensor
+
+from ded.data.scenes import SceneDataset, scene_loader
+from ded.models.baselines.cv import ConstantVelocity
+from ded.models.calibration import calibrate
+from ded.models.ded import DED
+from ded.units import HORIZON_STEPS
+
+LANE_CHANGE_M = 1.8  # as cslstm's manoeuvre labels (CSLSTMConfig.lane_change_m)
+ROWS = {
+    "cv": "constant velocity",
+    "tp_true_endpoint": "TP decoded from the true endpoint (oracle)",
+    "nearest_candidate": "the decoded candidate nearest the truth at 5 s (oracle)",
+    "ep_min_fde": "EP's nearest raw endpoint, minFDE@K (oracle; endpoint error, 5 s only)",
+    "calibrated": "the calibrated choice: lowest NLL under ED (the DED row)",
+    "ep_logits": "the candidate EP's logits rank first",
+    "ed_mean": "ED's sample mean as the endpoint",
+}
+HORIZON_INDEX = [step - 1 for step in HORIZON_STEPS]
+
+
+class _Pool:
+    """Sums of squared errors at 1..5 s per row and group."""
+
+    def __init__(self) -> None:
+        self.sums: dict[tuple[str, str], Tensor] = {}
+        self.counts: dict[str, int] = {}
+
+    def add(self, row: str, groups: dict[str, Tensor], squared: Tensor) -> None:
+        """squared (A, 5) squared errors at the five horizons."""
+        for group, mask in groups.items():
+            key = (row, group)
+            self.sums[key] = self.sums.get(key, torch.zeros(squared.shape[1], dtype=torch.float64)) + \
+                squared[mask].double().sum(0)
+
+    def count(self, groups: dict[str, Tensor]) -> None:
+        for group, mask in groups.items():
+            self.counts[group] = self.counts.get(group, 0) + int(mask.sum())
+
+    def table(self) -> dict:
+        out: dict = {"targets": dict(self.counts), "rows": {}}
+        for (row, group), total in self.sums.items():
+            n = max(self.counts.get(group, 0), 1)
+            out["rows"].setdefault(row, {})[group] = [round(float(v), 4) for v in (total / n).sqrt()]
+        return out
+
+
+def _squared_at_horizons(path: Tensor, future: Tensor) -> Tensor:
+    """path, future (A, 25, 2) -> (A, 5) squared errors at 1..5 s."""
+    return (path[:, HORIZON_INDEX] - future[:, HORIZON_INDEX]).square().sum(-1)
+
+
+@torch.inference_mode()
+def diagnose(model: DED, dataset: SceneDataset, batch_size: int = 8, seed: int = 0) -> dict:
+    """The diagnostic table (module docstring) of a full DED over ``dataset``'s partition targets."""
+    if not (model.config.use_ep and model.config.use_ed):
+        raise ValueError(f"the diagnostics need the full DED (EP and ED), not {model.name}")
+    torch.manual_seed(seed)
+    model.eval()
+    cfg = model.config
+    pool = _Pool()
+    cv = ConstantVelocity()
+    for batch in scene_loader(dataset, batch_size=batch_size):
+        mask = batch.target_mask(dataset.partition)
+        if not mask.any():
+            continue
+        future = batch.future[mask]
+        groups = {"all": torch.ones(len(future), dtype=torch.bool),
+                  "lane_change": future[:, -1, 0].abs() > LANE_CHANGE_M}
+        groups["lane_keep"] = ~groups["lane_change"]
+        pool.count(groups)
+        pool.add("cv", groups, _squared_at_horizons(cv(batch).most_likely()[mask], future))
+
+        inputs = model.encode(batch, mask)
+        proposals, logits = model.proposer(inputs.features, inputs.valid)
+        endpoints = model.decode_endpoint(proposals, inputs.velocity)  # (A, K, 2)
+        samples, density = model.sample_density(inputs, cfg.diffusion.num_samples)
+        probs = calibrate(-density.log_prob(endpoints), logits, cfg.calibration.temperature,
+                          cfg.calibration.logit_weight)
+        extra = torch.stack([future[:, -1], samples.mean(dim=1)], dim=1)  # (A, 2, 2): truth, ED mean
+        mu, _, _ = model.decoder(inputs.features, inputs.valid, inputs.guidance, inputs.velocity,
+                                 torch.cat([endpoints, extra], dim=1))  # (A, K + 2, 25, 2)
+        k = endpoints.shape[1]
+        rows = torch.arange(len(future))
+        pool.add("tp_true_endpoint", groups, _squared_at_horizons(mu[:, k], future))
+        pool.add("ed_mean", groups, _squared_at_horizons(mu[:, k + 1], future))
+        pool.add("calibrated", groups, _squared_at_horizons(mu[rows, probs.argmax(-1)], future))
+        pool.add("ep_logits", groups, _squared_at_horizons(mu[rows, logits.argmax(-1)], future))
+        nearest = (mu[:, :k, -1] - future[:, None, -1]).square().sum(-1).argmin(-1)
+        pool.add("nearest_candidate", groups, _squared_at_horizons(mu[rows, nearest], future))
+        ep_error = (endpoints - future[:, None, -1]).square().sum(-1).min(-1).values  # (A,)
+        pool.add("ep_min_fde", groups, torch.nn.functional.pad(ep_error[:, None], (4, 0), value=float("nan")))
+    table = pool.table()
+    table["descriptions"] = ROWS
+    table["partition"] = dataset.partition
+    table["stride"] = dataset.stride
+    table["sampler"] = model.sampler_description()
+    return table
+
+
+def format_diagnostics(table: dict) -> str:
+    """A markdown table: one line per row, RMSE at 5 s for all / lane change / lane keep, and 1..5 s for all."""
+    counts = table["targets"]
+    lines = [
+        f"{table['partition']} targets: {counts.get('all', 0):,} (lane change {counts.get('lane_change', 0):,}, "
+        f"lane keep {counts.get('lane_keep', 0):,}); stride {table['stride']}; diagnostics, not a ranking",
+        "",
+        "| stage | all 1..5 s (m) | 5 s all | 5 s lane change | 5 s lane keep |",
+        "|---|---|---|---|---|",
+    ]
+    for row, description in table["descriptions"].items():
+        values = table["rows"].get(row)
+        if values is None:
+            continue
+        every = " / ".join("-" if v != v else f"{v:.2f}" for v in values["all"])
+        lines.append(f"| {description} | {every} | {values['all'][-1]:.2f} | "
+                     f"{values['lane_change'][-1]:.2f} | {values['lane_keep'][-1]:.2f} |")
+    return "\n".join(lines)
+
+
+__all__ = ["LANE_CHANGE_M", "ROWS", "diagnose", "format_diagnostics"]

@@ -1,0 +1,183 @@
+"""DED's step-counted regime, its decoder layouts and priors, heads for the scored agents only,
+checkpoint format 2 read as 3, the calibration tuned on val and the diagnostics."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import pytest
+import torch
+from test_contract import small_ded_config
+
+from ded.cli import main
+from ded.config import to_dict
+from ded.data.scenes import SceneDataset, scene_loader
+from ded.evaluation.calibration_tuning import tune_calibration
+from ded.evaluation.diagnostics import diagnose
+from ded.models.checkpoint import load_model, save_checkpoint, upgrade
+from ded.models.ded import DED
+from ded.models.ded_config import DecoderConfig, RegimeConfig
+from ded.models.paths import constant_velocity_path, path_prior
+from ded.training.config import RunConfig
+
+
+def _fitted(tiny_cache, **overrides) -> DED:
+    torch.manual_seed(0)
+    model = DED(small_ded_config(**overrides))
+    model.fit_statistics(scene_loader(SceneDataset(tiny_cache, "train", stride=10), batch_size=8))
+    return model
+
+
+@pytest.fixture(scope="module")
+def batch(tiny_cache):
+    return next(iter(scene_loader(SceneDataset(tiny_cache, "all", stride=25), batch_size=3)))
+
+
+def _randomise_head(model: DED) -> None:
+    torch.nn.init.normal_(model.decoder.out.weight, std=0.05)
+
+
+@pytest.mark.parametrize("attention", ["cross", "self"])
+def test_decoder_priors(attention):
+    """With a zero head the mean is the prior: cv ignores the endpoint, anchored passes through it,
+    gated goes half way (g = 0.5 at initialisation)."""
+    from ded.models.decoder import TrajectoryDecoder
+
+    torch.manual_seed(0)
+    a, k = 4, 3
+    features, valid = torch.randn(a, 16, 7), torch.ones(a, 16, dtype=torch.bool)
+    guidance, velocity = torch.randn(a, 10), torch.randn(a, 2) * 5
+    endpoints = torch.randn(a, k, 2) * 10
+    cv = constant_velocity_path(velocity)[:, None].expand(a, k, 25, 2)
+    anchored = path_prior(velocity.repeat_interleave(k, 0), endpoints.reshape(-1, 2)).reshape(a, k, 25, 2)
+    for prior, expected in (("cv", cv), ("anchored", anchored), ("gated", (cv + anchored) / 2)):
+        config = DecoderConfig(d_model=16, heads=2, layers=1, feedforward=32, attention=attention, prior=prior)
+        mu, sigma, rho = TrajectoryDecoder(config, 10)(features, valid, guidance, velocity, endpoints)
+        assert mu.shape == sigma.shape == (a, k, 25, 2) and rho.shape == (a, k, 25)
+        torch.testing.assert_close(mu, expected, atol=1e-4, rtol=1e-4)
+    torch.testing.assert_close(anchored[:, :, -1], endpoints, atol=1e-4, rtol=1e-4)
+    with pytest.raises(ValueError, match="queries must divide"):
+        DecoderConfig(queries=4)
+    with pytest.raises(ValueError, match="unknown decoder prior"):
+        DecoderConfig(prior="spline")
+
+
+def test_cross_attention_decodes_each_mode_from_its_own_endpoint(tiny_cache, batch):
+    """K modes in one batch: a mode's trajectory depends on its endpoint only, not on the others'."""
+    model = _fitted(tiny_cache).eval()
+    _randomise_head(model)
+    torch.nn.init.normal_(model.decoder.endpoint.weight)
+    inputs = model.encode(batch, batch.agent_valid)
+    endpoints = torch.randn(inputs.features.shape[0], 3, 2) * 5
+    changed = endpoints.clone()
+    changed[:, 2] += 20.0
+    with torch.no_grad():
+        mu, _, _ = model.decoder(inputs.features, inputs.valid, inputs.guidance, inputs.velocity, endpoints)
+        other, _, _ = model.decoder(inputs.features, inputs.valid, inputs.guidance, inputs.velocity, changed)
+    torch.testing.assert_close(mu[:, :2], other[:, :2])
+    assert (mu[:, 2] - other[:, 2]).abs().max() > 1e-3
+
+
+def test_heads_run_only_for_the_selected_agents(tiny_cache, batch):
+    """forward(batch, select) gives the selected agents what the whole-scene pass gives them (GE still
+    sees every agent), and padding elsewhere; deterministic without ED's sampling (variant 2)."""
+    model = _fitted(tiny_cache, variant="variant2").eval()
+    _randomise_head(model)
+    select = batch.agent_valid.clone()
+    select[:, ::2] = False
+    with torch.no_grad():
+        whole, part = model(batch), model(batch, select)
+    torch.testing.assert_close(part.trajectories[select], whole.trajectories[select])
+    torch.testing.assert_close(part.probs[select], whole.probs[select])
+    skipped = batch.agent_valid & ~select
+    assert (part.trajectories[skipped] == 0).all()
+
+
+def test_warm_up_counts_optimiser_steps_and_survives_a_fine_tune(tiny_cache, batch):
+    model = _fitted(tiny_cache, regime=RegimeConfig(mse_warmup_steps=3))
+    assert not model.final_regime() and model.steps == 0
+    model.trained_steps += 3
+    assert model.final_regime() and model.regime_change(3) is not None and model.regime_change(4) is None
+    # the count travels with the weights: a model built from the state dict is past its warm-up
+    again = DED(model.config)
+    again.load_state_dict(model.state_dict())
+    assert again.steps == 3 and again.final_regime()
+
+
+def test_own_endpoints_and_the_fitted_noise(tiny_cache, batch):
+    """TP is trained on its own calibrated endpoints for the configured share, the rest on the truth
+    plus noise whose size follows the calibrated endpoints' error."""
+    model = _fitted(tiny_cache, regime=RegimeConfig(own_endpoint_share=1.0, noise_momentum=0.0,
+                                                    endpoint_noise_m=[0.01, 0.01]))
+    model.train()
+    mask = batch.target_mask("all")
+    inputs = model.encode(batch, mask)
+    endpoint = batch.future[mask][:, -1]
+    torch.manual_seed(1)
+    condition, own = model._training_condition(inputs, endpoint)
+    assert own.all()
+    error = (condition - endpoint).square().mean(0).sqrt()
+    # momentum 0: the noise is exactly the RMS error of the endpoints just chosen
+    torch.testing.assert_close(model.endpoint_noise, error)
+    assert (model.endpoint_noise > 0.05).all()  # an untrained EP is metres off, not 1 cm
+    # the candidates were drawn in eval mode; the model is still training afterwards
+    assert model.training and model.proposer.training
+    # share 0: the truth plus the noise, which stays as it is
+    model.config = replace(model.config, regime=RegimeConfig(own_endpoint_share=0.0))
+    before = model.endpoint_noise.clone()
+    condition, own = model._training_condition(inputs, endpoint)
+    assert not own.any() and torch.equal(model.endpoint_noise, before)
+    parts = model.loss(batch, "all").parts
+    assert float(parts["own_endpoints"]) == 0.0
+
+
+def test_a_format_2_checkpoint_is_read_with_its_layout(tmp_path, tiny_cache, batch):
+    """Format 2 (epoch regimes, self-attention TP with the anchored prior) loads as format 3 with
+    that layout written into its config, and predicts exactly as it did."""
+    config = small_ded_config(variant="variant2")
+    config = replace(config, decoder=replace(config.decoder, attention="self", prior="anchored"))
+    model = DED(config)
+    _randomise_head(model)
+    save_checkpoint(tmp_path / "new.pt", "ded", model, to_dict(RunConfig(model=config)))
+    payload = torch.load(tmp_path / "new.pt", weights_only=True)
+    old = dict(payload, format_version=2)
+    state = dict(payload["state_dict"])
+    state.pop("trained_steps"), state.pop("endpoint_noise")
+    old["state_dict"] = {**state, "epoch": torch.tensor(3)}
+    old_model = old["config"]["model"]
+    old_model["decoder"].pop("attention"), old_model["decoder"].pop("prior"), old_model["decoder"].pop("queries")
+    for key in ("own_endpoint_share", "fit_noise", "noise_momentum", "mse_warmup_steps"):
+        old_model["regime"].pop(key)
+    old_model["regime"].update(switch_epoch=2, mse_warmup_epochs=1)
+    torch.save(old, tmp_path / "old.pt")
+    read, upgraded = load_model(tmp_path / "old.pt")
+    assert upgraded["format_version"] == 3 and upgraded["upgraded_from_format"] == 2
+    assert read.config.decoder.attention == "self" and read.config.decoder.prior == "anchored"
+    assert read.steps == 0
+    with torch.no_grad():
+        torch.testing.assert_close(read.eval()(batch).trajectories, model.eval()(batch).trajectories)
+    assert upgrade(upgraded) is upgraded
+
+
+def test_calibration_tuning_and_diagnostics(tiny_cache, tmp_path, capsys):
+    model = _fitted(tiny_cache).eval()
+    _randomise_head(model)
+    val = SceneDataset(tiny_cache, "val", stride=5)
+    tuning = tune_calibration(model, val, temperatures=(0.5, 1.0), logit_weights=(0.0, 1.0, 4.0))
+    assert len(tuning["grid"]) == 6 and tuning["targets"] > 0
+    assert tuning["best"]["val_rmse_5s_m"] <= tuning["paper_rule_val_rmse_5s_m"]
+    table = diagnose(model, val)
+    rows, n = table["rows"], table["targets"]
+    assert n["all"] == n["lane_change"] + n["lane_keep"] == tuning["targets"]
+    # the oracle is at least as good as any choice among the same decoded candidates
+    for choice in ("calibrated", "ep_logits"):
+        assert rows["nearest_candidate"]["all"][-1] <= rows[choice]["all"][-1] + 1e-6
+    # the CLI prints the same table and refuses a model without EP and ED
+    save_checkpoint(tmp_path / "d.pt", "ded", model, to_dict(RunConfig(model=model.config)))
+    assert main(["diagnose", "--checkpoint", str(tmp_path / "d.pt"), "--data", str(tiny_cache.root),
+                 "--stride", "5", "--json", str(tmp_path / "d.json")]) == 0
+    assert "TP decoded from the true endpoint (oracle)" in capsys.readouterr().out
+    variant = DED(small_ded_config(variant="variant3"))
+    save_checkpoint(tmp_path / "v.pt", "ded", variant, to_dict(RunConfig(model=variant.config)))
+    assert main(["diagnose", "--checkpoint", str(tmp_path / "v.pt"), "--data", str(tiny_cache.root)]) == 2
+    assert "need a full DED" in capsys.readouterr().err
