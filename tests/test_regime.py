@@ -181,3 +181,24 @@ def test_calibration_tuning_and_diagnostics(tiny_cache, tmp_path, capsys):
     save_checkpoint(tmp_path / "v.pt", "ded", variant, to_dict(RunConfig(model=variant.config)))
     assert main(["diagnose", "--checkpoint", str(tmp_path / "v.pt"), "--data", str(tiny_cache.root)]) == 2
     assert "need a full DED" in capsys.readouterr().err
+
+
+def test_no_checkpoint_with_worse_gaussians_than_cv_kalman_is_selected(tmp_path, tiny_cache, monkeypatch, capsys):
+    """The checkpoint rule: a validation whose NLL is worse than CV-Kalman's on the same val subset is
+    never selected; if none meets it, best.pt holds the final weights and says so."""
+    import ded.training.train as training
+
+    small = ["--set", "model.guidance.hidden=16", "--set", "model.endpoint.d_model=16",
+             "--set", "model.decoder.d_model=16", "--set", "model.diffusion.hidden=32",
+             "--set", "model.regime.mse_warmup_steps=0", "--set", "train.val_stride=10"]
+    argv = ["train", "--data", str(tiny_cache.root), "--config", "ded-demo", "--max-steps", "4",
+            "--set", "train.val_every_steps=2", "--no-progress", *small]
+    assert main([*argv, "--out", str(tmp_path / "a")]) == 0
+    summary = __import__("json").loads((tmp_path / "a" / "train-summary.json").read_text())
+    assert summary["cv_kalman_val_nll"] is not None and summary["trained_steps"] == 4
+    monkeypatch.setattr(training, "kalman_val_nll", lambda *args: -1e9)  # a bar no model meets
+    capsys.readouterr()
+    assert main([*argv, "--out", str(tmp_path / "b")]) == 0
+    assert "no validation had an NLL at most CV-Kalman's" in capsys.readouterr().out
+    _, payload = load_model(tmp_path / "b" / "best.pt")
+    assert "not a selection" in payload["train"]["selection_note"] and payload["train"]["optimiser_steps"] == 4

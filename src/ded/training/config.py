@@ -50,6 +50,7 @@ class TrainConfig:
     lr_final_ratio: float = 0.05  # cosine: final learning rate / learning_rate
     max_minutes: float = 0.0  # wall-clock budget (0: none)
     patience: int = 6  # early stopping on val RMSE at 5 s
+    nll_rule: bool = True  # never select a checkpoint whose val NLL is worse than CV-Kalman's on the same subset
     mirror_lateral: bool = True  # augment: flip the lateral axis of a random half of the training batches
     num_workers: int = 0
     threads: int = 0  # torch threads (0: torch's default)

@@ -19,6 +19,7 @@ from ded.config import to_dict
 from ded.data.cache import TrajectoryCache
 from ded.data.scenes import SceneDataset, scene_loader
 from ded.errors import DedError
+from ded.evaluation.baselines import build_untrained
 from ded.evaluation.evaluate import score_loader
 from ded.io import atomic_path
 from ded.models.baselines.cv import ConstantVelocity
@@ -38,15 +39,17 @@ class ExportBest(Callback):
         run_config: the resolved config stored in the checkpoint.
         extra: provenance stored beside it (data, cache key, endpoint statistics).
         best: the val RMSE at 5 s to beat (a resumed run's best so far).
+        nll_bar: CV-Kalman's NLL on the same val subset; a validation whose NLL is worse is not selected.
     """
 
     def __init__(self, path: Path, architecture: str, run_config: RunConfig, extra: dict,
-                 best: float = float("inf")) -> None:
+                 best: float = float("inf"), nll_bar: float | None = None) -> None:
         self.path = path
         self.architecture = architecture
         self.run_config = run_config
         self.extra = extra
         self.best = best
+        self.nll_bar = nll_bar
         self.started = time.perf_counter()
 
     def on_validation_end(self, trainer: L.Trainer, module: TrajectoryLightning) -> None:
@@ -54,6 +57,9 @@ class ExportBest(Callback):
             return
         if not module.model.final_regime():  # weights inside a warm-up are never selected
             return
+        nll = trainer.callback_metrics.get("val_nll")
+        if self.nll_bar is not None and nll is not None and not float(nll) <= self.nll_bar:
+            return  # Gaussians less honest than CV-Kalman's on the same val subset are never selected
         value = float(trainer.callback_metrics[MONITOR])
         if not value < self.best or not trainer.is_global_zero:
             return
@@ -167,9 +173,12 @@ def train(plan: RunPlan, progress: bool = True) -> dict:
             f"{len(val_set)} val scenes at strides {cfg.train_stride} / {cfg.val_stride}."
         )
     cv_val_rmse = constant_velocity_rmse(val_set, cfg.batch_size)
+    nll_bar = kalman_val_nll(cache, val_set, cfg.batch_size) if cfg.nll_rule else None
     print(
         f"train: {len(train_set):,} scenes (stride {cfg.train_stride}); val: {len(val_set):,} scenes (stride "
-        f"{cfg.val_stride}), where constant velocity scores RMSE {' / '.join(f'{v:.2f}' for v in cv_val_rmse)} m",
+        f"{cfg.val_stride}), where constant velocity scores RMSE {' / '.join(f'{v:.2f}' for v in cv_val_rmse)} m"
+        + (f" and CV-Kalman NLL {nll_bar:.2f} (a checkpoint with a worse val NLL is never selected)"
+           if nll_bar is not None else ""),
         flush=True,
     )
     model = build(plan.architecture, run_config.model)
@@ -192,13 +201,15 @@ def train(plan: RunPlan, progress: bool = True) -> dict:
         "train_scenes": len(train_set), "val_scenes": len(val_set), "endpoint_statistics": statistics,
         "parameters": int(sum(p.numel() for p in model.parameters())),
         "cv_val_rmse_m": cv_val_rmse,
+        "cv_kalman_val_nll": nll_bar,
         "init_from": str(plan.init_from) if plan.init_from is not None else None,
     }
     out.mkdir(parents=True, exist_ok=True)
     callbacks = [
         ModelCheckpoint(dirpath=out / "lightning", filename="best", monitor=MONITOR, mode="min", save_last=True),
         EarlyStopping(monitor=MONITOR, mode="min", patience=cfg.patience, check_on_train_epoch_end=False),
-        ExportBest(out / "best.pt", plan.architecture, run_config, extra, best=plan.best_val_rmse_5s),
+        ExportBest(out / "best.pt", plan.architecture, run_config, extra, best=plan.best_val_rmse_5s,
+                   nll_bar=nll_bar),
     ]
     # Lightning's start-up chatter (accelerator lines, tips) is not ours to print
     logging.getLogger("lightning.pytorch.utilities.rank_zero").setLevel(logging.WARNING)
@@ -238,10 +249,12 @@ def train(plan: RunPlan, progress: bool = True) -> dict:
         inside_an_epoch = cfg.max_steps > 0 and trainer.global_step % max(int(trainer.num_training_batches), 1) != 0
         if MONITOR not in trainer.callback_metrics or inside_an_epoch:
             trainer.validate(module, val_loader, verbose=False)
-        if not (out / "best.pt").is_file():  # the budget ended inside a warm-up: the final weights, said so
+        if not (out / "best.pt").is_file():  # nothing met the rules: the final weights, said so
             callbacks[2].best = float(trainer.callback_metrics[MONITOR])
-            callbacks[2].export(trainer, module, note=f"the budget ended inside the warm-up (step {model.steps}): "
-                                "these are the final weights, not a selection")
+            reason = (f"the budget ended inside the warm-up (step {model.steps})" if not model.final_regime() else
+                      f"no validation had an NLL at most CV-Kalman's ({nll_bar:.2f})")
+            print(f"warning: {reason}; best.pt holds the final weights, not a selection", flush=True)
+            callbacks[2].export(trainer, module, note=f"{reason}: these are the final weights, not a selection")
     summary = {
         "out": str(out),
         "best_checkpoint": str(out / "best.pt"),
@@ -260,6 +273,16 @@ def train(plan: RunPlan, progress: bool = True) -> dict:
     with atomic_path(out / "train-summary.json") as temporary:
         temporary.write_text(json.dumps(summary, indent=2) + "\n")
     return summary
+
+
+def kalman_val_nll(cache: TrajectoryCache, dataset: SceneDataset, batch_size: int) -> float | None:
+    """CV-Kalman's NLL (fitted on train) on the targets of ``dataset``: the bar a checkpoint's val NLL must meet."""
+    try:
+        kalman = build_untrained("cv-kalman", cache)
+    except DedError:
+        return None
+    nll = score_loader(kalman, scene_loader(dataset, batch_size=batch_size), dataset.partition)["nll"]
+    return None if nll is None else round(float(nll), 4)
 
 
 def constant_velocity_rmse(dataset: SceneDataset, batch_size: int) -> list[float]:

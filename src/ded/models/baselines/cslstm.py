@@ -46,6 +46,24 @@ class CSLSTMConfig(LSTMBaselineConfig):
 
 
 LATERAL, LONGITUDINAL = 3, 2  # keep / left / right; normal / braking
+# every way this model differs from Deo & Trivedi's code (nachiket92/conv-social-pooling), from a
+# side-by-side reading; printed in every result's model details
+CSLSTM_DIFFERENCES = (
+    "the mean is a residual around constant velocity from the last step (theirs: absolute offsets from the "
+    "current position); kept: an untrained model is exactly CV",
+    "each neighbour's history is encoded relative to that neighbour's own current position, by the same "
+    "encoder as the target's (theirs: neighbour histories relative to the target, so exact gaps survive); "
+    "not yet matched",
+    "the grid is built from positions and lane ids at the anchor; neighbours sharing a cell have their "
+    "encodings summed (theirs: the .mat grid, one vehicle a cell); not yet matched",
+    "neighbours with a partial 3 s history are included (theirs: a neighbour needs the full 3 s); not yet matched",
+    "inputs are 7 scaled features per history point (position, velocity, acceleration, validity) in metres "
+    "(theirs: x, y in feet)",
+    "manoeuvre labels are geometric (lateral displacement at 5 s beyond 1.8 m, braking below 0.8 x past "
+    "speed), since scenes carry no future lane (theirs: from lane ids and 8 s windows)",
+    "training: AdamW with the shared train block (cosine schedule, step budget, MSE warm-up in steps), "
+    "lateral mirror augmentation (theirs: Adam, lr 1e-3, MSE pre-training epochs, no augmentation)",
+)
 
 
 def manoeuvre_labels(history: Tensor, future: Tensor, lane_change_m: float, braking_ratio: float) -> Tensor:
@@ -183,4 +201,5 @@ class ConvSocialLSTM(LSTMGaussianBaseline):
                 "most_likely": "the most likely manoeuvre (classifier, no ground truth)" if self.config.manoeuvres
                 else "the single mode",
                 "grid": "13 x 15 ft along the road x 3 lanes (12 ft columns where Lane_ID is unknown)",
-                "prior": "constant velocity from the last step; the decoder predicts the residual"}
+                "prior": "constant velocity from the last step; the decoder predicts the residual",
+                "differences_from_authors_code": list(CSLSTM_DIFFERENCES)}
