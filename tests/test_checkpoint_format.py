@@ -70,6 +70,14 @@ def test_only_sampling_settings_of_a_trained_model_may_be_overridden():
         load_model(FIXTURES / "ded.pt", ["num_modes=3"])
     with pytest.raises(DedError, match="no diffusion sampler"):
         load_model(FIXTURES / "pecnet.pt", ["diffusion.sample_steps=3"])
+    # S is DDIM's: asking for it with DDPM is an error, not silently ignored
+    with pytest.raises(DedError, match="DDIM's S, but this model samples with DDPM"):
+        load_model(FIXTURES / "ded.pt", ["diffusion.sampler=ddpm", "diffusion.sample_steps=3"])
+    # DED's calibration changes no weights and may be set too
+    tuned, _ = load_model(FIXTURES / "ded.pt", ["calibration.logit_weight=0.5", "calibration.temperature=2"])
+    assert (tuned.config.calibration.logit_weight, tuned.config.calibration.temperature) == (0.5, 2.0)
+    with pytest.raises(DedError, match="only sampling settings"):
+        load_model(FIXTURES / "mid.pt", ["calibration.logit_weight=0.5"])
 
 
 def test_a_format_1_run_is_not_resumed_but_can_be_fine_tuned(tiny_cache, tmp_path):

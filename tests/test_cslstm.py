@@ -125,3 +125,39 @@ def test_cslstm_m_trains_and_predicts_six_manoeuvre_modes(tmp_path, tiny_cache):
     prediction = model.predict(batch)
     assert prediction.num_modes == 6
     torch.testing.assert_close(prediction.probs.sum(-1), torch.ones_like(prediction.probs[..., 0]))
+
+
+def test_the_authors_neighbour_rule():
+    """neighbours: authors — one vehicle a cell (the nearest), a full 3 s history required, histories
+    relative to the target: moving the farther of two vehicles in one cell, or changing a neighbour
+    with a partial history, changes nothing; moving the nearest does."""
+    ft = FEET_TO_METRES
+    torch.manual_seed(0)
+    model = ConvSocialLSTM(CSLSTMConfig(encoder_hidden=16, decoder_hidden=32, conv1=8, conv2=4,
+                                        neighbours="authors"))
+    torch.nn.init.normal_(model.out.weight, std=0.1)
+    model.eval()
+    # agent 0; agents 1 and 2 in the same cell ahead in its lane (1 nearer); agent 3 in the left lane
+    # with only 1 s of history
+    position = torch.tensor([[0.0, 0.0], [0.0, 31 * ft], [0.0, 34 * ft], [-12 * ft, 0.0]])
+    batch = _scene(position, [2, 2, 2, 1])
+    batch.history[0, :, :, 1] = torch.linspace(-20, 0, 16)  # everybody moving at about 7 m/s
+    batch.history_valid[0, 3, :11] = False
+
+    def predict(b):
+        with torch.no_grad():
+            return model(b).trajectories[0, 0]
+
+    reference = predict(batch)
+    farther = replace(batch, history=batch.history.clone())
+    farther.history[0, 2] *= 1.5  # the farther vehicle of the shared cell
+    partial = replace(batch, history=batch.history.clone())
+    partial.history[0, 3, 11:] += 0.5  # the neighbour without the full 3 s
+    torch.testing.assert_close(predict(farther), reference)
+    torch.testing.assert_close(predict(partial), reference)
+    nearer = replace(batch, history=batch.history.clone())
+    nearer.history[0, 1] *= 1.5
+    assert (predict(nearer) - reference).abs().max() > 1e-6
+    # the default rule sums the cell and takes partial histories
+    model.config = replace(model.config, neighbours="positions")
+    assert (predict(farther) - predict(batch)).abs().max() > 1e-6

@@ -171,6 +171,10 @@ def load_model(path: str | Path, overrides: list[str] | None = None) -> tuple[Tr
                        + (", calibration.{temperature, logit_weight}" if "calibration" in sections else "")
                        + f"), not {', '.join(structural)}.")
     config = load_config(arch.config, payload["config"]["model"], overrides=overrides)
+    if "diffusion.sample_steps" in keys and config.diffusion.sampler != "ddim":
+        raise DedError(f"{path}: --steps (diffusion.sample_steps) is DDIM's S, but this model samples with "
+                       f"{config.diffusion.sampler.upper()} over all {config.diffusion.diffusion_steps} steps; "
+                       "drop --steps, or sample with DDIM (diffusion.sampler=ddim).")
     try:
         model = build(arch.name, config)
     except ValueError as error:

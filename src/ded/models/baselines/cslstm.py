@@ -41,6 +41,14 @@ class CSLSTMConfig(LSTMBaselineConfig):
     conv1: int = 64
     conv2: int = 16
     manoeuvres: bool = False  # CS-LSTM(M)
+    # how neighbours fill the grid: "positions" (every agent in a cell, encodings summed, partial
+    # histories included, each history relative to its own agent) or "authors" (as their code: one
+    # vehicle a cell, the nearest; a full 3 s history required; histories relative to the target)
+    neighbours: str = "positions"
+
+    def __post_init__(self) -> None:
+        if self.neighbours not in ("positions", "authors"):
+            raise ValueError(f"unknown CS-LSTM neighbours rule {self.neighbours!r}; expected positions or authors")
     lane_change_m: float = 1.8  # lateral displacement at 5 s that labels a lane change
     braking_ratio: float = 0.8  # future / past mean speed below which a target is braking
 
@@ -51,12 +59,13 @@ LATERAL, LONGITUDINAL = 3, 2  # keep / left / right; normal / braking
 CSLSTM_DIFFERENCES = (
     "the mean is a residual around constant velocity from the last step (theirs: absolute offsets from the "
     "current position); kept: an untrained model is exactly CV",
-    "each neighbour's history is encoded relative to that neighbour's own current position, by the same "
-    "encoder as the target's (theirs: neighbour histories relative to the target, so exact gaps survive); "
-    "not yet matched",
-    "the grid is built from positions and lane ids at the anchor; neighbours sharing a cell have their "
-    "encodings summed (theirs: the .mat grid, one vehicle a cell); not yet matched",
-    "neighbours with a partial 3 s history are included (theirs: a neighbour needs the full 3 s); not yet matched",
+    "with neighbours: positions (the default), each neighbour's history is encoded relative to that neighbour's "
+    "own current position (theirs: relative to the target, so exact gaps survive), neighbours sharing a cell "
+    "have their encodings summed (theirs: the .mat grid, one vehicle a cell) and neighbours with a partial 3 s "
+    "history are included (theirs: the full 3 s required); neighbours: authors does all three as they do (the "
+    "nearest vehicle of a cell standing for their last-written one); which is better is not yet measured",
+    "the grid is built from positions and lane ids at the anchor (theirs: from the .mat file's grid, the same "
+    "13 x 3 cells)",
     "inputs are 7 scaled features per history point (position, velocity, acceleration, validity) in metres "
     "(theirs: x, y in feet)",
     "manoeuvre labels are geometric (lateral displacement at 5 s beyond 1.8 m, braking below 0.8 x past "
@@ -133,11 +142,39 @@ class ConvSocialLSTM(LSTMGaussianBaseline):
         owner = torch.nonzero(select)[:, 0]  # (A,) scene of each selected agent
         a = len(owner)
         grid = encoding.new_zeros(a, GRID_ROWS * GRID_COLUMNS + 1, encoding.shape[-1])  # last slot: outside
-        slot = torch.where(cells >= 0, cells, torch.full_like(cells, GRID_ROWS * GRID_COLUMNS))
-        grid.scatter_add_(1, slot[..., None].expand(-1, -1, encoding.shape[-1]), encoding[owner])
+        if cfg.neighbours == "authors":
+            self._authors_grid(grid, batch, select, owner, cells, features)
+        else:
+            slot = torch.where(cells >= 0, cells, torch.full_like(cells, GRID_ROWS * GRID_COLUMNS))
+            grid.scatter_add_(1, slot[..., None].expand(-1, -1, encoding.shape[-1]), encoding[owner])
         social = grid[:, :-1].reshape(a, GRID_ROWS, GRID_COLUMNS, -1).permute(0, 3, 1, 2)  # (A, 64, 13, 3)
         social = self.social(social).flatten(1)  # (A, 80)
         return torch.cat([self.dynamics(encoding[select]), social], dim=-1)
+
+    def _authors_grid(self, grid: Tensor, batch: Batch, select: Tensor, owner: Tensor, cells: Tensor,
+                      features: Tensor) -> None:
+        """Fill ``grid`` (A, 40, H) as the authors' code does: per cell the one nearest neighbour with
+        a full 3 s history, its history encoded relative to the target's current position."""
+        full = batch.history_valid.all(dim=-1)[owner]  # (A, N) neighbours with the whole 3 s
+        target_position = batch.position[select]  # (A, 2)
+        offset = batch.position[owner] - target_position[:, None]  # (A, N, 2) neighbour - target, m
+        distance = offset.norm(dim=-1)
+        inside = (cells >= 0) & full
+        outside = GRID_ROWS * GRID_COLUMNS
+        slot = torch.where(inside, cells, torch.full_like(cells, outside))
+        score = torch.where(inside, distance, torch.full_like(distance, float("inf")))
+        nearest = torch.full((len(owner), outside + 1), float("inf"), dtype=score.dtype, device=score.device)
+        nearest = nearest.scatter_reduce(1, slot, score, reduce="amin")
+        chosen = inside & (score == nearest.gather(1, slot))  # (A, N) one a cell (exact ties aside)
+        pair_target, pair_agent = torch.nonzero(chosen, as_tuple=True)  # (P,)
+        if len(pair_target) == 0:
+            return
+        scene = owner[pair_target]
+        relative = features[scene, pair_agent].clone()  # (P, 16, 7)
+        scale = relative.new_tensor(self.config.feature_scales[:2])
+        relative[..., :2] = relative[..., :2] + offset[pair_target, pair_agent][:, None] / scale
+        encoded = self.encode_history(relative)  # (P, H)
+        grid[pair_target, slot[pair_target, pair_agent]] = encoded
 
     def decode(
         self, context: Tensor, history: Tensor, valid: Tensor, manoeuvre: Tensor | None = None
@@ -202,4 +239,5 @@ class ConvSocialLSTM(LSTMGaussianBaseline):
                 else "the single mode",
                 "grid": "13 x 15 ft along the road x 3 lanes (12 ft columns where Lane_ID is unknown)",
                 "prior": "constant velocity from the last step; the decoder predicts the residual",
+                "neighbours": self.config.neighbours,
                 "differences_from_authors_code": list(CSLSTM_DIFFERENCES)}
