@@ -63,7 +63,8 @@ CSLSTM_DIFFERENCES = (
     "own current position (theirs: relative to the target, so exact gaps survive), neighbours sharing a cell "
     "have their encodings summed (theirs: the .mat grid, one vehicle a cell) and neighbours with a partial 3 s "
     "history are included (theirs: the full 3 s required); neighbours: authors does all three as they do (the "
-    "nearest vehicle of a cell standing for their last-written one); which is better is not yet measured",
+    "nearest vehicle of a cell standing for their last-written one); on real val the two tie (7.73 vs 7.72 m at "
+    "5 s, docs/results.md) and positions stays the default, one LSTM pass per agent instead of per pair",
     "the grid is built from positions and lane ids at the anchor (theirs: from the .mat file's grid, the same "
     "13 x 3 cells)",
     "inputs are 7 scaled features per history point (position, velocity, acceleration, validity) in metres "
