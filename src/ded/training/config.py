@@ -43,7 +43,7 @@ class TrainConfig:
     lr_decay: float = 0.5
     gradient_clip: float = 1.0
     max_epochs: int = 30
-    max_steps: int = 0  # > 0: stop after this many optimiser steps (then max_epochs does not bound the run)
+    max_steps: int = 0  # > 0: stop after this many optimiser steps (or at max_epochs, whichever comes first)
     val_every_steps: int = 0  # > 0: validate every this many optimiser steps (else once per epoch)
     lr_schedule: str = "step"  # step: StepLR every lr_decay_epochs; cosine: warm-up, then cosine to the end of max_steps
     lr_warmup_steps: int = 100  # cosine: linear warm-up of the learning rate

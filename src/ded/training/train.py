@@ -217,7 +217,7 @@ def train(plan: RunPlan, progress: bool = True) -> dict:
     # a resumed run logs beside the earlier logs (logs/resume-1/metrics.csv, ...), never over them
     log_version = f"resume-{len(list((out / 'logs').glob('resume-*'))) + 1}" if plan.resume else ""
     trainer = L.Trainer(
-        max_epochs=-1 if cfg.max_steps > 0 else cfg.max_epochs,
+        max_epochs=cfg.max_epochs,  # with max_steps too, whichever comes first ends the run
         max_steps=cfg.max_steps if cfg.max_steps > 0 else -1,
         max_time=dt.timedelta(minutes=cfg.max_minutes) if cfg.max_minutes > 0 else None,
         gradient_clip_val=cfg.gradient_clip,
