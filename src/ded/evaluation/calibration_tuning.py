@@ -43,10 +43,7 @@ def tune_calibration(model: DED, dataset: SceneDataset, batch_size: int = 8, see
         if not mask.any():
             continue
         inputs = model.encode(batch, mask)
-        proposals, logits = model.proposer(inputs.features, inputs.valid)
-        endpoints = model.decode_endpoint(proposals, inputs.velocity)
-        _, density = model.sample_density(inputs, model.config.diffusion.num_samples)
-        nll = -density.log_prob(endpoints)  # (A, K)
+        endpoints, logits, nll, _ = model.scored_proposals(inputs)  # (A, K, 2), (A, K), (A, K)
         mu, _, _ = model.decoder(inputs.features, inputs.valid, inputs.guidance, inputs.velocity, endpoints)
         error = (mu[:, :, -1] - batch.future[mask][:, None, -1]).square().sum(-1).double()  # (A, K) at 5 s
         for index, (temperature, weight) in enumerate(grid):

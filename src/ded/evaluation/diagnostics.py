@@ -94,11 +94,8 @@ def diagnose(model: DED, dataset: SceneDataset, batch_size: int = 8, seed: int =
         pool.add("cv", groups, _squared_at_horizons(cv(batch).most_likely()[mask], future))
 
         inputs = model.encode(batch, mask)
-        proposals, logits = model.proposer(inputs.features, inputs.valid)
-        endpoints = model.decode_endpoint(proposals, inputs.velocity)  # (A, K, 2)
-        samples, density = model.sample_density(inputs, cfg.diffusion.num_samples)
-        probs = calibrate(-density.log_prob(endpoints), logits, cfg.calibration.temperature,
-                          cfg.calibration.logit_weight)
+        endpoints, logits, nll, samples = model.scored_proposals(inputs)  # (A, K, 2), (A, K), (A, K), (A, M, 2)
+        probs = calibrate(nll, logits, cfg.calibration.temperature, cfg.calibration.logit_weight)
         extra = torch.stack([future[:, -1], samples.mean(dim=1)], dim=1)  # (A, 2, 2): truth, ED mean
         mu, _, _ = model.decoder(inputs.features, inputs.valid, inputs.guidance, inputs.velocity,
                                  torch.cat([endpoints, extra], dim=1))  # (A, K + 2, 25, 2)

@@ -135,20 +135,28 @@ class DED(TrajectoryModel):
         samples_m = self.decode_endpoint(samples, inputs.velocity)
         return samples_m, GaussianKDE(samples_m, floor=self.config.diffusion.bandwidth_floor_m)
 
+    def scored_proposals(
+        self, inputs: AgentInputs, num_samples: int | None = None, steps: int | None = None
+    ) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+        """What the full model's calibration reads: EP's K endpoints (A, K, 2) m, their logits (A, K),
+        their NLL under ED's density (A, K), and ED's M samples (A, M, 2) m."""
+        proposals, logits = self.proposer(inputs.features, inputs.valid)  # (A, K, 2), (A, K)
+        endpoints = self.decode_endpoint(proposals, inputs.velocity)
+        samples, density = self.sample_density(inputs, num_samples or self.config.diffusion.num_samples, steps)
+        return endpoints, logits, -density.log_prob(endpoints), samples
+
     def candidates(self, inputs: AgentInputs, num_samples: int | None = None, steps: int | None = None) -> Candidates:
         """The K endpoints of each agent and their probabilities, by the variant's rule."""
         cfg = self.config
         k = cfg.num_modes
         m = num_samples or cfg.diffusion.num_samples
-        if cfg.use_ep:
-            proposals, logits = self.proposer(inputs.features, inputs.valid)  # (A, K, 2), (A, K)
+        if cfg.use_ep and cfg.use_ed:  # the paper's calibration
+            endpoints, logits, nll, _ = self.scored_proposals(inputs, m, steps)
+            probs = calibrate(nll, logits, cfg.calibration.temperature, cfg.calibration.logit_weight)
+        elif cfg.use_ep:  # variant 2: EP alone
+            proposals, logits = self.proposer(inputs.features, inputs.valid)
             endpoints = self.decode_endpoint(proposals, inputs.velocity)
-            if cfg.use_ed:  # the paper's calibration
-                _, density = self.sample_density(inputs, m, steps)
-                nll = -density.log_prob(endpoints)  # (A, K)
-                probs = calibrate(nll, logits, cfg.calibration.temperature, cfg.calibration.logit_weight)
-            else:  # variant 2: EP alone
-                probs = torch.softmax(logits, dim=-1)
+            probs = torch.softmax(logits, dim=-1)
         else:  # variant 1: the K highest-density ED samples
             samples, density = self.sample_density(inputs, max(m, k), steps)
             nll = -density.log_prob(samples)  # (A, M)

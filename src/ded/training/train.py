@@ -264,8 +264,7 @@ def train(plan: RunPlan, progress: bool = True) -> dict:
         "best_val_rmse_5s_m": callbacks[2].best,
         "train_seconds": round(time.perf_counter() - started, 1),
         "val_seconds": round(module.validation_seconds, 1),
-        "hit_time_cap": bool(cfg.max_steps > 0 and trainer.global_step < cfg.max_steps and cfg.max_minutes > 0
-                             and not callbacks[1].stopped_epoch),
+        "hit_time_cap": bool(cfg.max_minutes > 0 and time.perf_counter() - started >= 60.0 * cfg.max_minutes),
         "stopped_early": bool(callbacks[1].stopped_epoch),
         **extra,
         "config": to_dict(run_config),
