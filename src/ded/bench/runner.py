@@ -29,7 +29,7 @@ import hashlib
 import json
 import shutil
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -236,11 +236,12 @@ def _tune(model, cache, settings: BenchSettings, seed: int, log) -> dict:
                             seed=seed)
 
 
-def run_entry(job: Job, settings: BenchSettings, cache, log, parent: dict | None = None) -> dict:
+def run_entry(job: Job, settings: BenchSettings, cache, log, parent: dict | None = None,
+              pretrain_key: str | None = None) -> dict:
     """Train (where it learns), evaluate, time: one finished entry's record. ``parent``: the record of
     the entry a derived entry re-uses."""
     entry = job.entry
-    key, inputs = entry_key(job, settings, cache.meta["key"], _pretrain_key(settings))
+    key, inputs = entry_key(job, settings, cache.meta["key"], pretrain_key)
     started = time.perf_counter()
     record: dict[str, Any] = {"entry": entry.name, "job": job.name, "seed": job.seed, "label": entry.label,
                               "table": entry.table, "key": key, "inputs": inputs, **provenance()}
@@ -311,7 +312,7 @@ def _result_path(settings: BenchSettings, name: str) -> Path:
     return settings.out / "results" / f"{name}.json"
 
 
-def _kept_record(job: Job, settings: BenchSettings, cache_key: str) -> dict | None:
+def _kept_record(job: Job, settings: BenchSettings, cache_key: str, pretrain_key: str | None = None) -> dict | None:
     """The kept result of ``job`` if it was finished with exactly these inputs, else None."""
     path = _result_path(settings, job.name)
     if not path.is_file():
@@ -320,13 +321,13 @@ def _kept_record(job: Job, settings: BenchSettings, cache_key: str) -> dict | No
         kept = json.loads(path.read_text())
     except json.JSONDecodeError:
         return None
-    return kept if kept.get("key") == entry_key(job, settings, cache_key, _pretrain_key(settings))[0] else None
+    return kept if kept.get("key") == entry_key(job, settings, cache_key, pretrain_key)[0] else None
 
 
-def finished_record(job: Job, settings: BenchSettings, cache_key: str) -> dict | None:
+def finished_record(job: Job, settings: BenchSettings, cache_key: str, pretrain_key: str | None = None) -> dict | None:
     """The kept result of ``job`` if it was finished with exactly these inputs and its predictions
     (and checkpoint) are still beside it, else None: a row nobody can score again is not finished."""
-    kept = _kept_record(job, settings, cache_key)
+    kept = _kept_record(job, settings, cache_key, pretrain_key)
     return kept if kept is not None and all(path.is_file() for path in entry_files(job, settings)) else None
 
 
@@ -339,8 +340,7 @@ def run_bench(settings: BenchSettings, log=print) -> dict[str, dict]:
     if not settings.name or any(c in settings.name for c in " /\\<>"):
         raise DedError(f"--name {settings.name!r}: expected a short name without spaces, slashes or brackets.")
     cache = TrajectoryCache.open(settings.data)
-    if settings.pretrain_data is not None:
-        TrajectoryCache.open(settings.pretrain_data)  # a clear error now, not after the first model
+    pretrain_key = _pretrain_key(settings)  # opened once, and a clear error now, not after the first model
     records: dict[str, dict] = {}
     for job in jobs_for(settings):
         entry = job.entry
@@ -348,16 +348,16 @@ def run_bench(settings: BenchSettings, log=print) -> dict[str, dict]:
         if entry.derived_from is not None:
             parent_name = entry.derived_from if job.seed == settings.seed else f"{entry.derived_from}-seed{job.seed}"
             parent = records.get(parent_name) or finished_record(
-                Job(entry_named(entry.derived_from), job.seed, parent_name), settings, cache.meta["key"])
+                Job(entry_named(entry.derived_from), job.seed, parent_name), settings, cache.meta["key"], pretrain_key)
             if parent is None:
                 log(f"[{job.name}] skipped: it re-uses {parent_name}, which is not in this run")
                 continue
-        kept = finished_record(job, settings, cache.meta["key"])
+        kept = finished_record(job, settings, cache.meta["key"], pretrain_key)
         if kept is not None and (parent is None or kept.get("train") == parent.get("train")):
             log(f"[{job.name}] finished earlier with the same data, config, budget and seed: kept")
             records[job.name] = kept
             continue
-        if _kept_record(job, settings, cache.meta["key"]) is not None:
+        if _kept_record(job, settings, cache.meta["key"], pretrain_key) is not None:
             lost = ", ".join(str(path.relative_to(settings.out)) for path in entry_files(job, settings)
                              if not path.is_file())
             log(f"[{job.name}] finished earlier, but without {lost or 'its parent run'}: run again")
@@ -367,14 +367,14 @@ def run_bench(settings: BenchSettings, log=print) -> dict[str, dict]:
         # kept beside predictions or a checkpoint of another run
         for path in (_result_path(settings, job.name), *entry_files(job, settings)):
             path.unlink(missing_ok=True)
-        record = run_entry(job, settings, cache, log, parent)
+        record = run_entry(job, settings, cache, log, parent, pretrain_key)
         _write_json(_result_path(settings, job.name), record)
         rmse = record["result"]["rmse_m"]
         log(f"  RMSE {' / '.join(f'{v:.2f}' for v in rmse)} m ({record['bench_seconds']:.0f} s)")
         records[job.name] = record
     # the tables hold every entry finished with these settings, run now or in an earlier sitting
     for job in jobs_for(_all_models(settings)):
-        if job.name not in records and (kept := finished_record(job, settings, cache.meta["key"])) is not None:
+        if job.name not in records and (kept := finished_record(job, settings, cache.meta["key"], pretrain_key)) is not None:
             records[job.name] = kept
     order = [job.name for job in jobs_for(_all_models(settings))]
     records = {name: records[name] for name in order if name in records}
@@ -387,6 +387,4 @@ def run_bench(settings: BenchSettings, log=print) -> dict[str, dict]:
 
 
 def _all_models(settings: BenchSettings) -> BenchSettings:
-    from dataclasses import replace
-
     return replace(settings, models=ENTRY_NAMES)
