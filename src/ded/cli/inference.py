@@ -1,4 +1,4 @@
-"""`ded evaluate`, `ded diagnose` and `ded predict`: inference only (nothing here imports the training layer or Lightning)."""
+"""`ded evaluate`, `ded score`, `ded diagnose` and `ded predict`: inference only (nothing here imports the training layer or Lightning)."""
 
 from __future__ import annotations
 
@@ -41,6 +41,17 @@ def add_parsers(commands) -> None:
     diagnose.add_argument("--json", type=Path, metavar="FILE", help="write the table as JSON here")
     diagnose.set_defaults(run=run_diagnose)
 
+    score = commands.add_parser(
+        "score", help="score a predictions file (the export format, ours or another tool's) like `ded evaluate`")
+    score.add_argument("predictions", type=Path, metavar="PREDICTIONS", help=".csv or .parquet in the export format")
+    score.add_argument("--data", required=True, type=Path, metavar="CACHE")
+    score.add_argument("--split", choices=("train", "val", "test", "all"), default="test")
+    score.add_argument("--stride", type=positive_int, default=1, help="anchor stride (default 1)")
+    score.add_argument("--json", type=Path, metavar="FILE", help="write the metrics JSON here")
+    score.add_argument("--seed", type=int, default=0, help="the bootstrap's seed")
+    score.add_argument("--bootstrap", type=positive_int, default=1000, help="bootstrap resamples")
+    score.set_defaults(run=run_score)
+
     predict = commands.add_parser("predict", help="predict every agent with a full history in raw NGSIM files")
     predict.add_argument("files", nargs="+", type=Path, metavar="FILE")
     predict.add_argument("--checkpoint", required=True, type=Path, metavar="CKPT")
@@ -77,6 +88,25 @@ def run_evaluate(args: argparse.Namespace) -> int:
         print("model: " + json.dumps(result["model_details"]))
     if args.export:
         print(f"predictions: {args.export} ({result['export']['rows']:,} rows)")
+    if args.json:
+        write_result_json(result, args.json)
+        print(f"metrics JSON: {args.json}")
+    return 0
+
+
+def run_score(args: argparse.Namespace) -> int:
+    from ded.data.cache import TrajectoryCache
+    from ded.evaluation.evaluate import format_result, write_result_json
+    from ded.evaluation.score import score_predictions
+
+    check_output_file(args.json, "--json", (".json",))
+    cache = TrajectoryCache.open(args.data)
+    result = score_predictions(args.predictions, cache, partition=args.split, stride=args.stride,
+                               n_boot=args.bootstrap, seed=args.seed)
+    print(format_result(result))
+    info = result["predictions"]
+    print(f"predictions: {info['rows']:,} rows, K={info['k']}, {info['targets_in_file']:,} targets in the file, "
+          f"{info['targets_not_scored']:,} of them not {args.split} targets at anchor stride {args.stride} (ignored)")
     if args.json:
         write_result_json(result, args.json)
         print(f"metrics JSON: {args.json}")

@@ -71,8 +71,7 @@ def evaluate(
             future = batch.future[mask]  # (T, 25, 2)
             metrics.update(scored.trajectories, scored.probs, future, scored.sigma, scored.rho)
             squared_errors.append(horizon_squared_errors(scored.trajectories, scored.probs, future))
-            recording = batch.recording[:, None].expand_as(mask)[mask]
-            vehicle_keys.append(recording * VEHICLE_KEY_SHIFT + batch.vehicle_id[mask])
+            vehicle_keys.append(vehicle_keys_of(batch, mask))
             if writer is not None:
                 writer.write(batch, prediction, mask)
     except BaseException:
@@ -83,41 +82,57 @@ def evaluate(
         writer.close()
     elapsed = time.perf_counter() - started
 
+    result: dict[str, Any] = {
+        "model": model.name,
+        "checkpoint": checkpoint,
+        "parameters": int(sum(p.numel() for p in model.parameters())),
+        **pooled_result(metrics, squared_errors, vehicle_keys, cache, dataset, n_boot, seed),
+        "sampler": sampler,
+        "model_details": model.describe(),
+        "elapsed_s": round(elapsed, 3),
+    }
+    if partition == "test":
+        result["test_evaluations"] = count_test_evaluation(cache, model.name, checkpoint)
+    if export is not None:
+        result["export"] = {"path": str(export), "rows": writer.rows}
+    return result
+
+
+def pooled_result(metrics: TrajectoryMetrics, squared_errors: list[torch.Tensor], vehicle_keys: list[torch.Tensor],
+                  cache: TrajectoryCache, dataset: SceneDataset, n_boot: int, seed: int) -> dict[str, Any]:
+    """The result fields every scored partition has (the metrics, the interval over vehicles, the data and
+    the provenance), from the accumulated metrics and each target's squared errors (T, 5) and vehicle key."""
     scores = metrics.compute()
     errors = torch.cat(squared_errors).double().numpy()  # (T, 5)
     keys = torch.cat(vehicle_keys).numpy()  # (T,)
     interval = bootstrap_rmse_ci(errors, keys, n_boot=n_boot, seed=seed)
     meta = cache.meta
     result: dict[str, Any] = {
-        "model": model.name,
-        "checkpoint": checkpoint,
-        "parameters": int(sum(p.numel() for p in model.parameters())),
         "data_files": meta["files"],
         "recordings": cache.recording_names,
         "cache": str(cache.root),
         "cache_key": meta["key"],
         "split_rule": meta["split_rule"],
-        "partition": partition,
-        "anchor_stride": stride,
+        "partition": dataset.partition,
+        "anchor_stride": dataset.stride,
         "n_scenes": len(dataset),
         "n_targets": int(len(keys)),
         "n_vehicles": int(len(np.unique(keys))),
         **{k: v for k, v in scores.items() if k != "n_targets"},
         "rmse_ci95_m": interval.tolist(),
         "bootstrap": {"unit": "vehicle", "n_boot": n_boot, "seed": seed, "level": 0.95},
-        "sampler": sampler,
         "seed": seed,
-        "model_details": model.describe(),
-        "elapsed_s": round(elapsed, 3),
         **provenance(),
     }
     if int(scores["n_targets"]) != result["n_targets"]:  # pragma: no cover - internal consistency
         raise RuntimeError("metric and bootstrap target counts disagree")
-    if partition == "test":
-        result["test_evaluations"] = _count_test_evaluation(cache, model.name, checkpoint)
-    if export is not None:
-        result["export"] = {"path": str(export), "rows": writer.rows}
     return result
+
+
+def vehicle_keys_of(batch, mask: torch.Tensor) -> torch.Tensor:
+    """One key per scored target (T,): its recording and Vehicle_ID (ids are per recording)."""
+    recording = batch.recording[:, None].expand_as(mask)[mask]
+    return recording * VEHICLE_KEY_SHIFT + batch.vehicle_id[mask]
 
 
 def score_loader(model: TrajectoryModel, loader, partition: str) -> dict[str, Any]:
@@ -131,7 +146,7 @@ def score_loader(model: TrajectoryModel, loader, partition: str) -> dict[str, An
     return metrics.compute()
 
 
-def _count_test_evaluation(cache: TrajectoryCache, model_name: str, checkpoint: str | None) -> int | None:
+def count_test_evaluation(cache: TrajectoryCache, model_name: str, checkpoint: str | None) -> int | None:
     """Record one more test-partition evaluation of this model on this cache; returns the count
     (None when the cache folder is read-only and the count cannot be kept)."""
     log = cache.root / TEST_LOG
