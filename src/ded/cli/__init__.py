@@ -11,11 +11,11 @@ import argparse
 import os
 import sys
 
-from ded.cli import bench, data, demo, inference, train
+from ded.cli import bench, data, demo, inference, plot, train
 from ded.errors import DedError
 from ded.version import __version__
 
-GROUPS = (data, inference, train, bench, demo)
+GROUPS = (data, inference, plot, train, bench, demo)
 
 
 def build_parser() -> argparse.ArgumentParser:

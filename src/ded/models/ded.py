@@ -36,6 +36,18 @@ class AgentInputs:
 
 
 @dataclass
+class CalibrationView:
+    """EP's endpoints (A, K, 2) m and logits (A, K), their NLL (A, K) under ED's kernel density of its M
+    samples (A, M, 2) m, and that density (in each agent's frame: relative to its position at the anchor)."""
+
+    endpoints: Tensor
+    logits: Tensor
+    nll: Tensor
+    samples: Tensor
+    density: GaussianKDE
+
+
+@dataclass
 class Candidates:
     """Endpoint candidates of each agent with their calibrated probabilities."""
 
@@ -135,15 +147,22 @@ class DED(TrajectoryModel):
         samples_m = self.decode_endpoint(samples, inputs.velocity)
         return samples_m, GaussianKDE(samples_m, floor=self.config.diffusion.bandwidth_floor_m)
 
+    def calibration_view(
+        self, inputs: AgentInputs, num_samples: int | None = None, steps: int | None = None
+    ) -> CalibrationView:
+        """Everything the full model's calibration reads, with ED's density itself (for figures)."""
+        proposals, logits = self.proposer(inputs.features, inputs.valid)  # (A, K, 2), (A, K)
+        endpoints = self.decode_endpoint(proposals, inputs.velocity)
+        samples, density = self.sample_density(inputs, num_samples or self.config.diffusion.num_samples, steps)
+        return CalibrationView(endpoints, logits, -density.log_prob(endpoints), samples, density)
+
     def scored_proposals(
         self, inputs: AgentInputs, num_samples: int | None = None, steps: int | None = None
     ) -> tuple[Tensor, Tensor, Tensor, Tensor]:
         """What the full model's calibration reads: EP's K endpoints (A, K, 2) m, their logits (A, K),
         their NLL under ED's density (A, K), and ED's M samples (A, M, 2) m."""
-        proposals, logits = self.proposer(inputs.features, inputs.valid)  # (A, K, 2), (A, K)
-        endpoints = self.decode_endpoint(proposals, inputs.velocity)
-        samples, density = self.sample_density(inputs, num_samples or self.config.diffusion.num_samples, steps)
-        return endpoints, logits, -density.log_prob(endpoints), samples
+        view = self.calibration_view(inputs, num_samples, steps)
+        return view.endpoints, view.logits, view.nll, view.samples
 
     def candidates(self, inputs: AgentInputs, num_samples: int | None = None, steps: int | None = None) -> Candidates:
         """The K endpoints of each agent and their probabilities, by the variant's rule."""
