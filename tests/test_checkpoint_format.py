@@ -32,7 +32,7 @@ def test_a_format_1_checkpoint_scores_as_it_did_at_c8276d5(tiny_cache, name):
     call = EXPECTED[name]["evaluate"]
     result = evaluate(model, tiny_cache, call["partition"], stride=call["stride"], batch_size=call["batch_size"],
                       n_boot=call["n_boot"], seed=call["seed"], sampler=model.sampler_description(),
-                      all_agents=True)  # heads for every agent, as then, so the sampling noise is the same
+                      all_agents=True, keyed_noise=False)  # as then: every agent, one global generator
     for key in METRICS:
         expected = EXPECTED[name][key]
         if expected is None:

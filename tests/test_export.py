@@ -44,11 +44,11 @@ def test_export_of_a_failed_run_leaves_nothing(tmp_path, head_txt):
     class Broken(ConstantVelocity):
         calls = 0
 
-        def forward(self, batch, select=None):
+        def forward(self, batch, select=None, noise_seed=None):
             Broken.calls += 1
             if Broken.calls > 2:
                 raise RuntimeError("boom")
-            return super().forward(batch, select)
+            return super().forward(batch, select, noise_seed)
 
     with pytest.raises(RuntimeError, match="boom"):
         evaluate(Broken(), cache, partition="test", export=tmp_path / "p.csv", n_boot=10)

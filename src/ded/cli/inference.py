@@ -1,4 +1,4 @@
-"""`ded evaluate`, `ded score`, `ded diagnose` and `ded predict`: inference only (nothing here imports the training layer or Lightning)."""
+"""`ded evaluate`, `ded score`, `ded diagnose`, `ded replay` and `ded predict`: inference only (nothing here imports the training layer or Lightning)."""
 
 from __future__ import annotations
 
@@ -51,6 +51,21 @@ def add_parsers(commands) -> None:
     score.add_argument("--seed", type=int, default=0, help="the bootstrap's seed")
     score.add_argument("--bootstrap", type=positive_int, default=1000, help="bootstrap resamples")
     score.set_defaults(run=run_score)
+
+    replay = commands.add_parser(
+        "replay", help="stream a recording through the streaming Predictor frame by frame; latency per frame")
+    replay.add_argument("file", type=Path, metavar="FILE", help="a raw NGSIM .txt or .csv")
+    replay.add_argument("--checkpoint", required=True, type=Path, metavar="CKPT")
+    replay.add_argument("--recording", help="the recording's name when the file holds several")
+    replay.add_argument("--start", type=int, metavar="FRAME", help="the first frame (default: the file's first)")
+    replay.add_argument("--seconds", type=float, help="how much of the recording (default: all of it)")
+    replay.add_argument("--every", type=positive_int, default=1, help="predict every N frames (default 1: 10 Hz)")
+    replay.add_argument("--samples", type=positive_int, help="ED samples per agent M")
+    replay.add_argument("--steps", type=positive_int, help="DDIM sampling steps S")
+    replay.add_argument("--seed", type=int, default=0)
+    replay.add_argument("--threads", type=positive_int, help="torch threads (default: torch's)")
+    replay.add_argument("--json", type=Path, metavar="FILE", help="write the summary as JSON here")
+    replay.set_defaults(run=run_replay)
 
     predict = commands.add_parser("predict", help="predict every agent with a full history in raw NGSIM files")
     predict.add_argument("files", nargs="+", type=Path, metavar="FILE")
@@ -136,6 +151,47 @@ def run_diagnose(args: argparse.Namespace) -> int:
         with atomic_path(args.json) as temporary:
             temporary.write_text(json.dumps(table, indent=2) + "\n")
         print(f"diagnostics JSON: {args.json}")
+    return 0
+
+
+def run_replay(args: argparse.Namespace) -> int:
+    import torch
+
+    from ded.data.readers import read_ngsim
+    from ded.errors import DedError
+    from ded.evaluation.streaming import Predictor, replay_recording
+    from ded.io import atomic_path
+
+    check_output_file(args.json, "--json", (".json",))
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    recordings = read_ngsim(args.file)
+    names = [r.name for r in recordings]
+    if args.recording is None and len(recordings) > 1:
+        raise DedError(f"{args.file}: holds {len(recordings)} recordings ({', '.join(names)}); choose one with --recording.")
+    if args.recording is not None and args.recording not in names:
+        raise DedError(f"{args.file}: no recording {args.recording!r}; it holds {', '.join(names)}.")
+    recording = recordings[0 if args.recording is None else names.index(args.recording)]
+    predictor = Predictor.from_checkpoint(args.checkpoint, units="m", seed=args.seed,
+                                          overrides=sampler_overrides(args.samples, args.steps))
+    summary = replay_recording(predictor, recording, start=args.start, seconds=args.seconds, every=args.every)
+    summary.update({"checkpoint": str(args.checkpoint), "model": predictor.model.name,
+                    "sampler": predictor.model.sampler_description(), "threads": torch.get_num_threads()})
+    latency, counts = summary["latency_ms"], summary["counts"]
+    print(f"replayed {summary['recording']} frames {summary['first_frame']}-{summary['last_frame']} "
+          f"({summary['frames']:,} frames, predicted {summary['predicted_frames']:,}; agents per frame median "
+          f"{summary['agents_per_frame_median']:.0f}, max {summary['agents_per_frame_max']}) with {predictor.model.name} "
+          f"on {summary['threads']} thread(s)")
+    if latency:
+        print(f"latency per frame (update + predict): median {latency['median']:.1f} ms, p95 {latency['p95']:.1f} ms, "
+              f"max {latency['max']:.1f} ms")
+    print("frames late {late}, duplicated {duplicate}, missing {missing_frames}; vehicle gaps {vehicle_gaps}; "
+          "entered {entered}, left {left}; predictions {predictions:,} ({short_history_predictions:,} from less "
+          "than 3 s of history, flagged)".format(**counts))
+    if args.json:
+        with atomic_path(args.json) as temporary:
+            temporary.write_text(json.dumps(summary, indent=2) + "\n")
+        print(f"summary JSON: {args.json}")
     return 0
 
 

@@ -42,7 +42,7 @@ def tune_calibration(model: DED, dataset: SceneDataset, batch_size: int = 8, see
         mask = batch.target_mask(dataset.partition)
         if not mask.any():
             continue
-        inputs = model.encode(batch, mask)
+        inputs = model.encode(batch, mask, noise_seed=seed)
         endpoints, logits, nll, _ = model.scored_proposals(inputs)  # (A, K, 2), (A, K), (A, K)
         mu, _, _ = model.decoder(inputs.features, inputs.valid, inputs.guidance, inputs.velocity, endpoints)
         error = (mu[:, :, -1] - batch.future[mask][:, None, -1]).square().sum(-1).double()  # (A, K) at 5 s

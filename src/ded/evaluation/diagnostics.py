@@ -93,7 +93,7 @@ def diagnose(model: DED, dataset: SceneDataset, batch_size: int = 8, seed: int =
         pool.count(groups)
         pool.add("cv", groups, _squared_at_horizons(cv(batch).most_likely()[mask], future))
 
-        inputs = model.encode(batch, mask)
+        inputs = model.encode(batch, mask, noise_seed=seed)
         endpoints, logits, nll, samples = model.scored_proposals(inputs)  # (A, K, 2), (A, K), (A, K), (A, M, 2)
         probs = calibrate(nll, logits, cfg.calibration.temperature, cfg.calibration.logit_weight)
         extra = torch.stack([future[:, -1], samples.mean(dim=1)], dim=1)  # (A, 2, 2): truth, ED mean

@@ -37,12 +37,17 @@ def evaluate(
     sampler: dict | None = None,
     progress: bool = False,
     all_agents: bool = False,
+    keyed_noise: bool = True,
 ) -> dict[str, Any]:
     """Score ``model`` on the targets of ``partition`` at every ``stride``-th anchor; returns the result dict.
 
     The model's heads run for the scored targets only, unless ``all_agents``: then for every agent of
     each scene, as ``ded predict`` does (slower; a sampling model then draws its noise in the same
     stream as a whole-scene prediction, and as ded did up to checkpoint format 2).
+
+    A sampling model's noise is keyed per (recording, vehicle, anchor frame, ``seed``), so that no
+    score depends on the batch size or stride (``ded.models.noise``); ``keyed_noise=False`` draws it
+    from torch's global generator seeded once, as ded did before (kept for the old fixtures).
 
     The result holds the keys PROTOCOL section 4 lists (``rmse_m``, ``rmse_ci95_m``, ``ade_m``, ...)
     and the provenance fields. With ``export``, the targets' predictions are written as PROTOCOL
@@ -66,7 +71,7 @@ def evaluate(
     try:
         for batch in loader:
             mask = batch.target_mask(partition)  # (B, N)
-            prediction = model.predict(batch, None if all_agents else mask)
+            prediction = model.predict(batch, None if all_agents else mask, noise_seed=seed if keyed_noise else None)
             scored = prediction.select(mask)
             future = batch.future[mask]  # (T, 25, 2)
             metrics.update(scored.trajectories, scored.probs, future, scored.sigma, scored.rho)
@@ -135,13 +140,13 @@ def vehicle_keys_of(batch, mask: torch.Tensor) -> torch.Tensor:
     return recording * VEHICLE_KEY_SHIFT + batch.vehicle_id[mask]
 
 
-def score_loader(model: TrajectoryModel, loader, partition: str) -> dict[str, Any]:
+def score_loader(model: TrajectoryModel, loader, partition: str, noise_seed: int = 0) -> dict[str, Any]:
     """The PROTOCOL section 4 metrics of ``model`` over the ``partition`` targets of ``loader``'s
     scenes (no interval, no export, no provenance: the quick form, for validation and benchmarks)."""
     metrics = TrajectoryMetrics()
     for batch in loader:
         mask = batch.target_mask(partition)
-        scored = model.predict(batch, mask).select(mask)
+        scored = model.predict(batch, mask, noise_seed=noise_seed).select(mask)
         metrics.update(scored.trajectories, scored.probs, batch.future[mask], scored.sigma, scored.rho)
     return metrics.compute()
 

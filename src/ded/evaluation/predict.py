@@ -22,7 +22,8 @@ def predict_cache(
     seed: int = 0,
     progress: bool = False,
 ) -> dict:
-    """Write predictions of every agent with a full history, at every ``stride``-th anchor, to ``out``."""
+    """Write predictions of every agent with a full history, at every ``stride``-th anchor, to ``out``
+    (sampling noise keyed per prediction and ``seed``: the same at any stride or batch size)."""
     dataset = SceneDataset(cache, partition="all", stride=stride, require_future=False)
     if len(dataset) == 0:
         raise DedError(
@@ -39,7 +40,7 @@ def predict_cache(
     with PredictionWriter(out, cache.recording_names) as writer:
         for batch in loader:
             full_history = batch.agent_valid & batch.history_valid.all(dim=-1)  # (B, N)
-            prediction = model.predict(batch, full_history)
+            prediction = model.predict(batch, full_history, noise_seed=seed)
             writer.write(batch, prediction, full_history)
             agents += int(full_history.sum())
     return {"scenes": len(dataset), "agents": agents, "rows": writer.rows}

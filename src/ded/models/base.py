@@ -110,7 +110,11 @@ class TrajectoryModel(nn.Module):
         self.standardiser: ResidualStandardiser | None = None  # a model that standardises sets its own
         self.register_buffer("trained_steps", torch.zeros((), dtype=torch.long))
 
-    def forward(self, batch: Batch, select: Tensor | None = None) -> Prediction:  # pragma: no cover - interface
+    def forward(self, batch: Batch, select: Tensor | None = None,
+                noise_seed: int | None = None) -> Prediction:  # pragma: no cover - interface
+        """K modes for the ``select``ed agents (B, N) bool (default: every valid agent). A sampling
+        model draws its noise keyed per (recording, vehicle, anchor frame, ``noise_seed``) when
+        ``noise_seed`` is given (``ded.models.noise``), from torch's global generator otherwise."""
         raise NotImplementedError
 
     def describe(self) -> dict:
@@ -179,12 +183,14 @@ class TrajectoryModel(nn.Module):
         settings = self.diffusion_settings()
         return None if settings is None else settings.describe_sampler()
 
-    def predict(self, batch: Batch, select: Tensor | None = None) -> Prediction:
-        """Forward pass in eval mode under ``torch.inference_mode`` (no autograd bookkeeping)."""
+    def predict(self, batch: Batch, select: Tensor | None = None, noise_seed: int | None = None) -> Prediction:
+        """Forward pass in eval mode under ``torch.inference_mode`` (no autograd bookkeeping); with
+        ``noise_seed`` the sampling noise is keyed per prediction (no prediction then depends on the
+        batch it came in)."""
         was_training = self.training
         self.eval()
         try:
             with torch.inference_mode():
-                return self(batch, select)
+                return self(batch, select, noise_seed=noise_seed)
         finally:
             self.train(was_training)

@@ -22,6 +22,7 @@ from ded.models.endpoint import EndpointProposer, winner_takes_all_loss
 from ded.models.features import last_step_velocity, scaled_features
 from ded.models.gaussian import bivariate_normal_log_prob
 from ded.models.guidance import GuidanceExtractor
+from ded.models.noise import KeyedNoise, batch_keys
 from ded.models.standardiser import ResidualStandardiser
 
 
@@ -33,6 +34,7 @@ class AgentInputs:
     valid: Tensor  # (A, 16) bool
     velocity: Tensor  # (A, 2) last-step velocity, m/s
     guidance: Tensor  # (A, G) gi
+    noise: KeyedNoise | None = None  # the agents' keyed sampling noise (inference), else the global generator
 
 
 @dataclass
@@ -118,11 +120,13 @@ class DED(TrajectoryModel):
         velocity = last_step_velocity(batch.history, batch.history_valid)  # (B, N, 2) m/s
         return features, batch.position, velocity, batch.agent_valid
 
-    def encode(self, batch: Batch, select: Tensor) -> AgentInputs:
-        """GE over every agent of the scenes, then the selected agents (B, N) bool flattened."""
+    def encode(self, batch: Batch, select: Tensor, noise_seed: int | None = None) -> AgentInputs:
+        """GE over every agent of the scenes, then the selected agents (B, N) bool flattened (with their
+        keyed noise when ``noise_seed`` is given)."""
         features, position, velocity, agent_valid = self.guidance_inputs(batch)
         guidance, _ = self.guidance(features, position, velocity, agent_valid)
-        return AgentInputs(features[select], batch.history_valid[select], velocity[select], guidance[select])
+        noise = None if noise_seed is None else KeyedNoise(batch_keys(batch, noise_seed)[select])
+        return AgentInputs(features[select], batch.history_valid[select], velocity[select], guidance[select], noise)
 
     @torch.no_grad()
     def endpoint_proposals(self, batch: Batch) -> Tensor:
@@ -143,7 +147,8 @@ class DED(TrajectoryModel):
         """ED's M endpoint samples (A, M, 2) in metres and their kernel density."""
         assert self.diffusion is not None
         cond = self._guidance_for("ed", inputs.guidance)
-        samples = self.diffusion.sample(cond, self.config.diffusion, num_samples=num_samples, sample_steps=steps)
+        samples = self.diffusion.sample(cond, self.config.diffusion, num_samples=num_samples, sample_steps=steps,
+                                        noise=inputs.noise)
         samples_m = self.decode_endpoint(samples, inputs.velocity)
         return samples_m, GaussianKDE(samples_m, floor=self.config.diffusion.bandwidth_floor_m)
 
@@ -185,12 +190,12 @@ class DED(TrajectoryModel):
         return Candidates(endpoints, probs, probs.argmax(dim=-1))
 
     # ----------------------------------------------------------------- inference
-    def forward(self, batch: Batch, select: Tensor | None = None) -> Prediction:
+    def forward(self, batch: Batch, select: Tensor | None = None, noise_seed: int | None = None) -> Prediction:
         """K modes for the ``select``ed agents (default: every agent); GE always sees every agent of the
         scene, ED, EP and TP run only for the selected ones (the others get padding: zeros and
         uniform probabilities)."""
         select = batch.agent_valid if select is None else select & batch.agent_valid
-        inputs = self.encode(batch, select)
+        inputs = self.encode(batch, select, noise_seed)
         a = inputs.features.shape[0]
         if self.config.use_ep or self.config.use_ed:
             cands = self.candidates(inputs)

@@ -77,7 +77,8 @@ class TrajectoryLightning(L.LightningModule):
 
     def validation_step(self, batch: Batch, batch_index: int) -> None:
         mask = batch.target_mask("val")
-        prediction = self.model(batch, mask)  # the heads run for the scored targets only
+        # the heads run for the scored targets only; noise keyed per target (the same at every validation)
+        prediction = self.model(batch, mask, noise_seed=0)
         scored = prediction.select(mask)
         self.val_metrics.update(scored.trajectories, scored.probs, batch.future[mask], scored.sigma, scored.rho)
 

@@ -64,10 +64,9 @@ def plot_calibration(
     index = _pick_agent(batch, vehicle, partition)
     select = torch.zeros_like(batch.agent_valid)
     select[0, index] = True
-    torch.manual_seed(seed)
     model.eval()
     with torch.inference_mode():
-        inputs = model.encode(batch, select)
+        inputs = model.encode(batch, select, noise_seed=seed)
         view = model.calibration_view(inputs)
         cal = model.config.calibration
         probs = calibrate(view.nll, view.logits, cal.temperature, cal.logit_weight)[0].numpy()

@@ -69,7 +69,7 @@ def plot_replay(
     for frame in shown:
         batch = index.batch(rec, int(frame))
         begun = time.perf_counter()
-        drawings.append(SceneDrawing.of(batch, model, name, seed + int(frame)))
+        drawings.append(SceneDrawing.of(batch, model, name, seed))
         timings.append(time.perf_counter() - begun)
     first = drawings[0]
     tracks = np.unique(np.concatenate([index.batch(rec, int(f)).track[0].numpy() for f in shown[:: max(1, len(shown) // 4)]]))

@@ -7,7 +7,6 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-import torch
 
 from ded.data.batch import Batch
 from ded.data.cache import TrajectoryCache
@@ -57,8 +56,7 @@ class SceneDrawing:
 
         modes = probs = None
         if model is not None:
-            torch.manual_seed(seed)
-            prediction = model.predict(batch, full)
+            prediction = model.predict(batch, full, noise_seed=seed)
             modes = origin[:, None, None, :] + prediction.trajectories[0][valid].double().numpy()
             probs = prediction.probs[0][valid].double().numpy()
             modes[~full[0][valid].numpy()] = np.nan

@@ -195,7 +195,7 @@ class ConvSocialLSTM(LSTMGaussianBaseline):
         longitudinal = torch.log_softmax(self.longitudinal(context), dim=-1)  # (A, 2)
         return (lateral[:, :, None] + longitudinal[:, None, :]).reshape(len(context), -1)
 
-    def forward(self, batch: Batch, select: Tensor | None = None) -> Prediction:
+    def forward(self, batch: Batch, select: Tensor | None = None, noise_seed: int | None = None) -> Prediction:
         select = batch.agent_valid if select is None else select & batch.agent_valid
         context = self.context(batch, select)
         history, valid = batch.history[select], batch.history_valid[select]

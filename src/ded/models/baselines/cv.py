@@ -20,7 +20,7 @@ class ConstantVelocity(TrajectoryModel):
     name = "cv"
     most_likely = "one mode: the last velocity held"
 
-    def forward(self, batch: Batch, select: Tensor | None = None) -> Prediction:
+    def forward(self, batch: Batch, select: Tensor | None = None, noise_seed: int | None = None) -> Prediction:
         last_step = batch.history[:, :, -1] - batch.history[:, :, -2]  # (B, N, 2) m per 0.2 s
         has_previous = batch.history_valid[:, :, -2:].all(dim=-1, keepdim=True)  # (B, N, 1)
         velocity = torch.where(has_previous, last_step / STEP_DT_S, torch.zeros_like(last_step))

@@ -120,7 +120,7 @@ class CVKalman(TrajectoryModel):
             "fit_nll", torch.full((2,), float("nan"), dtype=FILTER_DTYPE)
         )  # per axis, nats
 
-    def forward(self, batch: Batch, select: Tensor | None = None) -> Prediction:
+    def forward(self, batch: Batch, select: Tensor | None = None, noise_seed: int | None = None) -> Prediction:
         dtype = batch.history.dtype
         device = batch.history.device
         history_m = batch.history.to(FILTER_DTYPE).transpose(-1, -2)  # (B, N, 2, 16)

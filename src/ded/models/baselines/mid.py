@@ -25,6 +25,7 @@ from ded.models.ded_config import GuidanceConfig
 from ded.models.diffusion import DiffusionConfig, GaussianDiffusion, sinusoidal_embedding
 from ded.models.features import last_step_velocity, scaled_features
 from ded.models.guidance import GuidanceExtractor
+from ded.models.noise import KeyedNoise, batch_keys
 from ded.models.standardiser import ResidualStandardiser
 from ded.models.transformer import encoder
 from ded.units import FUTURE_POINTS
@@ -125,16 +126,18 @@ class MIDStyle(TrajectoryModel):
         return guidance[select], velocity[select], batch.history[select], batch.history_valid[select]
 
     @torch.no_grad()
-    def sample(self, guidance: Tensor, velocity: Tensor, num_samples: int | None = None) -> Tensor:
+    def sample(self, guidance: Tensor, velocity: Tensor, num_samples: int | None = None,
+               noise: KeyedNoise | None = None) -> Tensor:
         """M future samples per agent with the configured sampler: (A, M, 25, 2) m."""
-        samples = self.diffusion.sample(guidance, self.config.diffusion, num_samples=num_samples)
+        samples = self.diffusion.sample(guidance, self.config.diffusion, num_samples=num_samples, noise=noise)
         return self.decode_future(samples, velocity)
 
-    def forward(self, batch: Batch, select: Tensor | None = None) -> Prediction:
+    def forward(self, batch: Batch, select: Tensor | None = None, noise_seed: int | None = None) -> Prediction:
         """One mode per agent: the mean of the M samples, with their per-step covariance."""
         select = batch.agent_valid if select is None else select & batch.agent_valid
         guidance, velocity, _, _ = self._guidance(batch, select)
-        samples = self.sample(guidance, velocity)  # (A, M, 25, 2)
+        noise = None if noise_seed is None else KeyedNoise(batch_keys(batch, noise_seed)[select])
+        samples = self.sample(guidance, velocity, noise=noise)  # (A, M, 25, 2)
         mu = samples.mean(dim=1)
         centred = samples - mu[:, None]
         m = max(samples.shape[1] - 1, 1)

@@ -31,6 +31,7 @@ from ded.data.batch import Batch
 from ded.models.base import LossTerms, Prediction, TrajectoryModel
 from ded.models.features import last_step_velocity, scaled_features
 from ded.models.guidance import window_neighbours
+from ded.models.noise import KeyedNoise, batch_keys
 from ded.models.paths import path_prior
 from ded.models.standardiser import ResidualStandardiser
 from ded.units import FUTURE_POINTS, HISTORY_POINTS
@@ -149,12 +150,17 @@ class PECNetStyle(TrajectoryModel):
         return prior + residual
 
     # ----------------------------------------------------------------- inference
-    def forward(self, batch: Batch, select: Tensor | None = None) -> Prediction:
+    def forward(self, batch: Batch, select: Tensor | None = None, noise_seed: int | None = None) -> Prediction:
         cfg = self.config
         past, velocity, index, valid = self._scene_inputs(batch)
         b, n = batch.agent_valid.shape
-        generator = torch.Generator(device=past.device).manual_seed(cfg.seed)
-        z = torch.randn(cfg.num_modes, b, n, cfg.latent, generator=generator, device=past.device) * cfg.sample_sigma
+        if noise_seed is not None:  # keyed per (recording, vehicle, anchor frame): independent of the batch
+            keyed = KeyedNoise(batch_keys(batch, noise_seed).reshape(-1)).normal((cfg.num_modes, cfg.latent), 0,
+                                                                              device=past.device)
+            z = keyed.reshape(b, n, cfg.num_modes, cfg.latent).permute(2, 0, 1, 3) * cfg.sample_sigma
+        else:
+            generator = torch.Generator(device=past.device).manual_seed(cfg.seed)
+            z = torch.randn(cfg.num_modes, b, n, cfg.latent, generator=generator, device=past.device) * cfg.sample_sigma
         z[0] = 0.0  # the prior mean: the most likely prediction
         trajectories = torch.stack([
             self._trajectory(past, self.decode_latent(torch.cat([past, z[k]], dim=-1)), velocity, index, valid)

@@ -44,7 +44,7 @@ class VanillaLSTM(LSTMGaussianBaseline):
         decoded, _ = self.decoder(encoding[:, None].expand(-1, FUTURE_POINTS, -1))  # (A, 25, 128)
         return self.head(decoded, history, valid)
 
-    def forward(self, batch: Batch, select: Tensor | None = None) -> Prediction:
+    def forward(self, batch: Batch, select: Tensor | None = None, noise_seed: int | None = None) -> Prediction:
         select = batch.agent_valid if select is None else select & batch.agent_valid
         mu, sigma, rho = self.decode(batch.history[select], batch.history_valid[select])
         return scatter_modes(select, mu[:, None], sigma[:, None], rho[:, None], mu.new_ones(len(mu), 1))

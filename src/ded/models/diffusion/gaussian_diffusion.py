@@ -20,6 +20,7 @@ from torch.nn import functional as F
 from ded.models.diffusion.denoiser import CONDITIONINGS
 from ded.models.diffusion.samplers import DDPM_VARIANCES, ddim_sample, ddpm_sample, q_sample
 from ded.models.diffusion.schedule import SCHEDULES, Schedule, make_schedule
+from ded.models.noise import KeyedNoise
 
 SAMPLERS = ("ddpm", "ddim")
 # the fields of DiffusionConfig that may change on a trained model (all others shape its weights or schedule)
@@ -124,8 +125,10 @@ class GaussianDiffusion(nn.Module):
         num_samples: int | None = None,
         sample_steps: int | None = None,
         generator: torch.Generator | None = None,
+        noise: KeyedNoise | None = None,
     ) -> Tensor:
-        """M samples per condition with the sampler of ``settings``: cond (A, C) -> (A, M, *E).
+        """M samples per condition with the sampler of ``settings``: cond (A, C) -> (A, M, *E); with
+        ``noise`` (keyed per agent) every draw comes from it instead of the generator.
 
         ``num_samples`` and ``sample_steps`` (DDIM's S) override ``settings`` for this call; DDPM
         always runs all T steps, so it refuses any other ``sample_steps``.
@@ -139,11 +142,11 @@ class GaussianDiffusion(nn.Module):
                     f"sample_steps={sample_steps} needs sampler='ddim'"
                 )
             return ddpm_sample(self.denoiser, self.schedule, cond, num_samples, settings.ddpm_variance, generator,
-                               settings.clip_denoised, event_shape=self.event_shape)
+                               settings.clip_denoised, event_shape=self.event_shape, noise=noise)
         if settings.sampler == "ddim":
             steps = settings.sample_steps if sample_steps is None else sample_steps
             return ddim_sample(self.denoiser, self.schedule, cond, num_samples, steps, settings.eta, generator,
-                               settings.clip_denoised, event_shape=self.event_shape)
+                               settings.clip_denoised, event_shape=self.event_shape, noise=noise)
         raise ValueError(f"unknown sampler {settings.sampler!r}; choose one of {', '.join(SAMPLERS)}")
 
     def _schedule_on(self, device: torch.device) -> Schedule:

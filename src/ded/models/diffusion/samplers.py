@@ -8,6 +8,10 @@ reproduces DDPM with the posterior variance draw for draw under one generator:
 1. ``x_T = randn(A, M, 2)`` first;
 2. then, for every step except the last (the one that lands on ``e_0``), one ``randn(A, M, 2)``;
    the last step adds no noise and draws nothing. DDIM with ``eta = 0`` draws nothing after x_T.
+
+With ``noise`` (a ``KeyedNoise`` of the A agents, at inference) every draw comes from it instead of
+the generator: x_T is its draw 0 and the noise of the reverse loop's i-th step its draw i + 1, so
+each agent's samples depend on its key only.
 """
 
 from __future__ import annotations
@@ -19,6 +23,7 @@ import torch
 from torch import Tensor
 
 from ded.models.diffusion.schedule import Schedule
+from ded.models.noise import KeyedNoise
 
 NoisePredictor = Callable[[Tensor, Tensor, Tensor], Tensor]  # eps_theta(e_k, k, cond)
 DDPM_VARIANCES = ("beta", "beta_tilde")
@@ -145,6 +150,7 @@ def ddpm_sample(
     generator: torch.Generator | None = None,
     clip: float = 0.0,
     event_shape: tuple[int, ...] = (2,),
+    noise: KeyedNoise | None = None,
 ) -> Tensor:
     """Ancestral sampling over all T steps (Ho et al. 2020, alg. 2): cond (A, C) -> (A, M, *event_shape).
 
@@ -152,11 +158,11 @@ def ddpm_sample(
     ``event_shape`` is the shape of one diffused sample ((2,) for an endpoint, (25, 2) for a path).
     """
     _check_variance(variance)
-    x, cond_m = _start(cond, num_samples, generator, event_shape)  # (A, M, *E), (A, 1, C)
-    for k in reversed(range(schedule.steps)):
+    x, cond_m = _start(cond, num_samples, generator, event_shape, noise)  # (A, M, *E), (A, 1, C)
+    for i, k in enumerate(reversed(range(schedule.steps))):
         eps = _predict_noise(denoiser, x, k, cond_m)
-        noise = _noise_like(x, generator) if k > 0 else None
-        x = ddpm_step(schedule, x, eps, k, variance, noise, clip).prev_sample
+        z = _noise_like(x, generator, noise, i + 1) if k > 0 else None
+        x = ddpm_step(schedule, x, eps, k, variance, z, clip).prev_sample
     return x
 
 
@@ -171,6 +177,7 @@ def ddim_sample(
     generator: torch.Generator | None = None,
     clip: float = 0.0,
     event_shape: tuple[int, ...] = (2,),
+    noise: KeyedNoise | None = None,
 ) -> Tensor:
     """DDIM sampling in S steps (Song et al. 2021, eq. 12): cond (A, C) -> (A, M, *event_shape).
 
@@ -179,17 +186,18 @@ def ddim_sample(
     if eta < 0:
         raise ValueError(f"DDIM needs eta >= 0, got {eta}")
     timesteps = ddim_timesteps(schedule.steps, sample_steps)
-    x, cond_m = _start(cond, num_samples, generator, event_shape)  # (A, M, *E), (A, 1, C)
+    x, cond_m = _start(cond, num_samples, generator, event_shape, noise)  # (A, M, *E), (A, 1, C)
     for i, k in enumerate(timesteps):
         k_prev = timesteps[i + 1] if i + 1 < len(timesteps) else -1
         eps = _predict_noise(denoiser, x, k, cond_m)
-        noise = _noise_like(x, generator) if eta > 0 and k_prev >= 0 else None
-        x = ddim_step(schedule, x, eps, k, k_prev, eta, noise, clip).prev_sample
+        z = _noise_like(x, generator, noise, i + 1) if eta > 0 and k_prev >= 0 else None
+        x = ddim_step(schedule, x, eps, k, k_prev, eta, z, clip).prev_sample
     return x
 
 
 def _start(
-    cond: Tensor, num_samples: int, generator: torch.Generator | None, event_shape: tuple[int, ...] = (2,)
+    cond: Tensor, num_samples: int, generator: torch.Generator | None, event_shape: tuple[int, ...] = (2,),
+    noise: KeyedNoise | None = None,
 ) -> tuple[Tensor, Tensor]:
     """x_T ~ N(0, I) of shape (A, M, *event_shape) and the guidance as (A, 1, C), which the denoiser
     broadcasts over the M samples."""
@@ -198,9 +206,14 @@ def _start(
     if num_samples < 1:
         raise ValueError(f"num_samples must be positive, got {num_samples}")
     num_agents = cond.shape[0]
-    x_T = torch.randn(
-        num_agents, num_samples, *event_shape, generator=generator, device=cond.device, dtype=cond.dtype
-    )
+    if noise is not None:
+        if len(noise) != num_agents:
+            raise ValueError(f"keyed noise for {len(noise)} agents given to a sampler of {num_agents}")
+        x_T = noise.normal((num_samples, *event_shape), 0, dtype=cond.dtype, device=cond.device)
+    else:
+        x_T = torch.randn(
+            num_agents, num_samples, *event_shape, generator=generator, device=cond.device, dtype=cond.dtype
+        )
     return x_T, cond[:, None, :]
 
 
@@ -210,7 +223,9 @@ def _predict_noise(denoiser: NoisePredictor, x: Tensor, k: int, cond_m: Tensor) 
     return denoiser(x, torch.tensor(k, dtype=torch.int64, device=x.device), cond_m)
 
 
-def _noise_like(x: Tensor, generator: torch.Generator | None) -> Tensor:
+def _noise_like(x: Tensor, generator: torch.Generator | None, noise: KeyedNoise | None = None, draw: int = 0) -> Tensor:
+    if noise is not None:
+        return noise.normal(tuple(x.shape[1:]), draw, dtype=x.dtype, device=x.device)
     return torch.randn(x.shape, generator=generator, device=x.device, dtype=x.dtype)
 
 
