@@ -110,13 +110,25 @@ def test_non_finite_metrics_are_written_as_null(tmp_path):
 
 
 def test_demo_runs_end_to_end(tmp_path, capsys):
-    """The README's main job, on a small budget: simulate, prepare, train DED, evaluate, print."""
+    """The README's main job: simulate, prepare, the shipped model beside CV and CV-Kalman, the table, the figures."""
     pytest.importorskip("sumo")
-    assert main(["demo", "--out", str(tmp_path / "demo"), "--minutes", "3", "--train-minutes", "0.2",
-                 "--stride", "25"]) == 0
+    assert main(["demo", "--out", str(tmp_path / "demo"), "--minutes", "2", "--stride", "25"]) == 0
     out = capsys.readouterr().out
     for row in ("cv ", "cv-kalman", "ded "):
         assert f"\n{row}" in out
+    assert "the shipped model" in out
     for name in ("cv", "cv-kalman", "ded"):
         result = json.loads((tmp_path / "demo" / f"results-{name}.json").read_text())
-        assert len(result["rmse_m"]) == 5 and result["partition"] == "test" and result["anchor_stride"] == 25
+        assert len(result["rmse_m"]) == 5 and result["partition"] == "all" and result["anchor_stride"] == 25
+    assert (tmp_path / "demo" / "scene.png").stat().st_size > 10_000
+    assert (tmp_path / "demo" / "replay.gif").stat().st_size > 10_000
+
+
+def test_demo_trains_from_scratch_with_train(tmp_path, capsys):
+    pytest.importorskip("sumo")
+    assert main(["demo", "--out", str(tmp_path / "demo"), "--train", "--minutes", "3", "--train-minutes", "0.2",
+                 "--stride", "25", "--no-figures"]) == 0
+    out = capsys.readouterr().out
+    assert "training DED (preset ded-demo)" in out and "\nded " in out
+    result = json.loads((tmp_path / "demo" / "results-ded.json").read_text())
+    assert result["partition"] == "test" and result["checkpoint"].endswith("best.pt")

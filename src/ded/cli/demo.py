@@ -1,4 +1,5 @@
-"""`ded demo`: the whole job on simulated data in a few minutes."""
+"""`ded demo`: the product on simulated traffic in about a minute: the shipped model beside the
+constant-velocity baselines, the table, a scene figure and a replay (``--train``: train DED first)."""
 
 from __future__ import annotations
 
@@ -11,12 +12,16 @@ from ded.cli.common import format_counts, positive_float, positive_int
 
 
 def add_parsers(commands) -> None:
-    demo = commands.add_parser("demo", help="the whole job on simulated data, in a few minutes")
+    demo = commands.add_parser("demo", help="the shipped model on simulated traffic: a table, a figure, a replay")
     demo.add_argument("--out", type=Path, default=Path("demo-out"), help="working folder")
-    demo.add_argument("--minutes", type=positive_float, default=15.0, help="simulated minutes")
+    demo.add_argument("--minutes", type=positive_float, default=5.0, help="simulated minutes (default 5)")
     demo.add_argument("--seed", type=int, default=0)
-    demo.add_argument("--train-minutes", type=positive_float, default=3.0, help="DED training budget")
-    demo.add_argument("--stride", type=positive_int, default=5, help="test anchor stride (default 5)")
+    demo.add_argument("--stride", type=positive_int, default=5, help="anchor stride of the table (default 5)")
+    demo.add_argument("--train", action="store_true",
+                      help="train a DED from scratch on the simulated train partition instead (15 simulated "
+                           "minutes by default, scored on its test partition)")
+    demo.add_argument("--train-minutes", type=positive_float, default=3.0, help="with --train: DED's training budget")
+    demo.add_argument("--no-figures", action="store_true", help="skip the scene figure and the replay")
     demo.set_defaults(run=run_demo)
 
 
@@ -27,45 +32,61 @@ def run_demo(args: argparse.Namespace) -> int:
     from ded.evaluation.evaluate import evaluate, write_result_json
     from ded.models.checkpoint import load_model
     from ded.models.registry import UNTRAINED
-    from ded.training.train import plan_run, train
+    from ded.models.shipped import shipped_card, shipped_checkpoint
 
     out: Path = args.out
     started = time.perf_counter()
-    print(f"[1/4] simulating {args.minutes:g} minutes of US-101-like traffic with SUMO ...", flush=True)
-    paths = simulate(out / "sim", recordings=1, minutes=args.minutes, seed=args.seed)
+    minutes = 15.0 if args.train and args.minutes == 5.0 else args.minutes
+    print(f"[1/4] simulating {minutes:g} minutes of US-101-like traffic with SUMO (seed {args.seed}) ...", flush=True)
+    paths = simulate(out / "sim", recordings=1, minutes=minutes, seed=args.seed)
     print(f"[2/4] preparing {', '.join(p.name for p in paths)} ...", flush=True)
     meta = prepare(paths, out / "cache")
     print(format_counts(meta))
     cache = TrajectoryCache.open(out / "cache")
-    print(f"[3/4] training DED (preset ded-demo) for at most {args.train_minutes:g} minutes ...", flush=True)
-    shutil.rmtree(out / "ded-run", ignore_errors=True)
-    plan = plan_run(out / "cache", out / "ded-run", model="ded", preset="ded-demo",
-                    overrides=[f"train.seed={args.seed}", f"train.max_minutes={args.train_minutes:g}"])
-    summary = train(plan, progress=False)
-    print(f"      {summary['epochs_run']} epochs in {summary['train_seconds']:.0f} s, {summary['parameters']:,} parameters")
-    print(f"[4/4] evaluating on the test partition (anchor stride {args.stride}) ...", flush=True)
-    models = [(build_untrained(name, cache), None) for name in UNTRAINED]
-    models.append((load_model(out / "ded-run" / "best.pt")[0], str(out / "ded-run" / "best.pt")))
+    if args.train:
+        from ded.training.train import plan_run, train
+
+        print(f"[3/4] training DED (preset ded-demo) for at most {args.train_minutes:g} minutes ...", flush=True)
+        shutil.rmtree(out / "ded-run", ignore_errors=True)
+        plan = plan_run(out / "cache", out / "ded-run", model="ded", preset="ded-demo",
+                        overrides=[f"train.seed={args.seed}", f"train.max_minutes={args.train_minutes:g}"])
+        summary = train(plan, progress=False)
+        print(f"      {summary['epochs_run']} epochs in {summary['train_seconds']:.0f} s, "
+              f"{summary['parameters']:,} parameters")
+        checkpoint, partition = out / "ded-run" / "best.pt", "test"
+        where = "the simulated test partition"
+    else:
+        checkpoint, partition = shipped_checkpoint(), "all"
+        card = shipped_card()
+        print(f"[3/4] the shipped model ({card.get('name', checkpoint.stem)}: trained on real NGSIM US-101, "
+              "never on this simulation) ...", flush=True)
+        where = "the whole simulated recording (the shipped model never saw it)"
+    ded, _ = load_model(checkpoint)
+    print(f"[4/4] evaluating on {where}, anchor stride {args.stride} ...", flush=True)
     results = []
-    for model, checkpoint in models:
-        result = evaluate(model, cache, partition="test", stride=args.stride, seed=args.seed, checkpoint=checkpoint,
+    for model, source in [*((build_untrained(name, cache), None) for name in UNTRAINED), (ded, str(checkpoint))]:
+        result = evaluate(model, cache, partition=partition, stride=args.stride, seed=args.seed, checkpoint=source,
                           sampler=model.sampler_description())
         write_result_json(result, out / f"results-{model.name}.json")
         results.append(result)
     first = results[0]
-    print(
-        f"\nRMSE (m) on the simulated test partition: {first['n_targets']:,} targets, {first['n_vehicles']} "
-        f"vehicles, anchor stride {args.stride}, seed {args.seed}, commit {first['git_commit'][:12]}"
-    )
+    print(f"\nRMSE (m) on {where}: {first['n_targets']:,} targets, {first['n_vehicles']} vehicles, anchor stride "
+          f"{args.stride}, seed {args.seed}, commit {first['git_commit'][:12]}")
     print(f"{'model':<12}" + "".join(f"{h:>20}" for h in ("1 s", "2 s", "3 s", "4 s", "5 s")))
     for result in results:
-        cells = "".join(
-            f"  {v:.2f} [{lo:.2f}, {hi:.2f}]".rjust(20)
-            for v, (lo, hi) in zip(result["rmse_m"], result["rmse_ci95_m"], strict=True)
-        )
+        cells = "".join(f"  {v:.2f} [{lo:.2f}, {hi:.2f}]".rjust(20)
+                        for v, (lo, hi) in zip(result["rmse_m"], result["rmse_ci95_m"], strict=True))
         print(f"{result['model']:<12}{cells}")
-    print(
-        f"\n[95% intervals: bootstrap over vehicles. DED: a {args.train_minutes:g}-minute demo budget, not a "
-        f"result; see docs/results.md.] Results in {out}/; {time.perf_counter() - started:.0f} s in all."
-    )
+    if not args.no_figures:
+        from ded.viz.replay import plot_replay
+        from ded.viz.scene import plot_scene
+
+        scene = plot_scene(cache, out / "scene.png", ded, seed=args.seed)
+        replay = plot_replay(cache, out / "replay.gif", ded, seconds=6.0, every=2, seed=args.seed)
+        print(f"\nfigures: {scene} (one anchor frame, every agent's modes) and {replay['path']} (6 s re-predicted "
+              f"every 0.2 s; prediction per frame median {replay['predict_ms_median']:.0f} ms)")
+    budget = f"a {args.train_minutes:g}-minute demo budget, not a result" if args.train else \
+        "the shipped model, its real-data figures in docs/results.md"
+    print(f"\n[95% intervals: bootstrap over vehicles. DED: {budget}.] Results in {out}/; "
+          f"{time.perf_counter() - started:.0f} s in all.")
     return 0

@@ -55,7 +55,7 @@ def add_parsers(commands) -> None:
     replay = commands.add_parser(
         "replay", help="stream a recording through the streaming Predictor frame by frame; latency per frame")
     replay.add_argument("file", type=Path, metavar="FILE", help="a raw NGSIM .txt or .csv")
-    replay.add_argument("--checkpoint", required=True, type=Path, metavar="CKPT")
+    replay.add_argument("--checkpoint", type=Path, metavar="CKPT", help="default: the shipped model")
     replay.add_argument("--recording", help="the recording's name when the file holds several")
     replay.add_argument("--start", type=int, metavar="FRAME", help="the first frame (default: the file's first)")
     replay.add_argument("--seconds", type=float, help="how much of the recording (default: all of it)")
@@ -69,7 +69,7 @@ def add_parsers(commands) -> None:
 
     predict = commands.add_parser("predict", help="predict every agent with a full history in raw NGSIM files")
     predict.add_argument("files", nargs="+", type=Path, metavar="FILE")
-    predict.add_argument("--checkpoint", required=True, type=Path, metavar="CKPT")
+    predict.add_argument("--checkpoint", type=Path, metavar="CKPT", help="default: the shipped model")
     predict.add_argument("--out", required=True, type=Path, metavar="F", help=".csv or .parquet")
     predict.add_argument("--stride", type=positive_int, default=1, help="anchor stride (default 1)")
     predict.add_argument("--samples", type=positive_int, help="ED samples per agent M")
@@ -175,7 +175,7 @@ def run_replay(args: argparse.Namespace) -> int:
     predictor = Predictor.from_checkpoint(args.checkpoint, units="m", seed=args.seed,
                                           overrides=sampler_overrides(args.samples, args.steps))
     summary = replay_recording(predictor, recording, start=args.start, seconds=args.seconds, every=args.every)
-    summary.update({"checkpoint": str(args.checkpoint), "model": predictor.model.name,
+    summary.update({"checkpoint": str(args.checkpoint or "shipped"), "model": predictor.model.name,
                     "sampler": predictor.model.sampler_description(), "threads": torch.get_num_threads()})
     latency, counts = summary["latency_ms"], summary["counts"]
     print(f"replayed {summary['recording']} frames {summary['first_frame']}-{summary['last_frame']} "
@@ -202,9 +202,10 @@ def run_predict(args: argparse.Namespace) -> int:
     from ded.data.readers import BENCHMARK_LOCATIONS
     from ded.evaluation.predict import predict_cache
     from ded.models.checkpoint import load_model
+    from ded.models.shipped import checkpoint_or_shipped
 
     check_output_file(args.out, "--out", (".csv", ".parquet"))
-    model, _ = load_model(args.checkpoint, sampler_overrides(args.samples, args.steps))
+    model, _ = load_model(checkpoint_or_shipped(args.checkpoint), sampler_overrides(args.samples, args.steps))
     with tempfile.TemporaryDirectory(prefix="ded-predict-") as work:
         prepare(args.files, Path(work) / "cache", locations=None if args.all_locations else BENCHMARK_LOCATIONS)
         cache = TrajectoryCache.open(Path(work) / "cache")

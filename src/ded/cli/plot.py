@@ -11,9 +11,10 @@ from ded.models.registry import UNTRAINED
 FIGURE = (".png", ".pdf")
 
 
-def _model_source(parser, required: bool = True) -> None:
-    source = parser.add_mutually_exclusive_group(required=required)
-    source.add_argument("--checkpoint", type=Path, metavar="CKPT", help="a model trained by `ded train`")
+def _model_source(parser) -> None:
+    source = parser.add_mutually_exclusive_group()
+    source.add_argument("--checkpoint", type=Path, metavar="CKPT",
+                        help="a model trained by `ded train` (default: the shipped model)")
     source.add_argument("--model", choices=UNTRAINED, help="an untrained baseline")
 
 
@@ -40,7 +41,7 @@ def add_parsers(commands) -> None:
     calibration = kinds.add_parser("calibration", help="one agent: ED's endpoint density, EP's candidates and "
                                                        "their NLL, the chosen and the true endpoint")
     _where(calibration)
-    calibration.add_argument("--checkpoint", required=True, type=Path, metavar="CKPT", help="a full DED")
+    calibration.add_argument("--checkpoint", type=Path, metavar="CKPT", help="a full DED (default: the shipped model)")
     calibration.add_argument("--split", choices=("train", "val", "test"), default="test",
                              help="where the default agent is picked (default test)")
     calibration.add_argument("--out", required=True, type=Path, metavar="F", help=".png or .pdf")
@@ -72,10 +73,11 @@ def add_parsers(commands) -> None:
 def _load(args, cache):
     from ded.evaluation.baselines import build_untrained
     from ded.models.checkpoint import load_model
+    from ded.models.shipped import checkpoint_or_shipped
 
-    if getattr(args, "checkpoint", None) is not None:
-        return load_model(args.checkpoint)[0]
-    return build_untrained(args.model, cache)
+    if getattr(args, "model", None) is not None:
+        return build_untrained(args.model, cache)
+    return load_model(checkpoint_or_shipped(args.checkpoint))[0]
 
 
 def run_scene(args: argparse.Namespace) -> int:
@@ -92,12 +94,11 @@ def run_scene(args: argparse.Namespace) -> int:
 
 def run_calibration(args: argparse.Namespace) -> int:
     from ded.data.cache import TrajectoryCache
-    from ded.models.checkpoint import load_model
     from ded.viz.calibration import plot_calibration
 
     check_output_file(args.out, "--out", FIGURE)
     cache = TrajectoryCache.open(args.data)
-    model, _ = load_model(args.checkpoint)
+    model = _load(args, cache)
     path = plot_calibration(model, cache, args.out, recording=args.recording, frame=args.frame,
                             vehicle=args.vehicle, partition=args.split, seed=args.seed)
     print(f"calibration figure: {path}")

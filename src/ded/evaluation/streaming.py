@@ -85,13 +85,14 @@ class Predictor:
                        "entered": 0, "left": 0, "predictions": 0, "short_history_predictions": 0}
 
     @classmethod
-    def from_checkpoint(cls, path: str | Path, **kwargs) -> Predictor:
-        """A Predictor of the model in a checkpoint of ``ded train`` (sampler overrides as keyword
-        ``overrides=[...]``, e.g. ``["diffusion.num_samples=8"]``)."""
+    def from_checkpoint(cls, path: str | Path | None = None, **kwargs) -> Predictor:
+        """A Predictor of the model in a checkpoint of ``ded train`` (the shipped model when ``path`` is
+        None; sampler overrides as keyword ``overrides=[...]``, e.g. ``["diffusion.num_samples=8"]``)."""
         from ded.models.checkpoint import load_model
+        from ded.models.shipped import checkpoint_or_shipped
 
         overrides = kwargs.pop("overrides", None)
-        model, _ = load_model(path, overrides)
+        model, _ = load_model(checkpoint_or_shipped(path), overrides)
         return cls(model, **kwargs)
 
     # ------------------------------------------------------------------ input
