@@ -1,4 +1,4 @@
-"""`ded evaluate`, `ded score`, `ded diagnose`, `ded replay` and `ded predict`: inference only (nothing here imports the training layer or Lightning)."""
+"""`ded evaluate`, `ded score`, `ded diagnose`, `ded replay`, `ded export-model` and `ded predict`: inference only (nothing here imports the training layer or Lightning)."""
 
 from __future__ import annotations
 
@@ -66,6 +66,17 @@ def add_parsers(commands) -> None:
     replay.add_argument("--threads", type=positive_int, help="torch threads (default: torch's)")
     replay.add_argument("--json", type=Path, metavar="FILE", help="write the summary as JSON here")
     replay.set_defaults(run=run_replay)
+
+    export = commands.add_parser("export-model", help="write a DED's inference pass as ONNX, checked with onnxruntime")
+    export.add_argument("--checkpoint", type=Path, metavar="CKPT", help="a full DED (default: the shipped model)")
+    export.add_argument("--format", choices=("onnx",), default="onnx")
+    export.add_argument("--out", required=True, type=Path, metavar="F", help=".onnx")
+    export.add_argument("--check-data", type=Path, metavar="CACHE",
+                        help="check the file against PyTorch on this cache's scenes (needs onnxruntime)")
+    export.add_argument("--check-split", choices=("train", "val", "test", "all"), default="test")
+    export.add_argument("--check-scenes", type=positive_int, default=20, help="scenes checked (default 20)")
+    export.add_argument("--json", type=Path, metavar="FILE", help="write the check as JSON here")
+    export.set_defaults(run=run_export_model)
 
     predict = commands.add_parser("predict", help="predict every agent with a full history in raw NGSIM files")
     predict.add_argument("files", nargs="+", type=Path, metavar="FILE")
@@ -192,6 +203,49 @@ def run_replay(args: argparse.Namespace) -> int:
         with atomic_path(args.json) as temporary:
             temporary.write_text(json.dumps(summary, indent=2) + "\n")
         print(f"summary JSON: {args.json}")
+    return 0
+
+
+def run_export_model(args: argparse.Namespace) -> int:
+    from ded.errors import DedError
+    from ded.evaluation.onnx_export import check_onnx, export_onnx, min_agents
+    from ded.io import atomic_path
+    from ded.models.checkpoint import load_model
+    from ded.models.shipped import checkpoint_or_shipped
+
+    check_output_file(args.out, "--out", (".onnx",))
+    check_output_file(args.json, "--json", (".json",))
+    try:
+        import onnx  # noqa: F401
+    except ImportError:
+        raise DedError("ONNX export needs the onnx package: pip install 'ded[onnx]'.") from None
+    model, payload = load_model(checkpoint_or_shipped(args.checkpoint))
+    if payload["architecture"] != "ded":
+        raise DedError(f"{args.checkpoint}: holds a {payload['architecture']} model; ONNX export is for DED.")
+    path = export_onnx(model, args.out)
+    cfg = model.config.diffusion
+    print(f"ONNX: {path} ({path.stat().st_size / 1e6:.1f} MB): one scene of N >= {min_agents(model)} agents; inputs "
+          f"history (N, 16, 2), history_valid (N, 16), position (N, 2), noise (N, {cfg.num_samples}, 2) = x_T of "
+          f"DDIM, S = {cfg.sample_steps} unrolled; outputs trajectories, probs, sigma, rho")
+    if args.check_data is not None:
+        from ded.data.cache import TrajectoryCache
+        from ded.data.scenes import SceneDataset, scene_loader
+
+        try:
+            import onnxruntime  # noqa: F401
+        except ImportError:
+            raise DedError("--check-data runs the file with onnxruntime: pip install 'ded[onnx]'.") from None
+        dataset = SceneDataset(TrajectoryCache.open(args.check_data), args.check_split, stride=1,
+                               max_scenes=args.check_scenes)
+        check = check_onnx(model, path, scene_loader(dataset, batch_size=4))
+        worst = check["max_abs_difference"]
+        print(f"checked on {check['scenes']} {args.check_split} scenes (median {check['agents_median']:.0f} agents) "
+              f"against PyTorch with the same noise: largest difference {worst['trajectories_m']:.2e} m "
+              f"(trajectories), {worst['probs']:.2e} (probabilities); per scene on 1 thread: onnxruntime "
+              f"{check['onnx_ms_median']:.1f} ms, PyTorch {check['torch_ms_median']:.1f} ms")
+        if args.json:
+            with atomic_path(args.json) as temporary:
+                temporary.write_text(json.dumps({"onnx": str(path), **check}, indent=2) + "\n")
     return 0
 
 

@@ -31,8 +31,9 @@ def window_neighbours(
     b, n, _ = position.shape
     offset = position[:, None, :, :] - position[:, :, None, :]  # (B, N, N, 2) j - i
     inside = (offset[..., 0].abs() <= lateral_m) & (offset[..., 1].abs() <= longitudinal_m)
-    inside &= agent_valid[:, :, None] & agent_valid[:, None, :]
-    inside &= ~torch.eye(n, dtype=torch.bool, device=position.device)
+    inside = inside & agent_valid[:, :, None] & agent_valid[:, None, :]  # (not in place: exportable to ONNX)
+    agents = torch.arange(n, device=position.device)
+    inside = inside & (agents[:, None] != agents[None, :])  # not oneself
     j = max(n - 1, 1) if max_neighbours <= 0 else min(max_neighbours, max(n - 1, 1))
     distance = offset.norm(dim=-1).masked_fill(~inside, math.inf)  # (B, N, N)
     nearest, index = distance.topk(j, dim=-1, largest=False)  # (B, N, J)
