@@ -64,12 +64,15 @@ def main() -> None:
             feed, _ = scene_inputs(batch, 0, noise, 0)
             inputs = [torch.from_numpy(feed[k]) for k in ("history", "history_valid", "position", "noise")]
 
-            def run_torch():
+            def run_torch(inputs=inputs):
                 with torch.inference_mode():
                     return graph(*inputs)
 
-            difference = float(np.abs(session.run(None, feed)[0] - run_torch()[0].numpy()).max())
-            rows.append({"agents": n, "onnxruntime_ms": round(timed(lambda: session.run(None, feed), args.repeats), 2),
+            def run_onnx(feed=feed):
+                return session.run(None, feed)
+
+            difference = float(np.abs(run_onnx()[0] - run_torch()[0].numpy()).max())
+            rows.append({"agents": n, "onnxruntime_ms": round(timed(run_onnx, args.repeats), 2),
                          "pytorch_ms": round(timed(run_torch, args.repeats), 2), "max_abs_difference_m": difference})
             print(rows[-1])
     with atomic_path(args.out) as temporary:
