@@ -14,6 +14,7 @@ from ded.data.mat_reader import MAT_SPLIT_RULE, read_cslstm_mat
 from ded.data.mat_writer import export_cache_mat, neighbour_grid
 from ded.errors import DedError, InputFileError
 from ded.units import FEET_TO_METRES
+from ded.units import FEET_TO_METRES
 
 MAT_NAMES = ("TrainSet.mat", "ValSet.mat", "TestSet.mat")
 
@@ -286,3 +287,39 @@ def test_cli_export_mat_then_prepare(tiny_cache, tmp_path, capsys):
         assert back.meta["counts"]["partitions"][name]["vehicles"] == \
             tiny_cache.meta["counts"]["partitions"][name]["vehicles"]
     assert main(["export-mat", "--data", str(tmp_path / "nowhere"), "--out", str(tmp_path / "m2")]) == 2
+
+
+def test_exported_positions_are_the_input_text_values(head_txt, tmp_path):
+    """Every traj x / y of the real head file equals single(text value), as MATLAB's preprocessing reads
+    it: the cache's float32 metres round-trip to feet off by an ulp, rounded back to NGSIM's 0.001 ft."""
+    prepare([head_txt], tmp_path / "cache")
+    export_cache_mat(tmp_path / "cache", tmp_path / "mat")
+    raw = np.loadtxt(head_txt, usecols=(0, 1, 4, 5))  # vehicle, frame, Local_X, Local_Y (ft, 3 decimals)
+    text = {(int(v), int(f)): (x, y) for v, f, x, y in raw}
+    checked = moved = 0
+    for name in MAT_NAMES:
+        traj = scipy.io.loadmat(tmp_path / "mat" / name)["traj"]
+        for row in traj:
+            x, y = text[(int(row[1]), int(row[2]))]
+            assert row[3] == np.float32(x) and row[4] == np.float32(y), (row[:5], x, y)
+            metres = np.float32(y * FEET_TO_METRES)
+            moved += np.float32(np.float64(metres) / FEET_TO_METRES) != np.float32(y)  # what the old export wrote
+            checked += 1
+    assert checked > 10_000
+    assert moved > checked // 10  # the round trip alone would have moved many of them
+
+
+def test_an_octave_mat_without_extension_is_recognised_by_its_content(hand_mat, tmp_path):
+    """Octave's save('-v7', 'TrainSet', ...) writes a file named TrainSet, its header Octave's own."""
+    octave = tmp_path / "octave"
+    octave.mkdir()
+    data = bytearray(hand_mat[0].read_bytes())
+    header = b"MATLAB 5.0 MAT-file, written by Octave 8.4.0, 2026-12-17 06:50:00 UTC"
+    data[:116] = header.ljust(116, b" ")
+    (octave / "TrainSet").write_bytes(bytes(data))
+    meta = prepare([octave / "TrainSet"], tmp_path / "from-octave")
+    reference = prepare([hand_mat[0]], tmp_path / "from-mat")
+    assert meta["split_rule"] == MAT_SPLIT_RULE
+    assert meta["counts"]["rows"] == reference["counts"]["rows"] > 0
+    a, b = TrajectoryCache.open(tmp_path / "from-octave"), TrajectoryCache.open(tmp_path / "from-mat")
+    assert np.array_equal(np.asarray(a.arrays["positions"]), np.asarray(b.arrays["positions"]))

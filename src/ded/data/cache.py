@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ded.data.mat_reader import MAT_SPLIT_RULE, read_cslstm_mat
+from ded.data.mat_reader import MAT_SPLIT_RULE, is_mat_file, read_cslstm_mat
 from ded.data.readers import BENCHMARK_LOCATIONS, Recording, read_ngsim
 from ded.data.splits import SPLIT_RULES, split_vehicles
 from ded.errors import DedError
@@ -83,7 +83,7 @@ def prepare(
     for path in paths:
         if not path.is_file():
             raise DedError(f"{path}: no such file." if not path.exists() else f"{path}: is not a file.")
-    mat_paths = [p for p in paths if p.suffix.lower() == ".mat"]
+    mat_paths = [p for p in paths if p.suffix.lower() == ".mat" or is_mat_file(p)]  # by name or by content
     if mat_paths and len(mat_paths) != len(paths):
         raise DedError(
             "CS-LSTM .mat files and NGSIM .txt / .csv files cannot be prepared into one cache (the .mat files "

@@ -26,10 +26,27 @@ MAT_SPLIT_RULE = "mat-files"  # recorded in the cache: the partition came from t
 _KEY_BITS = 21  # vehicle id and frame each below 2**21 in the (dataset, vehicle, frame) key
 
 
+MAT5_MAGIC = b"MATLAB 5.0 MAT-file"  # the start of a MAT 5 (-v6 / -v7) file's 128-byte header, MATLAB's or Octave's
+MAT73_MAGIC = b"MATLAB 7.3 MAT-file"  # -v7.3: HDF5 inside, which scipy (and so ded) does not read
+
+
+def is_mat_file(path: str | Path) -> bool:
+    """Whether ``path`` is a MAT file by its content (any name or extension): MATLAB's or Octave's
+    ``save -v6`` / ``-v7`` header, or a -v7.3 one (refused later with a clear message)."""
+    try:
+        with open(path, "rb") as handle:
+            head = handle.read(len(MAT5_MAGIC))
+    except OSError:
+        return False
+    return head in (MAT5_MAGIC, MAT73_MAGIC)
+
+
 def mat_partition(path: str | Path) -> int:
-    """Partition code (0 train, 1 val, 2 test) of a CS-LSTM .mat file, from its name."""
+    """Partition code (0 train, 1 val, 2 test) of a CS-LSTM .mat file, from its name (with or without
+    the .mat extension: Octave's ``save`` writes none unless given)."""
     path = Path(path)
     names = {name.lower(): code for code, name in enumerate(FILE_NAMES)}
+    names.update({Path(name).stem.lower(): code for code, name in enumerate(FILE_NAMES)})
     code = names.get(path.name.lower())
     if code is None:
         raise InputFileError(
@@ -153,7 +170,7 @@ def _load(path: Path) -> tuple[np.ndarray, np.ndarray]:
     if not path.is_file():
         raise InputFileError(f"{path}: no such file." if not path.exists() else f"{path}: is not a file.")
     try:
-        content = scipy.io.loadmat(path, variable_names=["traj", "tracks"])
+        content = scipy.io.loadmat(path, variable_names=["traj", "tracks"], appendmat=False)
     except NotImplementedError:  # scipy's answer to MATLAB -v7.3 (HDF5) files
         raise InputFileError(f"{path}: is a MATLAB -v7.3 (HDF5) file; re-save it in MATLAB with save(..., '-v7').") from None
     except Exception as error:  # noqa: BLE001 - scipy raises ValueError, TypeError, zlib.error, ... on bad bytes

@@ -39,6 +39,8 @@ from ded.errors import DedError
 from ded.io import atomic_path
 from ded.units import FEET_TO_METRES
 
+INPUT_DECIMALS_FT = 3  # NGSIM's Local_X / Local_Y carry 0.001 ft (so do `ded simulate`'s files)
+
 LANE_WIDTH_FT = 12.0  # only for vehicles without any known lane
 _MAX_EXACT_SINGLE = 2**24  # integers a single-precision traj holds exactly
 
@@ -87,8 +89,10 @@ def export_cache_mat(cache_dir: str | Path, out_dir: str | Path) -> MatExportSum
     partition = np.repeat(np.asarray(arrays["track_partition"]), length)
     frame = np.repeat(np.asarray(arrays["track_first_frame"]), length) + (np.arange(len(recording)) - np.repeat(start, length))
     positions_m = np.asarray(arrays["positions"], dtype=np.float64)  # (R, 2)
-    x_ft = (positions_m[:, 0] / FEET_TO_METRES).astype(np.float32)
-    y_ft = (positions_m[:, 1] / FEET_TO_METRES).astype(np.float32)
+    # back to the input's text values: the cache keeps float32 metres, whose round trip to feet is off by
+    # up to an ulp; NGSIM records 0.001 ft, so rounding there restores the value MATLAB reads (then single)
+    x_ft = np.round(positions_m[:, 0] / FEET_TO_METRES, INPUT_DECIMALS_FT).astype(np.float32)
+    y_ft = np.round(positions_m[:, 1] / FEET_TO_METRES, INPUT_DECIMALS_FT).astype(np.float32)
     for name, values in (("vehicle id", vehicle), ("frame", frame)):
         if len(values) and (values.min() < (1 if name == "vehicle id" else 0) or values.max() >= _MAX_EXACT_SINGLE):
             raise DedError(
