@@ -14,7 +14,6 @@ from ded.data.mat_reader import MAT_SPLIT_RULE, read_cslstm_mat
 from ded.data.mat_writer import export_cache_mat, neighbour_grid
 from ded.errors import DedError, InputFileError
 from ded.units import FEET_TO_METRES
-from ded.units import FEET_TO_METRES
 
 MAT_NAMES = ("TrainSet.mat", "ValSet.mat", "TestSet.mat")
 
