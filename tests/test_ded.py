@@ -297,3 +297,23 @@ def test_fine_tuning_starts_from_a_checkpoint(tmp_path, tiny_cache, model_and_ba
     assert load_model(tmp_path / "ft2" / "best.pt")[0].config.regime.mse_warmup_steps == 0
     assert main(["train", "--data", str(tiny_cache.root), "--out", str(tmp_path / "ft3"), "--init-from",
                  str(tmp_path / "start.pt"), "--set", "model.guidance.hidden=24", "--no-progress"]) == 2
+
+
+def test_a_checkpoint_that_would_run_code_is_refused_without_running_it(tmp_path, capsys):
+    """Unpickled, this file would create a marker file; every command that reads checkpoints refuses it first."""
+    marker = tmp_path / "it-ran"
+
+    class Payload:
+        def __reduce__(self):
+            return (open, (str(marker), "w"))
+
+    path = tmp_path / "evil.pt"
+    torch.save({"format": "ded-checkpoint", "format_version": 3, "architecture": "ded", "state_dict": Payload()}, path)
+    with pytest.raises(DedError, match="refused"):
+        load_checkpoint(path)
+    cache_free = [["predict", str(path), "--checkpoint", str(path), "--out", str(tmp_path / "p.csv")],
+                  ["export-model", "--checkpoint", str(path), "--out", str(tmp_path / "m.onnx")]]
+    for argv in cache_free:
+        assert main(argv) == 2
+        assert "refused" in capsys.readouterr().err
+    assert not marker.exists()
