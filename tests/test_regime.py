@@ -202,3 +202,76 @@ def test_no_checkpoint_with_worse_gaussians_than_cv_kalman_is_selected(tmp_path,
     assert "no validation had an NLL at most CV-Kalman's" in capsys.readouterr().out
     _, payload = load_model(tmp_path / "b" / "best.pt")
     assert "not a selection" in payload["train"]["selection_note"] and payload["train"]["optimiser_steps"] == 4
+
+
+def test_a_non_finite_loss_stops_training_and_keeps_the_last_good_checkpoint(tmp_path, tiny_cache, monkeypatch,
+                                                                               capsys):
+    from ded.models.baselines.vlstm import VanillaLSTM as VLSTM
+
+    original, calls = VLSTM.loss, {"n": 0}
+
+    def loss(self, batch, partition="train"):
+        terms = original(self, batch, partition)
+        calls["n"] += 1
+        if calls["n"] >= 4 and self.training:  # the 4th training step diverges
+            terms.total = terms.total * float("nan")
+        return terms
+
+    monkeypatch.setattr(VLSTM, "loss", loss)
+    out = tmp_path / "run"
+    code = main(["train", "--data", str(tiny_cache.root), "--model", "vlstm", "--out", str(out), "--max-steps", "8",
+                 "--set", "train.val_every_steps=2", "--set", "train.nll_rule=false", "--set", "train.val_stride=10",
+                 "--set", "model.encoder_hidden=16", "--set", "model.decoder_hidden=32",
+                 "--set", "model.mse_warmup_steps=0", "--no-progress"])
+    err = capsys.readouterr().err
+    assert code == 2
+    assert "the training loss is nan at optimiser step 4" in err and "training stopped" in err
+    _, payload = load_model(out / "best.pt")  # the validation at step 2, intact
+    assert payload["train"]["optimiser_steps"] == 2
+    assert not list(out.glob(".*tmp"))
+
+
+def test_extreme_but_finite_positions_give_finite_predictions(tmp_path, write_txt):
+    """Vehicles a million feet down the road (and far across): every model's predictions stay finite."""
+    from test_contract import build
+
+    from conftest import straight_vehicle
+    from ded.data.cache import TrajectoryCache, prepare
+    from ded.data.scenes import SceneDataset, scene_loader
+
+    lines = []
+    for vehicle in range(1, 9):
+        lines += straight_vehicle(vehicle, first=0, count=120, speed_ft_s=40.0 + vehicle, x_ft=1e5 + 12.0 * (vehicle % 3),
+                                  y0_ft=1e6 + 60.0 * vehicle)
+    prepare([write_txt(lines, "far.txt")], tmp_path / "cache")
+    cache = TrajectoryCache.open(tmp_path / "cache")
+    batches = list(scene_loader(SceneDataset(cache, "all", stride=10), batch_size=4))
+    for name in ("cv-kalman", "cslstm", "ded:full", "mid"):
+        model = build(name, batches)
+        prediction = model.predict(batches[0], batches[0].agent_valid, noise_seed=0)
+        assert torch.isfinite(prediction.trajectories).all(), name
+        assert torch.isfinite(prediction.probs).all(), name
+
+
+def test_the_same_seed_gives_the_same_training_and_metrics(tmp_path, tiny_cache):
+    """Two DED runs with one seed on the CPU: the same weights, val curve and test metrics, bit for bit."""
+    import json
+
+    from ded.evaluation.evaluate import evaluate
+
+    small = ["--set", "model.guidance.hidden=16", "--set", "model.endpoint.d_model=16",
+             "--set", "model.decoder.d_model=16", "--set", "model.diffusion.hidden=32", "--set", "train.val_stride=10"]
+    results = []
+    for name in ("a", "b"):
+        assert main(["train", "--data", str(tiny_cache.root), "--config", "ded-demo", "--max-steps", "6",
+                     "--set", "train.val_every_steps=3", "--set", "train.seed=7", "--no-progress", *small,
+                     "--out", str(tmp_path / name)]) == 0
+        model, _ = load_model(tmp_path / name / "best.pt")
+        summary = json.loads((tmp_path / name / "train-summary.json").read_text())
+        results.append((model.state_dict(), summary["best_val_rmse_5s_m"],
+                        evaluate(model, tiny_cache, "val", stride=5, n_boot=20, seed=3)))
+    (weights_a, val_a, metrics_a), (weights_b, val_b, metrics_b) = results
+    assert all(torch.equal(weights_a[k], weights_b[k]) for k in weights_a)
+    assert val_a == val_b
+    for key in ("rmse_m", "nll", "min_fde_m", "rmse_ci95_m"):
+        assert metrics_a[key] == metrics_b[key], key

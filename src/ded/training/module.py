@@ -10,6 +10,7 @@ import lightning as L
 import torch
 
 from ded.data.batch import Batch
+from ded.errors import DedError
 from ded.evaluation.metrics import TrajectoryMetrics
 from ded.models.base import TrajectoryModel
 from ded.training.config import TrainConfig
@@ -40,6 +41,10 @@ def mirror_lateral(batch: Batch) -> Batch:
     )
 
 
+class NonFiniteLoss(DedError):
+    """A NaN or infinite training loss: training stops, nothing after the last good checkpoint is written."""
+
+
 class TrajectoryLightning(L.LightningModule):
     """Wraps a plain model with ``loss(batch, partition)``; the model itself knows nothing of Lightning.
 
@@ -66,6 +71,13 @@ class TrajectoryLightning(L.LightningModule):
         if self.train_config.mirror_lateral and torch.rand(()) < 0.5:
             batch = mirror_lateral(batch)
         terms = self.model.loss(batch, partition="train")
+        if not bool(torch.isfinite(terms.total.detach())):
+            parts = ", ".join(f"{k} {float(v):.4g}" for k, v in terms.parts.items())
+            raise NonFiniteLoss(
+                f"the training loss is {float(terms.total):.4g} at optimiser step {int(self.model.trained_steps) + 1} "
+                f"({parts}); training stopped. The weights of the last validation that was kept are in best.pt "
+                "(and Lightning's last.ckpt); try a lower train.lr or a smaller train.gradient_clip."
+            )
         size = max(terms.targets, 1)
         self.log("train_loss", terms.total, prog_bar=True, batch_size=size)
         self.log_dict({f"train_{k}": v for k, v in terms.parts.items()}, batch_size=size, on_epoch=True,
