@@ -275,3 +275,43 @@ def test_the_same_seed_gives_the_same_training_and_metrics(tmp_path, tiny_cache)
     assert val_a == val_b
     for key in ("rmse_m", "nll", "min_fde_m", "rmse_ci95_m"):
         assert metrics_a[key] == metrics_b[key], key
+
+
+def test_a_run_killed_with_sigkill_resumes_losing_at_most_the_checkpoint_interval(tmp_path, tiny_cache):
+    """A real `ded train` process, killed with SIGKILL between validations, resumes with --resume from its
+    periodic last.ckpt (written every train.checkpoint_minutes) and finishes its step budget."""
+    import json
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    out = tmp_path / "run"
+    command = [sys.executable, "-m", "ded.cli", "train", "--data", str(tiny_cache.root), "--model", "vlstm",
+               "--out", str(out), "--max-steps", "400", "--no-progress",
+               "--set", "train.val_every_steps=1000", "--set", "train.checkpoint_minutes=0.01",
+               "--set", "model.encoder_hidden=16", "--set", "model.decoder_hidden=32", "--set", "train.threads=1"]
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    process = subprocess.Popen(command, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    last = out / "lightning" / "last.ckpt"
+    deadline = time.monotonic() + 240
+    while not last.is_file() and time.monotonic() < deadline and process.poll() is None:
+        time.sleep(0.2)
+    time.sleep(1.5)  # a few more periodic writes
+    process.send_signal(signal.SIGKILL)
+    process.wait()
+    assert last.is_file(), process.stderr.read().decode()
+    assert not (out / "best.pt").exists()  # killed before any validation: only the periodic checkpoint
+    import torch
+
+    saved_step = torch.load(last, weights_only=False, map_location="cpu")["global_step"]
+    assert 0 < saved_step < 400
+    assert not list((out / "lightning").glob(".*tmp"))  # never a half-written checkpoint in its place
+    # starting again without --resume is refused; with it, the run goes on from the saved step to its budget
+    again = subprocess.run(command, env=env, capture_output=True, text=True)
+    assert again.returncode == 2 and "interrupted run" in again.stderr
+    resumed = subprocess.run([*command, "--resume"], env=env, capture_output=True, text=True)
+    assert resumed.returncode == 0, resumed.stderr
+    summary = json.loads((out / "train-summary.json").read_text())
+    assert summary["optimiser_steps"] == 400 and (out / "best.pt").is_file()

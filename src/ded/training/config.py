@@ -49,6 +49,7 @@ class TrainConfig:
     lr_warmup_steps: int = 100  # cosine: linear warm-up of the learning rate
     lr_final_ratio: float = 0.05  # cosine: final learning rate / learning_rate
     max_minutes: float = 0.0  # wall-clock budget (0: none)
+    checkpoint_minutes: float = 5.0  # write the resumable lightning/last.ckpt at least this often (0: at validations only)
     patience: int = 6  # early stopping on val RMSE at 5 s
     nll_rule: bool = True  # never select a checkpoint whose val NLL is worse than CV-Kalman's on the same subset
     mirror_lateral: bool = True  # augment: flip the lateral axis of a random half of the training batches

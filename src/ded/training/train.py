@@ -31,6 +31,35 @@ from ded.training.module import TrajectoryLightning
 MONITOR = "val_rmse_5s"
 
 
+class PeriodicCheckpoint(Callback):
+    """Writes the resumable ``lightning/last.ckpt`` every ``minutes`` of training (between validations too),
+    atomically, so that a run killed at any moment resumes with ``--resume`` losing at most that interval."""
+
+    def __init__(self, path: Path, minutes: float) -> None:
+        self.path = path
+        self.seconds = minutes * 60.0
+        self._last = time.monotonic()
+
+    def on_train_start(self, trainer: L.Trainer, module: TrajectoryLightning) -> None:
+        self._last = time.monotonic()
+
+    def on_train_batch_end(self, trainer: L.Trainer, module, outputs, batch, batch_index: int) -> None:
+        if self.seconds <= 0 or time.monotonic() - self._last < self.seconds:
+            return
+        self.save(trainer)
+
+    def save(self, trainer: L.Trainer) -> None:
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        temporary = self.path.with_name(f".{self.path.name}.tmp")
+        trainer.save_checkpoint(temporary)
+        if trainer.is_global_zero:
+            temporary.replace(self.path)
+        self._last = time.monotonic()
+
+
+RUN_FILE = "run.json"  # the run's architecture and config, written when training starts (resumable before best.pt)
+
+
 class ExportBest(Callback):
     """Writes ``best.pt`` (our self-describing format) whenever val RMSE at 5 s improves.
 
@@ -116,10 +145,21 @@ def plan_run(
     recordings = TrajectoryCache.open(data).recording_names
     base, init_state, source, best = None, None, None, float("inf")
     if resume:
-        if not (out / "best.pt").is_file():
+        if not (out / "best.pt").is_file() and (out / RUN_FILE).is_file() and (out / "lightning" / "last.ckpt").is_file():
+            # killed before its first kept validation: the config it started with, nothing to beat yet
+            try:
+                payload = json.loads((out / RUN_FILE).read_text())
+            except (OSError, json.JSONDecodeError):
+                payload = None
+            if not isinstance(payload, dict) or not {"architecture", "config"} <= set(payload):
+                raise DedError(f"{out / RUN_FILE}: unreadable; the run cannot be resumed, start it again.")
+            payload["train"] = {}
+            source = out / RUN_FILE
+        elif not (out / "best.pt").is_file():
             raise DedError(f"{out}: nothing to resume (no best.pt); start without --resume.")
-        source = out / "best.pt"
-        payload = load_checkpoint(source)
+        else:
+            source = out / "best.pt"
+            payload = load_checkpoint(source)
         if payload.get("upgraded_from_format"):  # Lightning's last.ckpt of such a run holds the old key names
             raise DedError(f"{out}: was written by an older ded (checkpoint format {payload['upgraded_from_format']}) "
                            f"and cannot be resumed; start a new run with --init-from {source}.")
@@ -160,6 +200,9 @@ def train(plan: RunPlan, progress: bool = True) -> dict:
         raise DedError(f"{out}: nothing to resume (no lightning/last.ckpt); start without --resume.")
     if not plan.resume and (out / "best.pt").exists():
         raise DedError(f"{out}: already holds a trained run (best.pt); pass --resume or choose another --out.")
+    if not plan.resume and (out / RUN_FILE).exists() and last.is_file():
+        raise DedError(f"{out}: holds an interrupted run (run.json, lightning/last.ckpt); pass --resume to continue "
+                       "it or choose another --out.")
     if cfg.threads > 0:
         torch.set_num_threads(cfg.threads)
     L.seed_everything(cfg.seed, workers=True, verbose=False)
@@ -210,7 +253,11 @@ def train(plan: RunPlan, progress: bool = True) -> dict:
         EarlyStopping(monitor=MONITOR, mode="min", patience=cfg.patience, check_on_train_epoch_end=False),
         ExportBest(out / "best.pt", plan.architecture, run_config, extra, best=plan.best_val_rmse_5s,
                    nll_bar=nll_bar),
+        PeriodicCheckpoint(last, cfg.checkpoint_minutes),
     ]
+    with atomic_path(out / RUN_FILE) as temporary:
+        temporary.write_text(json.dumps({"architecture": plan.architecture, "config": to_dict(run_config)}, indent=2)
+                             + "\n")
     # Lightning's start-up chatter (accelerator lines, tips) is not ours to print
     logging.getLogger("lightning.pytorch.utilities.rank_zero").setLevel(logging.WARNING)
     logging.getLogger("lightning.fabric").setLevel(logging.WARNING)
