@@ -208,3 +208,49 @@ def test_test_evaluation_count_survives_a_rebuild(tmp_path, write_txt):
     prepare([source], tmp_path / "c", split_rule="cslstm", force=True)
     again = evaluate(ConstantVelocity(), TrajectoryCache.open(tmp_path / "c"), partition="test", n_boot=10)
     assert (first, again["test_evaluations"]) == (1, 2)
+
+
+def test_a_damaged_cache_is_refused_by_its_manifest(tmp_path, head_txt):
+    from ded.data.cache import TrajectoryCache, prepare
+    from ded.errors import DedError
+
+    meta = prepare([head_txt], tmp_path / "cache")
+    assert set(meta["manifest"]) >= {"positions", "lane_id"}
+    TrajectoryCache.open(tmp_path / "cache")  # intact: opens
+    path = tmp_path / "cache" / "positions.npy"
+    data = bytearray(path.read_bytes())
+    data[-5] ^= 0xFF  # one flipped byte
+    path.write_bytes(bytes(data))
+    with pytest.raises(DedError, match="positions.npy: its checksum differs"):
+        TrajectoryCache.open(tmp_path / "cache")
+    path.write_bytes(bytes(data[:-100]))  # truncated
+    with pytest.raises(DedError, match="positions.npy: .* bytes where the cache's manifest says"):
+        TrajectoryCache.open(tmp_path / "cache")
+
+
+def test_prepare_killed_at_any_moment_leaves_no_cache_to_trust(tmp_path, partial_csv):
+    """`ded prepare` SIGKILLed at several moments: afterwards the --out folder is either absent or the
+    earlier complete cache, never a partial one; leftovers of the killed writer are swept by the next run."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    from ded.data.cache import TrajectoryCache
+
+    out = tmp_path / "cache"
+    command = [sys.executable, "-m", "ded.cli", "prepare", str(partial_csv), "--out", str(out), "--force"]
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    assert subprocess.run(command, env=env, capture_output=True).returncode == 0
+    first = TrajectoryCache.open(out).meta["key"]
+    for delay in (0.3, 0.8, 1.4, 2.0, 2.6):
+        process = subprocess.Popen(command, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        time.sleep(delay)
+        process.send_signal(signal.SIGKILL)
+        process.wait()
+        if out.exists():  # the earlier cache or the new complete one: both open and verify
+            assert TrajectoryCache.open(out).meta["key"] == first
+    assert subprocess.run(command, env=env, capture_output=True).returncode == 0
+    TrajectoryCache.open(out)
+    assert [p.name for p in tmp_path.iterdir() if p.name.startswith(".cache.")] == []

@@ -34,12 +34,33 @@ def atomic_path(target: str | Path) -> Iterator[Path]:
         raise
 
 
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def _remove_stale(target: Path) -> None:
+    """Folders an earlier, killed writer of ``target`` left beside it (``.NAME.PID.*.tmp``, ``.NAME.old-PID``),
+    whose process is gone; a live writer's are left alone."""
+    for leftover in target.parent.glob(f".{target.name}.*"):
+        tail = leftover.name[len(target.name) + 2:]
+        pid = tail.split(".", 1)[0] if leftover.name.endswith(".tmp") else tail.removeprefix("old-")
+        if leftover.is_dir() and pid.isdigit() and not _alive(int(pid)):
+            shutil.rmtree(leftover, ignore_errors=True)
+
+
 @contextlib.contextmanager
 def atomic_directory(target: str | Path) -> Iterator[Path]:
     """Yield an empty temporary folder beside ``target``; on success it replaces ``target``."""
     target = Path(target)
     target.parent.mkdir(parents=True, exist_ok=True)
-    temporary = Path(tempfile.mkdtemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent))
+    _remove_stale(target)
+    temporary = Path(tempfile.mkdtemp(prefix=f".{target.name}.{os.getpid()}.", suffix=".tmp", dir=target.parent))
     try:
         yield temporary
         if target.exists():

@@ -145,9 +145,32 @@ def prepare(
             shutil.copy2(log, temporary / TEST_LOG)
         for name in ARRAYS:
             np.save(temporary / f"{name}.npy", arrays[name], allow_pickle=False)
+        meta["manifest"] = {name: _file_record(temporary / f"{name}.npy") for name in ARRAYS}
         (temporary / "meta.json").write_text(json.dumps(meta, indent=2) + "\n")
     meta["reused"] = False
     return meta
+
+
+def _file_record(path: Path) -> dict:
+    """Size and SHA-256 of one cache file (read in blocks: memory does not grow with the file)."""
+    digest = hashlib.sha256()
+    with open(path, "rb") as handle:
+        for block in iter(lambda: handle.read(1 << 22), b""):
+            digest.update(block)
+    return {"bytes": path.stat().st_size, "sha256": digest.hexdigest()}
+
+
+def _verify(path: Path, expected: dict | None, root: Path) -> None:
+    """The file against the manifest written with it: a truncated, grown or altered array is refused."""
+    if expected is None:
+        raise DedError(f"{root}: meta.json's manifest has no entry for {path.name}; re-run `ded prepare`.")
+    size = path.stat().st_size
+    if size != expected["bytes"]:
+        raise DedError(f"{path}: {size:,} bytes where the cache's manifest says {expected['bytes']:,} (truncated or "
+                       "overwritten); re-run `ded prepare`.")
+    if _file_record(path)["sha256"] != expected["sha256"]:
+        raise DedError(f"{path}: its checksum differs from the cache's manifest (the file was altered or damaged); "
+                       "re-run `ded prepare`.")
 
 
 def _check_replaceable(out: Path) -> None:
@@ -311,11 +334,17 @@ class TrajectoryCache:
                 "this version of ded reads; re-run `ded prepare` to rebuild it."
             )
         arrays = {}
+        manifest = meta.get("manifest")  # absent in caches of older ded versions (then sizes are not checked)
         for name in ARRAYS:
             path = root / f"{name}.npy"
             if not path.is_file():
                 raise DedError(f"{root}: the cache is incomplete ({path.name} is missing); re-run `ded prepare`.")
-            arrays[name] = np.load(path, mmap_mode="r", allow_pickle=False)
+            if manifest is not None:
+                _verify(path, manifest.get(name), root)
+            try:
+                arrays[name] = np.load(path, mmap_mode="r", allow_pickle=False)
+            except (ValueError, OSError, EOFError) as error:
+                raise DedError(f"{path}: unreadable ({error}); the cache is damaged, re-run `ded prepare`.") from None
         return cls(root=root, meta=meta, arrays=arrays)
 
     @property
