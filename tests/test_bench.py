@@ -177,3 +177,38 @@ def test_pretrained_bench_with_extra_seeds(tiny_cache, tmp_path, capsys):
     capsys.readouterr()
     assert main(argv) == 0  # all kept
     assert "training" not in capsys.readouterr().out
+
+
+def test_a_bench_killed_mid_entry_resumes_without_a_corrupted_entry(tiny_cache, tmp_path):
+    """A real `ded bench` process SIGKILLed while an entry runs: afterwards every kept result is whole JSON
+    beside its predictions; the re-run keeps the finished entries and completes the rest."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    out = tmp_path / "bench"
+    command = [sys.executable, "-m", "ded.cli", "bench", "--data", str(tiny_cache.root), "--out", str(out),
+               "--name", "killed", "--quick", "--test-stride", "4", "--ddpm-stride", "16",
+               "--results", str(tmp_path / "results.md"), "--models", "cv", "cv-kalman", "vlstm", "ded"]
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    process = subprocess.Popen(command, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    deadline = time.monotonic() + 240
+    while not (out / "results" / "cv.json").is_file() and time.monotonic() < deadline and process.poll() is None:
+        time.sleep(0.05)
+    process.send_signal(signal.SIGKILL)
+    process.wait()
+    for record in (out / "results").glob("*.json"):
+        data = json.loads(record.read_text())  # whole JSON, never half of one
+        assert (out / "predictions" / f"{record.stem}.parquet").is_file()
+        assert data["key"]
+    finished_before = {p.stem for p in (out / "results").glob("*.json")}
+    assert "cv" in finished_before and "ded" not in finished_before
+    again = subprocess.run(command, env=env, capture_output=True, text=True)
+    assert again.returncode == 0, again.stdout + again.stderr
+    for name in finished_before:
+        assert f"[{name}] finished earlier with the same data, config, budget and seed: kept" in again.stdout
+    assert {p.stem for p in (out / "results").glob("*.json")} == {"cv", "cv-kalman", "vlstm", "ded"}
+    leftovers = [p for p in out.rglob(".*") if p.name.endswith(".tmp")]
+    assert leftovers == []

@@ -22,7 +22,8 @@ def atomic_path(target: str | Path) -> Iterator[Path]:
     """Yield a temporary path beside ``target``; on success rename it onto ``target``, else delete it."""
     target = Path(target)
     target.parent.mkdir(parents=True, exist_ok=True)
-    handle, temporary = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent)
+    remove_stale(target)
+    handle, temporary = tempfile.mkstemp(prefix=f".{target.name}.{os.getpid()}.", suffix=".tmp", dir=target.parent)
     os.close(handle)
     temporary = Path(temporary)
     make_readable(temporary)
@@ -44,14 +45,18 @@ def _alive(pid: int) -> bool:
     return True
 
 
-def _remove_stale(target: Path) -> None:
-    """Folders an earlier, killed writer of ``target`` left beside it (``.NAME.PID.*.tmp``, ``.NAME.old-PID``),
-    whose process is gone; a live writer's are left alone."""
+def remove_stale(target: Path) -> None:
+    """What an earlier, killed writer of ``target`` left beside it (``.NAME.PID.*.tmp`` files or folders,
+    ``.NAME.old-PID``), whose process is gone; a live writer's are left alone."""
     for leftover in target.parent.glob(f".{target.name}.*"):
         tail = leftover.name[len(target.name) + 2:]
         pid = tail.split(".", 1)[0] if leftover.name.endswith(".tmp") else tail.removeprefix("old-")
-        if leftover.is_dir() and pid.isdigit() and not _alive(int(pid)):
+        if not pid.isdigit() or _alive(int(pid)):
+            continue
+        if leftover.is_dir():
             shutil.rmtree(leftover, ignore_errors=True)
+        else:
+            leftover.unlink(missing_ok=True)
 
 
 @contextlib.contextmanager
@@ -59,7 +64,7 @@ def atomic_directory(target: str | Path) -> Iterator[Path]:
     """Yield an empty temporary folder beside ``target``; on success it replaces ``target``."""
     target = Path(target)
     target.parent.mkdir(parents=True, exist_ok=True)
-    _remove_stale(target)
+    remove_stale(target)
     temporary = Path(tempfile.mkdtemp(prefix=f".{target.name}.{os.getpid()}.", suffix=".tmp", dir=target.parent))
     try:
         yield temporary

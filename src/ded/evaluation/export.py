@@ -14,7 +14,7 @@ import torch
 
 from ded.data.batch import Batch
 from ded.errors import DedError
-from ded.io import make_readable
+from ded.io import make_readable, remove_stale
 from ded.models.base import Prediction
 from ded.units import FEET_TO_METRES, FUTURE_POINTS, STEP_DT_S
 
@@ -49,7 +49,9 @@ class PredictionWriter:
             raise DedError(f"{self.path}: the export's suffix must be .csv or .parquet.")
         self.recording_names = recording_names
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        handle, temporary = tempfile.mkstemp(prefix=f".{self.path.name}.", suffix=".tmp", dir=self.path.parent)
+        remove_stale(self.path)  # what a killed writer of this file left
+        handle, temporary = tempfile.mkstemp(prefix=f".{self.path.name}.{os.getpid()}.", suffix=".tmp",
+                                             dir=self.path.parent)
         os.close(handle)
         self._temporary = Path(temporary)
         make_readable(self._temporary)
