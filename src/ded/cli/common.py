@@ -56,6 +56,15 @@ def format_counts(meta: dict) -> str:
         lines.append(
             f"{name:<10}{row['vehicles']:>10,}{row['segments']:>10,}{row['anchors']:>10,}{row['targets']:>12,}"
         )
+    if counts.get("suspect_jumps"):
+        examples = "; ".join(f"vehicle {e['vehicle']} at frame {e['frame']} of {e['recording']} ({e['metres']:g} m)"
+                             for e in counts["suspect_examples"])
+        lines.append(f"warning: {counts['suspect_jumps']} suspect row(s) where a vehicle moves more than 10 m in one "
+                     f"frame, e.g. {examples}; the track is cut there, so no history or future spans the jump")
+    if counts.get("stray_rows"):
+        lines.append(f"warning: {counts['stray_rows']} row(s) in {counts['stray_recordings']} tiny recording(s) of "
+                     "their own (a Global_Time offset that no other rows share): "
+                     + "; ".join(counts["stray_examples"]) + ". Check the input's Global_Time.")
     return "\n".join(lines)
 
 

@@ -192,6 +192,21 @@ def _check_replaceable(out: Path) -> None:
         )
 
 
+def _stray_recordings(recordings: list[Recording]) -> dict:
+    """Recordings split off a file by a Global_Time offset that only a handful of rows share (under 1 % of
+    the file's largest recording): most likely a few rows with a wrong time, not a recording; counted."""
+    stray = []
+    for source in {r.source for r in recordings}:
+        same = [r for r in recordings if r.source == source]
+        largest = max(r.num_rows for r in same)
+        stray += [r for r in same if len(same) > 1 and r.num_rows < 0.01 * largest]
+    return {"stray_rows": sum(r.num_rows for r in stray), "stray_recordings": len(stray),
+            "stray_examples": [f"{r.name}: {r.num_rows} rows of {r.num_vehicles} vehicle(s)" for r in stray[:3]]}
+
+
+SUSPECT_JUMP_M = 10.0  # metres in one 0.1 s frame (360 km/h): no vehicle does that; NGSIM's largest step is 5.0 m
+
+
 def _build_arrays(recordings: list[Recording], split_rule: str) -> tuple[dict[str, np.ndarray], dict]:
     """Concatenate recordings, cut tracks at frame gaps, split vehicles, index frames; and count."""
     rec_index = np.concatenate([np.full(r.num_rows, i, dtype=np.int64) for i, r in enumerate(recordings)])
@@ -207,11 +222,13 @@ def _build_arrays(recordings: list[Recording], split_rule: str) -> tuple[dict[st
     ])
 
     # rows are sorted by (vehicle, frame) inside each recording: a track starts where the vehicle
-    # or recording changes or a frame is skipped
+    # or recording changes or a frame is skipped, and where a vehicle jumps farther in one frame than
+    # any vehicle can drive (a suspect row: reported, and no history or future spans it)
     new_track = np.ones(len(frame), dtype=bool)
-    new_track[1:] = (
-        (rec_index[1:] != rec_index[:-1]) | (vehicle[1:] != vehicle[:-1]) | (frame[1:] != frame[:-1] + 1)
-    )
+    same = (rec_index[1:] == rec_index[:-1]) & (vehicle[1:] == vehicle[:-1]) & (frame[1:] == frame[:-1] + 1)
+    step = np.hypot(*np.diff(positions.astype(np.float64), axis=0).T)  # (R - 1,) m between consecutive rows
+    jump = same & (step > SUSPECT_JUMP_M)
+    new_track[1:] = ~same | jump
     track_row_start = np.flatnonzero(new_track)
     track_length = np.diff(np.append(track_row_start, len(frame)))
     track_of_row = np.cumsum(new_track) - 1
@@ -243,6 +260,13 @@ def _build_arrays(recordings: list[Recording], split_rule: str) -> tuple[dict[st
         "vehicles": int(len(np.unique(vehicle_key))),
         "segments": int(len(track_row_start)),
         "segment_splits": int(len(track_row_start) - len(np.unique(vehicle_key))),
+        **_stray_recordings(recordings),
+        "suspect_jumps": int(jump.sum()),
+        "suspect_examples": [
+            {"recording": recordings[int(rec_index[i + 1])].name, "vehicle": int(vehicle[i + 1]),
+             "frame": int(frame[i + 1]), "metres": round(float(step[i]), 1)}
+            for i in np.flatnonzero(jump)[:5]
+        ],
         "partitions": {},
     }
     tracks = TrackTable(arrays)
