@@ -99,12 +99,15 @@ def _sniff(path: Path) -> tuple[str, bool]:
     try:
         text = head.decode("utf-8")
     except UnicodeDecodeError as error:
-        if error.start < len(head) - 4:  # not just a multi-byte character cut at the buffer end
+        whole_file = len(head) < 65536
+        if error.start < len(head) - 4 or whole_file:  # not just a multi-byte character cut at the buffer end
             raise InputFileError(
                 f"{path}: is not text (byte {error.start} is not UTF-8); expected an NGSIM file."
             ) from None
         text = head[: error.start].decode("utf-8")
-    first_line = next(line for line in text.splitlines() if line.strip()).lstrip("\ufeff")  # Excel's BOM
+    first_line = next((line for line in text.splitlines() if line.strip()), "").lstrip("\ufeff")  # Excel's BOM
+    if not first_line.strip():
+        raise InputFileError(f"{path}: holds no text line; expected NGSIM trajectory rows.")
     return first_line, "vehicle_id" in first_line.lower()
 
 
