@@ -1,0 +1,122 @@
+"""Load: the shipped model over a long simulated recording, batch and streaming, with resident memory sampled.
+
+Usage:
+  python benchmarks/load.py [--minutes 30] [--stride 10] [--every 50] [--work DIR]
+      [--out benchmarks/out/load.json]
+
+Simulates ``--minutes`` of the default scenario (seed 0), then (1) ``predict_cache`` (what `ded predict`
+runs) over it at anchor stride ``--stride``, and (2) the streaming ``Predictor`` fed every frame with
+``predict()`` every ``--every``-th frame. A thread samples the process's resident memory (VmRSS) every
+0.2 s through each phase; the JSON has the samples' start, peak and end, the rows and agents done, and
+the wall-clock seconds. ``tests/test_load.py`` runs the 1-minute form and bounds the growth.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+
+
+def resident_mb() -> float:
+    """The process's resident memory now (VmRSS, MB)."""
+    for line in Path("/proc/self/status").read_text().splitlines():
+        if line.startswith("VmRSS:"):
+            return int(line.split()[1]) / 1024.0
+    return float("nan")  # pragma: no cover - not Linux
+
+
+class MemorySampler:
+    """Samples ``resident_mb`` every ``interval`` seconds in a thread while inside the ``with`` block."""
+
+    def __init__(self, interval: float = 0.2) -> None:
+        self.interval = interval
+        self.samples: list[float] = []
+        self._stop = threading.Event()
+
+    def __enter__(self) -> MemorySampler:
+        self.samples.append(resident_mb())
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+        return self
+
+    def _run(self) -> None:
+        while not self._stop.wait(self.interval):
+            self.samples.append(resident_mb())
+
+    def __exit__(self, *exc) -> None:
+        self._stop.set()
+        self._thread.join()
+        self.samples.append(resident_mb())
+
+    def summary(self) -> dict:
+        values = np.asarray(self.samples)
+        half = values[len(values) // 2:]
+        return {"start_mb": round(float(values[0]), 1), "peak_mb": round(float(values.max()), 1),
+                "end_mb": round(float(values[-1]), 1), "samples": len(values),
+                "second_half_growth_mb": round(float(half.max() - half[0]), 1)}
+
+
+def run(minutes: float, stride: int, every: int, work: Path) -> dict:
+    import torch
+
+    from ded.data.cache import TrajectoryCache, prepare
+    from ded.data.readers import read_ngsim
+    from ded.data.simulator import simulate
+    from ded.evaluation.predict import predict_cache
+    from ded.evaluation.streaming import Predictor, replay_recording
+    from ded.models.checkpoint import load_model
+    from ded.models.shipped import shipped_checkpoint
+    from ded.provenance import provenance
+
+    torch.set_num_threads(1)
+    began = time.perf_counter()
+    paths = simulate(work / "sim", recordings=1, minutes=minutes, seed=0)
+    simulated = time.perf_counter() - began
+    prepare(paths, work / "cache")
+    cache = TrajectoryCache.open(work / "cache")
+    model, _ = load_model(shipped_checkpoint())
+    result = {"minutes": minutes, "rows": int(cache.meta["counts"]["rows"]), "simulate_s": round(simulated, 1),
+              "threads": 1, **provenance()}
+    with MemorySampler() as memory:
+        began = time.perf_counter()
+        summary = predict_cache(model, cache, work / "preds.parquet", stride=stride, batch_size=16)
+        seconds = time.perf_counter() - began
+    result["predict"] = {"stride": stride, **summary, "seconds": round(seconds, 1),
+                         "agents_per_s": round(summary["agents"] / seconds, 1), "memory": memory.summary()}
+    recording = read_ngsim(paths[0])[0]
+    predictor = Predictor(model, units="m")
+    with MemorySampler() as memory:
+        began = time.perf_counter()
+        stream = replay_recording(predictor, recording, every=every)
+        seconds = time.perf_counter() - began
+    result["stream"] = {**{k: stream[k] for k in ("frames", "predicted_frames", "agents_per_frame_median",
+                                                  "latency_ms", "memory_points")},
+                        "counts": stream["counts"], "seconds": round(seconds, 1), "memory": memory.summary()}
+    return result
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--minutes", type=float, default=30.0)
+    parser.add_argument("--stride", type=int, default=10)
+    parser.add_argument("--every", type=int, default=50)
+    parser.add_argument("--work", type=Path, help="working folder (default: a temporary one)")
+    parser.add_argument("--out", type=Path, default=Path("benchmarks/out/load.json"))
+    args = parser.parse_args()
+    from ded.io import atomic_path
+
+    with tempfile.TemporaryDirectory() as temporary:
+        result = run(args.minutes, args.stride, args.every, args.work or Path(temporary))
+    with atomic_path(args.out) as path:
+        path.write_text(json.dumps(result, indent=2) + "\n")
+    print(json.dumps({k: result[k] for k in ("rows", "predict", "stream")}, indent=2))
+
+
+if __name__ == "__main__":
+    main()
