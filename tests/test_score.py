@@ -86,3 +86,12 @@ def test_score_cli_prints_the_table_and_writes_json(tiny_cache, tmp_path, capsys
     assert scored["test_evaluations"] == 1  # the file's own count, beside the model's
     assert main(["score", str(tmp_path / "absent.csv"), "--data", str(tiny_cache.root)]) == 2
     assert "absent.csv: no such predictions file" in capsys.readouterr().err
+
+
+def test_a_truncated_predictions_file_is_refused(tiny_cache, tmp_path):
+    export = tmp_path / "cv.parquet"
+    evaluate(ConstantVelocity(), tiny_cache, partition="val", stride=4, export=export, n_boot=10)
+    data = export.read_bytes()
+    (tmp_path / "cut.parquet").write_bytes(data[: len(data) // 2])
+    with pytest.raises(DedError, match="cut.parquet: not a readable predictions file"):
+        score_predictions(tmp_path / "cut.parquet", tiny_cache, partition="val", stride=4)
