@@ -17,7 +17,7 @@ from ded.errors import DedError
 from ded.evaluation.bootstrap import bootstrap_rmse_ci
 from ded.evaluation.export import PredictionWriter
 from ded.evaluation.metrics import TrajectoryMetrics, horizon_squared_errors
-from ded.io import atomic_path
+from ded.io import atomic_path, release_memory
 from ded.models.base import TrajectoryModel
 from ded.provenance import provenance
 
@@ -69,7 +69,9 @@ def evaluate(
 
         loader = tqdm(loader, desc=f"evaluate {model.name} on {partition}", unit="batch", leave=False)
     try:
-        for batch in loader:
+        for index, batch in enumerate(loader):
+            if index % 10 == 9:
+                release_memory()  # resident memory stays bounded however long the partition
             mask = batch.target_mask(partition)  # (B, N)
             prediction = model.predict(batch, None if all_agents else mask, noise_seed=seed if keyed_noise else None)
             scored = prediction.select(mask)

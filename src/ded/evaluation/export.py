@@ -102,6 +102,7 @@ class PredictionWriter:
         if self._pending:
             self._writer.write_table(pa.concat_tables(self._pending))
             self._pending, self._pending_rows = [], 0
+            pa.default_memory_pool().release_unused()  # else the allocator keeps every block: RSS grows with the file
 
     def close(self) -> None:
         """Finish the file and rename it into place."""

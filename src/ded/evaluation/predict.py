@@ -10,7 +10,10 @@ from ded.data.cache import TrajectoryCache
 from ded.data.scenes import SceneDataset, scene_loader
 from ded.errors import DedError
 from ded.evaluation.export import PredictionWriter
+from ded.io import release_memory
 from ded.models.base import TrajectoryModel
+
+RELEASE_EVERY = 10  # batches between giving freed memory back to the OS
 
 
 def predict_cache(
@@ -38,9 +41,11 @@ def predict_cache(
         loader = tqdm(loader, desc="predict", unit="batch", leave=False)
     agents = 0
     with PredictionWriter(out, cache.recording_names) as writer:
-        for batch in loader:
+        for index, batch in enumerate(loader):
             full_history = batch.agent_valid & batch.history_valid.all(dim=-1)  # (B, N)
             prediction = model.predict(batch, full_history, noise_seed=seed)
             writer.write(batch, prediction, full_history)
             agents += int(full_history.sum())
+            if index % RELEASE_EVERY == RELEASE_EVERY - 1:
+                release_memory()  # resident memory stays bounded however long the file
     return {"scenes": len(dataset), "agents": agents, "rows": writer.rows}

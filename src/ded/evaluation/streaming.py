@@ -27,6 +27,7 @@ import numpy as np
 from ded.data.batch import SceneItem
 from ded.data.scenes import HISTORY_OFFSETS, collate_scenes
 from ded.errors import DedError
+from ded.io import release_memory
 from ded.models.base import TrajectoryModel
 from ded.units import FEET_TO_METRES, FUTURE_POINTS, HISTORY_FRAMES, HISTORY_POINTS, STEP_DT_S
 
@@ -126,6 +127,8 @@ class Predictor:
         for vehicle in [v for v, seen in self._last_seen.items() if frame - seen >= self.forget_after]:
             del self._tracks[vehicle], self._last_seen[vehicle]
             self.counts["left"] += 1
+        if self.counts["frames"] % 600 == 0:
+            release_memory()  # once a minute of frames: resident memory stays bounded however long the feed
         return True
 
     def _parse(self, rows, frame: int) -> tuple[np.ndarray, np.ndarray]:
