@@ -5,10 +5,13 @@ Usage:
       [--out benchmarks/out/load.json]
 
 Simulates ``--minutes`` of the default scenario (seed 0), then (1) ``predict_cache`` (what `ded predict`
-runs) over it at anchor stride ``--stride``, and (2) the streaming ``Predictor`` fed every frame with
-``predict()`` every ``--every``-th frame. A thread samples the process's resident memory (VmRSS) every
-0.2 s through each phase; the JSON has the samples' start, peak and end, the rows and agents done, and
-the wall-clock seconds. ``tests/test_load.py`` runs the 1-minute form and bounds the growth.
+runs) over it at anchor stride ``--stride``, twice, and (2) the streaming ``Predictor`` fed every frame
+with ``predict()`` every ``--every``-th frame. A thread samples the process's resident memory (VmRSS)
+every 0.2 s through each phase; the JSON has the samples' start, peak and end, the rows and agents
+done, and the wall-clock seconds. The batch path's memory is bounded when the second pass over the
+same recording peaks no higher than the first: what the first pass grew by is the allocator reaching
+the working set of the largest batches (which depends on the agents a batch holds, not on the file's
+length), not a leak. ``tests/test_load.py`` runs the 1-minute form and bounds both.
 """
 
 from __future__ import annotations
@@ -87,8 +90,13 @@ def run(minutes: float, stride: int, every: int, work: Path) -> dict:
         began = time.perf_counter()
         summary = predict_cache(model, cache, work / "preds.parquet", stride=stride, batch_size=16)
         seconds = time.perf_counter() - began
+    with MemorySampler() as again:  # the same recording once more: bounded memory peaks no higher
+        predict_cache(model, cache, work / "preds-2.parquet", stride=stride, batch_size=16)
+    first, second = memory.summary(), again.summary()
     result["predict"] = {"stride": stride, **summary, "seconds": round(seconds, 1),
-                         "agents_per_s": round(summary["agents"] / seconds, 1), "memory": memory.summary()}
+                         "agents_per_s": round(summary["agents"] / seconds, 1), "memory": first,
+                         "second_pass_memory": second,
+                         "second_pass_peak_over_first_mb": round(second["peak_mb"] - first["peak_mb"], 1)}
     recording = read_ngsim(paths[0])[0]
     predictor = Predictor(model, units="m")
     with MemorySampler() as memory:

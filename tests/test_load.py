@@ -10,6 +10,7 @@ import pytest
 
 LOAD = Path(__file__).resolve().parents[1] / "benchmarks" / "load.py"
 GROWTH_BOUND_MB = 150.0  # over the second half of a phase; the model and caches are loaded by then
+SECOND_PASS_BOUND_MB = 50.0  # the second batch pass over the recording above the first's peak
 
 
 def test_load_short_form(tmp_path):
@@ -26,3 +27,5 @@ def test_load_short_form(tmp_path):
         assert phase["memory"]["samples"] >= 2
         assert phase["memory"]["second_half_growth_mb"] < GROWTH_BOUND_MB, phase["memory"]
     assert stream["memory_points"] <= 200 * 31  # the predictor holds 3 s per vehicle on the road
+    # the batch path a second time over the same recording: no higher than the first (no leak)
+    assert predict["second_pass_peak_over_first_mb"] < SECOND_PASS_BOUND_MB, predict

@@ -144,7 +144,7 @@ def run_diagnose(args: argparse.Namespace) -> int:
     from ded.data.scenes import SceneDataset
     from ded.errors import DedError
     from ded.evaluation.diagnostics import diagnose, format_diagnostics
-    from ded.io import atomic_path
+    from ded.evaluation.evaluate import write_result_json
     from ded.models.checkpoint import load_model
 
     check_output_file(args.json, "--json", (".json",))
@@ -159,8 +159,7 @@ def run_diagnose(args: argparse.Namespace) -> int:
     table["checkpoint"] = str(args.checkpoint)
     print(format_diagnostics(table))
     if args.json:
-        with atomic_path(args.json) as temporary:
-            temporary.write_text(json.dumps(table, indent=2) + "\n")
+        write_result_json(table, args.json)
         print(f"diagnostics JSON: {args.json}")
     return 0
 
@@ -170,8 +169,8 @@ def run_replay(args: argparse.Namespace) -> int:
 
     from ded.data.readers import read_ngsim
     from ded.errors import DedError
+    from ded.evaluation.evaluate import write_result_json
     from ded.evaluation.streaming import Predictor, replay_recording
-    from ded.io import atomic_path
 
     check_output_file(args.json, "--json", (".json",))
     if args.threads:
@@ -200,16 +199,15 @@ def run_replay(args: argparse.Namespace) -> int:
           "entered {entered}, left {left}; predictions {predictions:,} ({short_history_predictions:,} from less "
           "than 3 s of history, flagged)".format(**counts))
     if args.json:
-        with atomic_path(args.json) as temporary:
-            temporary.write_text(json.dumps(summary, indent=2) + "\n")
+        write_result_json(summary, args.json)
         print(f"summary JSON: {args.json}")
     return 0
 
 
 def run_export_model(args: argparse.Namespace) -> int:
     from ded.errors import DedError
+    from ded.evaluation.evaluate import write_result_json
     from ded.evaluation.onnx_export import check_onnx, export_onnx, min_agents
-    from ded.io import atomic_path
     from ded.models.checkpoint import load_model
     from ded.models.shipped import checkpoint_or_shipped
 
@@ -244,8 +242,7 @@ def run_export_model(args: argparse.Namespace) -> int:
               f"(trajectories), {worst['probs']:.2e} (probabilities); per scene on 1 thread: onnxruntime "
               f"{check['onnx_ms_median']:.1f} ms, PyTorch {check['torch_ms_median']:.1f} ms")
         if args.json:
-            with atomic_path(args.json) as temporary:
-                temporary.write_text(json.dumps({"onnx": str(path), **check}, indent=2) + "\n")
+            write_result_json({"onnx": str(path), **check}, args.json)
     return 0
 
 
