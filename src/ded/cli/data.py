@@ -46,6 +46,15 @@ def add_parsers(commands) -> None:
     )
     simulate.set_defaults(run=run_simulate)
 
+    convert = commands.add_parser(
+        "convert", help="classic NGSIM .txt files -> one csv in the public export's 25-column layout, with Location"
+    )
+    convert.add_argument("files", nargs="+", type=Path, metavar="FILE")
+    convert.add_argument("--out", required=True, type=Path, metavar="CSV")
+    convert.add_argument("--location", nargs="+", default=["us-101"], metavar="NAME",
+                         help="the Location of every file, or one per file (default us-101)")
+    convert.set_defaults(run=run_convert)
+
     prepare = commands.add_parser(
         "prepare", help="raw NGSIM files (or CS-LSTM's TrainSet/ValSet/TestSet.mat) -> a cache of tracks and scenes"
     )
@@ -65,6 +74,15 @@ def add_parsers(commands) -> None:
     export_mat.add_argument("--data", required=True, type=Path, metavar="CACHE")
     export_mat.add_argument("--out", required=True, type=Path, metavar="DIR", help="folder for the three .mat files")
     export_mat.set_defaults(run=run_export_mat)
+
+
+def run_convert(args: argparse.Namespace) -> int:
+    from ded.data.convert import to_modern_csv
+
+    started = time.perf_counter()
+    rows = to_modern_csv(args.files, args.out, args.location)
+    print(f"wrote {rows:,} rows of {len(args.files)} file(s) to {args.out} in {time.perf_counter() - started:.1f} s")
+    return 0
 
 
 def run_simulate(args: argparse.Namespace) -> int:

@@ -30,10 +30,21 @@ def add_parsers(commands) -> None:
     train.add_argument("--init-from", type=Path, metavar="CKPT",
                        help="start from this checkpoint's weights (fine-tuning); its model config is kept")
     train.add_argument("--no-progress", action="store_true", help="no progress bar")
+    place = train.add_argument_group("where it runs (Lightning's settings; train.batch_size stays the global batch)")
+    # (the choices are checked by ded.training.hardware.Hardware, which the parser must not import)
+    place.add_argument("--accelerator", default="auto", help="auto (a CUDA GPU if there is one), cpu, gpu or cuda")
+    place.add_argument("--devices", type=positive_int, default=1, help="processes per machine (GPUs on a GPU machine)")
+    place.add_argument("--num-nodes", type=positive_int, default=1, help="machines (torchrun or SLURM sets the ranks)")
+    place.add_argument("--strategy", default="auto",
+                       help="auto, ddp (a process per device, gradients all-reduced; the default with more than one) "
+                            "or ddp_spawn")
+    place.add_argument("--precision", default="32-true",
+                       help="32-true, bf16-mixed (mixed precision), 16-mixed (CUDA only) or 64-true")
     train.set_defaults(run=run_train)
 
 
 def run_train(args: argparse.Namespace) -> int:
+    from ded.training.hardware import Hardware
     from ded.training.train import plan_run, train
 
     overrides = list(args.set)
@@ -43,9 +54,13 @@ def run_train(args: argparse.Namespace) -> int:
         overrides.append(f"train.max_minutes={args.max_minutes:g}")
     if args.max_steps is not None:
         overrides.append(f"train.max_steps={args.max_steps}")
+    hardware = Hardware(accelerator=args.accelerator, devices=args.devices, num_nodes=args.num_nodes,
+                        strategy=args.strategy, precision=args.precision)
     plan = plan_run(args.data, args.out, model=args.model, preset=args.config, train_block=args.train_block,
                     overrides=overrides, resume=args.resume, init_from=args.init_from)
-    summary = train(plan, progress=not args.no_progress and sys.stderr.isatty())
+    summary = train(plan, progress=not args.no_progress and sys.stderr.isatty(), hardware=hardware)
+    if "best_checkpoint" not in summary:  # a process of rank > 0: rank 0 reports
+        return 0
     print(
         f"trained {summary['parameters']:,}-parameter {plan.architecture} for {summary['epochs_run']} epochs in "
         f"{summary['train_seconds']:.0f} s; best val RMSE at 5 s {summary['best_val_rmse_5s_m']:.2f} m "

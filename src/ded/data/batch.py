@@ -90,6 +90,11 @@ class Batch:
         eye = torch.eye(self.num_agents, dtype=torch.bool, device=self.position.device)
         return inside & valid & ~eye
 
-    def to(self, device: torch.device | str) -> Batch:
-        """A copy with every tensor on ``device`` (scene_origin stays float64)."""
-        return Batch(**{f.name: getattr(self, f.name).to(device) for f in fields(self)})
+    def to(self, device: torch.device | str, non_blocking: bool = False) -> Batch:
+        """A copy with every tensor on ``device`` (scene_origin stays float64); ``non_blocking`` as
+        torch's (Lightning passes it when it moves a pinned batch to a GPU)."""
+        return Batch(**{f.name: getattr(self, f.name).to(device, non_blocking=non_blocking) for f in fields(self)})
+
+    def pin_memory(self) -> Batch:
+        """A copy in page-locked memory (the DataLoader calls it with ``pin_memory=True``)."""
+        return Batch(**{f.name: getattr(self, f.name).pin_memory() for f in fields(self)})

@@ -119,7 +119,9 @@ def prepare(
     names = [r.name for r in recordings]
     if len(set(names)) != len(names):
         raise DedError(f"two input recordings share a name ({names}); give files distinct names.")
+    read_done = time.perf_counter()
     arrays, counts = _build_arrays(recordings, split_rule)
+    built = time.perf_counter()
     meta = {
         "format_version": FORMAT_VERSION,
         "key": key,
@@ -137,6 +139,7 @@ def prepare(
         ],
         "counts": counts,
         "prepare_seconds": round(time.perf_counter() - started, 3),
+        "phase_seconds": {"read": round(read_done - started, 3), "build": round(built - read_done, 3)},
         **provenance(),
     }
     with atomic_directory(out) as temporary:

@@ -71,10 +71,12 @@ def read_ngsim(path: str | Path, locations: tuple[str, ...] | None = None) -> li
         raise InputFileError(f"{path}: is a folder; expected an NGSIM .txt or .csv file.")
     first_line, header_present = _sniff(path)
     if header_present:
-        frame, line_offset = _read_modern(path, first_line), 2
+        frame, line_offset = _read_modern(path, first_line, locations), 2
     else:
         frame, line_offset = _read_classic(path, first_line), 1
     if len(frame) == 0:
+        if frame.attrs.get("rows_read", 0) > 0:
+            return []  # rows, but none at ``locations``
         raise InputFileError(f"{path}: holds a header but no data rows.")
     _check_values(path, frame, line_offset)
     recordings = _split_recordings(path, frame, line_offset)
@@ -134,8 +136,17 @@ def _read_classic(path: Path, first_line: str) -> pd.DataFrame:
     return frame
 
 
-def _read_modern(path: Path, first_line: str) -> pd.DataFrame:
-    """The modern layout: columns by (case-insensitive) name, empty cells unknown."""
+CSV_CHUNK_ROWS = 1_000_000  # the modern csv is read this many rows at a time
+
+
+def _read_modern(path: Path, first_line: str, locations: tuple[str, ...] | None = None) -> pd.DataFrame:
+    """The modern layout: columns by (case-insensitive) name, empty cells unknown.
+
+    Read ``CSV_CHUNK_ROWS`` rows at a time; with ``locations``, each chunk keeps only the rows of those
+    locations (an empty Location cell is none), so that the rows of other sites (the full export's
+    Lankershim and Peachtree) never accumulate. The frame's index is each row's position among the
+    file's data rows, for error messages.
+    """
     separator = "," if "," in first_line else r"\s+"
     names = [name.strip() for name in (first_line.split(",") if separator == "," else first_line.split())]
     by_lower = {name.lower(): name for name in names}
@@ -151,15 +162,33 @@ def _read_modern(path: Path, first_line: str) -> pd.DataFrame:
     dtypes = {wanted[name]: np.float64 for name in NUMERIC if name in wanted}
     if "Location" in wanted:
         dtypes[wanted["Location"]] = "category"  # a handful of values over millions of rows
+    location = wanted.get("Location")
+    parts, rows_read = [], 0
     try:
-        frame = pd.read_csv(
+        for chunk in pd.read_csv(
             path, sep=separator, usecols=list(wanted.values()), dtype=dtypes, engine="c",
-            skipinitialspace=True, encoding="utf-8-sig",
-        )
+            skipinitialspace=True, encoding="utf-8-sig", chunksize=CSV_CHUNK_ROWS,
+        ):
+            rows_read += len(chunk)
+            if locations is not None and location is not None:
+                column = chunk[location]
+                kept = [c for c in column.cat.categories if str(c).strip().lower() in locations]
+                chunk = chunk[column.isin(kept)]
+            parts.append(chunk)
     except (ValueError, pd.errors.ParserError) as error:
         raise _locate_bad_line(path, error, header=True, columns=None, separator=separator,
                                names=names, wanted=wanted) from None
-    return frame.rename(columns={source: name for name, source in wanted.items()})
+    if not parts:
+        frame = pd.DataFrame({source: pd.Series(dtype=dtypes.get(source, object)) for source in wanted.values()})
+    elif len(parts) == 1:
+        frame = parts[0]
+    else:
+        frame = pd.concat([part.drop(columns=location) if location else part for part in parts])
+        if location is not None:  # each chunk has its own categories
+            frame[location] = pd.api.types.union_categoricals([part[location] for part in parts])
+    frame = frame.rename(columns={source: name for name, source in wanted.items()})
+    frame.attrs["rows_read"] = rows_read  # before the location filter
+    return frame
 
 
 def _check_comma_counts(path: Path, n_fields: int, chunk_bytes: int = 1 << 24) -> None:
@@ -268,9 +297,10 @@ def _check_values(path: Path, frame: pd.DataFrame, line_offset: int) -> None:
         if bad.any():
             row = int(np.flatnonzero(bad)[0])
             shown = "an empty value" if np.isnan(values[row]) else repr(values[row])
+            line = _line_of(path, int(frame.index[row]), line_offset)  # the index: the row's place in the file
             kind = "a finite number" if name in ("Local_X", "Local_Y") else "an integer"
             raise InputFileError(
-                f"{path}, line {_line_of(path, row, line_offset)}: column {name} holds {shown}; "
+                f"{path}, line {line}: column {name} holds {shown}; "
                 f"expected {kind} ({int(bad.sum())} such rows in the file)."
             )
 
@@ -320,7 +350,7 @@ def _split_recordings(path: Path, frame: pd.DataFrame, line_offset: int) -> list
         v, f = vehicle[order], frame_id[order]
         duplicated = np.flatnonzero((v[1:] == v[:-1]) & (f[1:] == f[:-1]))
         if len(duplicated):
-            first, second = sorted((int(order[duplicated[0]]), int(order[duplicated[0] + 1])))
+            first, second = sorted(int(frame.index[order[duplicated[0] + i]]) for i in (0, 1))
             raise InputFileError(
                 f"{path}, lines {_line_of(path, first, line_offset)} and "
                 f"{_line_of(path, second, line_offset)}: vehicle {v[duplicated[0]]} appears twice "

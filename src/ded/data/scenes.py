@@ -143,21 +143,68 @@ def collate_scenes(scenes: Sequence[SceneItem]) -> Batch:
     )
 
 
+def default_workers(accelerator_is_gpu: bool, cpu_count: int | None = None) -> int:
+    """Loader worker processes for ``train.num_workers = -1`` (auto).
+
+    On a CPU run none: the loader builds scenes far faster than a model consumes them on the same
+    cores (benchmarks/out/loader-throughput.json: docs/results.md, "Scale"), and a worker would take a
+    core from the training threads. On a GPU run the model consumes scenes many times faster than one
+    CPU core builds them, so half the cores, at most 8, leaving the rest to the main process.
+    """
+    import os
+
+    cores = cpu_count or os.cpu_count() or 1
+    return min(8, max(1, cores // 2)) if accelerator_is_gpu else 0
+
+
+class ShardSampler(torch.utils.data.Sampler[int]):
+    """Scenes ``rank, rank + world, ...`` of a dataset, in order, nothing repeated: one process's share
+    of an evaluation, so that the shares of every process together are each scene exactly once
+    (torch's DistributedSampler pads with repeats, which would count some targets twice)."""
+
+    def __init__(self, length: int, rank: int, world: int) -> None:
+        if not 0 <= rank < world:
+            raise DedError(f"rank {rank} is outside a world of {world} processes.")
+        self.indices = range(rank, length, world)
+
+    def __iter__(self):
+        return iter(self.indices)
+
+    def __len__(self) -> int:
+        return len(self.indices)
+
+
 def scene_loader(
     dataset: SceneDataset,
     batch_size: int = 16,
     shuffle: bool = False,
     num_workers: int = 0,
     seed: int = 0,
+    shard: tuple[int, int] | None = None,
+    pin_memory: bool = False,
 ) -> DataLoader:
-    """A DataLoader of Batches over the scenes of ``dataset`` (seeded when shuffling)."""
-    generator = torch.Generator().manual_seed(seed) if shuffle else None
+    """A DataLoader of Batches over the scenes of ``dataset`` (seeded when shuffling).
+
+    ``shard = (rank, world)`` gives one of ``world`` processes its share: when shuffling, torch's
+    DistributedSampler (every process the same number of scenes, reshuffled each epoch by the
+    seed and the epoch, which Lightning sets); otherwise a ``ShardSampler`` (each scene exactly once
+    over all processes). ``pin_memory`` pins each batch for fast copies to a GPU.
+    """
+    sampler = None
+    if shard is not None and shard[1] > 1:
+        rank, world = shard
+        sampler = (torch.utils.data.DistributedSampler(dataset, num_replicas=world, rank=rank, shuffle=True,
+                                                       seed=seed, drop_last=True)
+                   if shuffle else ShardSampler(len(dataset), rank, world))
+    generator = torch.Generator().manual_seed(seed) if shuffle and sampler is None else None
     return DataLoader(
         dataset,
         batch_size=batch_size,
-        shuffle=shuffle,
+        shuffle=shuffle and sampler is None,
+        sampler=sampler,
         num_workers=num_workers,
         collate_fn=collate_scenes,
         generator=generator,
         persistent_workers=num_workers > 0,
+        pin_memory=pin_memory,
     )

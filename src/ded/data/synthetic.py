@@ -81,3 +81,57 @@ def synthetic_scene(
         frame=np.int64(1000),
     )
     return collate_scenes([scene])
+
+
+def write_synthetic_recording(
+    path,
+    minutes: float = 2.0,
+    lanes: int = 5,
+    headway_s: float = 2.0,
+    road_ft: float = 2000.0,
+    seed: int = 0,
+    time_offset_ms: int = 1_000_000_000_000,
+) -> int:
+    """A synthetic highway recording in the classic 18-column NGSIM layout, made without SUMO: for
+    checks on machines that have no simulator (``benchmarks/gpu_check.sh``), never for results.
+
+    Vehicles enter each of ``lanes`` lanes every ``headway_s`` on average, drive ``road_ft`` with
+    speeds that oscillate around a lane's mean (so constant velocity is a poor predictor), a third
+    change lane once; 10 Hz frames, feet, ``Global_Time = time_offset_ms + 100 Frame_ID`` (give
+    recordings meant for one csv distinct offsets). With the defaults about 70
+    vehicles are on the road at once. Returns the rows written.
+    """
+    from pathlib import Path
+
+    rng = np.random.default_rng(seed)
+    frames = int(round(minutes * 600))
+    lines: list[str] = []
+    vehicle = 0
+    for lane in range(1, lanes + 1):
+        entry = -rng.uniform(0.0, 60.0)  # s; vehicles already on the road at the start
+        while entry < frames / 10.0:
+            vehicle += 1
+            base = 45.0 + 8.0 * lane + rng.normal(0.0, 4.0)  # ft/s, faster to the left
+            period, phase = rng.uniform(6.0, 14.0), rng.uniform(0.0, 2 * np.pi)
+            t = np.arange(0.0, road_ft / 30.0, 0.1)  # s since entry (long enough to leave the road)
+            speed = base + 12.0 * np.sin(2 * np.pi * t / period + phase)
+            y = np.cumsum(speed) * 0.1
+            frame = np.round((entry + t) * 10.0).astype(np.int64)
+            keep = (y <= road_ft) & (frame >= 0) & (frame < frames)
+            x = np.full(len(t), 12.0 * lane - 6.0)
+            lane_of = np.full(len(t), lane)
+            if vehicle % 3 == 0 and lanes > 1:  # one lane change, to the left unless in the leftmost lane
+                side = 1 if lane < lanes else -1
+                start = rng.uniform(5.0, 25.0)
+                ramp = np.clip((t - start) / 4.0, 0.0, 1.0)
+                x = x + 12.0 * side * (3 * ramp**2 - 2 * ramp**3)
+                lane_of = np.where(ramp > 0.5, lane + side, lane)
+            if keep.sum() >= 2:
+                lines += [
+                    f"{vehicle} {f} {int(keep.sum())} {time_offset_ms + 100 * f} {xx:.3f} {yy:.3f} 0 0 15.0 6.0 2 "
+                    f"{v:.3f} 0.0 {ln} 0 0 0.0 0.0"
+                    for f, xx, yy, v, ln in zip(frame[keep], x[keep], y[keep], speed[keep], lane_of[keep], strict=True)
+                ]
+            entry += rng.uniform(0.5, 1.5) * headway_s
+    Path(path).write_text("\n".join(lines) + "\n")
+    return len(lines)

@@ -57,10 +57,13 @@ def scatter_modes(agent_valid: Tensor, mu: Tensor, sigma: Tensor, rho: Tensor, p
     """The outputs of the A valid agents into a (B, N, ...) Prediction.
 
     mu, sigma (A, K, 25, 2), rho (A, K, 25), probs (A, K); padding gets zero means, unit sigma,
-    zero rho and uniform probabilities.
+    zero rho and uniform probabilities. At least 32-bit whatever autocast made of the inputs (a
+    prediction is scored and exported in full precision).
     """
     b, n = agent_valid.shape
     k = probs.shape[-1]
+    dtype = torch.promote_types(mu.dtype, torch.float32)
+    mu, sigma, rho, probs = mu.to(dtype), sigma.to(dtype), rho.to(dtype), probs.to(dtype)
     out_mu = mu.new_zeros(b, n, *mu.shape[1:])
     out_sigma = mu.new_ones(b, n, *mu.shape[1:])
     out_rho = mu.new_zeros(b, n, *rho.shape[1:])

@@ -8,6 +8,7 @@ import torch
 from torch import Tensor, nn
 
 from ded.models.ded_config import GuidanceConfig
+from ded.models.recurrent import LSTM
 
 
 def window_neighbours(
@@ -54,7 +55,7 @@ class GuidanceExtractor(nn.Module):
             raise ValueError(f"guidance.hidden ({config.hidden}) must be divisible by guidance.heads ({config.heads})")
         self.config = config
         hidden = config.hidden
-        self.lstm = nn.LSTM(feature_dim, hidden, batch_first=True)
+        self.lstm = LSTM(feature_dim, hidden, batch_first=True)
         self.relation = nn.Sequential(nn.Linear(4, hidden), nn.SiLU(), nn.Linear(hidden, hidden))
         self.query = nn.Linear(hidden, hidden)
         self.key = nn.Linear(hidden, hidden)

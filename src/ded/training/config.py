@@ -53,12 +53,14 @@ class TrainConfig:
     patience: int = 6  # early stopping on val RMSE at 5 s
     nll_rule: bool = True  # never select a checkpoint whose val NLL is worse than CV-Kalman's on the same subset
     mirror_lateral: bool = True  # augment: flip the lateral axis of a random half of the training batches
-    num_workers: int = 0
+    num_workers: int = -1  # loader worker processes; -1: ded.data.scenes.default_workers (none on a CPU run)
     threads: int = 0  # torch threads (0: torch's default)
 
     def __post_init__(self) -> None:
         if self.lr_schedule not in ("step", "cosine"):
             raise ValueError(f"unknown lr_schedule {self.lr_schedule!r}; expected step or cosine")
+        if self.num_workers < -1:
+            raise ValueError(f"num_workers must be -1 (auto) or >= 0, got {self.num_workers}")
         if self.lr_schedule == "cosine" and self.max_steps <= 0:
             raise ValueError("lr_schedule cosine needs train.max_steps > 0 (the schedule ends there)")
 

@@ -71,7 +71,10 @@ class TrajectoryLightning(L.LightningModule):
         if self.train_config.mirror_lateral and torch.rand(()) < 0.5:
             batch = mirror_lateral(batch)
         terms = self.model.loss(batch, partition="train")
-        if not bool(torch.isfinite(terms.total.detach())):
+        finite = bool(torch.isfinite(terms.total.detach()))
+        if self.trainer.world_size > 1:  # every process stops together (else the others wait in the all-reduce)
+            finite = self.trainer.strategy.reduce_boolean_decision(finite, all=True)
+        if not finite:
             parts = ", ".join(f"{k} {float(v):.4g}" for k, v in terms.parts.items())
             raise NonFiniteLoss(
                 f"the training loss is {float(terms.total):.4g} at optimiser step {int(self.model.trained_steps) + 1} "
@@ -81,7 +84,7 @@ class TrajectoryLightning(L.LightningModule):
         size = max(terms.targets, 1)
         self.log("train_loss", terms.total, prog_bar=True, batch_size=size)
         self.log_dict({f"train_{k}": v for k, v in terms.parts.items()}, batch_size=size, on_epoch=True,
-                      on_step=False)
+                      on_step=False, sync_dist=True)
         return terms.total
 
     def on_validation_epoch_start(self) -> None:
@@ -98,15 +101,18 @@ class TrajectoryLightning(L.LightningModule):
         scores = self.val_metrics.compute()
         self.val_metrics.reset()
         self.validation_seconds += time.perf_counter() - getattr(self, "_validation_started", time.perf_counter())
-        logged = {f"val_rmse_{h}s": torch.tensor(v) for h, v in zip(range(1, 6), scores["rmse_m"], strict=True)}
-        logged["val_ade"] = torch.tensor(scores["ade_m"])
-        logged["val_min_fde"] = torch.tensor(scores["min_fde_m"])
+        # plain floats: Lightning makes them tensors on this process's device (NCCL reduces no CPU tensor)
+        logged = {f"val_rmse_{h}s": float(v) for h, v in zip(range(1, 6), scores["rmse_m"], strict=True)}
+        logged["val_ade"] = float(scores["ade_m"])
+        logged["val_min_fde"] = float(scores["min_fde_m"])
         if scores["nll"] is not None:
-            logged["val_nll"] = torch.tensor(scores["nll"])
+            logged["val_nll"] = float(scores["nll"])
         if scores["coverage95"] is not None:  # share inside the most likely mode's 95 % ellipse at 5 s
-            logged["val_coverage95_5s"] = torch.tensor(scores["coverage95"][-1])
-        self.log("val_rmse_5s", logged.pop("val_rmse_5s"), prog_bar=True)
-        self.log_dict(logged, prog_bar=False)
+            logged["val_coverage95_5s"] = float(scores["coverage95"][-1])
+        # the metric states were summed over every process, so these values are the same on each
+        # (sync_dist only says so to Lightning: a mean of equal values)
+        self.log("val_rmse_5s", logged.pop("val_rmse_5s"), prog_bar=True, sync_dist=True)
+        self.log_dict(logged, prog_bar=False, sync_dist=True)
 
     def configure_optimizers(self):
         cfg = self.train_config

@@ -17,7 +17,7 @@ from lightning.pytorch.loggers import CSVLogger, TensorBoardLogger
 
 from ded.config import to_dict
 from ded.data.cache import TrajectoryCache
-from ded.data.scenes import SceneDataset, scene_loader
+from ded.data.scenes import SceneDataset, default_workers, scene_loader
 from ded.errors import DedError
 from ded.evaluation.baselines import build_untrained
 from ded.evaluation.evaluate import score_loader
@@ -26,6 +26,8 @@ from ded.models.baselines.cv import ConstantVelocity
 from ded.models.checkpoint import load_checkpoint, save_checkpoint
 from ded.models.registry import TRAINED, build
 from ded.training.config import RunConfig, resolve_run_config
+from ded.training.distributed import ShardedScenes
+from ded.training.hardware import Hardware, global_rank
 from ded.training.module import TrajectoryLightning
 
 MONITOR = "val_rmse_5s"
@@ -44,9 +46,13 @@ class PeriodicCheckpoint(Callback):
         self._last = time.monotonic()
 
     def on_train_batch_end(self, trainer: L.Trainer, module, outputs, batch, batch_index: int) -> None:
-        if self.seconds <= 0 or time.monotonic() - self._last < self.seconds:
+        if self.seconds <= 0:
             return
-        self.save(trainer)
+        due = time.monotonic() - self._last >= self.seconds
+        if trainer.world_size > 1:  # every process saves together (the save is collective), as rank 0 decides
+            due = bool(trainer.strategy.broadcast(due, src=0))
+        if due:
+            self.save(trainer)
 
     def save(self, trainer: L.Trainer) -> None:
         self.path.parent.mkdir(parents=True, exist_ok=True)
@@ -186,15 +192,21 @@ def plan_run(
     return RunPlan(data, out, model, config, resume, Path(init_from) if init_from else None, init_state, best)
 
 
-def train(plan: RunPlan, progress: bool = True) -> dict:
+def train(plan: RunPlan, progress: bool = True, hardware: Hardware | None = None) -> dict:
     """Train, validate each epoch on a strided val subset, early-stop, and export ``OUT/best.pt``.
 
     With ``plan.init_state``, training starts from those weights and endpoint statistics
-    (fine-tuning, e.g. from a model trained on simulated data).
+    (fine-tuning, e.g. from a model trained on simulated data). ``hardware`` places the run
+    (accelerator, processes, machines, precision; ``ded.training.distributed`` states the rules that
+    keep an N-process run the same run as a one-process one); default: one process, 32-bit.
 
-    Returns the training summary that is also written to ``OUT/train-summary.json``.
+    Returns the training summary that is also written to ``OUT/train-summary.json`` (by rank 0).
     """
     data, out, run_config, cfg = plan.data, plan.out, plan.config, plan.config.train
+    hardware = hardware or Hardware()
+    per_device_batch = hardware.per_device_batch(cfg.batch_size)
+    rank0 = global_rank() == 0
+    say = print if rank0 else (lambda *args, **kwargs: None)
     last = out / "lightning" / "last.ckpt"
     if plan.resume and not last.is_file():
         raise DedError(f"{out}: nothing to resume (no lightning/last.ckpt); start without --resume.")
@@ -217,7 +229,7 @@ def train(plan: RunPlan, progress: bool = True) -> dict:
         )
     cv_val_rmse = constant_velocity_rmse(val_set, cfg.batch_size)
     nll_bar = kalman_val_nll(cache, val_set, cfg.batch_size) if cfg.nll_rule else None
-    print(
+    say(
         f"train: {len(train_set):,} scenes (stride {cfg.train_stride}); val: {len(val_set):,} scenes (stride "
         f"{cfg.val_stride}), where constant velocity scores RMSE {' / '.join(f'{v:.2f}' for v in cv_val_rmse)} m"
         + (f" and CV-Kalman NLL {nll_bar:.2f} (a checkpoint with a worse val NLL is never selected)"
@@ -255,9 +267,10 @@ def train(plan: RunPlan, progress: bool = True) -> dict:
                    nll_bar=nll_bar),
         PeriodicCheckpoint(last, cfg.checkpoint_minutes),
     ]
-    with atomic_path(out / RUN_FILE) as temporary:
-        temporary.write_text(json.dumps({"architecture": plan.architecture, "config": to_dict(run_config)}, indent=2)
-                             + "\n")
+    if rank0:
+        with atomic_path(out / RUN_FILE) as temporary:
+            temporary.write_text(json.dumps({"architecture": plan.architecture, "config": to_dict(run_config)},
+                                            indent=2) + "\n")
     # Lightning's start-up chatter (accelerator lines, tips) is not ours to print
     logging.getLogger("lightning.pytorch.utilities.rank_zero").setLevel(logging.WARNING)
     logging.getLogger("lightning.fabric").setLevel(logging.WARNING)
@@ -268,8 +281,8 @@ def train(plan: RunPlan, progress: bool = True) -> dict:
         max_steps=cfg.max_steps if cfg.max_steps > 0 else -1,
         max_time=dt.timedelta(minutes=cfg.max_minutes) if cfg.max_minutes > 0 else None,
         gradient_clip_val=cfg.gradient_clip,
-        accelerator="auto",
-        devices=1 if not torch.cuda.is_available() else "auto",
+        **hardware.trainer_arguments(),
+        use_distributed_sampler=False,  # ShardedScenes shards (validation without DistributedSampler's repeats)
         logger=[CSVLogger(out, name="logs", version=log_version), TensorBoardLogger(out, name="tensorboard", version="")],
         callbacks=callbacks,
         enable_progress_bar=progress,
@@ -280,22 +293,21 @@ def train(plan: RunPlan, progress: bool = True) -> dict:
         log_every_n_steps=10,
         deterministic=False,
     )
-    val_loader = scene_loader(val_set, batch_size=cfg.batch_size, num_workers=cfg.num_workers)
+    on_gpu = torch.cuda.is_available() and hardware.accelerator in ("auto", "gpu", "cuda")
+    workers = cfg.num_workers if cfg.num_workers >= 0 else default_workers(on_gpu)
+    scenes = ShardedScenes(train_set, val_set, per_device_batch, workers, cfg.seed, pin_memory=on_gpu)
     started = time.perf_counter()
     with warnings.catch_warnings():
         warnings.filterwarnings("ignore", message=".*does not have many workers.*")
         warnings.filterwarnings("ignore", message=".*LeafSpec.*")
-        trainer.fit(
-            module,
-            scene_loader(train_set, batch_size=cfg.batch_size, shuffle=True, num_workers=cfg.num_workers, seed=cfg.seed),
-            val_loader,
-            ckpt_path=str(last) if plan.resume else None,
-        )
+        trainer.fit(module, datamodule=scenes, ckpt_path=str(last) if plan.resume else None)
         # the time budget ran out before the first validation, or a step budget ended inside an epoch
         # (its last steps are validated too, so that the final weights can be selected)
         inside_an_epoch = cfg.max_steps > 0 and trainer.global_step % max(int(trainer.num_training_batches), 1) != 0
         if MONITOR not in trainer.callback_metrics or inside_an_epoch:
-            trainer.validate(module, val_loader, verbose=False)
+            trainer.validate(module, datamodule=scenes, verbose=False)
+        if not rank0:  # rank 0 writes what the run leaves
+            return {"out": str(out), "global_rank": global_rank()}
         if not (out / "best.pt").is_file():  # nothing met the rules: the final weights, said so
             callbacks[2].best = float(trainer.callback_metrics[MONITOR])
             reason = (f"the budget ended inside the warm-up (step {model.steps})" if not model.final_regime() else
@@ -313,6 +325,7 @@ def train(plan: RunPlan, progress: bool = True) -> dict:
         "val_seconds": round(module.validation_seconds, 1),
         "hit_time_cap": bool(cfg.max_minutes > 0 and time.perf_counter() - started >= 60.0 * cfg.max_minutes),
         "stopped_early": bool(callbacks[1].stopped_epoch),
+        "hardware": {**hardware.summary(cfg.batch_size), "loader_workers": workers},
         **extra,
         "config": to_dict(run_config),
     }

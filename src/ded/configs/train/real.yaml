@@ -20,5 +20,5 @@ max_steps: 3000
 val_every_steps: 500
 max_minutes: 0
 patience: 1000
-num_workers: 0
+num_workers: -1  # auto: ded.data.scenes.default_workers (none on a CPU run)
 threads: 1

@@ -26,6 +26,7 @@ from ded.data.batch import Batch
 from ded.models.base import LossTerms, Prediction, scatter_modes
 from ded.models.baselines.lstm_gaussian import LSTMBaselineConfig, LSTMGaussianBaseline
 from ded.models.features import scaled_features
+from ded.models.recurrent import LSTM
 from ded.units import FEET_TO_METRES, FUTURE_POINTS
 
 CELL_LONGITUDINAL_M = 15.0 * FEET_TO_METRES
@@ -127,7 +128,7 @@ class ConvSocialLSTM(LSTMGaussianBaseline):
             nn.MaxPool2d((2, 1), padding=(1, 0)),  # -> (5, 1)
         )
         social_dim = config.conv2 * 5
-        self.decoder = nn.LSTM(config.dynamics + social_dim + extra, config.decoder_hidden, batch_first=True)
+        self.decoder = LSTM(config.dynamics + social_dim + extra, config.decoder_hidden, batch_first=True)
         if config.manoeuvres:
             self.lateral = nn.Linear(config.dynamics + social_dim, LATERAL)
             self.longitudinal = nn.Linear(config.dynamics + social_dim, LONGITUDINAL)

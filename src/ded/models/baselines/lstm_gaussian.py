@@ -12,6 +12,7 @@ from ded.models.base import TrajectoryModel
 from ded.models.features import last_step_velocity
 from ded.models.gaussian import bivariate_normal_log_prob, gaussian_head
 from ded.models.paths import path_prior
+from ded.models.recurrent import LSTM
 
 
 @dataclass
@@ -42,7 +43,7 @@ class LSTMGaussianBaseline(TrajectoryModel):
         super().__init__()
         self.config = config
         self.embed = nn.Sequential(nn.Linear(7, config.embedding), nn.LeakyReLU(0.1))
-        self.encoder = nn.LSTM(config.embedding, config.encoder_hidden, batch_first=True)
+        self.encoder = LSTM(config.embedding, config.encoder_hidden, batch_first=True)
 
     def _init_output(self) -> None:
         """The zero-initialised 5-parameter head and its scales."""

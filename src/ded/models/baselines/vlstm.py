@@ -9,12 +9,13 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from torch import Tensor, nn
+from torch import Tensor
 
 from ded.data.batch import Batch
 from ded.models.base import LossTerms, Prediction, scatter_modes
 from ded.models.baselines.lstm_gaussian import LSTMBaselineConfig, LSTMGaussianBaseline
 from ded.models.features import scaled_features
+from ded.models.recurrent import LSTM
 from ded.units import FUTURE_POINTS
 
 
@@ -35,7 +36,7 @@ class VanillaLSTM(LSTMGaussianBaseline):
 
     def __init__(self, config: VLSTMConfig) -> None:
         super().__init__(config)
-        self.decoder = nn.LSTM(config.encoder_hidden, config.decoder_hidden, batch_first=True)
+        self.decoder = LSTM(config.encoder_hidden, config.decoder_hidden, batch_first=True)
         self._init_output()
 
     def decode(self, history: Tensor, valid: Tensor) -> tuple[Tensor, Tensor, Tensor]:

@@ -1,0 +1,142 @@
+"""The full NGSIM's size, both layouts: simulate, convert, `ded prepare` each form, train on the cache.
+
+Usage:
+  python benchmarks/full_size.py [--recordings 10] [--minutes 15.3] [--other 2] [--other-minutes 5]
+      [--train-steps 20] [--work DIR] [--out benchmarks/out/full-size.json]
+
+NGSIM's six highway recordings hold about 11.8 M rows; ``--recordings`` x ``--minutes`` of the default
+scenario (seed 0) make as many. They are prepared (1) as the classic ``.txt`` files and (2) as one
+modern csv in the public export's 25-column layout (``ded convert``), which also holds ``--other``
+recordings (seed 1) under ``Location`` ``lankershim`` that ``prepare`` skips by default, as it skips
+the export's arterial sites. Each ``ded prepare`` runs in a fresh process that reports its wall
+clock, its peak resident memory (``ru_maxrss``) and the cache's own phase times: reading (rows per
+second) and building samples (rows per second). Then ``ded train`` runs ``--train-steps`` steps of
+DED on the classic cache in a fresh process, whose peak resident memory (and, at its end, the
+anonymous and the file-backed part: the cache's pages are file-backed) shows that training reads the
+cache by memory map, not whole. Targets (issue 12): at most 30 s (classic) and 45 s (csv) for
+``prepare``, at most 2 GB peak resident memory for either, on the 2-core machine.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+PREPARE = """
+import json, resource, sys, time
+from ded.data.cache import prepare
+started = time.perf_counter()
+meta = prepare([__import__('pathlib').Path(p) for p in sys.argv[2:]], sys.argv[1], force=True)
+print(json.dumps({"wall_s": round(time.perf_counter() - started, 2), "rows": meta["counts"]["rows"],
+                  "recordings": len(meta["recordings"]), "phase_seconds": meta["phase_seconds"],
+                  "peak_rss_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1)}))
+"""
+
+TRAIN = """
+import json, resource, sys
+from ded.training.train import plan_run, train
+plan = plan_run(sys.argv[1], sys.argv[2], model="ded", train_block="sim",
+                overrides=[f"train.max_steps={sys.argv[3]}", f"train.val_every_steps={sys.argv[3]}",
+                           "train.val_max_scenes=16", "train.threads=1"])
+summary = train(plan, progress=False)
+status = {line.split(":")[0]: int(line.split()[1]) / 1024 for line in open("/proc/self/status")
+          if line.startswith(("RssAnon", "RssFile"))}
+print(json.dumps({"steps": summary["optimiser_steps"], "train_scenes": summary["train_scenes"],
+                  "train_s": summary["train_seconds"],
+                  "peak_rss_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1),
+                  "end_anonymous_mb": round(status.get("RssAnon", 0.0), 1),
+                  "end_file_backed_mb": round(status.get("RssFile", 0.0), 1)}))
+"""
+
+
+def _python(code: str, *args: str) -> dict:
+    done = subprocess.run([sys.executable, "-c", code, *args], capture_output=True, text=True)
+    if done.returncode != 0:
+        raise SystemExit(f"a measured process failed:\n{done.stderr[-3000:]}")
+    return json.loads(done.stdout.strip().splitlines()[-1])
+
+
+def _size_mb(folder: Path) -> float:
+    return round(sum(p.stat().st_size for p in folder.rglob("*") if p.is_file()) / 2**20, 1)
+
+
+def _synthetic(folder: Path, recordings: int, minutes: float, seed: int) -> list[Path]:
+    """Recordings without SUMO (``write_synthetic_recording``): for the short form in the tests."""
+    from ded.data.synthetic import write_synthetic_recording
+
+    folder.mkdir(parents=True, exist_ok=True)
+    paths = [folder / f"synthetic-seed{seed}-rec{i}.txt" for i in range(recordings)]
+    for i, path in enumerate(paths):
+        write_synthetic_recording(path, minutes=minutes, seed=1000 * seed + i,
+                                  time_offset_ms=1_000_000_000_000 + 3_600_000 * (1000 * seed + i))
+    return paths
+
+
+def run(recordings: int, minutes: float, other: int, other_minutes: float, train_steps: int, work: Path,
+        synthetic: bool = False) -> dict:
+    from ded.data.convert import to_modern_csv
+    from ded.provenance import provenance
+
+    began = time.perf_counter()
+    if synthetic:
+        main = _synthetic(work / "sim", recordings, minutes, seed=0)
+        arterial = _synthetic(work / "other", other, other_minutes, seed=1)
+    else:
+        from ded.data.simulator import simulate
+
+        main = simulate(work / "sim", recordings=recordings, minutes=minutes, seed=0)
+        arterial = simulate(work / "other", recordings=other, minutes=other_minutes, seed=1) if other else []
+    simulated = time.perf_counter() - began
+    began = time.perf_counter()
+    csv = work / "ngsim-like-export.csv"
+    csv_rows = to_modern_csv([*main, *arterial], csv, ["us-101"] * len(main) + ["lankershim"] * len(arterial))
+    converted = time.perf_counter() - began
+    result: dict = {"recordings": recordings, "minutes": minutes, "source": "synthetic" if synthetic else "ded simulate",
+                    "simulate_s": round(simulated, 1), "convert_s": round(converted, 1), "csv_rows": csv_rows,
+                    **provenance()}
+    forms = {"classic": (main, sum(p.stat().st_size for p in main)), "csv": ([csv], csv.stat().st_size)}
+    for name, (files, size) in forms.items():
+        cache = work / f"cache-{name}"
+        measured = _python(PREPARE, str(cache), *map(str, files))
+        phases = measured["phase_seconds"]
+        measured.update({
+            "input_mb": round(size / 2**20, 1), "cache_mb": _size_mb(cache),
+            "read_rows_per_s": round(measured["rows"] / max(phases["read"], 1e-9)),
+            "build_rows_per_s": round(measured["rows"] / max(phases["build"], 1e-9)),
+        })
+        result[f"prepare_{name}"] = measured
+    result["other_location_rows_skipped"] = csv_rows - result["prepare_csv"]["rows"]
+    if train_steps > 0:
+        trained = _python(TRAIN, str(work / "cache-classic"), str(work / "run"), str(train_steps))
+        trained["cache_mb"] = result["prepare_classic"]["cache_mb"]
+        result["train"] = trained
+    return result
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--recordings", type=int, default=10)
+    parser.add_argument("--minutes", type=float, default=15.3)
+    parser.add_argument("--other", type=int, default=2, help="recordings at another location (csv only)")
+    parser.add_argument("--other-minutes", type=float, default=5.0)
+    parser.add_argument("--train-steps", type=int, default=20)
+    parser.add_argument("--work", type=Path, help="working folder (default: a temporary one)")
+    parser.add_argument("--out", type=Path, default=Path("benchmarks/out/full-size.json"))
+    args = parser.parse_args()
+    from ded.evaluation.evaluate import write_result_json
+
+    with tempfile.TemporaryDirectory() as temporary:
+        work = args.work or Path(temporary)
+        work.mkdir(parents=True, exist_ok=True)
+        result = run(args.recordings, args.minutes, args.other, args.other_minutes, args.train_steps, work)
+    write_result_json(result, args.out)
+    print(json.dumps(result, indent=2))
+
+
+if __name__ == "__main__":
+    main()
