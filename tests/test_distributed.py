@@ -127,3 +127,12 @@ def test_bad_placement_settings_are_one_line_errors(tiny_cache, tmp_path, capsys
                  "--accelerator", "cpu"]) == 2
     assert "must divide over the 3 processes" in capsys.readouterr().err
     assert not (tmp_path / "r" / "run.json").exists()
+
+
+def test_a_batch_moves_as_lightning_moves_it(tiny_cache):
+    """Lightning moves a batch with ``.to(device, non_blocking=True)``; pinned when the loader pins (GPU runs)."""
+    batch = next(iter(scene_loader(SceneDataset(tiny_cache, "val", stride=10), batch_size=2)))
+    moved = batch.to("cpu", non_blocking=True)
+    assert torch.equal(moved.history, batch.history) and moved.scene_origin.dtype == torch.float64
+    if torch.cuda.is_available():  # pragma: no cover - no GPU here
+        assert batch.pin_memory().history.is_pinned()

@@ -36,8 +36,7 @@ def add_parsers(commands) -> None:
     place.add_argument("--devices", type=positive_int, default=1, help="processes per machine (GPUs on a GPU machine)")
     place.add_argument("--num-nodes", type=positive_int, default=1, help="machines (torchrun or SLURM sets the ranks)")
     place.add_argument("--strategy", default="auto",
-                       help="auto, ddp (a process per device, gradients all-reduced; the default with more than one) "
-                            "or ddp_spawn")
+                       help="auto or ddp (a process per device, gradients all-reduced; the default with more than one)")
     place.add_argument("--precision", default="32-true",
                        help="32-true, bf16-mixed (mixed precision), 16-mixed (CUDA only) or 64-true")
     train.set_defaults(run=run_train)

@@ -12,8 +12,10 @@ from __future__ import annotations
 
 import hashlib
 import json
+import os
 import shutil
 import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -51,6 +53,8 @@ ARRAYS = (
     "frame_tracks",  # (R,) int64, tracks present at each (recording, frame)
 )
 
+
+READ_THREADS = 2  # files read at once by prepare (memory grows with it: one file's parse each)
 
 def cache_key(files: list[Path], split_rule: str, locations: tuple[str, ...] | None) -> str:
     """A digest of what shapes a cache: the files (path, size, mtime), split rule, sampling, format."""
@@ -108,8 +112,11 @@ def prepare(
     if mat_paths:
         recordings = read_cslstm_mat(mat_paths)
     else:
-        for path in paths:
-            found = read_ngsim(path, locations=locations)
+        # the files are parsed side by side (pandas' C parser releases the GIL while it tokenises)
+        workers = max(1, min(len(paths), READ_THREADS, os.cpu_count() or 1))
+        with ThreadPoolExecutor(max_workers=workers) as pool:
+            read = list(pool.map(lambda path: read_ngsim(path, locations=locations), paths))
+        for path, found in zip(paths, read, strict=True):
             if not found:
                 raise DedError(
                     f"{path}: holds no recording at the locations {', '.join(locations or ())}; "

@@ -9,7 +9,7 @@ from dataclasses import asdict, dataclass
 from ded.errors import DedError
 
 ACCELERATORS = ("auto", "cpu", "gpu", "cuda")  # not mps: the caches' positions and the metrics are float64
-STRATEGIES = ("auto", "ddp", "ddp_spawn")
+STRATEGIES = ("auto", "ddp")
 PRECISIONS = ("32-true", "bf16-mixed", "16-mixed", "64-true")
 
 
@@ -52,12 +52,11 @@ class Hardware:
     def trainer_arguments(self) -> dict:
         """The Trainer's keyword arguments for these settings."""
         strategy: object = self.strategy
-        if self.strategy in ("ddp", "ddp_spawn"):
+        if self.strategy == "ddp":
             from lightning.pytorch.strategies import DDPStrategy
 
             # every parameter of every model (DED's variants and regimes too) gets a gradient each step
-            strategy = DDPStrategy(start_method="spawn" if self.strategy == "ddp_spawn" else "popen",
-                                   find_unused_parameters=False)
+            strategy = DDPStrategy(start_method="popen", find_unused_parameters=False)
         accelerator = self.accelerator
         if accelerator == "auto":  # a CUDA GPU if there is one, else the CPU (never Apple's MPS: no float64)
             accelerator = "cuda" if _cuda() else "cpu"

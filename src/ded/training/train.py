@@ -57,7 +57,7 @@ class PeriodicCheckpoint(Callback):
     def save(self, trainer: L.Trainer) -> None:
         self.path.parent.mkdir(parents=True, exist_ok=True)
         temporary = self.path.with_name(f".{self.path.name}.tmp")
-        trainer.save_checkpoint(temporary)
+        trainer.save_checkpoint(temporary, weights_only=False)  # the whole state, for --resume
         if trainer.is_global_zero:
             temporary.replace(self.path)
         self._last = time.monotonic()
@@ -205,8 +205,7 @@ def train(plan: RunPlan, progress: bool = True, hardware: Hardware | None = None
     data, out, run_config, cfg = plan.data, plan.out, plan.config, plan.config.train
     hardware = hardware or Hardware()
     per_device_batch = hardware.per_device_batch(cfg.batch_size)
-    rank0 = global_rank() == 0
-    say = print if rank0 else (lambda *args, **kwargs: None)
+    say = print if global_rank() == 0 else (lambda *args, **kwargs: None)  # the launcher's rank (env)
     last = out / "lightning" / "last.ckpt"
     if plan.resume and not last.is_file():
         raise DedError(f"{out}: nothing to resume (no lightning/last.ckpt); start without --resume.")
@@ -267,10 +266,6 @@ def train(plan: RunPlan, progress: bool = True, hardware: Hardware | None = None
                    nll_bar=nll_bar),
         PeriodicCheckpoint(last, cfg.checkpoint_minutes),
     ]
-    if rank0:
-        with atomic_path(out / RUN_FILE) as temporary:
-            temporary.write_text(json.dumps({"architecture": plan.architecture, "config": to_dict(run_config)},
-                                            indent=2) + "\n")
     # Lightning's start-up chatter (accelerator lines, tips) is not ours to print
     logging.getLogger("lightning.pytorch.utilities.rank_zero").setLevel(logging.WARNING)
     logging.getLogger("lightning.fabric").setLevel(logging.WARNING)
@@ -293,6 +288,10 @@ def train(plan: RunPlan, progress: bool = True, hardware: Hardware | None = None
         log_every_n_steps=10,
         deterministic=False,
     )
+    if trainer.is_global_zero:  # the launcher's ranks are known once the Trainer exists
+        with atomic_path(out / RUN_FILE) as temporary:
+            temporary.write_text(json.dumps({"architecture": plan.architecture, "config": to_dict(run_config)},
+                                            indent=2) + "\n")
     on_gpu = torch.cuda.is_available() and hardware.accelerator in ("auto", "gpu", "cuda")
     workers = cfg.num_workers if cfg.num_workers >= 0 else default_workers(on_gpu)
     scenes = ShardedScenes(train_set, val_set, per_device_batch, workers, cfg.seed, pin_memory=on_gpu)
@@ -306,8 +305,8 @@ def train(plan: RunPlan, progress: bool = True, hardware: Hardware | None = None
         inside_an_epoch = cfg.max_steps > 0 and trainer.global_step % max(int(trainer.num_training_batches), 1) != 0
         if MONITOR not in trainer.callback_metrics or inside_an_epoch:
             trainer.validate(module, datamodule=scenes, verbose=False)
-        if not rank0:  # rank 0 writes what the run leaves
-            return {"out": str(out), "global_rank": global_rank()}
+        if not trainer.is_global_zero:  # rank 0 writes what the run leaves
+            return {"out": str(out), "global_rank": trainer.global_rank}
         if not (out / "best.pt").is_file():  # nothing met the rules: the final weights, said so
             callbacks[2].best = float(trainer.callback_metrics[MONITOR])
             reason = (f"the budget ended inside the warm-up (step {model.steps})" if not model.final_regime() else
