@@ -129,6 +129,49 @@ def test_ragged_row(tmp_path):
         read_ngsim(path)
 
 
+@pytest.mark.parametrize("change, found", [(" 7 7", 20), ("-cut", 17)])
+def test_ragged_classic_row(write_txt, change, found):
+    """The classic reader parses only its columns, so a row with extra or missing trailing fields
+    (even where none of the read columns lies) is found by the separate field count."""
+    lines = straight_vehicle(1, 10, 5, 30.0)
+    lines[2] = lines[2] + change if change != "-cut" else lines[2].rsplit(" ", 1)[0]
+    with pytest.raises(InputFileError, match=rf"line 3: expected 18 whitespace-separated fields "
+                                             rf"\(as on the first line\), found {found}"):
+        read_ngsim(write_txt(lines))
+
+
+@pytest.mark.parametrize("separator", [",", r"\s+"])
+def test_field_count_across_chunk_boundaries(tmp_path, separator):
+    """The vectorised count equals a line split whatever the chunk size (fields cut by a chunk end,
+    blank lines, CRLF, leading blanks, no final newline), and names the same first bad line."""
+    from ded.data.readers import _check_field_counts
+
+    rng = np.random.default_rng(0)
+    lines = []
+    for _ in range(300):
+        fields = [f"{rng.uniform(-1e3, 1e3):.{rng.integers(0, 4)}f}" for _ in range(5)]
+        if separator == ",":
+            lines.append(",".join(fields))
+        else:
+            gaps = [" " * int(rng.integers(1, 4)) if rng.random() < 0.8 else "\t" for _ in range(4)]
+            lead = " " * int(rng.integers(0, 3))
+            lines.append(lead + "".join(f + g for f, g in zip(fields, gaps + [""], strict=True)))
+    for i in rng.choice(len(lines), 20, replace=False):
+        lines[int(i)] = ""  # blank lines are skipped
+    good = tmp_path / "good.txt"
+    good.write_bytes(("\r\n".join(lines)).encode())  # CRLF, no newline at the end
+    for chunk in (1, 7, 64, 1 << 24):
+        _check_field_counts(good, 5, separator, chunk_bytes=chunk)
+    bad_lines = list(lines)
+    first_bad = next(i for i in range(150, 300) if bad_lines[i])
+    bad_lines[first_bad] += ",9" if separator == "," else " 9"
+    bad = tmp_path / "bad.txt"
+    bad.write_bytes(("\n".join(bad_lines) + "\n").encode())
+    for chunk in (1, 13, 1 << 24):
+        with pytest.raises(InputFileError, match=rf"line {first_bad + 1}: expected 5 .* found 6"):
+            _check_field_counts(bad, 5, separator, chunk_bytes=chunk)
+
+
 @pytest.mark.parametrize("value", ["nan", "inf", "-inf"])
 def test_non_finite_coordinates(write_txt, value):
     lines = straight_vehicle(1, 10, 5, 30.0)

@@ -126,6 +126,12 @@ def prepare(
     names = [r.name for r in recordings]
     if len(set(names)) != len(names):
         raise DedError(f"two input recordings share a name ({names}); give files distinct names.")
+    summaries = [
+        {"name": r.name, "source": str(r.source.resolve()), "location": r.location,
+         "time_offset_ms": r.time_offset_ms, "rows": r.num_rows, "vehicles": r.num_vehicles}
+        for r in recordings
+    ]
+    read = found = None  # only ``recordings`` holds the rows now: the build frees each once copied
     read_done = time.perf_counter()
     arrays, counts = _build_arrays(recordings, split_rule)
     built = time.perf_counter()
@@ -139,11 +145,7 @@ def prepare(
         "future_points": FUTURE_POINTS,
         "downsample": DOWNSAMPLE,
         "units": {"positions": "m", "input": "ft"},
-        "recordings": [
-            {"name": r.name, "source": str(r.source.resolve()), "location": r.location,
-             "time_offset_ms": r.time_offset_ms, "rows": r.num_rows, "vehicles": r.num_vehicles}
-            for r in recordings
-        ],
+        "recordings": summaries,
         "counts": counts,
         "prepare_seconds": round(time.perf_counter() - started, 3),
         "phase_seconds": {"read": round(read_done - started, 3), "build": round(built - read_done, 3)},
@@ -218,25 +220,39 @@ SUSPECT_JUMP_M = 10.0  # metres in one 0.1 s frame (360 km/h): no vehicle does t
 
 
 def _build_arrays(recordings: list[Recording], split_rule: str) -> tuple[dict[str, np.ndarray], dict]:
-    """Concatenate recordings, cut tracks at frame gaps, split vehicles, index frames; and count."""
-    rec_index = np.concatenate([np.full(r.num_rows, i, dtype=np.int64) for i, r in enumerate(recordings)])
-    vehicle = np.concatenate([r.vehicle_id for r in recordings])
-    frame = np.concatenate([r.frame for r in recordings])
-    positions = np.stack(
-        [np.concatenate([r.x_m for r in recordings]), np.concatenate([r.y_m for r in recordings])], axis=1
-    ).astype(np.float32)
-    lane = np.concatenate([r.lane_id for r in recordings]).astype(np.int16)
-    partition_of_row = np.concatenate([
-        split_vehicles(r.vehicle_id, split_rule) if r.partition is None else r.partition.astype(np.int8)
-        for r in recordings
-    ])
+    """Concatenate recordings, cut tracks at frame gaps, split vehicles, index frames; and count.
+    ``recordings`` is emptied (each recording is released once its rows are copied).
+
+    Memory is what bounds ``prepare`` at NGSIM's size (this phase, not the parse, holds its peak):
+    each row column is filled in place, once, in the narrowest type that holds it, and the stored
+    arrays keep their types.
+    """
+    stray, names = _stray_recordings(recordings), [r.name for r in recordings]
+    n_rows = sum(r.num_rows for r in recordings)
+    rec_index = np.empty(n_rows, dtype=np.int32)
+    vehicle = np.empty(n_rows, dtype=np.int64)
+    frame = np.empty(n_rows, dtype=np.int64)
+    positions = np.empty((n_rows, 2), dtype=np.float32)
+    lane = np.empty(n_rows, dtype=np.int16)
+    partition_of_row = np.empty(n_rows, dtype=np.int8)
+    at = 0
+    for i in range(len(recordings)):
+        r = recordings.pop(0)  # the list is consumed: a recording's rows are freed once copied
+        rows = slice(at, at + r.num_rows)
+        rec_index[rows], vehicle[rows], frame[rows], lane[rows] = i, r.vehicle_id, r.frame, r.lane_id
+        positions[rows, 0], positions[rows, 1] = r.x_m, r.y_m
+        partition_of_row[rows] = split_vehicles(r.vehicle_id, split_rule) if r.partition is None else r.partition
+        at += r.num_rows
+    r = None  # the last recording too
 
     # rows are sorted by (vehicle, frame) inside each recording: a track starts where the vehicle
     # or recording changes or a frame is skipped, and where a vehicle jumps farther in one frame than
     # any vehicle can drive (a suspect row: reported, and no history or future spans it)
     new_track = np.ones(len(frame), dtype=bool)
     same = (rec_index[1:] == rec_index[:-1]) & (vehicle[1:] == vehicle[:-1]) & (frame[1:] == frame[:-1] + 1)
-    step = np.hypot(*np.diff(positions.astype(np.float64), axis=0).T)  # (R - 1,) m between consecutive rows
+    # (R - 1,) m between consecutive rows, from the stored float32 positions (a float32 difference
+    # errs by under 1e-4 m on NGSIM's roads: nothing next to the 10 m threshold)
+    step = np.hypot(np.diff(positions[:, 0]), np.diff(positions[:, 1]))
     jump = same & (step > SUSPECT_JUMP_M)
     new_track[1:] = ~same | jump
     track_row_start = np.flatnonzero(new_track)
@@ -256,24 +272,24 @@ def _build_arrays(recordings: list[Recording], split_rule: str) -> tuple[dict[st
         "track_length": track_length.astype(np.int64),
         "track_first_frame": frame[track_row_start],
         "track_vehicle_id": vehicle[track_row_start],
-        "track_recording": rec_index[track_row_start],
+        "track_recording": rec_index[track_row_start].astype(np.int64),
         "track_partition": partition_of_row[track_row_start],
-        "frame_key_recording": key_rec[starts],
+        "frame_key_recording": key_rec[starts].astype(np.int64),
         "frame_key_frame": key_frame[starts],
         "frame_offsets": np.append(starts, len(order)).astype(np.int64),
         "frame_tracks": track_of_row[order].astype(np.int64),
     }
-    vehicle_key = rec_index * (1 << 40) + vehicle
+    vehicle_key = rec_index.astype(np.int64) * (1 << 40) + vehicle
     counts = {
-        "recordings": len(recordings),
+        "recordings": len(names),
         "rows": int(len(frame)),
         "vehicles": int(len(np.unique(vehicle_key))),
         "segments": int(len(track_row_start)),
         "segment_splits": int(len(track_row_start) - len(np.unique(vehicle_key))),
-        **_stray_recordings(recordings),
+        **stray,
         "suspect_jumps": int(jump.sum()),
         "suspect_examples": [
-            {"recording": recordings[int(rec_index[i + 1])].name, "vehicle": int(vehicle[i + 1]),
+            {"recording": names[int(rec_index[i + 1])], "vehicle": int(vehicle[i + 1]),
              "frame": int(frame[i + 1]), "metres": round(float(step[i]), 1)}
             for i in np.flatnonzero(jump)[:5]
         ],

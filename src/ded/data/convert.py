@@ -17,14 +17,13 @@ import pandas as pd
 import pyarrow as pa
 import pyarrow.csv as pacsv
 
-from ded.data.readers import REQUIRED, InputFileError, _locate_bad_line, _sniff
+from ded.data.readers import CLASSIC_COLUMNS, REQUIRED, InputFileError, _locate_bad_line, _sniff
 from ded.io import atomic_path
 
-CLASSIC_COLUMNS = ("Vehicle_ID", "Frame_ID", "Total_Frames", "Global_Time", "Local_X", "Local_Y", "Global_X",
-                   "Global_Y", "v_length", "v_Width", "v_Class", "v_Vel", "v_Acc", "Lane_ID", "Preceding",
-                   "Following", "Space_Headway", "Time_Headway")
+EXPORT_SPELLING = {"v_Length": "v_length"}  # the public export's header spells these so
 ARTERIAL_COLUMNS = ("O_Zone", "D_Zone", "Int_ID", "Section_ID", "Direction", "Movement")
-MODERN_COLUMNS = (*CLASSIC_COLUMNS[:14], *ARTERIAL_COLUMNS, *CLASSIC_COLUMNS[14:], "Location")  # 25
+_EXPORT_CLASSIC = tuple(EXPORT_SPELLING.get(name, name) for name in CLASSIC_COLUMNS)
+MODERN_COLUMNS = (*_EXPORT_CLASSIC[:14], *ARTERIAL_COLUMNS, *_EXPORT_CLASSIC[14:], "Location")  # 25
 INTEGER_COLUMNS = {"Vehicle_ID", "Frame_ID", "Total_Frames", "Global_Time", "v_Class", "Lane_ID", "Preceding",
                    "Following"}
 CHUNK_ROWS = 1_000_000
@@ -64,7 +63,7 @@ def _convert_one(path: Path, location: str, schema: pa.Schema, writer: pacsv.CSV
         for chunk in pd.read_csv(path, sep=r"\s+", header=None, engine="c", chunksize=CHUNK_ROWS, dtype=np.float64):
             if chunk.shape[1] != len(CLASSIC_COLUMNS) or chunk.iloc[:, -1].isna().any():
                 raise _locate_bad_line(path, ValueError("ragged rows"), header=False, columns=required)
-            chunk.columns = list(CLASSIC_COLUMNS)
+            chunk.columns = list(_EXPORT_CLASSIC)
             n = len(chunk)
             arrays = []
             for column in MODERN_COLUMNS:

@@ -124,15 +124,16 @@ def _read_classic(path: Path, first_line: str) -> pd.DataFrame:
                 f"(column {needed[name] + 1} of the classic 18-column layout) is missing."
             )
     usecols = {name: i for name, i in needed.items() if i < n_fields}
+    _check_field_counts(path, n_fields, separator=r"\s+")  # usecols below would not see a ragged row
+    ordered = sorted(usecols.items(), key=lambda item: item[1])
     try:
-        # every column is read (not usecols) so that a row with too many fields is an error
-        frame = pd.read_csv(path, sep=r"\s+", header=None, dtype=np.float64, engine="c")
+        frame = pd.read_csv(
+            path, sep=r"\s+", header=None, usecols=[i for _, i in ordered], dtype=np.float64, engine="c",
+        )
     except (ValueError, pd.errors.ParserError) as error:
         raise _locate_bad_line(path, error, header=False, columns=usecols) from None
-    if frame.shape[1] != n_fields or frame.iloc[:, -1].isna().any():  # a row with too few fields
-        raise _locate_bad_line(path, ValueError("ragged rows"), header=False, columns=usecols)
-    frame = frame.iloc[:, sorted(usecols.values())]
-    frame.columns = [name for name, _ in sorted(usecols.items(), key=lambda item: item[1])]
+    frame = frame[[i for _, i in ordered]]
+    frame.columns = [name for name, _ in ordered]
     return frame
 
 
@@ -158,7 +159,7 @@ def _read_modern(path: Path, first_line: str, locations: tuple[str, ...] | None 
             )
     wanted = {name: by_lower[name.lower()] for name in REQUIRED + OPTIONAL if name.lower() in by_lower}
     if separator == ",":
-        _check_comma_counts(path, len(names))
+        _check_field_counts(path, len(names), separator=",")
     dtypes = {wanted[name]: np.float64 for name in NUMERIC if name in wanted}
     if "Location" in wanted:
         dtypes[wanted["Location"]] = "category"  # a handful of values over millions of rows
@@ -191,38 +192,67 @@ def _read_modern(path: Path, first_line: str, locations: tuple[str, ...] | None 
     return frame
 
 
-def _check_comma_counts(path: Path, n_fields: int, chunk_bytes: int = 1 << 24) -> None:
-    """Every non-blank line of a csv has ``n_fields`` fields (pandas' usecols would ignore extras).
+_SPACE = np.zeros(256, dtype=bool)
+_SPACE[[9, 11, 12, 13, 32]] = True  # what the C parser's whitespace separator skips (newline apart)
 
-    Vectorised over the memory-mapped bytes, chunk by chunk; NGSIM csv files hold no quoted commas.
+
+def _check_field_counts(path: Path, n_fields: int, separator: str, chunk_bytes: int = 1 << 22) -> None:
+    """Every non-blank line has ``n_fields`` fields (pandas' usecols would ignore a ragged row).
+
+    Vectorised over the file's bytes, read chunk by chunk into one buffer (not memory-mapped: mapped
+    pages would stay resident and count against prepare's memory). With ``separator=","`` a field is what
+    lies between commas (NGSIM csv files hold no quoted commas); otherwise fields are runs of
+    non-whitespace, as ``sep=r"\\s+"`` splits them. Blank lines are skipped, as pandas skips them.
     """
-    data = np.memmap(path, dtype=np.uint8, mode="r")
+    size = path.stat().st_size
+    by_comma = separator == ","
     lines_done = 0  # complete lines before the current chunk
     previous_end = -1  # global position of the last newline seen
-    commas_before = 0  # commas between previous_end and the current chunk
-    for start in range(0, len(data), chunk_bytes):
-        chunk = np.asarray(data[start : start + chunk_bytes])
-        newlines = np.flatnonzero(chunk == 10)
-        if start + len(chunk) == len(data) and chunk[-1] != 10:
-            newlines = np.append(newlines, len(chunk))  # the last line has no newline
-        commas = np.flatnonzero(chunk == 44)
-        commas_upto = np.searchsorted(commas, newlines)  # commas in the chunk before each newline
-        per_line = np.diff(commas_upto, prepend=0)
-        per_line[:1] += commas_before
-        ends = newlines + start
-        lengths = np.diff(ends, prepend=previous_end)  # including the newline itself
-        bad = np.flatnonzero((per_line != n_fields - 1) & (lengths > 2))  # skip blank lines
-        if len(bad):
-            raise InputFileError(
-                f"{path}, line {lines_done + int(bad[0]) + 1}: expected {n_fields} comma-separated "
-                f"fields (as in the header), found {int(per_line[bad[0]]) + 1}."
-            )
-        if len(newlines):
-            lines_done += len(newlines)
-            previous_end = int(ends[-1])
-            commas_before = len(commas) - int(commas_upto[-1])
-        else:
-            commas_before += len(commas)
+    marks_before = 0  # field marks (commas, or field starts) between previous_end and the chunk
+    previous_in_field = False  # whether the byte before the chunk belongs to a field
+    buffer = bytearray(min(chunk_bytes, size))
+    with path.open("rb") as handle:
+        for start in range(0, size, chunk_bytes):
+            got = handle.readinto(buffer)
+            if not got:  # the file shrank while being read
+                break
+            chunk = np.frombuffer(buffer, dtype=np.uint8, count=got)
+            newline = chunk == 10
+            newlines = np.flatnonzero(newline)
+            if start + len(chunk) >= size and chunk[-1] != 10:
+                newlines = np.append(newlines, len(chunk))  # the last line has no newline
+            if by_comma:
+                marks = np.flatnonzero(chunk == 44)
+            else:
+                in_field = ~(_SPACE[chunk] | newline)
+                before = np.concatenate(([previous_in_field], in_field[:-1]))
+                marks = np.flatnonzero(in_field & ~before)  # where a field starts
+                previous_in_field = bool(in_field[-1])
+            marks_upto = np.searchsorted(marks, newlines)  # marks in the chunk before each newline
+            per_line = np.diff(marks_upto, prepend=0)
+            per_line[:1] += marks_before
+            ends = newlines + start
+            if by_comma:
+                fields = per_line + 1
+                lengths = np.diff(ends, prepend=previous_end)  # including the newline itself
+                blank = lengths <= 2
+            else:
+                fields = per_line
+                blank = per_line == 0
+            bad = np.flatnonzero((fields != n_fields) & ~blank)
+            if len(bad):
+                kind = "comma-separated fields (as in the header)" if by_comma else (
+                    "whitespace-separated fields (as on the first line)")
+                raise InputFileError(
+                    f"{path}, line {lines_done + int(bad[0]) + 1}: expected {n_fields} {kind}, "
+                    f"found {int(fields[bad[0]])}."
+                )
+            if len(newlines):
+                lines_done += len(newlines)
+                previous_end = int(ends[-1])
+                marks_before = len(marks) - int(marks_upto[-1])
+            else:
+                marks_before += len(marks)
 
 
 def _locate_bad_line(

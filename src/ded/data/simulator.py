@@ -25,6 +25,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from ded.data.readers import CLASSIC_COLUMNS
 from ded.data.sumo_scenario import (
     V_CLASSES,
     ScenarioConfig,
@@ -39,10 +40,7 @@ __all__ = ["ScenarioConfig", "load_scenario", "simulate", "sumo_binaries"]
 
 log = logging.getLogger(__name__)
 
-NGSIM_COLUMNS = (
-    "Vehicle_ID Frame_ID Total_Frames Global_Time Local_X Local_Y Global_X Global_Y v_Length "
-    "v_Width v_Class v_Vel v_Acc Lane_ID Preceding Following Space_Headway Time_Headway"
-).split()
+NGSIM_COLUMNS = CLASSIC_COLUMNS  # the 18 columns written, in order
 DECIMALS = {"Local_X": 3, "Local_Y": 3, "Global_X": 3, "Global_Y": 3, "v_Length": 1, "v_Width": 1,
             "v_Vel": 2, "v_Acc": 2, "Space_Headway": 2, "Time_Headway": 2}
 NO_HEADWAY_S = 9999.99  # NGSIM's Time_Headway of a stopped vehicle with a leader

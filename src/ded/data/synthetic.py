@@ -101,11 +101,12 @@ def write_synthetic_recording(
     recordings meant for one csv distinct offsets). With the defaults about 70
     vehicles are on the road at once. Returns the rows written.
     """
-    from pathlib import Path
+    from ded.data.simulator import NGSIM_COLUMNS, write_classic_txt
 
     rng = np.random.default_rng(seed)
     frames = int(round(minutes * 600))
-    lines: list[str] = []
+    parts: dict[str, list[np.ndarray]] = {"Vehicle_ID": [], "Frame_ID": [], "Total_Frames": [], "Local_X": [],
+                                          "Local_Y": [], "v_Vel": [], "Lane_ID": []}
     vehicle = 0
     for lane in range(1, lanes + 1):
         entry = -rng.uniform(0.0, 60.0)  # s; vehicles already on the road at the start
@@ -126,12 +127,19 @@ def write_synthetic_recording(
                 ramp = np.clip((t - start) / 4.0, 0.0, 1.0)
                 x = x + 12.0 * side * (3 * ramp**2 - 2 * ramp**3)
                 lane_of = np.where(ramp > 0.5, lane + side, lane)
-            if keep.sum() >= 2:
-                lines += [
-                    f"{vehicle} {f} {int(keep.sum())} {time_offset_ms + 100 * f} {xx:.3f} {yy:.3f} 0 0 15.0 6.0 2 "
-                    f"{v:.3f} 0.0 {ln} 0 0 0.0 0.0"
-                    for f, xx, yy, v, ln in zip(frame[keep], x[keep], y[keep], speed[keep], lane_of[keep], strict=True)
-                ]
+            n = int(keep.sum())
+            if n >= 2:
+                for name, values in (("Vehicle_ID", np.full(n, vehicle)), ("Frame_ID", frame[keep]),
+                                     ("Total_Frames", np.full(n, n)), ("Local_X", x[keep]), ("Local_Y", y[keep]),
+                                     ("v_Vel", speed[keep]), ("Lane_ID", lane_of[keep])):
+                    parts[name].append(values)
             entry += rng.uniform(0.5, 1.5) * headway_s
-    Path(path).write_text("\n".join(lines) + "\n")
-    return len(lines)
+    columns = {name: np.concatenate(values) if values else np.zeros(0) for name, values in parts.items()}
+    rows = len(columns["Vehicle_ID"])
+    columns["Global_Time"] = time_offset_ms + 100 * columns["Frame_ID"].astype(np.int64)
+    constants = {"v_Length": 15.0, "v_Width": 6.0, "v_Class": 2}
+    for name in NGSIM_COLUMNS:
+        if name not in columns:
+            columns[name] = np.full(rows, constants.get(name, 0))
+    write_classic_txt(path, columns)
+    return rows
