@@ -28,29 +28,30 @@ import time
 from pathlib import Path
 
 PREPARE = """
-import json, resource, sys, time
+import json, sys, time
 from ded.data.cache import prepare
+from ded.io import peak_resident_mb
 started = time.perf_counter()
 meta = prepare([__import__('pathlib').Path(p) for p in sys.argv[2:]], sys.argv[1], force=True)
 print(json.dumps({"wall_s": round(time.perf_counter() - started, 2), "rows": meta["counts"]["rows"],
                   "recordings": len(meta["recordings"]), "phase_seconds": meta["phase_seconds"],
-                  "peak_rss_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1)}))
+                  "peak_rss_mb": round(peak_resident_mb(), 1)}))
 """
 
 TRAIN = """
-import json, resource, sys
+import json, sys
+from ded.io import peak_resident_mb, resident_mb
 from ded.training.train import plan_run, train
 plan = plan_run(sys.argv[1], sys.argv[2], model="ded", train_block="sim",
                 overrides=[f"train.max_steps={sys.argv[3]}", f"train.val_every_steps={sys.argv[3]}",
                            "train.val_max_scenes=16", "train.threads=1"])
 summary = train(plan, progress=False)
-status = {line.split(":")[0]: int(line.split()[1]) / 1024 for line in open("/proc/self/status")
-          if line.startswith(("RssAnon", "RssFile"))}
+status = resident_mb("RssAnon", "RssFile")
 print(json.dumps({"steps": summary["optimiser_steps"], "train_scenes": summary["train_scenes"],
                   "train_s": summary["train_seconds"],
-                  "peak_rss_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1),
-                  "end_anonymous_mb": round(status.get("RssAnon", 0.0), 1),
-                  "end_file_backed_mb": round(status.get("RssFile", 0.0), 1)}))
+                  "peak_rss_mb": round(peak_resident_mb(), 1),
+                  "end_anonymous_mb": round(status["RssAnon"], 1),
+                  "end_file_backed_mb": round(status["RssFile"], 1)}))
 """
 
 

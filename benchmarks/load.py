@@ -19,50 +19,8 @@ from __future__ import annotations
 import argparse
 import json
 import tempfile
-import threading
 import time
 from pathlib import Path
-
-import numpy as np
-
-
-def resident_mb() -> float:
-    """The process's resident memory now (VmRSS, MB)."""
-    for line in Path("/proc/self/status").read_text().splitlines():
-        if line.startswith("VmRSS:"):
-            return int(line.split()[1]) / 1024.0
-    return float("nan")  # pragma: no cover - not Linux
-
-
-class MemorySampler:
-    """Samples ``resident_mb`` every ``interval`` seconds in a thread while inside the ``with`` block."""
-
-    def __init__(self, interval: float = 0.2) -> None:
-        self.interval = interval
-        self.samples: list[float] = []
-        self._stop = threading.Event()
-
-    def __enter__(self) -> MemorySampler:
-        self.samples.append(resident_mb())
-        self._thread = threading.Thread(target=self._run, daemon=True)
-        self._thread.start()
-        return self
-
-    def _run(self) -> None:
-        while not self._stop.wait(self.interval):
-            self.samples.append(resident_mb())
-
-    def __exit__(self, *exc) -> None:
-        self._stop.set()
-        self._thread.join()
-        self.samples.append(resident_mb())
-
-    def summary(self) -> dict:
-        values = np.asarray(self.samples)
-        half = values[len(values) // 2:]
-        return {"start_mb": round(float(values[0]), 1), "peak_mb": round(float(values.max()), 1),
-                "end_mb": round(float(values[-1]), 1), "samples": len(values),
-                "second_half_growth_mb": round(float(half.max() - half[0]), 1)}
 
 
 def run(minutes: float, stride: int, every: int, work: Path) -> dict:
@@ -73,6 +31,7 @@ def run(minutes: float, stride: int, every: int, work: Path) -> dict:
     from ded.data.simulator import simulate
     from ded.evaluation.predict import predict_cache
     from ded.evaluation.streaming import Predictor, replay_recording
+    from ded.io import MemorySampler
     from ded.models.checkpoint import load_model
     from ded.models.shipped import shipped_checkpoint
     from ded.provenance import provenance

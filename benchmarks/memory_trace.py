@@ -20,7 +20,6 @@ from __future__ import annotations
 import argparse
 import ctypes
 import json
-import threading
 import time
 from pathlib import Path
 
@@ -32,10 +31,9 @@ M_MMAP_THRESHOLD = -3  # glibc's mallopt parameter
 def _status() -> dict[str, float]:
     import pyarrow as pa
 
-    values = {line.split(":")[0]: int(line.split()[1]) / 1024 for line in Path("/proc/self/status").read_text()
-              .splitlines() if line.startswith(("RssAnon", "RssFile"))}
-    values["arrow"] = pa.total_allocated_bytes() / 2**20
-    return values
+    from ded.io import resident_mb
+
+    return {**resident_mb("RssAnon", "RssFile"), "arrow": pa.total_allocated_bytes() / 2**20}
 
 
 def run(minutes: float, passes: int, stride: int, writer: bool, mmap_threshold: int | None, work: Path) -> dict:
@@ -45,7 +43,7 @@ def run(minutes: float, passes: int, stride: int, writer: bool, mmap_threshold: 
     from ded.data.scenes import SceneDataset, scene_loader
     from ded.data.simulator import simulate
     from ded.evaluation.predict import predict_cache
-    from ded.io import release_memory
+    from ded.io import MemorySampler, release_memory
     from ded.models.checkpoint import load_model
     from ded.models.shipped import shipped_checkpoint
     from ded.provenance import provenance
@@ -61,28 +59,19 @@ def run(minutes: float, passes: int, stride: int, writer: bool, mmap_threshold: 
     result = {"minutes": minutes, "rows": int(cache.meta["counts"]["rows"]), "stride": stride, "writer": writer,
               "mmap_threshold": mmap_threshold, "threads": 1, "passes": [], **provenance()}
     for index in range(passes):
-        samples: list[dict] = []
-        stop = threading.Event()
-
-        def sample(samples=samples, stop=stop) -> None:
-            while not stop.wait(0.2):
-                samples.append(_status())
-
-        thread = threading.Thread(target=sample, daemon=True)
-        thread.start()
-        began = time.perf_counter()
-        if writer:
-            predict_cache(model, cache, work / f"preds-{index}.parquet", stride=stride, batch_size=16)
-        else:
-            dataset = SceneDataset(cache, partition="all", stride=stride, require_future=False)
-            with torch.inference_mode():
-                for number, batch in enumerate(scene_loader(dataset, batch_size=16)):
-                    model.predict(batch, batch.agent_valid & batch.history_valid.all(dim=-1), noise_seed=0)
-                    if number % 10 == 9:
-                        release_memory()
-        seconds = time.perf_counter() - began
-        stop.set()
-        thread.join()
+        with MemorySampler(sample=_status) as sampler:
+            began = time.perf_counter()
+            if writer:
+                predict_cache(model, cache, work / f"preds-{index}.parquet", stride=stride, batch_size=16)
+            else:
+                dataset = SceneDataset(cache, partition="all", stride=stride, require_future=False)
+                with torch.inference_mode():
+                    for number, batch in enumerate(scene_loader(dataset, batch_size=16)):
+                        model.predict(batch, batch.agent_valid & batch.history_valid.all(dim=-1), noise_seed=0)
+                        if number % 10 == 9:
+                            release_memory()
+            seconds = time.perf_counter() - began
+        samples = sampler.samples
         anonymous = np.array([s.get("RssAnon", 0.0) for s in samples] or [0.0])
         windows = np.array_split(anonymous, 8)
         result["passes"].append({

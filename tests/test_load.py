@@ -29,3 +29,24 @@ def test_load_short_form(tmp_path):
     assert stream["memory_points"] <= 200 * 31  # the predictor holds 3 s per vehicle on the road
     # the batch path a second time over the same recording: no higher than the first (no leak)
     assert predict["second_pass_peak_over_first_mb"] < SECOND_PASS_BOUND_MB, predict
+
+
+def test_the_memory_readers_see_an_allocation():
+    """``ded.io``'s readers (what every benchmark samples): a 200 MB array held shows in VmRSS, in the
+    anonymous part, in the peak and in a sampler's summary; NaN only for a field /proc does not have."""
+    import numpy as np
+
+    from ded.io import MemorySampler, peak_resident_mb, resident_mb
+
+    before = resident_mb()
+    fields = resident_mb("RssAnon", "RssFile", "NoSuchField")
+    assert fields["RssAnon"] > 0 and fields["RssFile"] > 0 and np.isnan(fields["NoSuchField"])
+    with MemorySampler(interval=0.01) as sampler:
+        held = np.ones(200 * 2**20 // 8)  # written, so resident
+        while len(sampler.samples) < 4:
+            pass
+    summary = sampler.summary()
+    assert resident_mb() - before > 150 and resident_mb("RssAnon")["RssAnon"] > 150
+    assert summary["peak_mb"] - summary["start_mb"] > 150 and summary["samples"] >= 4
+    assert peak_resident_mb() >= summary["peak_mb"] - 1
+    del held

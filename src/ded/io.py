@@ -97,3 +97,62 @@ def release_memory() -> None:
 
 
 _TRIM = None
+
+
+def resident_mb(*fields: str) -> dict[str, float] | float:
+    """The process's resident memory now, MB, from ``/proc/self/status``: ``VmRSS`` alone (a float), or
+    the named fields (``RssAnon``, ``RssFile``, ``VmHWM``, ...) as a dict. NaN off Linux."""
+    wanted = fields or ("VmRSS",)
+    values = dict.fromkeys(wanted, float("nan"))
+    try:
+        lines = Path("/proc/self/status").read_text().splitlines()
+    except OSError:  # pragma: no cover - not Linux
+        lines = []
+    for line in lines:
+        name = line.split(":", 1)[0]
+        if name in values:
+            values[name] = int(line.split()[1]) / 1024.0
+    return values if fields else values["VmRSS"]
+
+
+def peak_resident_mb() -> float:
+    """The process's peak resident memory so far (``ru_maxrss``), MB."""
+    import resource
+
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+
+
+class MemorySampler:
+    """Samples ``resident_mb()`` every ``interval`` seconds in a thread while inside the ``with`` block
+    (or ``sample()``, a function returning a dict, for other readings); ``summary()`` of VmRSS."""
+
+    def __init__(self, interval: float = 0.2, sample=None) -> None:
+        import threading
+
+        self.interval = interval
+        self.sample = sample or resident_mb
+        self.samples: list = []
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+
+    def __enter__(self) -> MemorySampler:
+        self.samples.append(self.sample())
+        self._thread.start()
+        return self
+
+    def _run(self) -> None:
+        while not self._stop.wait(self.interval):
+            self.samples.append(self.sample())
+
+    def __exit__(self, *exc) -> None:
+        self._stop.set()
+        self._thread.join()
+        self.samples.append(self.sample())
+
+    def summary(self) -> dict:
+        """Start, peak and end (MB), the number of samples and the growth over the second half."""
+        values = [float(v) for v in self.samples]
+        half = values[len(values) // 2:]
+        return {"start_mb": round(values[0], 1), "peak_mb": round(max(values), 1), "end_mb": round(values[-1], 1),
+                "samples": len(values), "second_half_growth_mb": round(max(half) - half[0], 1)}
+

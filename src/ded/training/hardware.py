@@ -49,6 +49,12 @@ class Hardware:
             )
         return global_batch // self.world_size
 
+    @property
+    def uses_cuda(self) -> bool:
+        """Whether the run lands on CUDA GPUs (pinned loaders, workers): ``auto``, ``gpu`` or ``cuda``
+        with a CUDA device present."""
+        return self.accelerator in ("auto", "gpu", "cuda") and _cuda()
+
     def trainer_arguments(self) -> dict:
         """The Trainer's keyword arguments for these settings."""
         strategy: object = self.strategy
@@ -59,7 +65,7 @@ class Hardware:
             strategy = DDPStrategy(start_method="popen", find_unused_parameters=False)
         accelerator = self.accelerator
         if accelerator == "auto":  # a CUDA GPU if there is one, else the CPU (never Apple's MPS: no float64)
-            accelerator = "cuda" if _cuda() else "cpu"
+            accelerator = "cuda" if self.uses_cuda else "cpu"
         return {"accelerator": accelerator, "devices": self.devices, "num_nodes": self.num_nodes,
                 "strategy": strategy, "precision": self.precision}
 

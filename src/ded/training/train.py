@@ -292,7 +292,7 @@ def train(plan: RunPlan, progress: bool = True, hardware: Hardware | None = None
         with atomic_path(out / RUN_FILE) as temporary:
             temporary.write_text(json.dumps({"architecture": plan.architecture, "config": to_dict(run_config)},
                                             indent=2) + "\n")
-    on_gpu = torch.cuda.is_available() and hardware.accelerator in ("auto", "gpu", "cuda")
+    on_gpu = hardware.uses_cuda
     workers = cfg.num_workers if cfg.num_workers >= 0 else default_workers(on_gpu)
     scenes = ShardedScenes(train_set, val_set, per_device_batch, workers, cfg.seed, pin_memory=on_gpu)
     started = time.perf_counter()
