@@ -2,7 +2,7 @@
 
 Usage:
   python benchmarks/full_size.py [--recordings 10] [--minutes 15.3] [--other 2] [--other-minutes 5]
-      [--train-steps 20] [--work DIR] [--out benchmarks/out/full-size.json]
+      [--train-steps 20] [--work DIR [--reuse-recordings]] [--out benchmarks/out/full-size.json]
 
 NGSIM's six highway recordings hold about 11.8 M rows; ``--recordings`` x ``--minutes`` of the default
 scenario (seed 0) make as many. They are prepared (1) as the classic ``.txt`` files and (2) as one
@@ -78,8 +78,25 @@ def _synthetic(folder: Path, recordings: int, minutes: float, seed: int) -> list
     return paths
 
 
+REUSED: list[str] = []  # the folders whose recordings were kept
+
+
+def _simulated(folder: Path, recordings: int, minutes: float, seed: int, reuse: bool) -> list[Path]:
+    """``ded simulate``'s recordings; with ``reuse``, those already in ``folder`` under the names it gives
+    are kept (a recording depends only on the scenario, the seed, its index and the minutes: the caller
+    vouches for the minutes) and only the missing ones are simulated."""
+    from ded.data.simulator import load_scenario, recording_path, simulate
+
+    scenario = load_scenario("us101-like")
+    paths = [recording_path(folder, scenario, seed, i) for i in range(recordings)]
+    if reuse and all(p.is_file() for p in paths):
+        REUSED.append(folder.name)
+        return paths
+    return simulate(folder, recordings=recordings, minutes=minutes, seed=seed)
+
+
 def run(recordings: int, minutes: float, other: int, other_minutes: float, train_steps: int, work: Path,
-        synthetic: bool = False) -> dict:
+        synthetic: bool = False, reuse: bool = False) -> dict:
     from ded.data.convert import to_modern_csv
     from ded.provenance import provenance
 
@@ -88,17 +105,15 @@ def run(recordings: int, minutes: float, other: int, other_minutes: float, train
         main = _synthetic(work / "sim", recordings, minutes, seed=0)
         arterial = _synthetic(work / "other", other, other_minutes, seed=1)
     else:
-        from ded.data.simulator import simulate
-
-        main = simulate(work / "sim", recordings=recordings, minutes=minutes, seed=0)
-        arterial = simulate(work / "other", recordings=other, minutes=other_minutes, seed=1) if other else []
+        main = _simulated(work / "sim", recordings, minutes, seed=0, reuse=reuse)
+        arterial = _simulated(work / "other", other, other_minutes, seed=1, reuse=reuse) if other else []
     simulated = time.perf_counter() - began
     began = time.perf_counter()
     csv = work / "ngsim-like-export.csv"
     csv_rows = to_modern_csv([*main, *arterial], csv, ["us-101"] * len(main) + ["lankershim"] * len(arterial))
     converted = time.perf_counter() - began
     result: dict = {"recordings": recordings, "minutes": minutes, "source": "synthetic" if synthetic else "ded simulate",
-                    "simulate_s": round(simulated, 1), "convert_s": round(converted, 1), "csv_rows": csv_rows,
+                    "simulate_s": round(simulated, 1), "recordings_reused": list(REUSED), "convert_s": round(converted, 1), "csv_rows": csv_rows,
                     **provenance()}
     forms = {"classic": (main, sum(p.stat().st_size for p in main)), "csv": ([csv], csv.stat().st_size)}
     for name, (files, size) in forms.items():
@@ -127,6 +142,8 @@ def main() -> None:
     parser.add_argument("--other-minutes", type=float, default=5.0)
     parser.add_argument("--train-steps", type=int, default=20)
     parser.add_argument("--work", type=Path, help="working folder (default: a temporary one)")
+    parser.add_argument("--reuse-recordings", action="store_true",
+                        help="keep the simulated recordings already in WORK (made with the same --minutes)")
     parser.add_argument("--out", type=Path, default=Path("benchmarks/out/full-size.json"))
     args = parser.parse_args()
     from ded.evaluation.evaluate import write_result_json
@@ -134,7 +151,8 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as temporary:
         work = args.work or Path(temporary)
         work.mkdir(parents=True, exist_ok=True)
-        result = run(args.recordings, args.minutes, args.other, args.other_minutes, args.train_steps, work)
+        result = run(args.recordings, args.minutes, args.other, args.other_minutes, args.train_steps, work,
+                     reuse=args.reuse_recordings)
     write_result_json(result, args.out)
     print(json.dumps(result, indent=2))
 

@@ -140,6 +140,21 @@ def test_ragged_classic_row(write_txt, change, found):
         read_ngsim(write_txt(lines))
 
 
+def test_line_breaks_as_pandas_ends_lines(write_txt, tmp_path):
+    """A lone CR ends a line, as it does for pandas: a file with old-Mac line breaks reads as the LF
+    one does, and a CR inside a row is that row cut short (named), not a silently shifted extra row."""
+    lines = straight_vehicle(1, 10, 5, 30.0)
+    (expected,) = read_ngsim(write_txt(lines))
+    mac = tmp_path / "mac.txt"
+    mac.write_bytes(("\r".join(lines) + "\r").encode())
+    (got,) = read_ngsim(mac)
+    assert np.array_equal(got.frame, expected.frame) and np.array_equal(got.y_m, expected.y_m)
+    fields = lines[2].split()
+    lines[2] = " ".join(fields[:7]) + "\r" + " ".join(fields[7:])
+    with pytest.raises(InputFileError, match=r"line 3: expected 18 whitespace-separated fields .* found 7"):
+        read_ngsim(write_txt(lines, name="cut.txt"))
+
+
 @pytest.mark.parametrize("separator", [",", r"\s+"])
 def test_field_count_across_chunk_boundaries(tmp_path, separator):
     """The vectorised count equals a line split whatever the chunk size (fields cut by a chunk end,

@@ -116,7 +116,7 @@ def resident_mb(*fields: str) -> dict[str, float] | float:
 
 
 def peak_resident_mb() -> float:
-    """The process's peak resident memory so far (``ru_maxrss``), MB."""
+    """The process's peak resident memory so far (``ru_maxrss``, KiB on Linux), MB."""
     import resource
 
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
@@ -149,9 +149,10 @@ class MemorySampler:
         self._thread.join()
         self.samples.append(self.sample())
 
-    def summary(self) -> dict:
-        """Start, peak and end (MB), the number of samples and the growth over the second half."""
-        values = [float(v) for v in self.samples]
+    def summary(self, field: str | None = None) -> dict:
+        """Start, peak and end (MB), the number of samples and the growth over the second half; of
+        ``field`` when the samples are dicts."""
+        values = [float(v[field] if field is not None else v) for v in self.samples]
         half = values[len(values) // 2:]
         return {"start_mb": round(values[0], 1), "peak_mb": round(max(values), 1), "end_mb": round(values[-1], 1),
                 "samples": len(values), "second_half_growth_mb": round(max(half) - half[0], 1)}

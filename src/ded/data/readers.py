@@ -124,7 +124,7 @@ def _read_classic(path: Path, first_line: str) -> pd.DataFrame:
                 f"(column {needed[name] + 1} of the classic 18-column layout) is missing."
             )
     usecols = {name: i for name, i in needed.items() if i < n_fields}
-    _check_field_counts(path, n_fields, separator=r"\s+")  # usecols below would not see a ragged row
+    lines = _check_field_counts(path, n_fields, separator=r"\s+")  # usecols would not see a ragged row
     ordered = sorted(usecols.items(), key=lambda item: item[1])
     try:
         frame = pd.read_csv(
@@ -132,6 +132,9 @@ def _read_classic(path: Path, first_line: str) -> pd.DataFrame:
         )
     except (ValueError, pd.errors.ParserError) as error:
         raise _locate_bad_line(path, error, header=False, columns=usecols) from None
+    if len(frame) != lines:  # the parse split a line the count did not (a quote, a stray byte)
+        raise _locate_bad_line(path, ValueError(f"{len(frame)} rows parsed from {lines} lines"), header=False,
+                               columns=usecols)
     frame = frame[[i for _, i in ordered]]
     frame.columns = [name for name, _ in ordered]
     return frame
@@ -193,21 +196,26 @@ def _read_modern(path: Path, first_line: str, locations: tuple[str, ...] | None 
 
 
 _SPACE = np.zeros(256, dtype=bool)
-_SPACE[[9, 11, 12, 13, 32]] = True  # what the C parser's whitespace separator skips (newline apart)
+_SPACE[[9, 13, 32]] = True  # what the C parser's whitespace separator skips (a line break apart)
+_BOM = b"\xef\xbb\xbf"
 
 
-def _check_field_counts(path: Path, n_fields: int, separator: str, chunk_bytes: int = 1 << 22) -> None:
-    """Every non-blank line has ``n_fields`` fields (pandas' usecols would ignore a ragged row).
+def _check_field_counts(path: Path, n_fields: int, separator: str, chunk_bytes: int = 1 << 22) -> int:
+    """Every non-blank line has ``n_fields`` fields (pandas' usecols would ignore a ragged row); returns
+    the number of non-blank lines, which the parse must match.
 
     Vectorised over the file's bytes, read chunk by chunk into one buffer (not memory-mapped: mapped
-    pages would stay resident and count against prepare's memory). With ``separator=","`` a field is what
-    lies between commas (NGSIM csv files hold no quoted commas); otherwise fields are runs of
-    non-whitespace, as ``sep=r"\\s+"`` splits them. Blank lines are skipped, as pandas skips them.
+    pages would stay resident and count against prepare's memory). Lines end as pandas' C parser ends
+    them: at LF, CRLF or a lone CR; a leading UTF-8 BOM is no field. With ``separator=","`` a field is
+    what lies between commas (NGSIM csv files hold no quoted commas); otherwise fields are runs of
+    bytes other than space, tab and CR, as ``sep=r"\\s+"`` splits them. Blank lines are skipped, as
+    pandas skips them, and counted in the line numbers.
     """
     size = path.stat().st_size
     by_comma = separator == ","
     lines_done = 0  # complete lines before the current chunk
-    previous_end = -1  # global position of the last newline seen
+    non_blank = 0
+    previous_end = -1  # global position of the last line break seen
     marks_before = 0  # field marks (commas, or field starts) between previous_end and the chunk
     previous_in_field = False  # whether the byte before the chunk belongs to a field
     buffer = bytearray(min(chunk_bytes, size))
@@ -217,24 +225,30 @@ def _check_field_counts(path: Path, n_fields: int, separator: str, chunk_bytes: 
             if not got:  # the file shrank while being read
                 break
             chunk = np.frombuffer(buffer, dtype=np.uint8, count=got)
-            newline = chunk == 10
+            last = start + got >= size
+            following = handle.peek(1)[:1] if not last else b""  # the byte after the chunk
+            line_feed = chunk == 10
+            next_is_lf = np.append(line_feed[1:], following == b"\n")
+            newline = line_feed | ((chunk == 13) & ~next_is_lf)  # a CR before an LF is the LF's
             newlines = np.flatnonzero(newline)
-            if start + len(chunk) >= size and chunk[-1] != 10:
-                newlines = np.append(newlines, len(chunk))  # the last line has no newline
+            if last and not newline[-1]:
+                newlines = np.append(newlines, len(chunk))  # the last line has no line break
             if by_comma:
                 marks = np.flatnonzero(chunk == 44)
             else:
                 in_field = ~(_SPACE[chunk] | newline)
+                if start == 0 and bytes(chunk[:3]) == _BOM:
+                    in_field[:3] = False
                 before = np.concatenate(([previous_in_field], in_field[:-1]))
                 marks = np.flatnonzero(in_field & ~before)  # where a field starts
                 previous_in_field = bool(in_field[-1])
-            marks_upto = np.searchsorted(marks, newlines)  # marks in the chunk before each newline
+            marks_upto = np.searchsorted(marks, newlines)  # marks in the chunk before each line break
             per_line = np.diff(marks_upto, prepend=0)
             per_line[:1] += marks_before
             ends = newlines + start
             if by_comma:
                 fields = per_line + 1
-                lengths = np.diff(ends, prepend=previous_end)  # including the newline itself
+                lengths = np.diff(ends, prepend=previous_end)  # including the line break itself
                 blank = lengths <= 2
             else:
                 fields = per_line
@@ -247,12 +261,14 @@ def _check_field_counts(path: Path, n_fields: int, separator: str, chunk_bytes: 
                     f"{path}, line {lines_done + int(bad[0]) + 1}: expected {n_fields} {kind}, "
                     f"found {int(fields[bad[0]])}."
                 )
+            non_blank += int((~blank).sum())
             if len(newlines):
                 lines_done += len(newlines)
                 previous_end = int(ends[-1])
                 marks_before = len(marks) - int(marks_upto[-1])
             else:
                 marks_before += len(marks)
+    return non_blank
 
 
 def _locate_bad_line(
