@@ -14,6 +14,7 @@ import numpy as np
 import pandas as pd
 
 from ded.errors import InputFileError
+from ded.io import release_memory
 from ded.units import FEET_TO_METRES
 
 # Classic layout: 18 columns by position, no header.
@@ -74,6 +75,7 @@ def read_ngsim(path: str | Path, locations: tuple[str, ...] | None = None) -> li
         frame, line_offset = _read_modern(path, first_line, locations), 2
     else:
         frame, line_offset = _read_classic(path, first_line), 1
+    release_memory()  # the parser's freed buffers (a third of a GB at NGSIM's size) back to the OS
     if len(frame) == 0:
         if frame.attrs.get("rows_read", 0) > 0:
             return []  # rows, but none at ``locations``
@@ -167,7 +169,8 @@ def _read_modern(path: Path, first_line: str, locations: tuple[str, ...] | None 
     if "Location" in wanted:
         dtypes[wanted["Location"]] = "category"  # a handful of values over millions of rows
     location = wanted.get("Location")
-    parts, rows_read = [], 0
+    columns: dict[str, list] = {source: [] for source in wanted.values()}  # each chunk's kept values
+    rows, rows_read = [], 0  # each kept row's place among the file's data rows, for error messages
     try:
         for chunk in pd.read_csv(
             path, sep=separator, usecols=list(wanted.values()), dtype=dtypes, engine="c",
@@ -178,19 +181,25 @@ def _read_modern(path: Path, first_line: str, locations: tuple[str, ...] | None 
                 column = chunk[location]
                 kept = [c for c in column.cat.categories if str(c).strip().lower() in locations]
                 chunk = chunk[column.isin(kept)]
-            parts.append(chunk)
+            # copied out column by column, so that the chunk's block is freed now and the file's
+            # columns are never held twice (chunks and a concatenated frame) at once
+            for source, values in columns.items():
+                values.append(chunk[source].array if source == location else chunk[source].to_numpy(copy=True))
+            rows.append(chunk.index.to_numpy(copy=True))
+            del chunk
     except (ValueError, pd.errors.ParserError) as error:
         raise _locate_bad_line(path, error, header=True, columns=None, separator=separator,
                                names=names, wanted=wanted) from None
-    if not parts:
-        frame = pd.DataFrame({source: pd.Series(dtype=dtypes.get(source, object)) for source in wanted.values()})
-    elif len(parts) == 1:
-        frame = parts[0]
-    else:
-        frame = pd.concat([part.drop(columns=location) if location else part for part in parts])
-        if location is not None:  # each chunk has its own categories
-            frame[location] = pd.api.types.union_categoricals([part[location] for part in parts])
-    frame = frame.rename(columns={source: name for name, source in wanted.items()})
+    data = {}
+    for name, source in wanted.items():  # one column at a time: its chunks are freed as it is joined
+        parts = columns.pop(source)
+        if source == location:  # each chunk has its own categories
+            data[name] = pd.api.types.union_categoricals(parts) if parts else pd.Categorical([])
+        else:
+            data[name] = np.concatenate(parts) if parts else np.zeros(0, dtype=np.float64)
+        del parts
+    index = np.concatenate(rows) if rows else np.zeros(0, dtype=np.int64)
+    frame = pd.DataFrame(data, index=index, copy=False)  # the arrays themselves, not copies
     frame.attrs["rows_read"] = rows_read  # before the location filter
     return frame
 
@@ -357,12 +366,18 @@ def _split_recordings(path: Path, frame: pd.DataFrame, line_offset: int) -> list
     vehicle = frame["Vehicle_ID"].to_numpy().astype(np.int64)
     frame_id = frame["Frame_ID"].to_numpy().astype(np.int64)
     has_location = "Location" in frame
-    if has_location:  # clean the few distinct values, not every row
-        codes, uniques = pd.factorize(frame["Location"])
-        cleaned = np.array([str(u).strip().lower() for u in uniques] + [""], dtype=object)
-        location = cleaned[codes]  # code -1 (empty cell) -> ""
+    if has_location:  # clean the few distinct values, not every row; rows keep small integer codes
+        column = frame["Location"]
+        if isinstance(column.dtype, pd.CategoricalDtype):  # as the modern reader reads it
+            codes, uniques = column.cat.codes.to_numpy(), column.cat.categories
+        else:
+            codes, uniques = pd.factorize(column)
+        cleaned = [str(u).strip().lower() for u in uniques] + [""]  # code -1 (empty cell) -> ""
+        name_codes, location_names = pd.factorize(np.array(cleaned, dtype=object))
+        location_codes = name_codes.astype(np.int32)[codes]  # codes[-1] picks the "" appended last
+        del codes, column
     else:
-        location = np.full(n, "", dtype=object)
+        location_codes, location_names = np.zeros(n, dtype=np.int32), np.array([""], dtype=object)
     if "Global_Time" in frame:
         global_time = frame["Global_Time"].to_numpy()
         offset = np.where(np.isfinite(global_time), global_time - 100.0 * frame_id, np.nan)
@@ -370,9 +385,10 @@ def _split_recordings(path: Path, frame: pd.DataFrame, line_offset: int) -> list
         offset = np.full(n, np.nan)
 
     groups: list[tuple[str, float, np.ndarray]] = []
-    location_codes, location_names = pd.factorize(location)
     for code, name in enumerate(location_names):
         rows = np.flatnonzero(location_codes == code)
+        if not len(rows):  # a cleaned name no row has (the empty cell's, when no cell is empty)
+            continue
         known = np.isfinite(offset[rows])
         offsets = np.unique(offset[rows][known])
         if len(offsets) > 1 and not known.all():
@@ -388,12 +404,16 @@ def _split_recordings(path: Path, frame: pd.DataFrame, line_offset: int) -> list
             groups.extend((name, offsets[i], rows[codes == i]) for i in range(len(offsets)))
 
     lane = frame["Lane_ID"].to_numpy() if "Lane_ID" in frame else np.full(n, np.nan)
-    x_m = frame["Local_X"].to_numpy() * FEET_TO_METRES
-    y_m = frame["Local_Y"].to_numpy() * FEET_TO_METRES
+    x_ft, y_ft = frame["Local_X"].to_numpy(), frame["Local_Y"].to_numpy()  # converted per recording below
     recordings = []
     for name, rec_offset, rows in groups:
-        order = rows[np.lexsort((frame_id[rows], vehicle[rows]))]
-        v, f = vehicle[order], frame_id[order]
+        v, f = vehicle[rows], frame_id[rows]
+        if len(rows) > 1 and not np.all((v[1:] > v[:-1]) | ((v[1:] == v[:-1]) & (f[1:] > f[:-1]))):
+            within = np.lexsort((f, v))  # NGSIM's files come sorted by (vehicle, frame): rarely needed
+            order, v, f = rows[within], v[within], f[within]
+            del within
+        else:
+            order = rows
         duplicated = np.flatnonzero((v[1:] == v[:-1]) & (f[1:] == f[:-1]))
         if len(duplicated):
             first, second = sorted(int(frame.index[order[duplicated[0] + i]]) for i in (0, 1))
@@ -412,8 +432,8 @@ def _split_recordings(path: Path, frame: pd.DataFrame, line_offset: int) -> list
                 time_offset_ms=None if np.isnan(rec_offset) else int(rec_offset),
                 vehicle_id=v,
                 frame=f,
-                x_m=x_m[order],
-                y_m=y_m[order],
+                x_m=x_ft[order] * FEET_TO_METRES,
+                y_m=y_ft[order] * FEET_TO_METRES,
                 lane_id=np.where(np.isfinite(lanes), lanes, -1).astype(np.int64),
                 has_location_column=has_location,
             )
