@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -128,6 +129,7 @@ def run(recordings: int, minutes: float, other: int, other_minutes: float, train
         result[f"prepare_{name}"] = measured
     result["other_location_rows_skipped"] = csv_rows - result["prepare_csv"]["rows"]
     if train_steps > 0:
+        shutil.rmtree(work / "run", ignore_errors=True)  # an earlier run's, with --work
         trained = _python(TRAIN, str(work / "cache-classic"), str(work / "run"), str(train_steps))
         trained["cache_mb"] = result["prepare_classic"]["cache_mb"]
         result["train"] = trained
