@@ -9,8 +9,9 @@ scenario (seed 0) make as many. They are prepared (1) as the classic ``.txt`` fi
 modern csv in the public export's 25-column layout (``ded convert``), which also holds ``--other``
 recordings (seed 1) under ``Location`` ``lankershim`` that ``prepare`` skips by default, as it skips
 the export's arterial sites. Each ``ded prepare`` runs in a fresh process that reports its wall
-clock, its peak resident memory (``ru_maxrss``) and the cache's own phase times: reading (rows per
-second) and building samples (rows per second). Then ``ded train`` runs ``--train-steps`` steps of
+clock, its peak resident memory (``ru_maxrss``), the peak of each phase (read: parsing the files into
+recordings; build: splitting and indexing; write: the arrays to disk; VmRSS sampled every 20 ms) and
+the cache's own phase times: reading (rows per second) and building samples (rows per second). Then ``ded train`` runs ``--train-steps`` steps of
 DED on the classic cache in a fresh process, whose peak resident memory (and, at its end, the
 anonymous and the file-backed part: the cache's pages are file-backed) shows that training reads the
 cache by memory map, not whole. Targets (issue 12): at most 30 s (classic) and 45 s (csv) for
@@ -29,13 +30,23 @@ import time
 from pathlib import Path
 
 PREPARE = """
-import json, sys, time
-from ded.data.cache import prepare
-from ded.io import peak_resident_mb
+import json, sys, threading, time
+import ded.data.cache as cache
+from ded.io import peak_resident_mb, resident_mb
+phase, peaks = ["read"], {}
+def sample():  # resident memory every 20 ms, by phase: what bounds the peak
+    while True:
+        peaks[phase[0]] = max(peaks.get(phase[0], 0.0), resident_mb()); time.sleep(0.02)
+threading.Thread(target=sample, daemon=True).start()
+build = cache._build_arrays
+def marked(*args):
+    phase[0] = "build"; out = build(*args); phase[0] = "write"; return out
+cache._build_arrays = marked
 started = time.perf_counter()
-meta = prepare([__import__('pathlib').Path(p) for p in sys.argv[2:]], sys.argv[1], force=True)
+meta = cache.prepare([__import__('pathlib').Path(p) for p in sys.argv[2:]], sys.argv[1], force=True)
 print(json.dumps({"wall_s": round(time.perf_counter() - started, 2), "rows": meta["counts"]["rows"],
                   "recordings": len(meta["recordings"]), "phase_seconds": meta["phase_seconds"],
+                  "phase_peak_rss_mb": {k: round(v, 1) for k, v in peaks.items()},
                   "peak_rss_mb": round(peak_resident_mb(), 1)}))
 """
 

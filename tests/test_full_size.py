@@ -21,4 +21,6 @@ def test_full_size_short_form(tmp_path):
     for form in (classic, csv):
         assert form["read_rows_per_s"] > 0 and form["build_rows_per_s"] > 0 and form["peak_rss_mb"] > 0
         assert form["cache_mb"] > 0
+        phases = form["phase_peak_rss_mb"]  # what bounds the peak, phase by phase
+        assert set(phases) == {"read", "build", "write"} and 0 < max(phases.values()) <= form["peak_rss_mb"] + 1
     assert result["train"]["steps"] == 2 and result["train"]["peak_rss_mb"] > 0
