@@ -34,16 +34,21 @@ import json, sys, threading, time
 import ded.data.cache as cache
 from ded.io import peak_resident_mb, resident_mb
 phase, peaks = ["read"], {}
+def note():
+    peaks[phase[0]] = max(peaks.get(phase[0], 0.0), resident_mb())
 def sample():  # resident memory every 20 ms, by phase: what bounds the peak
     while True:
-        peaks[phase[0]] = max(peaks.get(phase[0], 0.0), resident_mb()); time.sleep(0.02)
+        note(); time.sleep(0.02)
+def enter(name):  # a phase is sampled at its start and end too, however short
+    note(); phase[0] = name; note()
 threading.Thread(target=sample, daemon=True).start()
 build = cache._build_arrays
 def marked(*args):
-    phase[0] = "build"; out = build(*args); phase[0] = "write"; return out
+    enter("build"); out = build(*args); enter("write"); return out
 cache._build_arrays = marked
 started = time.perf_counter()
 meta = cache.prepare([__import__('pathlib').Path(p) for p in sys.argv[2:]], sys.argv[1], force=True)
+note()
 print(json.dumps({"wall_s": round(time.perf_counter() - started, 2), "rows": meta["counts"]["rows"],
                   "recordings": len(meta["recordings"]), "phase_seconds": meta["phase_seconds"],
                   "phase_peak_rss_mb": {k: round(v, 1) for k, v in peaks.items()},
