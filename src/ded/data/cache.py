@@ -280,12 +280,13 @@ def _build_arrays(recordings: list[Recording], split_rule: str) -> tuple[dict[st
         "frame_tracks": track_of_row[order].astype(np.int64),
     }
     vehicle_key = rec_index.astype(np.int64) * (1 << 40) + vehicle
+    n_vehicles = len(np.unique(vehicle_key))  # one sort of every row, done once
     counts = {
         "recordings": len(names),
         "rows": int(len(frame)),
-        "vehicles": int(len(np.unique(vehicle_key))),
+        "vehicles": int(n_vehicles),
         "segments": int(len(track_row_start)),
-        "segment_splits": int(len(track_row_start) - len(np.unique(vehicle_key))),
+        "segment_splits": int(len(track_row_start) - n_vehicles),
         **stray,
         "suspect_jumps": int(jump.sum()),
         "suspect_examples": [
