@@ -137,8 +137,7 @@ def _read_classic(path: Path, first_line: str) -> pd.DataFrame:
     if len(frame) != lines:  # the parse split a line the count did not (a quote, a stray byte)
         raise _locate_bad_line(path, ValueError(f"{len(frame)} rows parsed from {lines} lines"), header=False,
                                columns=usecols)
-    frame = frame[[i for _, i in ordered]]
-    frame.columns = [name for name, _ in ordered]
+    frame.columns = [name for name, _ in ordered]  # usecols keeps the file's order, as ``ordered`` is
     return frame
 
 
