@@ -2,7 +2,7 @@
 scene, the calibration tuned on val, and the diagnostics table.
 
 Usage:
-  python benchmarks/ded_val_sweep.py CKPT CACHE OUT.json [--stride 20] [--settings 32,10 16,5 8,3]
+  python benchmarks/ded_val_sweep.py CKPT CACHE OUT.json [--stride 20] [--settings 32,10 16,5 8,3] [--sweep-only]
 
 Val only (the test partition is never touched). Each setting is scored by ``evaluate`` on the val
 targets at ``--stride`` (200 bootstrap resamples), its FLOPs counted on ``synthetic_scene(100)``.
@@ -38,6 +38,7 @@ def main() -> None:
     parser.add_argument("--stride", type=int, default=20)
     parser.add_argument("--settings", nargs="+", default=["32,10", "16,10", "32,5", "16,5", "8,5", "8,3"],
                         help="M,S pairs")
+    parser.add_argument("--sweep-only", action="store_true", help="the sampler settings only: no tuning, no diagnostics")
     args = parser.parse_args()
     torch.set_num_threads(1)
     model, _ = load_model(args.checkpoint)
@@ -54,7 +55,7 @@ def main() -> None:
                "n_targets": scores["n_targets"], "gflops_100": flops / 1e9, "seconds": time.perf_counter() - started}
         print(json.dumps(row), flush=True)
         result["sweep"].append(row)
-    if model.config.use_ep and model.config.use_ed:
+    if model.config.use_ep and model.config.use_ed and not args.sweep_only:
         val = SceneDataset(cache, "val", stride=args.stride)
         result["tuning"] = tune_calibration(model, val)
         print("tuned:", json.dumps(result["tuning"]["best"]), "paper rule:", result["tuning"]["paper_rule_val_rmse_5s_m"])

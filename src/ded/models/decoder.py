@@ -3,12 +3,13 @@
 from __future__ import annotations
 
 import torch
+import torch.nn.functional as F
 from torch import Tensor, nn
 
 from ded.models.ded_config import DecoderConfig
 from ded.models.gaussian import gaussian_head
 from ded.models.paths import constant_velocity_endpoint, path_prior
-from ded.models.transformer import HistoryTokens, encoder
+from ded.models.transformer import HistoryTokens, attention, encoder
 from ded.units import FUTURE_POINTS
 
 
@@ -37,10 +38,15 @@ class QueryLayer(nn.Module):
         """x (A, K, Q, d) queries, context (A, C, d), context_padding (A, C) bool -> (A, K, Q, d)."""
         a, k, q, d = x.shape
         h = self.norm_self(x).reshape(a * k, q, d)
-        x = x + self.dropout(self.self_attention(h, h, h, need_weights=False)[0]).reshape(a, k, q, d)
-        h = self.norm_cross(x).reshape(a, k * q, d)
-        attended = self.cross_attention(h, context, context, key_padding_mask=context_padding, need_weights=False)[0]
+        if q == 1 and not (self.training and self.self_attention.dropout > 0):
+            # one query a mode attends to itself alone with weight 1: the attention is its value projection
+            attended = F.linear(h, self.self_attention.in_proj_weight[2 * d:], self.self_attention.in_proj_bias[2 * d:])
+            attended = self.self_attention.out_proj(attended)
+        else:
+            attended = attention(self.self_attention, h)
         x = x + self.dropout(attended).reshape(a, k, q, d)
+        h = self.norm_cross(x).reshape(a, k * q, d)
+        x = x + self.dropout(attention(self.cross_attention, h, context, context_padding)).reshape(a, k, q, d)
         return x + self.dropout(self.feedforward(self.norm_ff(x)))
 
 
@@ -136,7 +142,7 @@ class TrajectoryDecoder(nn.Module):
         a = features.shape[0]
         context = torch.cat([self.history(features), self.guidance(guidance)[:, None]], dim=1)  # (A, 17, d)
         padding = torch.cat([~valid, torch.zeros(a, 1, dtype=torch.bool, device=valid.device)], dim=1)
-        context = self.context(context, src_key_padding_mask=padding)
+        context = self.context(context, padding)
         x = self.queries.expand(a, 1, *self.queries.shape)  # (A, 1, Q, d)
         if endpoints is not None:  # the endpoint as the CV residual it is, scaled
             residual = (endpoints - constant_velocity_endpoint(velocity)[:, None]) / self.endpoint_scale
@@ -160,5 +166,5 @@ class TrajectoryDecoder(nn.Module):
             padding.append(padding[-1])
         tokens.append((self.queries + self.type_embedding[2]).expand(rows, -1, -1))
         padding.append(torch.zeros(rows, FUTURE_POINTS, dtype=torch.bool, device=valid.device))
-        encoded = self.encoder(torch.cat(tokens, dim=1), src_key_padding_mask=torch.cat(padding, dim=1))
+        encoded = self.encoder(torch.cat(tokens, dim=1), torch.cat(padding, dim=1))
         return self.out(self.norm(encoded[:, -FUTURE_POINTS:])).reshape(a, k, FUTURE_POINTS, self.channels)

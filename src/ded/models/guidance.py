@@ -98,7 +98,10 @@ class GuidanceExtractor(nn.Module):
         )
         j = index.shape[-1]
         gather = index.reshape(b, n * j)
-        neighbour_temp = temp.gather(1, gather[..., None].expand(-1, -1, temp.shape[-1])).reshape(b, n, j, -1)
+        # the key and value projections of each agent's state, gathered for its neighbours (projecting
+        # the N states once, not the N x J gathered copies of them: the same numbers)
+        projected = torch.cat([self.key(temp), self.value(temp)], dim=-1)  # (B, N, 2H)
+        neighbour_kv = projected.gather(1, gather[..., None].expand(-1, -1, projected.shape[-1])).reshape(b, n, j, -1)
         neighbour_pos = position.gather(1, gather[..., None].expand(-1, -1, 2)).reshape(b, n, j, 2)
         neighbour_vel = velocity.gather(1, gather[..., None].expand(-1, -1, 2)).reshape(b, n, j, 2)
         relation = torch.cat(
@@ -107,8 +110,8 @@ class GuidanceExtractor(nn.Module):
         pair = self.relation(relation)  # (B, N, J, H)
         heads, width = cfg.heads, cfg.hidden // cfg.heads
         q = self.query(temp).reshape(b, n, 1, heads, width)
-        k = (self.key(neighbour_temp) + pair).reshape(b, n, j, heads, width)
-        v = (self.value(neighbour_temp) + pair).reshape(b, n, j, heads, width)
+        k = (neighbour_kv[..., : cfg.hidden] + pair).reshape(b, n, j, heads, width)
+        v = (neighbour_kv[..., cfg.hidden :] + pair).reshape(b, n, j, heads, width)
         scores = (q * k).sum(-1) / math.sqrt(width)  # (B, N, J, heads)
         scores = scores.masked_fill(~valid[..., None], -math.inf)
         has_neighbour = valid.any(dim=-1)  # (B, N)

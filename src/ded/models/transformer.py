@@ -1,17 +1,90 @@
-"""A small Transformer encoder over history tokens, shared by EP and TP."""
+"""A small Transformer encoder over history tokens, shared by EP, TP and MID-style.
+
+The layers keep ``nn.TransformerEncoderLayer``'s parameters and names (checkpoints load either
+way), but attend by ``attention`` below: plain batched matrix products and a softmax. On one CPU
+thread, for DED's 17-token sequences, PyTorch's own paths are slower than that (2026-12, torch
+2.13): the fused encoder fast path spends more time adding the projection bias and in its masked
+softmax than in the products, and ``scaled_dot_product_attention`` picks a flash kernel whose cost
+per call dwarfs 17 x 17 scores (docs/results.md, "DED's cost").
+"""
 
 from __future__ import annotations
 
 import torch
+import torch.nn.functional as F
 from torch import Tensor, nn
 
 
-def encoder(d_model: int, heads: int, layers: int, feedforward: int, dropout: float) -> nn.TransformerEncoder:
+def attention(module: nn.MultiheadAttention, query: Tensor, context: Tensor | None = None,
+              padding: Tensor | None = None) -> Tensor:
+    """Multi-head attention with ``module``'s weights, batch first, as ``module(q, kv, kv)[0]`` computes it.
+
+    Args:
+        module: an ``nn.MultiheadAttention`` with packed input projections (``batch_first`` or not:
+            only its weights are read).
+        query: (B, Lq, d).
+        context: (B, Lk, d) keys and values; None attends ``query`` to itself.
+        padding: (B, Lk) bool, True where a key is padding and ignored (every row needs one key that
+            is not).
+
+    Returns:
+        (B, Lq, d). Attention dropout (``module.dropout``) applies in training mode.
+    """
+    d, heads = module.embed_dim, module.num_heads
+    dh = d // heads
+    b, lq = query.shape[:2]
+    weight, bias = module.in_proj_weight, module.in_proj_bias
+    if context is None:
+        q, k, v = F.linear(query, weight, bias).view(b, lq, 3, heads, dh).permute(2, 0, 3, 1, 4).unbind(0)
+    else:
+        q = F.linear(query, weight[:d], bias[:d]).view(b, lq, heads, dh).transpose(1, 2)
+        k, v = F.linear(context, weight[d:], bias[d:]).view(b, context.shape[1], 2, heads, dh).permute(2, 0, 3, 1, 4).unbind(0)
+    scores = torch.matmul(q, k.transpose(-2, -1)) * dh**-0.5  # (B, heads, Lq, Lk)
+    if padding is not None:
+        scores = scores.masked_fill(padding[:, None, None, :], float("-inf"))
+    weights = F.dropout(torch.softmax(scores, dim=-1), module.dropout, module.training)
+    out = torch.matmul(weights, v).transpose(1, 2).reshape(b, lq, d)
+    return F.linear(out, module.out_proj.weight, module.out_proj.bias)
+
+
+class EncoderLayer(nn.Module):
+    """Pre-norm Transformer encoder layer, GELU feed-forward, batch first: the computation and the
+    parameter names of ``nn.TransformerEncoderLayer(norm_first=True, activation="gelu")``."""
+
+    def __init__(self, d_model: int, heads: int, feedforward: int, dropout: float) -> None:
+        super().__init__()
+        self.self_attn = nn.MultiheadAttention(d_model, heads, dropout=dropout, batch_first=True)
+        self.linear1 = nn.Linear(d_model, feedforward)
+        self.dropout = nn.Dropout(dropout)
+        self.linear2 = nn.Linear(feedforward, d_model)
+        self.norm1 = nn.LayerNorm(d_model)
+        self.norm2 = nn.LayerNorm(d_model)
+        self.dropout1 = nn.Dropout(dropout)
+        self.dropout2 = nn.Dropout(dropout)
+
+    def forward(self, x: Tensor, padding: Tensor | None = None) -> Tensor:
+        """x (B, L, d), padding (B, L) bool (True: ignored as a key) -> (B, L, d)."""
+        x = x + self.dropout1(attention(self.self_attn, self.norm1(x), padding=padding))
+        return x + self.dropout2(self.linear2(self.dropout(F.gelu(self.linear1(self.norm2(x))))))
+
+
+class Encoder(nn.Module):
+    """A stack of ``EncoderLayer``: ``nn.TransformerEncoder``'s ``layers.N...`` names, no final norm."""
+
+    def __init__(self, d_model: int, heads: int, layers: int, feedforward: int, dropout: float) -> None:
+        super().__init__()
+        self.layers = nn.ModuleList(EncoderLayer(d_model, heads, feedforward, dropout) for _ in range(layers))
+
+    def forward(self, x: Tensor, padding: Tensor | None = None) -> Tensor:
+        """x (B, L, d), padding (B, L) bool -> (B, L, d)."""
+        for layer in self.layers:
+            x = layer(x, padding)
+        return x
+
+
+def encoder(d_model: int, heads: int, layers: int, feedforward: int, dropout: float) -> Encoder:
     """Pre-norm Transformer encoder, batch first."""
-    layer = nn.TransformerEncoderLayer(
-        d_model, heads, feedforward, dropout, activation="gelu", batch_first=True, norm_first=True
-    )
-    return nn.TransformerEncoder(layer, layers, enable_nested_tensor=False)
+    return Encoder(d_model, heads, layers, feedforward, dropout)
 
 
 class HistoryTokens(nn.Module):

@@ -1,0 +1,102 @@
+"""The attention DED's Transformers run on computes what PyTorch's own modules compute, with their weights."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+from torch import nn
+
+from ded.models.decoder import QueryLayer
+from ded.models.ded_config import GuidanceConfig
+from ded.models.guidance import GuidanceExtractor, window_neighbours
+from ded.models.transformer import Encoder, attention
+
+
+def _padding(batch: int, length: int) -> torch.Tensor:
+    padding = torch.zeros(batch, length, dtype=torch.bool)
+    padding[::3, 2:9] = True  # every third row has padded keys; the others none
+    padding[1, :-1] = True  # one row with a single key left
+    return padding
+
+
+@pytest.mark.parametrize("train", [False, True])
+def test_the_encoder_equals_torch_transformer_encoder_with_its_weights(train):
+    torch.manual_seed(0)
+    reference = nn.TransformerEncoder(
+        nn.TransformerEncoderLayer(16, 4, 32, 0.0, activation="gelu", batch_first=True, norm_first=True),
+        2, enable_nested_tensor=False,
+    )
+    ours = Encoder(16, 4, 2, 32, 0.0)
+    assert ours.load_state_dict(reference.state_dict()).missing_keys == []  # same names, same shapes
+    reference.train(train), ours.train(train)
+    x = torch.randn(7, 17, 16)
+    for padding in (None, _padding(7, 17)):
+        expected = reference(x, src_key_padding_mask=padding)
+        torch.testing.assert_close(ours(x, padding), expected, atol=2e-6, rtol=1e-5)
+
+
+def test_cross_attention_equals_multihead_attention_with_a_padding_mask():
+    torch.manual_seed(1)
+    module = nn.MultiheadAttention(24, 3, batch_first=True).eval()
+    query, context, padding = torch.randn(5, 6, 24), torch.randn(5, 17, 24), _padding(5, 17)
+    expected = module(query, context, context, key_padding_mask=padding, need_weights=False)[0]
+    torch.testing.assert_close(attention(module, query, context, padding), expected, atol=2e-6, rtol=1e-5)
+
+
+def test_attention_dropout_acts_in_training_only():
+    torch.manual_seed(2)
+    module = nn.MultiheadAttention(8, 2, dropout=0.5, batch_first=True)
+    x = torch.randn(4, 9, 8)
+    module.train()
+    assert not torch.equal(attention(module, x), attention(module, x))
+    module.eval()
+    torch.testing.assert_close(attention(module, x), module(x, x, x, need_weights=False)[0], atol=2e-6, rtol=1e-5)
+
+
+def test_one_query_a_mode_skips_its_trivial_self_attention_exactly():
+    """With Q = 1 the self-attention is the value projection alone; the layer must not change."""
+    torch.manual_seed(3)
+    layer = QueryLayer(16, 4, 32, 0.0).eval()
+    x, context, padding = torch.randn(5, 6, 1, 16), torch.randn(5, 17, 16), _padding(5, 17)
+    out = layer(x, context, padding)
+    h = layer.norm_self(x).reshape(30, 1, 16)
+    reference = x + layer.self_attention(h, h, h, need_weights=False)[0].reshape(5, 6, 1, 16)
+    h = layer.norm_cross(reference).reshape(5, 6, 16)
+    reference = reference + layer.cross_attention(h, context, context, key_padding_mask=padding,
+                                                  need_weights=False)[0].reshape(5, 6, 1, 16)
+    reference = reference + layer.feedforward(layer.norm_ff(reference))
+    torch.testing.assert_close(out, reference, atol=2e-6, rtol=1e-5)
+
+
+def _guidance_projecting_gathered_copies(ge, features, position, velocity, agent_valid):
+    """GE as the paper's formula reads: the key and value projections applied to each gathered neighbour."""
+    cfg, (b, n) = ge.config, agent_valid.shape
+    temp = ge.temporal(features)
+    index, valid = window_neighbours(position, agent_valid, cfg.window_longitudinal_m, cfg.window_lateral_m,
+                                     cfg.max_neighbours)
+    j, heads, width = index.shape[-1], cfg.heads, cfg.hidden // cfg.heads
+    take = lambda x: x.gather(1, index.reshape(b, n * j)[..., None].expand(-1, -1, x.shape[-1])).reshape(b, n, j, -1)  # noqa: E731
+    neighbour = take(temp)
+    pair = ge.relation(torch.cat([take(position) - position[:, :, None], take(velocity) - velocity[:, :, None]], -1)
+                       / ge.relative_scale)
+    q = ge.query(temp).reshape(b, n, 1, heads, width)
+    k = (ge.key(neighbour) + pair).reshape(b, n, j, heads, width)
+    v = (ge.value(neighbour) + pair).reshape(b, n, j, heads, width)
+    scores = ((q * k).sum(-1) / width**0.5).masked_fill(~valid[..., None], -torch.inf)
+    has = valid.any(dim=-1)
+    weights = torch.softmax(scores.masked_fill(~has[..., None, None], 0.0), dim=2)
+    spat = (weights[..., None] * v).sum(dim=2).reshape(b, n, -1)
+    return torch.cat([temp, torch.where(has[..., None], ge.out(spat), torch.zeros_like(spat))], dim=-1)
+
+
+def test_guidance_projecting_each_state_once_equals_projecting_the_gathered_copies():
+    torch.manual_seed(4)
+    ge = GuidanceExtractor(GuidanceConfig(hidden=16, heads=4)).eval()
+    b, n = 2, 9
+    features, position = torch.randn(b, n, 16, 7), torch.randn(b, n, 2) * torch.tensor([3.0, 20.0])
+    velocity, agent_valid = torch.randn(b, n, 2), torch.ones(b, n, dtype=torch.bool)
+    agent_valid[1, 6:] = False
+    position[0, 8] = 500.0  # an agent with no neighbour in its window
+    gi, _ = ge(features, position, velocity, agent_valid)
+    expected = _guidance_projecting_gathered_copies(ge, features, position, velocity, agent_valid)
+    torch.testing.assert_close(gi, expected, atol=2e-6, rtol=1e-5)
