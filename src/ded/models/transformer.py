@@ -32,19 +32,29 @@ def attention(module: nn.MultiheadAttention, query: Tensor, context: Tensor | No
     """
     d, heads = module.embed_dim, module.num_heads
     dh = d // heads
-    b, lq = query.shape[:2]
     weight, bias = module.in_proj_weight, module.in_proj_bias
     if context is None:
-        q, k, v = F.linear(query, weight, bias).view(b, lq, 3, heads, dh).permute(2, 0, 3, 1, 4).unbind(0)
+        q = k = v = F.linear(query, weight, bias)  # (B, Lq, 3d): [q | k | v]
+        offsets = (0, d, 2 * d)
     else:
-        q = F.linear(query, weight[:d], bias[:d]).view(b, lq, heads, dh).transpose(1, 2)
-        k, v = F.linear(context, weight[d:], bias[d:]).view(b, context.shape[1], 2, heads, dh).permute(2, 0, 3, 1, 4).unbind(0)
-    scores = torch.matmul(q, k.transpose(-2, -1)) * dh**-0.5  # (B, heads, Lq, Lk)
+        q = F.linear(query, weight[:d], bias[:d])  # (B, Lq, d)
+        k = v = F.linear(context, weight[d:], bias[d:])  # (B, Lk, 2d): [k | v]
+        offsets = (0, 0, d)
+    b, lk = k.shape[0], k.shape[1]
+    # the key padding as an additive bias that the score product adds in place (one batched matrix
+    # product per head over strided slices of the projections: no head-major copies of q, k and v)
+    mask = query.new_zeros(b, 1, lk)
     if padding is not None:
-        scores = scores.masked_fill(padding[:, None, None, :], float("-inf"))
-    weights = F.dropout(torch.softmax(scores, dim=-1), module.dropout, module.training)
-    out = torch.matmul(weights, v).transpose(1, 2).reshape(b, lq, d)
-    return F.linear(out, module.out_proj.weight, module.out_proj.bias)
+        mask = mask.masked_fill(padding[:, None, :], float("-inf"))
+    heads_out = []
+    for h in range(heads):
+        qh = q[..., offsets[0] + h * dh: offsets[0] + (h + 1) * dh]
+        kh = k[..., offsets[1] + h * dh: offsets[1] + (h + 1) * dh]
+        vh = v[..., offsets[2] + h * dh: offsets[2] + (h + 1) * dh]
+        scores = torch.baddbmm(mask, qh, kh.transpose(1, 2), alpha=dh**-0.5)  # (B, Lq, Lk)
+        weights = F.dropout(torch.softmax(scores, dim=-1), module.dropout, module.training)
+        heads_out.append(torch.bmm(weights, vh))  # (B, Lq, dh)
+    return F.linear(torch.cat(heads_out, dim=-1), module.out_proj.weight, module.out_proj.bias)
 
 
 class EncoderLayer(nn.Module):
