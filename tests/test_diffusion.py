@@ -259,6 +259,29 @@ def test_denoiser_shapes_conditionings_and_zero_init() -> None:
         Denoiser(5, conditioning="cross-attention")
 
 
+def test_denoiser_conditioned_once_equals_the_concatenated_context_per_step() -> None:
+    """``conditioned`` splits each block's context terms into a step part and a cond part computed once;
+    that must equal the blocks applied to the concatenated context [step embedding, cond] itself."""
+    from ded.models.diffusion.denoiser import sinusoidal_embedding
+
+    torch.manual_seed(0)
+    for conditioning in ("concat", "film"):
+        denoiser = Denoiser(5, hidden=16, depth=2, conditioning=conditioning, step_embedding=8)
+        for parameter in denoiser.parameters():  # no zero output layer: every term counts
+            torch.nn.init.normal_(parameter, std=0.3)
+        e_k, cond = torch.randn(3, 4, 2), torch.randn(3, 1, 5)
+        predict = denoiser.conditioned(cond)
+        for k in (0, 37, T - 1):
+            step = denoiser.step_mlp(sinusoidal_embedding(torch.tensor(k), 8))
+            context = torch.cat([step.expand(3, 1, 8), cond], dim=-1)
+            h = denoiser.input(e_k)
+            for block in denoiser.blocks:
+                h = block(h, context)
+            expected = denoiser.output(torch.nn.functional.silu(denoiser.output_norm(h)))
+            torch.testing.assert_close(predict(e_k, torch.tensor(k)), expected, atol=1e-6, rtol=1e-5)
+            torch.testing.assert_close(denoiser(e_k, torch.tensor(k), cond), expected, atol=1e-6, rtol=1e-5)
+
+
 def test_config_choices_raise() -> None:
     with pytest.raises(ValueError, match="sampler"):
         endpoint_diffusion(DiffusionConfig(sampler="euler"), cond_dim=2)

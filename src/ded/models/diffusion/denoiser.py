@@ -8,6 +8,7 @@ input (``"concat"``) or as a feature-wise affine modulation (``"film"``, Perez e
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 
 import torch
 from torch import Tensor, nn
@@ -55,13 +56,18 @@ class ResidualBlock(nn.Module):
         """h (..., hidden), context (..., context_dim) -> (..., hidden); context broadcasts against h."""
         return self.modulated(h, self.context_terms(context))
 
-    def context_terms(self, context: Tensor) -> Tensor:
-        """The block's linear terms in the context alone (bias included): (..., hidden) for concat,
-        (..., 2 hidden) for FiLM. Computed once per condition, they are shared by every sample of it."""
+    def context_linear(self) -> tuple[Tensor, Tensor]:
+        """The weight (out, context_dim) and bias of the block's linear map of the context: its terms
+        are ``F.linear(context, *context_linear())``, (..., hidden) for concat, (..., 2 hidden) for FiLM."""
         if self.conditioning == "concat":
-            hidden = self.fc1.in_features - context.shape[-1]
-            return F.linear(context, self.fc1.weight[:, hidden:], self.fc1.bias)
-        return self.film(context)
+            hidden = self.norm.normalized_shape[0]
+            return self.fc1.weight[:, hidden:], self.fc1.bias
+        return self.film.weight, self.film.bias
+
+    def context_terms(self, context: Tensor) -> Tensor:
+        """The block's linear terms in the context alone (bias included). Computed once per condition,
+        they are shared by every sample of it."""
+        return F.linear(context, *self.context_linear())
 
     def modulated(self, h: Tensor, terms: Tensor) -> Tensor:
         """The block given its context terms (``context_terms``), which broadcast against h."""
@@ -70,7 +76,7 @@ class ResidualBlock(nn.Module):
             x = F.linear(x, self.fc1.weight[:, : x.shape[-1]]) + terms
         else:
             scale, shift = terms.chunk(2, dim=-1)  # (..., hidden) each
-            x = self.fc1(x) * (1 + scale) + shift
+            x = torch.addcmul(shift, self.fc1(x), 1 + scale)  # fc1(x) (1 + scale) + shift
         return h + self.fc2(F.silu(x))
 
 
@@ -125,14 +131,25 @@ class Denoiser(nn.Module):
         conditioning terms are computed once per agent and step, not once per sample (the same
         numbers, a fraction of the work).
         """
-        step = self.step_mlp(sinusoidal_embedding(k, self.step_embedding).to(e_k.dtype))  # (k..., E)
-        cond = cond.to(e_k.dtype)
-        lead = torch.broadcast_shapes(step.shape[:-1], cond.shape[:-1])
-        context = torch.cat([step.expand(*lead, step.shape[-1]), cond.expand(*lead, cond.shape[-1])], dim=-1)
-        h = self.input(e_k)  # (..., hidden)
-        for block in self.blocks:
-            h = block.modulated(h, block.context_terms(context))
-        return self.output(F.silu(self.output_norm(h)))  # (..., 2)
+        return self.conditioned(cond)(e_k, k)
+
+    def conditioned(self, cond: Tensor) -> Callable[[Tensor, Tensor], Tensor]:
+        """``eps_theta(., ., cond)`` as a function of (e_k, k), with every term of ``cond`` alone computed
+        here, once: a sampler calls it at each of its S steps. The context is [step embedding, cond],
+        so each block's context terms split into a step part and a cond part (bias included)."""
+        e = self.step_embedding
+        cond = cond.to(self.input.weight.dtype)
+        linears = [block.context_linear() for block in self.blocks]
+        fixed = [F.linear(cond, weight[:, e:], bias) for weight, bias in linears]  # (..., out) per block
+
+        def eps(e_k: Tensor, k: Tensor) -> Tensor:
+            step = self.step_mlp(sinusoidal_embedding(k, e).to(e_k.dtype))  # (k..., E)
+            h = self.input(e_k)  # (..., hidden)
+            for block, (weight, _), terms in zip(self.blocks, linears, fixed, strict=True):
+                h = block.modulated(h, terms + F.linear(step, weight[:, :e]))
+            return self.output(F.silu(self.output_norm(h)))  # (..., 2)
+
+        return eps
 
 
 def _check_conditioning(conditioning: str) -> None:

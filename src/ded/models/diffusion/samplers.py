@@ -159,8 +159,9 @@ def ddpm_sample(
     """
     _check_variance(variance)
     x, cond_m = _start(cond, num_samples, generator, event_shape, noise)  # (A, M, *E), (A, 1, C)
+    predict = _conditioned(denoiser, cond_m)
     for i, k in enumerate(reversed(range(schedule.steps))):
-        eps = _predict_noise(denoiser, x, k, cond_m)
+        eps = _predict_noise(predict, x, k)
         z = _noise_like(x, generator, noise, i + 1) if k > 0 else None
         x = ddpm_step(schedule, x, eps, k, variance, z, clip).prev_sample
     return x
@@ -187,9 +188,10 @@ def ddim_sample(
         raise ValueError(f"DDIM needs eta >= 0, got {eta}")
     timesteps = ddim_timesteps(schedule.steps, sample_steps)
     x, cond_m = _start(cond, num_samples, generator, event_shape, noise)  # (A, M, *E), (A, 1, C)
+    predict = _conditioned(denoiser, cond_m)
     for i, k in enumerate(timesteps):
         k_prev = timesteps[i + 1] if i + 1 < len(timesteps) else -1
-        eps = _predict_noise(denoiser, x, k, cond_m)
+        eps = _predict_noise(predict, x, k)
         z = _noise_like(x, generator, noise, i + 1) if eta > 0 and k_prev >= 0 else None
         x = ddim_step(schedule, x, eps, k, k_prev, eta, z, clip).prev_sample
     return x
@@ -217,10 +219,19 @@ def _start(
     return x_T, cond[:, None, :]
 
 
-def _predict_noise(denoiser: NoisePredictor, x: Tensor, k: int, cond_m: Tensor) -> Tensor:
-    """eps_theta on all A * M samples at once: x (A, M, *E), cond_m (A, 1, C) -> (A, M, *E); one
-    scalar step index for all of them (the denoiser broadcasts k and the condition)."""
-    return denoiser(x, torch.tensor(k, dtype=torch.int64, device=x.device), cond_m)
+def _conditioned(denoiser: NoisePredictor, cond_m: Tensor) -> Callable[[Tensor, Tensor], Tensor]:
+    """eps_theta(., ., cond) for the whole sampling loop: the denoiser's ``conditioned`` when it has one
+    (its terms of the condition alone computed once, not at every step), else a plain call."""
+    conditioned = getattr(denoiser, "conditioned", None)
+    if conditioned is not None:
+        return conditioned(cond_m)
+    return lambda x, k: denoiser(x, k, cond_m)
+
+
+def _predict_noise(predict: Callable[[Tensor, Tensor], Tensor], x: Tensor, k: int) -> Tensor:
+    """eps_theta on all A * M samples at once: x (A, M, *E) -> (A, M, *E); one scalar step index for all
+    of them (the denoiser broadcasts k and the condition (A, 1, C))."""
+    return predict(x, torch.tensor(k, dtype=torch.int64, device=x.device))
 
 
 def _noise_like(x: Tensor, generator: torch.Generator | None, noise: KeyedNoise | None = None, draw: int = 0) -> Tensor:
