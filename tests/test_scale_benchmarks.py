@@ -38,3 +38,20 @@ def test_inference_throughput_short_form(tiny_cache):
                                                          (True, 64, 8)])
 def test_default_workers(gpu, cores, expected):
     assert default_workers(gpu, cores) == expected
+
+
+def test_ded_cost_profile_attributes_the_operators_to_their_stages():
+    from ded.data.synthetic import synthetic_scene
+    from ded.models.registry import build
+    from ded.training.config import resolve_run_config
+
+    cost = _load("ded_cost")
+    model = build("ded", resolve_run_config("ded", preset="ded-cpu", train_block="sim").model).eval()
+    batch = synthetic_scene(12, seed=0)
+    times = cost.stage_times(model, batch, repeats=2)
+    profiled = cost.stage_profile(model, batch, passes=2, top=3)
+    assert set(times) == set(profiled) == set(cost.STAGES)
+    for stage, entry in profiled.items():
+        assert entry["total_ms"] > 0 and len(entry["top_ms"]) <= 3, stage
+        assert entry["total_ms"] >= sum(entry["top_ms"].values()) - 1e-6
+    assert any("addmm" in op or "linear" in op or "mm" in op for op in profiled["ed_sampling"]["top_ms"])

@@ -1,7 +1,9 @@
-# DED sized for a 2-core laptop CPU. The sampler (DDIM, S = 5, M = 16) and the sizes (TP's cross-attention
-# with one query per mode, a 64-wide denoiser) were chosen on simulated val: 0.67 GFLOPs per 100-agent
-# scene, 14x fewer than at 87d840e, with val RMSE at 5 s within 0.02 m of M = 32, S = 10 (docs/results.md,
-# "DED's cost"). Unknown keys are errors (checked against DEDConfig; the train block comes from configs/train/).
+# DED sized for a 2-core laptop CPU. The sizes (TP's cross-attention with one query per mode, a 64-wide
+# denoiser) were chosen on simulated val: 14x fewer FLOPs per 100-agent scene than at 87d840e with val RMSE
+# at 5 s within 0.02 m of M = 32, S = 10 (docs/results.md, "DED's cost"). The test-time sampler, DDIM with
+# S = 3 steps and M = 8 samples, was chosen on real and simulated val (the same section): within 0.01 m of
+# M = 32, S = 10 on simulated val and 0.05 m better on real val; S = 2 loses 0.8 m. Unknown keys are
+# errors (checked against DEDConfig; the train block comes from configs/train/).
 model:
   variant: full
   num_modes: 6
@@ -11,9 +13,9 @@ model:
     diffusion_steps: 100
     schedule: linear
     sampler: ddim
-    sample_steps: 5
+    sample_steps: 3
     eta: 0.0
-    num_samples: 16
+    num_samples: 8
     hidden: 64
     depth: 2
     conditioning: film
