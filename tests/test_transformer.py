@@ -100,3 +100,13 @@ def test_guidance_projecting_each_state_once_equals_projecting_the_gathered_copi
     gi, _ = ge(features, position, velocity, agent_valid)
     expected = _guidance_projecting_gathered_copies(ge, features, position, velocity, agent_valid)
     torch.testing.assert_close(gi, expected, atol=2e-6, rtol=1e-5)
+
+
+def test_computing_only_the_first_tokens_in_the_last_layer_changes_none_of_them():
+    torch.manual_seed(5)
+    encoder = Encoder(16, 4, 2, 32, 0.0).eval()
+    x, padding = torch.randn(7, 17, 16), _padding(7, 17)
+    padding[:, 0] = False  # the summary token is never padding
+    full = encoder(x, padding)
+    torch.testing.assert_close(encoder(x, padding, outputs=1), full[:, :1], atol=1e-6, rtol=1e-5)
+    torch.testing.assert_close(encoder(x, padding, outputs=3), full[:, :3], atol=1e-6, rtol=1e-5)

@@ -35,8 +35,8 @@ class EndpointProposer(nn.Module):
         a = features.shape[0]
         tokens = torch.cat([self.summary.expand(a, -1, -1), self.tokens(features)], dim=1)  # (A, 17, d)
         padding = torch.cat([torch.zeros(a, 1, dtype=torch.bool, device=valid.device), ~valid], dim=1)
-        encoded = self.encoder(tokens, padding)
-        out = self.head(self.norm(encoded[:, 0])).reshape(a, self.num_modes, 3)
+        summary = self.encoder(tokens, padding, outputs=1)[:, 0]  # (A, d): only the summary token is read
+        out = self.head(self.norm(summary)).reshape(a, self.num_modes, 3)
         return out[..., :2], out[..., 2]
 
 

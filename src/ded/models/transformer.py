@@ -72,9 +72,14 @@ class EncoderLayer(nn.Module):
         self.dropout1 = nn.Dropout(dropout)
         self.dropout2 = nn.Dropout(dropout)
 
-    def forward(self, x: Tensor, padding: Tensor | None = None) -> Tensor:
-        """x (B, L, d), padding (B, L) bool (True: ignored as a key) -> (B, L, d)."""
-        x = x + self.dropout1(attention(self.self_attn, self.norm1(x), padding=padding))
+    def forward(self, x: Tensor, padding: Tensor | None = None, outputs: int | None = None) -> Tensor:
+        """x (B, L, d), padding (B, L) bool (True: ignored as a key) -> (B, L, d); with ``outputs`` only
+        the first ``outputs`` tokens are computed, (B, outputs, d), each still attending to all L."""
+        normed = self.norm1(x)
+        if outputs is None:
+            x = x + self.dropout1(attention(self.self_attn, normed, padding=padding))
+        else:
+            x = x[:, :outputs] + self.dropout1(attention(self.self_attn, normed[:, :outputs], normed, padding))
         return x + self.dropout2(self.linear2(self.dropout(F.gelu(self.linear1(self.norm2(x))))))
 
 
@@ -85,10 +90,12 @@ class Encoder(nn.Module):
         super().__init__()
         self.layers = nn.ModuleList(EncoderLayer(d_model, heads, feedforward, dropout) for _ in range(layers))
 
-    def forward(self, x: Tensor, padding: Tensor | None = None) -> Tensor:
-        """x (B, L, d), padding (B, L) bool -> (B, L, d)."""
-        for layer in self.layers:
-            x = layer(x, padding)
+    def forward(self, x: Tensor, padding: Tensor | None = None, outputs: int | None = None) -> Tensor:
+        """x (B, L, d), padding (B, L) bool -> (B, L, d), or (B, outputs, d): the first ``outputs``
+        tokens alone, when only they are read (the last layer then computes no other token)."""
+        last = len(self.layers) - 1
+        for index, layer in enumerate(self.layers):
+            x = layer(x, padding, outputs if index == last else None)
         return x
 
 
