@@ -41,19 +41,21 @@ def attention(module: nn.MultiheadAttention, query: Tensor, context: Tensor | No
         k = v = F.linear(context, weight[d:], bias[d:])  # (B, Lk, 2d): [k | v]
         offsets = (0, 0, d)
     b, lk = k.shape[0], k.shape[1]
-    # the key padding as an additive bias that the score product adds in place (one batched matrix
-    # product per head over strided slices of the projections: no head-major copies of q, k and v)
-    mask = query.new_zeros(b, 1, lk)
+    # One batched product per head over strided slices of the projections (no head-major copies of
+    # q, k and v), the key padding an additive bias the score product adds in place, and the scores
+    # laid out keys first, (B, Lk, Lq), so that the softmax over the keys runs along a strided axis
+    # (faster than along rows of 17 on CPU).
+    mask = query.new_zeros(b, lk, 1)
     if padding is not None:
-        mask = mask.masked_fill(padding[:, None, :], float("-inf"))
+        mask = mask.masked_fill(padding[:, :, None], float("-inf"))
     heads_out = []
     for h in range(heads):
         qh = q[..., offsets[0] + h * dh: offsets[0] + (h + 1) * dh]
         kh = k[..., offsets[1] + h * dh: offsets[1] + (h + 1) * dh]
         vh = v[..., offsets[2] + h * dh: offsets[2] + (h + 1) * dh]
-        scores = torch.baddbmm(mask, qh, kh.transpose(1, 2), alpha=dh**-0.5)  # (B, Lq, Lk)
-        weights = F.dropout(torch.softmax(scores, dim=-1), module.dropout, module.training)
-        heads_out.append(torch.bmm(weights, vh))  # (B, Lq, dh)
+        scores = torch.baddbmm(mask, kh, qh.transpose(1, 2), alpha=dh**-0.5)  # (B, Lk, Lq)
+        weights = F.dropout(torch.softmax(scores, dim=1), module.dropout, module.training)
+        heads_out.append(torch.bmm(weights.transpose(1, 2), vh))  # (B, Lq, dh)
     return F.linear(torch.cat(heads_out, dim=-1), module.out_proj.weight, module.out_proj.bias)
 
 
