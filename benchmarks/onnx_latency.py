@@ -1,11 +1,13 @@
 """The shipped DED's scene latency on one CPU thread: onnxruntime against PyTorch, on synthetic scenes.
 
 Usage:
-  python benchmarks/onnx_latency.py [--agents 100 150] [--repeats 30] [--out benchmarks/out/onnx-latency.json]
+  python benchmarks/onnx_latency.py [--agents 100 150] [--repeats 30] [--samples M --steps S]
+      [--out benchmarks/out/onnx-latency.json]
 
 The scene is ``ded.data.synthetic.synthetic_scene(N, seed=0)`` (as in ded_cost.py), every agent
 predicted; the ONNX file is ``ded export-model``'s (``export_onnx``) of the shipped model; the noise
 is the keyed x_T of seed 0 for both. Median of ``--repeats`` passes after 3 warm-up passes.
+``--samples`` and ``--steps`` override the shipped model's sampler (M, S) for both runtimes.
 """
 
 from __future__ import annotations
@@ -43,13 +45,17 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--agents", type=int, nargs="+", default=[100, 150])
     parser.add_argument("--repeats", type=int, default=30)
+    parser.add_argument("--samples", type=int, help="ED samples per agent M (default: the shipped model's)")
+    parser.add_argument("--steps", type=int, help="DDIM steps S (default: the shipped model's)")
     parser.add_argument("--out", type=Path, default=Path("benchmarks/out/onnx-latency.json"))
     args = parser.parse_args()
     import numpy as np
     import onnxruntime as ort
 
     torch.set_num_threads(1)
-    model, _ = load_model(shipped_checkpoint())
+    overrides = ([f"diffusion.num_samples={args.samples}"] if args.samples else []) + (
+        [f"diffusion.sample_steps={args.steps}"] if args.steps else [])
+    model, _ = load_model(shipped_checkpoint(), overrides)
     graph = SceneGraph(model)
     rows = []
     with tempfile.TemporaryDirectory() as work:
@@ -76,7 +82,7 @@ def main() -> None:
                          "pytorch_ms": round(timed(run_torch, args.repeats), 2), "max_abs_difference_m": difference})
             print(rows[-1])
     with atomic_path(args.out) as temporary:
-        temporary.write_text(json.dumps({"threads": 1, "rows": rows, **provenance()}, indent=2) + "\n")
+        temporary.write_text(json.dumps({"threads": 1, "sampler": model.sampler_description(), "rows": rows, **provenance()}, indent=2) + "\n")
 
 
 if __name__ == "__main__":
