@@ -118,10 +118,14 @@ def test_diffusion_flops_include_every_sampling_step(name):
     batch = synthetic_scene(8)
     denoiser = "diffusion"  # the one Gaussian diffusion, whose denoiser runs at every step
     counts = {}
-    for steps in (2, 4):
+    for steps in (1, 2, 4):
         model.set_sampler(sample_steps=steps)
         counts[steps] = count_flops(model, batch).inclusive[denoiser]
-    assert counts[4] == pytest.approx(2 * counts[2], rel=0.02)
+    # every step costs the same (ED's terms of the condition alone are computed once per run, so the
+    # count is affine in S rather than proportional: the same increment per step)
+    per_step = counts[2] - counts[1]
+    assert per_step > 0.5 * counts[1]
+    assert counts[4] - counts[2] == pytest.approx(2 * per_step, rel=1e-6)
 
 
 def test_report_and_latency():

@@ -270,14 +270,21 @@ def test_denoiser_conditioned_once_equals_the_concatenated_context_per_step() ->
         for parameter in denoiser.parameters():  # no zero output layer: every term counts
             torch.nn.init.normal_(parameter, std=0.3)
         e_k, cond = torch.randn(3, 4, 2), torch.randn(3, 1, 5)
+        silu = torch.nn.functional.silu
         predict = denoiser.conditioned(cond)
         for k in (0, 37, T - 1):
             step = denoiser.step_mlp(sinusoidal_embedding(torch.tensor(k), 8))
-            context = torch.cat([step.expand(3, 1, 8), cond], dim=-1)
+            context = torch.cat([step.expand(3, 1, 8), cond], dim=-1).expand(3, 4, 13)  # one per sample
             h = denoiser.input(e_k)
-            for block in denoiser.blocks:
-                h = block(h, context)
-            expected = denoiser.output(torch.nn.functional.silu(denoiser.output_norm(h)))
+            for block in denoiser.blocks:  # the blocks' formulas from their raw layers
+                x = silu(block.norm(h))
+                if conditioning == "concat":
+                    x = block.fc1(torch.cat([x, context], dim=-1))
+                else:
+                    scale, shift = block.film(context).chunk(2, dim=-1)
+                    x = block.fc1(x) * (1 + scale) + shift
+                h = h + block.fc2(silu(x))
+            expected = denoiser.output(silu(denoiser.output_norm(h)))
             torch.testing.assert_close(predict(e_k, torch.tensor(k)), expected, atol=1e-6, rtol=1e-5)
             torch.testing.assert_close(denoiser(e_k, torch.tensor(k), cond), expected, atol=1e-6, rtol=1e-5)
 

@@ -54,4 +54,10 @@ def test_ded_cost_profile_attributes_the_operators_to_their_stages():
     for stage, entry in profiled.items():
         assert entry["total_ms"] > 0 and len(entry["top_ms"]) <= 3, stage
         assert entry["total_ms"] >= sum(entry["top_ms"].values()) - 1e-6
-    assert any("addmm" in op or "linear" in op or "mm" in op for op in profiled["ed_sampling"]["top_ms"])
+    everything = cost.stage_profile(model, batch, passes=1, top=1000)
+    assert any("lstm" in op or "rnn" in op for op in everything["ge"]["top_ms"])  # GE's LSTM, in GE only
+    assert not any("lstm" in op or "rnn" in op for stage in STAGES_BUT_GE for op in everything[stage]["top_ms"])
+    assert any("mm" in op for op in everything["ed_sampling"]["top_ms"])
+
+
+STAGES_BUT_GE = ("ep", "ed_sampling", "kde", "tp")

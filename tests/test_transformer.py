@@ -19,20 +19,63 @@ def _padding(batch: int, length: int) -> torch.Tensor:
     return padding
 
 
-@pytest.mark.parametrize("train", [False, True])
-def test_the_encoder_equals_torch_transformer_encoder_with_its_weights(train):
+def _torch_encoder(d: int, heads: int, layers: int, feedforward: int, dropout: float) -> nn.TransformerEncoder:
+    layer = nn.TransformerEncoderLayer(d, heads, feedforward, dropout, activation="gelu", batch_first=True,
+                                       norm_first=True)
+    return nn.TransformerEncoder(layer, layers, enable_nested_tensor=False)
+
+
+def test_the_encoder_has_torch_transformer_encoders_names_and_initial_weights():
     torch.manual_seed(0)
-    reference = nn.TransformerEncoder(
-        nn.TransformerEncoderLayer(16, 4, 32, 0.0, activation="gelu", batch_first=True, norm_first=True),
-        2, enable_nested_tensor=False,
-    )
-    ours = Encoder(16, 4, 2, 32, 0.0)
-    assert ours.load_state_dict(reference.state_dict()).missing_keys == []  # same names, same shapes
-    reference.train(train), ours.train(train)
+    reference = _torch_encoder(16, 4, 2, 32, 0.1).state_dict()
+    torch.manual_seed(0)
+    ours = Encoder(16, 4, 2, 32, 0.1).state_dict()
+    assert list(ours) == list(reference)
+    assert all(torch.equal(ours[k], reference[k]) for k in ours)  # a seed builds the same model
+
+
+@pytest.mark.parametrize("inference", [True, False])
+def test_the_encoder_equals_torch_transformer_encoder_with_its_weights(inference):
+    """Against torch's fused fast path (eval, inference mode) and its plain path (gradients on)."""
+    torch.manual_seed(0)
+    reference = _torch_encoder(16, 4, 2, 32, 0.0).eval()
+    ours = Encoder(16, 4, 2, 32, 0.0).eval()
+    ours.load_state_dict(reference.state_dict())
     x = torch.randn(7, 17, 16)
-    for padding in (None, _padding(7, 17)):
-        expected = reference(x, src_key_padding_mask=padding)
-        torch.testing.assert_close(ours(x, padding), expected, atol=2e-6, rtol=1e-5)
+    with torch.inference_mode(inference):
+        for padding in (None, _padding(7, 17)):
+            expected = reference(x, src_key_padding_mask=padding)
+            torch.testing.assert_close(ours(x, padding), expected, atol=2e-6, rtol=1e-5)
+
+
+def test_dropout_sits_where_torch_puts_it(monkeypatch):
+    """Dropout replaced by a deterministic, value-based scaling (so any layout of the tensor it acts
+    on gives the same numbers): it must act on the attention weights, after the attention block and
+    inside / after the feed-forward, as in nn.TransformerEncoderLayer(norm_first=True) and
+    nn.MultiheadAttention."""
+    import torch.nn.functional as F
+
+    def marked(x, p=0.5, training=True, inplace=False):  # noqa: ARG001
+        if not training or p == 0:
+            return x
+        return x * (1.0 + 0.5 * torch.sin(37.0 * x))
+
+    torch.manual_seed(6)
+    reference = _torch_encoder(16, 4, 1, 32, 0.5).train()
+    ours = Encoder(16, 4, 1, 32, 0.5).train()
+    ours.load_state_dict(reference.state_dict())
+    x, padding = torch.randn(5, 17, 16), _padding(5, 17)
+    monkeypatch.setattr(F, "dropout", marked)
+    layer = reference.layers[0]
+    h = layer.norm1(x)
+    layer.self_attn.eval()  # its weights before any dropout
+    weights = layer.self_attn(h, h, h, key_padding_mask=padding, need_weights=True, average_attn_weights=False)[1]
+    weights = marked(weights)  # attention dropout on the weights, per head
+    v = F.linear(h, layer.self_attn.in_proj_weight[32:], layer.self_attn.in_proj_bias[32:]).view(5, 17, 4, 4)
+    attended = torch.einsum("bhqk,bkhd->bqhd", weights, v).reshape(5, 17, 16)
+    y = x + marked(layer.self_attn.out_proj(attended))
+    y = y + marked(layer.linear2(marked(F.gelu(layer.linear1(layer.norm2(y))))))
+    torch.testing.assert_close(ours(x, padding), y, atol=5e-5, rtol=1e-4)  # sin(37 x) amplifies rounding
 
 
 def test_cross_attention_equals_multihead_attention_with_a_padding_mask():
@@ -51,6 +94,14 @@ def test_attention_dropout_acts_in_training_only():
     assert not torch.equal(attention(module, x), attention(module, x))
     module.eval()
     torch.testing.assert_close(attention(module, x), module(x, x, x, need_weights=False)[0], atol=2e-6, rtol=1e-5)
+    assert torch.equal(attention(module, x), attention(module, x))
+
+
+def test_attention_refuses_projections_it_does_not_implement():
+    with pytest.raises(ValueError, match="packed"):
+        attention(nn.MultiheadAttention(8, 2, kdim=4, vdim=4, batch_first=True), torch.randn(2, 3, 8), torch.randn(2, 5, 4))
+    with pytest.raises(ValueError, match="packed"):
+        attention(nn.MultiheadAttention(8, 2, add_bias_kv=True, batch_first=True), torch.randn(2, 3, 8))
 
 
 def test_one_query_a_mode_skips_its_trivial_self_attention_exactly():

@@ -22,7 +22,9 @@ is made up for:
 * ``nn.MultiheadAttention`` and ``nn.TransformerEncoderLayer`` in eval mode take the fused "fast
   path" (``aten::_native_multi_head_attention``, ``aten::_transformer_encoder_layer_fwd``): 0. The
   fast path is switched off (``torch.backends.mha.set_fastpath_enabled(False)``) while counting and
-  restored afterwards; it computes the same products, so the count holds for it.
+  restored afterwards; it computes the same products, so the count holds for it. (DED's and
+  MID-style's Transformers no longer call these modules: ``ded.models.transformer.attention`` runs
+  as ``baddbmm`` and ``bmm``, counted directly.)
 * Scaled dot-product attention on CPU runs ``aten::_scaled_dot_product_flash_attention_for_cpu``,
   which has no formula either (0 even with the fast path off): a formula is added, the same as
   the counter's own for the CUDA kernels (``Q K^T`` and ``A V``, the full L x S score matrix,

@@ -153,7 +153,7 @@ def export_onnx(model: DED, path: str | Path, example_agents: int = 32, opset: i
     handle, temporary = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".onnx", dir=path.parent)
     os.close(handle)
     previous = torch.backends.mha.get_fastpath_enabled()
-    torch.backends.mha.set_fastpath_enabled(False)  # the fused attention kernel has no ONNX form
+    torch.backends.mha.set_fastpath_enabled(False)  # the fused kernel has no ONNX form (for a model that uses torch's)
     try:
         with torch.no_grad(), warnings.catch_warnings():
             warnings.simplefilter("ignore")  # the tracer's notes on Python values frozen into the graph

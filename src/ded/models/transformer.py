@@ -1,14 +1,19 @@
 """A small Transformer encoder over history tokens, shared by EP, TP and MID-style.
 
-The layers keep ``nn.TransformerEncoderLayer``'s parameters and names (checkpoints load either
-way), but attend by ``attention`` below: plain batched matrix products and a softmax. On one CPU
-thread, for DED's 17-token sequences, PyTorch's own paths are slower than that (2026-12, torch
-2.13): the fused encoder fast path spends more time adding the projection bias and in its masked
-softmax than in the products, and ``scaled_dot_product_attention`` picks a flash kernel whose cost
-per call dwarfs 17 x 17 scores (docs/results.md, "DED's cost").
+The layers keep ``nn.TransformerEncoderLayer``'s parameters, names and initialisation (checkpoints
+load either way; a seed builds the same weights), but attend by ``attention`` below: batched matrix
+products and a softmax. On one CPU thread, for DED's 17-token sequences, PyTorch's own paths were
+slower (torch 2.13, profiled on a 150-agent scene: docs/results.md, "The latency goal, second
+attempt"): the fused encoder fast path spent more time adding the projection bias
+(``_transform_bias_rescale_qkv``) and in its masked softmax than in the products, and
+``scaled_dot_product_attention`` chose a flash kernel costing about a millisecond a call for TP's
+6 x 17 cross-attention scores. In training the attention dropout draws its masks per head, so a
+seeded run with dropout > 0 draws other masks than torch's modules would (the same distribution).
 """
 
 from __future__ import annotations
+
+import copy
 
 import torch
 import torch.nn.functional as F
@@ -30,6 +35,8 @@ def attention(module: nn.MultiheadAttention, query: Tensor, context: Tensor | No
     Returns:
         (B, Lq, d). Attention dropout (``module.dropout``) applies in training mode.
     """
+    if not module._qkv_same_embed_dim or module.in_proj_bias is None or module.bias_k is not None or module.add_zero_attn:
+        raise ValueError("attention() needs packed, biased input projections without bias_kv or zero_attn")
     d, heads = module.embed_dim, module.num_heads
     dh = d // heads
     weight, bias = module.in_proj_weight, module.in_proj_bias
@@ -90,7 +97,9 @@ class Encoder(nn.Module):
 
     def __init__(self, d_model: int, heads: int, layers: int, feedforward: int, dropout: float) -> None:
         super().__init__()
-        self.layers = nn.ModuleList(EncoderLayer(d_model, heads, feedforward, dropout) for _ in range(layers))
+        # one layer copied, as nn.TransformerEncoder does: the same initial weights from the same seed
+        layer = EncoderLayer(d_model, heads, feedforward, dropout)
+        self.layers = nn.ModuleList(copy.deepcopy(layer) for _ in range(layers))
 
     def forward(self, x: Tensor, padding: Tensor | None = None, outputs: int | None = None) -> Tensor:
         """x (B, L, d), padding (B, L) bool -> (B, L, d), or (B, outputs, d): the first ``outputs``

@@ -123,33 +123,37 @@ class Denoiser(nn.Module):
         nn.init.zeros_(self.output.weight)
         nn.init.zeros_(self.output.bias)
 
-    def forward(self, e_k: Tensor, k: Tensor, cond: Tensor) -> Tensor:
+    def forward(self, e_k: Tensor, k: Tensor, cond: Tensor, cache: dict | None = None) -> Tensor:
         """e_k (..., 2) noisy endpoint, k (...) int64 step index, cond (..., C) -> eps (..., 2).
 
         The leading shapes broadcast against each other: the samplers pass one scalar ``k`` and
         ``cond`` as (A, 1, C) for (A, M, 2) samples, so that the step embedding and each block's
         conditioning terms are computed once per agent and step, not once per sample (the same
-        numbers, a fraction of the work).
+        numbers, a fraction of the work). The context is [step embedding, cond], so each block's
+        context terms split into a step part and a cond part; with a ``cache`` (a dict, empty at a
+        sampling run's first step: ``conditioned``) the cond part is computed once and reused, so
+        that a sampler pays for it once, not at each of its S steps.
         """
-        return self.conditioned(cond)(e_k, k)
+        e = self.step_embedding
+        linears = [block.context_linear() for block in self.blocks]
+        fixed = None if cache is None else cache.get("cond_terms")
+        if fixed is None:
+            cond = cond.to(e_k.dtype)
+            fixed = [F.linear(cond, weight[:, e:], bias) for weight, bias in linears]  # (..., out) per block
+            if cache is not None:
+                cache["cond_terms"] = fixed
+        step = self.step_mlp(sinusoidal_embedding(k, e).to(e_k.dtype))  # (k..., E)
+        h = self.input(e_k)  # (..., hidden)
+        for block, (weight, _), terms in zip(self.blocks, linears, fixed, strict=True):
+            h = block.modulated(h, terms + F.linear(step, weight[:, :e]))
+        return self.output(F.silu(self.output_norm(h)))  # (..., 2)
 
     def conditioned(self, cond: Tensor) -> Callable[[Tensor, Tensor], Tensor]:
-        """``eps_theta(., ., cond)`` as a function of (e_k, k), with every term of ``cond`` alone computed
-        here, once: a sampler calls it at each of its S steps. The context is [step embedding, cond],
-        so each block's context terms split into a step part and a cond part (bias included)."""
-        e = self.step_embedding
-        cond = cond.to(self.input.weight.dtype)
-        linears = [block.context_linear() for block in self.blocks]
-        fixed = [F.linear(cond, weight[:, e:], bias) for weight, bias in linears]  # (..., out) per block
-
-        def eps(e_k: Tensor, k: Tensor) -> Tensor:
-            step = self.step_mlp(sinusoidal_embedding(k, e).to(e_k.dtype))  # (k..., E)
-            h = self.input(e_k)  # (..., hidden)
-            for block, (weight, _), terms in zip(self.blocks, linears, fixed, strict=True):
-                h = block.modulated(h, terms + F.linear(step, weight[:, :e]))
-            return self.output(F.silu(self.output_norm(h)))  # (..., 2)
-
-        return eps
+        """``eps_theta(., ., cond)`` as a function of (e_k, k) for one sampling run: each call goes
+        through ``forward`` (hooks and FLOP counts see it), the terms of ``cond`` alone computed at
+        the first call and reused at the others."""
+        cache: dict = {}
+        return lambda e_k, k: self(e_k, k, cond, cache=cache)
 
 
 def _check_conditioning(conditioning: str) -> None:

@@ -25,7 +25,9 @@ from torch import Tensor
 from ded.models.diffusion.schedule import Schedule
 from ded.models.noise import KeyedNoise
 
-NoisePredictor = Callable[[Tensor, Tensor, Tensor], Tensor]  # eps_theta(e_k, k, cond)
+# eps_theta(e_k, k, cond); one with a ``conditioned(cond) -> f(e_k, k)`` method (ED's Denoiser) is
+# called through it, so that its terms of the condition alone are computed once per sampling run
+NoisePredictor = Callable[[Tensor, Tensor, Tensor], Tensor]
 DDPM_VARIANCES = ("beta", "beta_tilde")
 
 
