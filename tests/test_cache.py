@@ -11,7 +11,7 @@ from conftest import straight_vehicle
 from ded.data.cache import TrajectoryCache, prepare
 from ded.data.readers import read_ngsim
 from ded.data.scenes import SceneDataset, scene_loader
-from ded.data.splits import split_vehicles
+from ded.data.splits import cslstm_cut_off, split_vehicles
 from ded.errors import DedError, InputFileError
 from ded.evaluation.evaluate import evaluate
 from ded.models.baselines.cv import ConstantVelocity
@@ -67,6 +67,36 @@ def test_split_rules_by_vehicle():
     assert cslstm.tolist() == [0, 0, 1, 1, 2, 2]
     with pytest.raises(ValueError, match="unknown split rule"):
         split_vehicles(ids, "random")
+
+
+def test_cslstm_cut_offs_are_computed_in_single_precision():
+    """CS-LSTM's preprocess_data.m holds traj as single: round(0.7 * max id) is a single product, rounded
+    half away from zero. For a largest id of 45 that is 0.7f * 45 = 31.5 -> 32, where double gives 31."""
+    assert np.float32(0.7) * np.float32(45) == np.float32(31.5) and 0.7 * 45 < 31.5
+    assert cslstm_cut_off(45, 0.7) == 32 and cslstm_cut_off(45, 0.8) == 36
+    assert cslstm_cut_off(15, 0.7) == 11  # 10.5: half away from zero (np.round would give 10)
+    ids = np.arange(1, 200_001)
+    double = {share: np.floor(share * ids.astype(np.float64) + 0.5) for share in (0.7, 0.8)}  # the old rule
+    differs = ids[cslstm_cut_off(ids, 0.7) != double[0.7]]
+    assert len(differs) == 4_681  # of the ids up to 200,000, all ending in 5, single one higher
+    assert (differs % 10 == 5).all() and (cslstm_cut_off(differs, 0.7) - double[0.7][differs - 1] == 1).all()
+    assert differs[:3].tolist() == [45, 85, 165]
+    assert (cslstm_cut_off(ids, 0.8) == double[0.8]).all()  # 0.8 * id never comes near a half
+    for share in (0.7, 0.8):  # multiplying in double, then rounding to single, gives the same cut-offs
+        in_double = (share * ids.astype(np.float64)).astype(np.float32).astype(np.float64)
+        assert (cslstm_cut_off(ids, share) == np.floor(in_double + 0.5)).all()
+
+
+def test_cslstm_split_where_single_and_double_disagree(tmp_path, write_txt):
+    # largest 45: train <= 32 (double would say 31, sending vehicle 32 to val), val <= 36, test above
+    ids = np.array([1, 31, 32, 33, 36, 37, 45])
+    assert split_vehicles(ids, "cslstm").tolist() == [0, 0, 0, 1, 1, 2, 2]
+    ids = np.array([59, 60, 61, 68, 69, 85])  # largest 85: train <= 60 (double: 59), val <= 68
+    assert split_vehicles(ids, "cslstm").tolist() == [0, 0, 1, 1, 2, 2]
+    lines = [row for v in (1, 32, 33, 45) for row in straight_vehicle(v, 0, 5, 40.0, y0_ft=50.0 * v)]
+    meta = prepare([write_txt(lines)], tmp_path / "c", split_rule="cslstm")
+    parts = meta["counts"]["partitions"]
+    assert [parts[p]["vehicles"] for p in ("train", "val", "test")] == [2, 1, 1]  # 1 and 32 / 33 / 45
 
 
 def test_cslstm_rule_is_recorded(tmp_path, head_txt):

@@ -288,6 +288,26 @@ def test_cli_export_mat_then_prepare(tiny_cache, tmp_path, capsys):
     assert main(["export-mat", "--data", str(tmp_path / "nowhere"), "--out", str(tmp_path / "m2")]) == 2
 
 
+def test_cli_refuses_a_split_rule_with_mat_files(hand_mat, tmp_path, capsys):
+    """The .mat files carry their own split: --split-rule given with them is refused (it would be ignored),
+    and left out the cache records the split the files imply."""
+    from ded.cli import main
+
+    files = [str(p) for p in hand_mat]
+    for rule in ("cslstm", "paper"):
+        assert main(["prepare", *files, "--out", str(tmp_path / rule), "--split-rule", rule]) == 2
+        captured = capsys.readouterr()
+        (line,) = captured.err.strip().splitlines()
+        assert line.startswith("ded prepare: error: ") and "Traceback" not in captured.err
+        assert all(name in line for name in files)
+        assert "carry their own train / val / test split" in line and f"--split-rule {rule}" in line
+        assert not (tmp_path / rule).exists()
+    with pytest.raises(DedError, match="carry their own"):
+        prepare(hand_mat, tmp_path / "api", split_rule="cslstm")
+    assert main(["prepare", *files, "--out", str(tmp_path / "cache")]) == 0
+    assert TrajectoryCache.open(tmp_path / "cache").meta["split_rule"] == MAT_SPLIT_RULE
+
+
 def test_exported_positions_are_the_input_text_values(head_txt, tmp_path):
     """Every traj x / y of the real head file equals single(text value), as MATLAB's preprocessing reads
     it: the cache's float32 metres round-trip to feet off by an ulp, rounded back to NGSIM's 0.001 ft."""

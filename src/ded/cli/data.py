@@ -60,7 +60,11 @@ def add_parsers(commands) -> None:
     )
     prepare.add_argument("files", nargs="+", type=Path, metavar="FILE")
     prepare.add_argument("--out", required=True, type=Path, metavar="CACHE")
-    prepare.add_argument("--split-rule", choices=("paper", "cslstm"), default="paper")
+    prepare.add_argument(
+        "--split-rule", choices=("paper", "cslstm"), default=None,  # None: not given (see prepare)
+        help="how NGSIM files' vehicles are split (default paper); refused with CS-LSTM .mat files, which carry "
+             "their own split",
+    )
     prepare.add_argument(
         "--all-locations", action="store_true",
         help="keep every Location of a modern csv (default: the highway benchmark's us-101 and i-80)",

@@ -69,15 +69,17 @@ def cache_key(files: list[Path], split_rule: str, locations: tuple[str, ...] | N
 def prepare(
     files: list[str | Path],
     out: str | Path,
-    split_rule: str = "paper",
+    split_rule: str | None = None,
     locations: tuple[str, ...] | None = BENCHMARK_LOCATIONS,
     force: bool = False,
 ) -> dict:
     """Read raw NGSIM files, split vehicles, build the cache at ``out``; returns its ``meta``.
 
+    ``split_rule``: one of ``SPLIT_RULES`` for NGSIM files (None: ``paper``); CS-LSTM .mat files carry
+    their own split, so a rule given with them is refused and None records ``MAT_SPLIT_RULE``.
     An existing cache with the same key is kept as it is (``meta["reused"]`` is True).
     """
-    if split_rule not in SPLIT_RULES:
+    if split_rule is not None and split_rule not in SPLIT_RULES:
         raise DedError(f"unknown split rule {split_rule!r}; expected one of {', '.join(SPLIT_RULES)}.")
     if not files:
         raise DedError(
@@ -93,8 +95,16 @@ def prepare(
             "CS-LSTM .mat files and NGSIM .txt / .csv files cannot be prepared into one cache (the .mat files "
             "carry their own split and dataset ids); prepare them separately."
         )
+    if mat_paths and split_rule is not None:  # a rule given here would be silently ignored: refuse it
+        raise DedError(
+            f"{', '.join(str(p) for p in mat_paths)}: CS-LSTM .mat files carry their own train / val / test "
+            f"split (from their names TrainSet / ValSet / TestSet), so --split-rule {split_rule} cannot apply; "
+            "leave --split-rule out."
+        )
     if mat_paths:  # the partition comes from the file names (TrainSet / ValSet / TestSet), not a rule
         split_rule = MAT_SPLIT_RULE
+    elif split_rule is None:
+        split_rule = "paper"  # PROTOCOL section 3's default
     out = Path(out)
     _check_replaceable(out)
     key = cache_key(paths, split_rule, locations)
