@@ -147,14 +147,6 @@ def test_write_section_replaces_only_its_block(tmp_path):
     assert text.index("bench:a:begin") < text.index("bench:b:begin")
 
 
-def test_ranking_only_where_intervals_do_not_overlap():
-    from ded.bench.tables import ranking_with_ties
-
-    rows = [("A", 3.0, (2.8, 3.2)), ("B", 3.5, (3.3, 3.7)), ("C", 3.6, (3.4, 3.8)), ("D", 5.0, (4.5, 5.5))]
-    assert ranking_with_ties(rows) == "A < {B = C} < D"
-    assert ranking_with_ties([("A", 1.0, (0.5, 2.0)), ("B", 1.5, (1.9, 2.2))]) == "{A = B}"
-
-
 def test_pretrained_bench_with_extra_seeds(tiny_cache, tmp_path, capsys):
     """--pretrain-data trains every learned model there first and fine-tunes from it; --extra-seeds
     runs the seed models again, each seed its own row; the tables say both."""

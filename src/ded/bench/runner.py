@@ -52,6 +52,7 @@ from ded.evaluation.baselines import build_untrained
 from ded.evaluation.complexity import complexity_report
 from ded.evaluation.evaluate import evaluate
 from ded.evaluation.flops import count_flops
+from ded.evaluation.score import score_predictions
 from ded.io import atomic_path
 from ded.models.checkpoint import load_model, save_checkpoint
 from ded.provenance import provenance
@@ -378,12 +379,31 @@ def run_bench(settings: BenchSettings, log=print) -> dict[str, dict]:
             records[job.name] = kept
     order = [job.name for job in jobs_for(_all_models(settings))]
     records = {name: records[name] for name in order if name in records}
+    for name, record in records.items():
+        if "per_vehicle" not in record["result"]:
+            record["result"]["per_vehicle"] = rescored_per_vehicle(record, predictions_path(settings, name), settings,
+                                                                   cache, log)
+            _write_json(_result_path(settings, name), record)
     text = render_tables(records, settings, cache.meta)
     with atomic_path(settings.out / "tables.md") as temporary:
         temporary.write_text(text)
     if settings.results is not None:
         write_section(settings.results, settings.name, text)
     return records
+
+
+def rescored_per_vehicle(record: dict, predictions: Path, settings: BenchSettings, cache, log) -> dict:
+    """The per-vehicle errors of a row kept from before they were recorded, from its predictions file
+    (scored on the same test targets; checked against the row's own RMSE)."""
+    scored = score_predictions(predictions, cache, partition="test", stride=settings.test_stride,
+                               n_boot=settings.bootstrap, seed=settings.seed, count_evaluation=False)
+    drift = max(abs(a - b) for a, b in zip(scored["rmse_m"], record["result"]["rmse_m"], strict=True))
+    if drift > 1e-3:
+        raise DedError(f"{predictions}: scores {scored['rmse_m'][-1]:.4f} m at 5 s, but its row says "
+                       f"{record['result']['rmse_m'][-1]:.4f} m: these predictions are not the row's.")
+    log(f"[{record['label']}] per-vehicle errors re-scored from {predictions.name} (largest RMSE difference "
+        f"{drift:.1e} m, export rounding)")
+    return scored["per_vehicle"]
 
 
 def _all_models(settings: BenchSettings) -> BenchSettings:

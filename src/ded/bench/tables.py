@@ -6,6 +6,7 @@ from pathlib import Path
 
 from ded.bench.entries import ENTRIES, PAPER_COMPLEXITY, BenchSettings, Entry, entry_named
 from ded.evaluation.flops import format_flops
+from ded.evaluation.paired import VehicleErrors, paired_ranks, verdict_matrix
 from ded.io import atomic_path
 
 
@@ -23,17 +24,48 @@ def _ranking(rows: list[tuple[str, float]]) -> str:
     return " < ".join(label for label, _ in sorted(rows, key=lambda row: row[1]))
 
 
-def ranking_with_ties(rows: list[tuple[str, float, tuple[float, float]]]) -> str:
-    """Rank by RMSE, but only where the 95 % intervals do not overlap: each group holds the models whose
-    intervals overlap a neighbour's (``A < {B = C} < D``: B and C tied, each clear of A and D)."""
-    ordered = sorted(rows, key=lambda row: row[1])
-    groups: list[list[tuple[str, float, tuple[float, float]]]] = []
-    for row in ordered:
-        if groups and any(row[2][0] <= member[2][1] for member in groups[-1]):
-            groups[-1].append(row)
-        else:
-            groups.append([row])
-    return " < ".join(g[0][0] if len(g) == 1 else "{" + " = ".join(m[0] for m in g) + "}" for g in groups)
+def _errors(record: dict) -> VehicleErrors | None:
+    payload = record["result"].get("per_vehicle")
+    return None if payload is None else VehicleErrors.from_json(payload, record["label"])
+
+
+class PairedVerdicts:
+    """The paired verdicts at 5 s between the rows of one table that carry per-vehicle errors (every
+    row scored on the same targets), with the bench's resamples and seed."""
+
+    def __init__(self, records: list[dict], n_boot: int, seed: int = 0) -> None:
+        self.rows = {r["label"]: e for r in records if (e := _errors(r)) is not None}
+        self.verdicts = verdict_matrix(self.rows, n_boot=n_boot, seed=seed)
+        self.ranks = paired_ranks(self.rows, self.verdicts)
+        self.best = min(self.rows, key=lambda name: self.rows[name].rmse[-1]) if self.rows else None
+
+    def against(self, label: str, other: str | None) -> str:
+        """``label - other`` at 5 s with its paired interval; ``-`` for the row itself or without errors."""
+        if other is None or label == other or (label, other) not in self.verdicts:
+            return "-"
+        return self.verdicts[label, other].cell()
+
+    def ranking_line(self) -> str:
+        if len(self.rows) < 2:
+            return ""
+        ordered = sorted(self.rows, key=lambda name: (self.ranks[name], self.rows[name].rmse[-1]))
+        return ("Ranking at 5 s, here (paired bootstrap over the test vehicles: a row ranks below another only "
+                "where the 95 % interval of their difference excludes zero; rank = 1 + the rows clearly below "
+                "it, so rows that share a rank are not separated, and no tie is chained): "
+                + ", ".join(f"{name} ({self.ranks[name]})" for name in ordered) + ".")
+
+    def matrix(self) -> list[str]:
+        """The table of every pair's verdict at 5 s: `<` the row is below the column, `>` above, `=` tied."""
+        if len(self.rows) < 3:
+            return []
+        names = sorted(self.rows, key=lambda name: self.rows[name].rmse[-1])
+        symbol = {-1: "<", 0: "=", 1: ">"}
+        lines = ["Paired verdicts at 5 s (row against column: `<` lower, `>` higher, `=` tied):", "",
+                 "| | " + " | ".join(names) + " |", "| --- |" + " :---: |" * len(names)]
+        for row in names:
+            cells = [" " if row == col else symbol[int(self.verdicts[row, col].verdict[-1])] for col in names]
+            lines.append(f"| {row} | " + " | ".join(cells) + " |")
+        return [*lines, ""]
 
 
 def render_tables(records: dict[str, dict], settings: BenchSettings, meta: dict) -> str:
@@ -79,13 +111,18 @@ def render_tables(records: dict[str, dict], settings: BenchSettings, meta: dict)
     ]
     main = {name: r for name, r in records.items() if r.get("seed", settings.seed) == settings.seed}
     table_one = [r for r in main.values() if r["table"] == "I"]
+    paired = PairedVerdicts(table_one, n_boot=settings.bootstrap)
+    cv = next((r["label"] for r in table_one if r["entry"] == "cv" and r["label"] in paired.rows), None)
     for record in table_one:
-        lines.append(_table_row(record))
-    ours = [(r["label"], r["result"]["rmse_m"][-1], tuple(r["result"]["rmse_ci95_m"][-1])) for r in table_one]
+        lines.append(_table_row(record, paired=paired, cv=cv))
     theirs = [(r["label"], _entry(r).paper[-1]) for r in table_one if _entry(r).paper]
-    lines += ["", f"Ranking at 5 s, here (ranked only where the 95 % intervals do not overlap; `=` is a tie): "
-              f"{ranking_with_ties(ours)}.",
-              f"Ranking at 5 s, paper: {_ranking(theirs)}." if theirs else "", ""]
+    unpaired = [r["label"] for r in table_one if r["label"] not in paired.rows]
+    lines += ["", "Columns `vs best` and `vs CV`: the row's RMSE at 5 s minus the best row's (the lowest at 5 s) "
+              "or CV's, with the paired 95 % interval (the same resamples of the test vehicles for both rows).",
+              "", paired.ranking_line(),
+              f"Not in the paired verdicts (scored before per-vehicle errors were kept): {', '.join(unpaired)}."
+              if unpaired else None,
+              f"Ranking at 5 s, paper: {_ranking(theirs)}." if theirs else "", "", *paired.matrix()]
     tuned = next((r for r in table_one if r.get("calibration_tuning")), None)
     if tuned is not None:
         t = tuned["calibration_tuning"]
@@ -99,11 +136,14 @@ def render_tables(records: dict[str, dict], settings: BenchSettings, meta: dict)
     lines += _table_two(records, settings)
     table_three = [r for r in main.values() if r["table"] == "III"]
     if table_three:
+        rows = ([records["ded"]] if "ded" in records else []) + table_three
+        ablations = PairedVerdicts(rows + [r for r in table_one if r["entry"] == "cv"], n_boot=settings.bootstrap)
+        ablations.best = min((r["label"] for r in rows if r["label"] in ablations.rows),
+                             key=lambda name: ablations.rows[name].rmse[-1], default=None)
         lines += ["#### Table III: ablations (each trained with the same budget)", "", HEADER, RULE]
-        if "ded" in records:
-            lines.append(_table_row(records["ded"]))
-        lines += [_table_row(record) for record in table_three]
-        lines.append("")
+        lines += [_table_row(record, paired=ablations, cv=cv) for record in rows]
+        lines += ["", "`vs best`: against the lowest row of this table at 5 s; `vs CV`: against Table I's CV "
+                  "(paired, as in Table I).", ""]
     lines += _sampling_table(records)
     return "\n".join(line for line in lines if line is not None).rstrip("\n") + "\n"
 
@@ -112,22 +152,25 @@ def _entry(record: dict) -> Entry:
     return entry_named(record["entry"])
 
 
-HEADER = ("| model | 1 s | 2 s | 3 s | 4 s | 5 s | NLL | coverage 95 % at 5 s | steps | scenes seen | "
-          "train scenes / s | train s | paper 1..5 s (full NGSIM) |")
-RULE = "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | --- |"
+HEADER = ("| model | 1 s | 2 s | 3 s | 4 s | 5 s | vs best at 5 s | vs CV at 5 s | NLL | coverage 95 % at 5 s | "
+          "steps | scenes seen | train scenes / s | train s | paper 1..5 s (full NGSIM) |")
+RULE = "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | --- |"
 
 
 def _number(value, form: str) -> str:
     return format(value, form) if isinstance(value, (int, float)) else "-"
 
 
-def _table_row(record: dict, label: str | None = None) -> str:
+def _table_row(record: dict, label: str | None = None, paired: PairedVerdicts | None = None,
+               cv: str | None = None) -> str:
     result = record["result"]
     train = record.get("train") or {}
     nll = result.get("nll")
     coverage = result.get("coverage95")
     capped = " (time cap)" if train.get("hit_time_cap") else ""
-    cells = [label or record["label"], *_cells(result["rmse_m"], result["rmse_ci95_m"]),
+    versus = ([paired.against(record["label"], paired.best), paired.against(record["label"], cv)]
+              if paired is not None else ["-", "-"])
+    cells = [label or record["label"], *_cells(result["rmse_m"], result["rmse_ci95_m"]), *versus,
              f"{nll:.2f}" if isinstance(nll, (int, float)) else "n/a",
              f"{coverage[-1]:.2f}" if coverage else "n/a",
              _number(train.get("optimiser_steps", train.get("epochs_run")), ",") + capped,
@@ -152,7 +195,7 @@ def _seeds_table(records: dict[str, dict], settings: BenchSettings) -> list[str]
             mean = sum(values) / len(values)
             spread = (sum((v - mean) ** 2 for v in values) / (len(values) - 1)) ** 0.5
             lines.append(f"| {runs[0]['label']}: mean of {len(values)} seeds at 5 s | | | | | {mean:.2f} "
-                         f"(sd {spread:.2f}) | | | | | | | |")
+                         f"(sd {spread:.2f}) | | | | | | | | | |")
     return [*lines, ""]
 
 

@@ -30,8 +30,10 @@ def add_parsers(commands) -> None:
 
     diagnose = commands.add_parser(
         "diagnose", help="where a DED's error comes from: its stages and oracles on a partition (not a ranking)")
-    diagnose.add_argument("--checkpoint", required=True, type=Path, metavar="CKPT", help="a full DED from `ded train`")
-    diagnose.add_argument("--data", required=True, type=Path, metavar="CACHE")
+    diagnose.add_argument("--checkpoint", type=Path, metavar="CKPT", help="a full DED from `ded train`")
+    diagnose.add_argument("--data", type=Path, metavar="CACHE")
+    diagnose.add_argument("--render", type=Path, metavar="JSON",
+                          help="print the table of an earlier --json instead (no checkpoint or cache needed)")
     diagnose.add_argument("--split", choices=("train", "val", "test", "all"), default="val")
     diagnose.add_argument("--stride", type=positive_int, default=10, help="anchor stride (default 10)")
     diagnose.add_argument("--samples", type=positive_int, help="ED samples per agent M (default: the config's)")
@@ -51,6 +53,19 @@ def add_parsers(commands) -> None:
     score.add_argument("--seed", type=int, default=0, help="the bootstrap's seed")
     score.add_argument("--bootstrap", type=positive_int, default=1000, help="bootstrap resamples")
     score.set_defaults(run=run_score)
+
+    compare = commands.add_parser(
+        "compare", help="the paired verdict between two rows scored on the same targets (result JSONs or predictions)")
+    compare.add_argument("first", type=Path, metavar="A", help="a result .json, or a predictions .csv / .parquet")
+    compare.add_argument("second", type=Path, metavar="B", help="a result .json, or a predictions .csv / .parquet")
+    compare.add_argument("--data", type=Path, metavar="CACHE", help="the cache a predictions file is scored on")
+    compare.add_argument("--split", choices=("train", "val", "test", "all"), default="test",
+                         help="the partition a predictions file is scored on (default test)")
+    compare.add_argument("--stride", type=positive_int, default=1, help="anchor stride of a predictions file")
+    compare.add_argument("--json", type=Path, metavar="FILE", help="write the comparison as JSON here")
+    compare.add_argument("--seed", type=int, default=0, help="the bootstrap's seed")
+    compare.add_argument("--bootstrap", type=positive_int, default=1000, help="bootstrap resamples")
+    compare.set_defaults(run=run_compare)
 
     replay = commands.add_parser(
         "replay", help="stream a recording through the streaming Predictor frame by frame; latency per frame")
@@ -139,6 +154,26 @@ def run_score(args: argparse.Namespace) -> int:
     return 0
 
 
+def run_compare(args: argparse.Namespace) -> int:
+    from ded.evaluation.compare import compare_results, format_comparison, load_side
+    from ded.evaluation.evaluate import write_result_json
+
+    check_output_file(args.json, "--json", (".json",))
+    cache = None
+    if args.data is not None:
+        from ded.data.cache import TrajectoryCache
+
+        cache = TrajectoryCache.open(args.data)
+    sides = [load_side(path, cache, partition=args.split, stride=args.stride, n_boot=args.bootstrap, seed=args.seed)
+             for path in (args.first, args.second)]
+    comparison = compare_results(*sides, str(args.first), str(args.second), n_boot=args.bootstrap, seed=args.seed)
+    print(format_comparison(comparison))
+    if args.json:
+        write_result_json(comparison, args.json)
+        print(f"comparison JSON: {args.json}")
+    return 0
+
+
 def run_diagnose(args: argparse.Namespace) -> int:
     from ded.data.cache import TrajectoryCache
     from ded.data.scenes import SceneDataset
@@ -147,6 +182,15 @@ def run_diagnose(args: argparse.Namespace) -> int:
     from ded.evaluation.evaluate import write_result_json
     from ded.models.checkpoint import load_model
 
+    if args.render is not None:
+        if args.checkpoint is not None or args.data is not None:
+            raise DedError("--render prints a saved table; give it alone, without --checkpoint and --data.")
+        from ded.evaluation.compare import read_json
+
+        print(format_diagnostics(read_json(args.render, required=("rows", "targets", "descriptions"))))
+        return 0
+    if args.checkpoint is None or args.data is None:
+        raise DedError("ded diagnose needs --checkpoint CKPT and --data CACHE (or --render JSON).")
     check_output_file(args.json, "--json", (".json",))
     model, payload = load_model(args.checkpoint, sampler_overrides(args.samples, args.steps))
     if payload["architecture"] != "ded" or not (model.config.use_ep and model.config.use_ed):

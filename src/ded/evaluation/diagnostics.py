@@ -11,7 +11,9 @@ Rows (each a choice of endpoint, then TP decoded from it, unless said otherwise)
 - ``cv``: constant velocity (no model);
 - ``tp_true_endpoint`` (oracle): TP decoded from the true endpoint, the most TP can do;
 - ``nearest_candidate`` (oracle): of TP's K decoded modes, the one nearest the truth at 5 s;
-- ``ep_min_fde`` (oracle): EP's K raw endpoints, the nearest one (an endpoint error, minFDE@K);
+- ``ep_nearest_endpoint`` (oracle): EP's K raw endpoints, the nearest one: the root mean square of
+  its distance to the truth at 5 s (an endpoint error). The mean of that distance, minFDE@K as the
+  field defines it, is ``min_fde_m`` beside the rows;
 - ``calibrated`` (the DED row): the candidate of highest calibrated probability (paper's Select);
 - ``ep_logits``: the candidate EP's own logits rank first;
 - ``ed_mean``: the mean of ED's M samples, as the endpoint.
@@ -33,11 +35,13 @@ ROWS = {
     "cv": "constant velocity",
     "tp_true_endpoint": "TP decoded from the true endpoint (oracle)",
     "nearest_candidate": "the decoded candidate nearest the truth at 5 s (oracle)",
-    "ep_min_fde": "EP's nearest raw endpoint, minFDE@K (oracle; endpoint error, 5 s only)",
+    "ep_nearest_endpoint": "EP's nearest raw endpoint, root mean square at 5 s (oracle; endpoint error)",
     "calibrated": "the calibrated choice: lowest NLL under ED (the DED row)",
     "ep_logits": "the candidate EP's logits rank first",
     "ed_mean": "ED's sample mean as the endpoint",
 }
+# JSON written before the RMS row was named so: its `ep_min_fde` row is that root mean square
+LEGACY_ROWS = {"ep_min_fde": ROWS["ep_nearest_endpoint"]}
 HORIZON_INDEX = [step - 1 for step in HORIZON_STEPS]
 
 
@@ -47,6 +51,7 @@ class _Pool:
     def __init__(self) -> None:
         self.sums: dict[tuple[str, str], Tensor] = {}
         self.counts: dict[str, int] = {}
+        self.distance_sums: dict[str, float] = {}
 
     def add(self, row: str, groups: dict[str, Tensor], squared: Tensor) -> None:
         """squared (A, 5) squared errors at the five horizons."""
@@ -54,6 +59,11 @@ class _Pool:
             key = (row, group)
             self.sums[key] = self.sums.get(key, torch.zeros(squared.shape[1], dtype=torch.float64)) + \
                 squared[mask].double().sum(0)
+
+    def add_distance(self, groups: dict[str, Tensor], distance: Tensor) -> None:
+        """distance (A,) of each target, averaged (not rooted) per group."""
+        for group, mask in groups.items():
+            self.distance_sums[group] = self.distance_sums.get(group, 0.0) + float(distance[mask].double().sum())
 
     def count(self, groups: dict[str, Tensor]) -> None:
         for group, mask in groups.items():
@@ -64,6 +74,8 @@ class _Pool:
         for (row, group), total in self.sums.items():
             n = max(self.counts.get(group, 0), 1)
             out["rows"].setdefault(row, {})[group] = [round(float(v), 4) for v in (total / n).sqrt()]
+        out["min_fde_m"] = {group: round(total / max(self.counts.get(group, 0), 1), 4)
+                            for group, total in self.distance_sums.items()}
         return out
 
 
@@ -107,33 +119,52 @@ def diagnose(model: DED, dataset: SceneDataset, batch_size: int = 8, seed: int =
         pool.add("ep_logits", groups, _squared_at_horizons(mu[rows, logits.argmax(-1)], future))
         nearest = (mu[:, :k, -1] - future[:, None, -1]).square().sum(-1).argmin(-1)
         pool.add("nearest_candidate", groups, _squared_at_horizons(mu[rows, nearest], future))
-        ep_error = (endpoints - future[:, None, -1]).square().sum(-1).min(-1).values  # (A,)
-        pool.add("ep_min_fde", groups, torch.nn.functional.pad(ep_error[:, None], (4, 0), value=float("nan")))
+        ep_error = (endpoints - future[:, None, -1]).square().sum(-1).min(-1).values  # (A,) squared distance
+        pool.add("ep_nearest_endpoint", groups,
+                 torch.nn.functional.pad(ep_error[:, None], (4, 0), value=float("nan")))
+        pool.add_distance(groups, ep_error.sqrt())
     table = pool.table()
     table["descriptions"] = ROWS
+    table["k"] = cfg.num_modes
     table["partition"] = dataset.partition
     table["stride"] = dataset.stride
     table["sampler"] = model.sampler_description()
     return table
 
 
+def _number(value) -> str:
+    """A value of the table; NaN (in memory) or null (read back from JSON) is ``-``."""
+    return "-" if value is None or value != value else f"{value:.2f}"
+
+
 def format_diagnostics(table: dict) -> str:
-    """A markdown table: one line per row, RMSE at 5 s for all / lane change / lane keep, and 1..5 s for all."""
+    """A markdown table: one line per row, RMSE at 5 s for all / lane change / lane keep, and 1..5 s for
+    all; then minFDE@K. ``table`` is ``diagnose``'s, or the same read back from ``--json``."""
     counts = table["targets"]
     lines = [
         f"{table['partition']} targets: {counts.get('all', 0):,} (lane change {counts.get('lane_change', 0):,}, "
         f"lane keep {counts.get('lane_keep', 0):,}); stride {table['stride']}; diagnostics, not a ranking",
         "",
-        "| stage | all 1..5 s (m) | 5 s all | 5 s lane change | 5 s lane keep |",
+        f"| stage | all 1..5 s (m) | 5 s all | 5 s lane change ({counts.get('lane_change', 0):,}) | "
+        f"5 s lane keep ({counts.get('lane_keep', 0):,}) |",
         "|---|---|---|---|---|",
     ]
-    for row, description in table["descriptions"].items():
+    descriptions = {**table["descriptions"], **{k: v for k, v in ROWS.items() if k in table["descriptions"]},
+                    **{k: v for k, v in LEGACY_ROWS.items() if k in table["descriptions"]}}
+    for row, description in descriptions.items():
         values = table["rows"].get(row)
         if values is None:
             continue
-        every = " / ".join("-" if v != v else f"{v:.2f}" for v in values["all"])
-        lines.append(f"| {description} | {every} | {values['all'][-1]:.2f} | "
-                     f"{values['lane_change'][-1]:.2f} | {values['lane_keep'][-1]:.2f} |")
+        every = "-" if all(_number(v) == "-" for v in values["all"][:-1]) else " / ".join(
+            _number(v) for v in values["all"])
+        lines.append(f"| {description} | {every} | {_number(values['all'][-1])} | "
+                     f"{_number(values['lane_change'][-1])} | {_number(values['lane_keep'][-1])} |")
+    min_fde = table.get("min_fde_m")
+    if min_fde:
+        k = table.get("k", "K")
+        lines += ["", f"EP's minFDE@{k} (oracle: the mean distance of its nearest raw endpoint to the truth at 5 s): "
+                  f"all {_number(min_fde.get('all'))} m, lane change {_number(min_fde.get('lane_change'))} m, "
+                  f"lane keep {_number(min_fde.get('lane_keep'))} m."]
     return "\n".join(lines)
 
 

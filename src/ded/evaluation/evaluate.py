@@ -14,9 +14,10 @@ import torch
 from ded.data.cache import TEST_LOG, TrajectoryCache
 from ded.data.scenes import SceneDataset, scene_loader
 from ded.errors import DedError
-from ded.evaluation.bootstrap import bootstrap_rmse_ci
+from ded.evaluation.bootstrap import rmse_interval
 from ded.evaluation.export import PredictionWriter
 from ded.evaluation.metrics import TrajectoryMetrics, horizon_squared_errors
+from ded.evaluation.paired import VehicleErrors
 from ded.io import atomic_path, release_memory
 from ded.models.base import TrajectoryModel
 from ded.provenance import provenance
@@ -60,7 +61,7 @@ def evaluate(
         )
     torch.manual_seed(seed)
     metrics = TrajectoryMetrics()
-    squared_errors, vehicle_keys = [], []
+    squared_errors, vehicle_keys, frames = [], [], []
     writer = PredictionWriter(export, cache.recording_names) if export is not None else None
     started = time.perf_counter()
     loader = scene_loader(dataset, batch_size=batch_size)
@@ -79,6 +80,7 @@ def evaluate(
             metrics.update(scored.trajectories, scored.probs, future, scored.sigma, scored.rho)
             squared_errors.append(horizon_squared_errors(scored.trajectories, scored.probs, future))
             vehicle_keys.append(vehicle_keys_of(batch, mask))
+            frames.append(anchor_frames_of(batch, mask))
             if writer is not None:
                 writer.write(batch, prediction, mask)
     except BaseException:
@@ -93,7 +95,7 @@ def evaluate(
         "model": model.name,
         "checkpoint": checkpoint,
         "parameters": int(sum(p.numel() for p in model.parameters())),
-        **pooled_result(metrics, squared_errors, vehicle_keys, cache, dataset, n_boot, seed),
+        **pooled_result(metrics, squared_errors, vehicle_keys, cache, dataset, n_boot, seed, frames),
         "sampler": sampler,
         "model_details": model.describe(),
         "elapsed_s": round(elapsed, 3),
@@ -106,13 +108,16 @@ def evaluate(
 
 
 def pooled_result(metrics: TrajectoryMetrics, squared_errors: list[torch.Tensor], vehicle_keys: list[torch.Tensor],
-                  cache: TrajectoryCache, dataset: SceneDataset, n_boot: int, seed: int) -> dict[str, Any]:
-    """The result fields every scored partition has (the metrics, the interval over vehicles, the data and
-    the provenance), from the accumulated metrics and each target's squared errors (T, 5) and vehicle key."""
+                  cache: TrajectoryCache, dataset: SceneDataset, n_boot: int, seed: int,
+                  frames: list[torch.Tensor]) -> dict[str, Any]:
+    """The result fields every scored partition has (the metrics, the interval over vehicles, the
+    per-vehicle errors a paired comparison needs, the data and the provenance), from the accumulated
+    metrics and each target's squared errors (T, 5), vehicle key and anchor frame."""
     scores = metrics.compute()
     errors = torch.cat(squared_errors).double().numpy()  # (T, 5)
     keys = torch.cat(vehicle_keys).numpy()  # (T,)
-    interval = bootstrap_rmse_ci(errors, keys, n_boot=n_boot, seed=seed)
+    per_vehicle = VehicleErrors.from_targets(errors, keys, torch.cat(frames).numpy())
+    interval = rmse_interval(per_vehicle.sums, per_vehicle.counts, n_boot=n_boot, seed=seed)
     meta = cache.meta
     result: dict[str, Any] = {
         "data_files": meta["files"],
@@ -128,12 +133,18 @@ def pooled_result(metrics: TrajectoryMetrics, squared_errors: list[torch.Tensor]
         **{k: v for k, v in scores.items() if k != "n_targets"},
         "rmse_ci95_m": interval.tolist(),
         "bootstrap": {"unit": "vehicle", "n_boot": n_boot, "seed": seed, "level": 0.95},
+        "per_vehicle": per_vehicle.to_json(),
         "seed": seed,
         **provenance(),
     }
     if int(scores["n_targets"]) != result["n_targets"]:  # pragma: no cover - internal consistency
         raise RuntimeError("metric and bootstrap target counts disagree")
     return result
+
+
+def anchor_frames_of(batch, mask: torch.Tensor) -> torch.Tensor:
+    """The anchor frame of each scored target (T,)."""
+    return batch.frame[:, None].expand_as(mask)[mask]
 
 
 def vehicle_keys_of(batch, mask: torch.Tensor) -> torch.Tensor:

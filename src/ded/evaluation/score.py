@@ -23,7 +23,12 @@ import torch
 from ded.data.cache import TrajectoryCache
 from ded.data.scenes import SceneDataset, scene_loader
 from ded.errors import DedError
-from ded.evaluation.evaluate import count_test_evaluation, pooled_result, vehicle_keys_of
+from ded.evaluation.evaluate import (
+    anchor_frames_of,
+    count_test_evaluation,
+    pooled_result,
+    vehicle_keys_of,
+)
 from ded.evaluation.export import EXPORT_SCHEMA
 from ded.evaluation.metrics import TrajectoryMetrics, horizon_squared_errors
 from ded.units import FEET_TO_METRES, FUTURE_POINTS
@@ -158,10 +163,12 @@ def score_predictions(
     n_boot: int = 1000,
     seed: int = 0,
     batch_size: int = 64,
+    count_evaluation: bool = True,
 ) -> dict[str, Any]:
     """Score the predictions in ``path`` on the ``partition`` targets of ``cache`` at anchor ``stride``.
 
-    Returns the result dict of ``evaluate`` (same keys; ``model`` is the file's name, NLL and coverage
+    ``count_evaluation=False`` leaves the cache's count of test evaluations as it is (re-reading the
+    errors of a row already counted). Returns the result dict of ``evaluate`` (same keys; ``model`` is the file's name, NLL and coverage
     None) with ``predictions`` (the file, its rows and K, and the rows of targets not scored).
     """
     started = time.perf_counter()
@@ -170,7 +177,7 @@ def score_predictions(
     if len(dataset) == 0:
         raise DedError(f"{cache.root}: the {partition} partition has no targets at anchor stride {stride}.")
     metrics = TrajectoryMetrics()
-    squared_errors, vehicle_keys = [], []
+    squared_errors, vehicle_keys, frames = [], [], []
     used = np.zeros(len(predictions.keys), dtype=bool)
     missing, first_missing = 0, None
     for batch in scene_loader(dataset, batch_size=batch_size):
@@ -193,6 +200,7 @@ def score_predictions(
         metrics.update(trajectories, probs, future)
         squared_errors.append(horizon_squared_errors(trajectories, probs, future))
         vehicle_keys.append(vehicle_keys_of(batch, mask))
+        frames.append(anchor_frames_of(batch, mask))
     if missing:
         raise DedError(
             f"{predictions.path}: has no prediction for {missing:,} of the {partition} targets at anchor stride "
@@ -202,7 +210,7 @@ def score_predictions(
     result: dict[str, Any] = {
         "model": predictions.path.name,
         "checkpoint": None,
-        **pooled_result(metrics, squared_errors, vehicle_keys, cache, dataset, n_boot, seed),
+        **pooled_result(metrics, squared_errors, vehicle_keys, cache, dataset, n_boot, seed, frames),
         "predictions": {
             "path": str(predictions.path),
             "rows": predictions.rows,
@@ -212,6 +220,6 @@ def score_predictions(
         },
         "elapsed_s": round(time.perf_counter() - started, 3),
     }
-    if partition == "test":  # scoring a test file is a look at the test partition like any other
+    if partition == "test" and count_evaluation:  # scoring a test file is a look at the test partition like any other
         result["test_evaluations"] = count_test_evaluation(cache, predictions.path.name, str(predictions.path))
     return result

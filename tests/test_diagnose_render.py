@@ -1,0 +1,58 @@
+"""`ded diagnose --json` renders again with `--render` (NaN is null in JSON), and minFDE@K is a mean."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import torch
+from test_contract import small_ded_config
+
+from ded.cli import main
+from ded.config import to_dict
+from ded.data.scenes import SceneDataset, scene_loader
+from ded.evaluation.diagnostics import diagnose, format_diagnostics
+from ded.models.checkpoint import save_checkpoint
+from ded.models.ded import DED
+from ded.training.config import RunConfig
+
+LEGACY = Path(__file__).parents[1] / "benchmarks" / "out" / "sim-v2-ded-diagnose-test.json"
+
+
+def test_diagnose_json_renders_again(tiny_cache, tmp_path, capsys):
+    torch.manual_seed(0)
+    model = DED(small_ded_config()).eval()
+    save_checkpoint(tmp_path / "d.pt", "ded", model, to_dict(RunConfig(model=model.config)))
+    assert main(["diagnose", "--checkpoint", str(tmp_path / "d.pt"), "--data", str(tiny_cache.root),
+                 "--split", "all", "--stride", "5", "--json", str(tmp_path / "d.json")]) == 0
+    printed = capsys.readouterr().out
+    saved = json.loads((tmp_path / "d.json").read_text())
+    assert saved["rows"]["ep_nearest_endpoint"]["all"][:4] == [None] * 4  # NaN written as null
+    assert main(["diagnose", "--render", str(tmp_path / "d.json")]) == 0
+    rendered = capsys.readouterr().out
+    assert rendered.strip() and rendered.strip() in printed  # the same table, from the file alone
+    # minFDE@K is the mean of the nearest endpoint's distance, not its root mean square
+    table = diagnose(model, SceneDataset(tiny_cache, "all", stride=5))
+    distances, n = [], 0
+    for batch in scene_loader(SceneDataset(tiny_cache, "all", stride=5), batch_size=8):
+        mask = batch.target_mask("all")
+        if not mask.any():
+            continue
+        torch.manual_seed(0)
+        endpoints = model.scored_proposals(model.encode(batch, mask, noise_seed=0))[0]
+        distances.append((endpoints - batch.future[mask][:, None, -1]).norm(dim=-1).min(-1).values)
+        n += int(mask.sum())
+    d = torch.cat(distances).double()
+    assert math.isclose(table["min_fde_m"]["all"], float(d.mean()), rel_tol=1e-3)
+    assert math.isclose(table["rows"]["ep_nearest_endpoint"]["all"][-1], float(d.square().mean().sqrt()), rel_tol=1e-3)
+    assert table["min_fde_m"]["all"] < table["rows"]["ep_nearest_endpoint"]["all"][-1]
+    assert f"minFDE@{model.config.num_modes}" in format_diagnostics(table)
+
+
+def test_a_json_of_an_earlier_commit_renders_with_the_rows_named_as_they_are(capsys):
+    assert main(["diagnose", "--render", str(LEGACY)]) == 0
+    out = capsys.readouterr().out
+    assert "root mean square at 5 s" in out and "minFDE@6" not in out  # its row was an RMS, named so now
+    assert main(["diagnose", "--render", str(LEGACY), "--checkpoint", "x.pt"]) == 2
+    assert "give it alone" in capsys.readouterr().err
