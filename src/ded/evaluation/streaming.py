@@ -227,7 +227,7 @@ def replay_recording(predictor: Predictor, recording, start: int | None = None, 
                      every: int = 1, on_prediction=None) -> dict:
     """Stream ``recording`` (a ``ded.data.readers.Recording``, metres) through ``predictor`` frame by frame
     from ``start`` for ``seconds`` (all of it when None), predicting every ``every`` frames; returns the
-    latency per predicted frame (update plus predict, ms: median, p95, max), the agents per frame and the
+    latency per predicted frame (update plus predict, ms: median, p90, p95, max), the agents per frame and the
     predictor's counts. ``on_prediction(StreamPrediction)`` is called with each prediction."""
     if predictor.units != "m":
         raise DedError("replay_recording feeds metres (a Recording's unit): build the Predictor with units='m'.")
@@ -259,7 +259,8 @@ def replay_recording(predictor: Predictor, recording, start: int | None = None, 
         "frames": len(starts), "predicted_frames": len(latency), "every": every,
         "agents_per_frame_median": float(np.median(agents)) if agents else 0.0,
         "agents_per_frame_max": int(max(agents)) if agents else 0,
-        "latency_ms": {"median": float(np.median(latency)), "p95": float(np.percentile(latency, 95)),
+        "latency_ms": {"median": float(np.median(latency)), "p90": float(np.percentile(latency, 90)),
+                       "p95": float(np.percentile(latency, 95)),
                        "max": float(latency.max())} if len(latency) else None,
         "counts": dict(predictor.counts),
         "memory_points": predictor.memory_points(),

@@ -1,0 +1,304 @@
+"""The default path, end to end: the shipped DED at its stored sampler, per scene and per frame, one CPU thread.
+
+Usage:
+  python benchmarks/e2e_latency.py [--agents 50 100 150 300] [--repeats 20] [--samplers stored 8,3]
+      [--out benchmarks/out/e2e-latency.json] [--quick]
+
+The scenes: for each N, a synthetic recording of N vehicles that are all on the road for the whole
+recording (``crowded_recording``: 5 lanes 3.7 m apart, about 30 m between vehicles of a lane, speeds
+10-30 m/s, faster to the left, oscillating; a tenth change lane), written to a temporary folder in
+the classic 18-column NGSIM layout (feet) and read with ``read_ngsim`` like a real file, so every
+scene and every frame holds exactly N agents. The model: the shipped one (``ded/weights``) at the
+sampler stored in it (M = 16, S = 5, what ``ded predict``, ``ded replay`` and ``Predictor`` run when
+given no ``--samples`` / ``--steps``), and at each further ``--samplers M,S`` as another row.
+``torch.set_num_threads(1)`` throughout. Timed, per N and sampler:
+
+- ``predict``: ``ded predict``'s work per scene (``ded.evaluation.predict.predict_cache``'s loop), from
+  the prepared cache: the loader builds the scene (``SceneDataset`` + ``collate_scenes``), the model
+  predicts every agent with a full history (keyed noise, as ``ded predict``), and
+  ``PredictionWriter.write`` turns it into export rows. One scene a batch (a scene's latency), after
+  ``--warmup`` scenes. Not included: reading the file (done once, outside), the cache build from the
+  loaded recording (``prepare`` less its read phase, and ``TrajectoryCache.open``: once per file,
+  reported per file as ``cache_build_ms``) and writing the rows to disk (``PredictionWriter.close``,
+  reported per scene as ``file_write_ms``).
+- ``predict_batch16``: the same at ``ded predict``'s default ``--batch-size 16``: a batch's time
+  divided by its 16 scenes (throughput per scene, not a scene's latency).
+- ``streaming``: ``Predictor.update(frame) + predict()`` per frame through ``replay_recording`` (what
+  ``ded replay`` runs), every agent predicted every frame, after the first ``31 + --warmup`` frames
+  (the 3 s that fill every history, and warm-up).
+- ``model_only``: ``measure_latency``'s forward pass on a prebuilt batch (the first scene of the same
+  recording; no scene building, no conversion), the figure of ``benchmarks/ded_cost.py``.
+
+Each figure: median and p90 over ``--repeats`` scenes, batches (a quarter as many, at least 3) or
+frames, in ms. The machine's load average (``os.getloadavg``) is recorded at the start and end and
+before each N: the figures are only as quiet as the machine.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import tempfile
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from ded.data.cache import TrajectoryCache, prepare
+from ded.data.readers import BENCHMARK_LOCATIONS, Recording, read_ngsim
+from ded.data.scenes import SceneDataset, collate_scenes, scene_loader
+from ded.data.simulator import NGSIM_COLUMNS, write_classic_txt
+from ded.evaluation.complexity import measure_latency
+from ded.evaluation.evaluate import write_result_json
+from ded.evaluation.export import PredictionWriter
+from ded.evaluation.streaming import Predictor, replay_recording
+from ded.models.base import TrajectoryModel
+from ded.models.checkpoint import load_model
+from ded.models.shipped import shipped_checkpoint
+from ded.provenance import provenance
+from ded.units import FEET_TO_METRES, HISTORY_FRAMES
+
+PATHS = ("predict", "predict_batch16", "streaming", "model_only")
+LABELS = {"predict": "`ded predict` per scene", "predict_batch16": "`ded predict` --batch-size 16, per scene",
+          "streaming": "streaming update + predict per frame", "model_only": "model only (prebuilt batch)"}
+DEFAULT_BATCH_SIZE = 16  # ded predict's --batch-size default
+SEED = 0
+
+
+@dataclass(frozen=True)
+class Sampler:
+    """The ED sampler a row runs at: the checkpoint's stored one (both None) or M samples, S DDIM steps."""
+
+    samples: int | None = None
+    steps: int | None = None
+
+    @property
+    def overrides(self) -> list[str]:
+        """The model-config overrides ``load_model`` takes (as ``--samples`` / ``--steps`` give them)."""
+        if self.samples is None:
+            return []
+        return [f"diffusion.num_samples={self.samples}", f"diffusion.sample_steps={self.steps}"]
+
+
+def sampler_argument(text: str) -> Sampler:
+    """``stored`` or ``M,S`` (argparse type)."""
+    if text == "stored":
+        return Sampler()
+    try:
+        samples, steps = (int(v) for v in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected 'stored' or M,S (e.g. 8,3), got {text!r}") from None
+    if samples < 1 or steps < 1:
+        raise argparse.ArgumentTypeError(f"M and S must be positive, got {text!r}")
+    return Sampler(samples, steps)
+
+
+# ----------------------------------------------------------------------------- the scenes
+def crowded_recording(path: Path, agents: int, frames: int, seed: int = 0, lanes: int = 5) -> int:
+    """A classic NGSIM ``.txt`` (feet) of ``agents`` vehicles all present in every one of ``frames``
+    10 Hz frames (module docstring); returns the rows written."""
+    rng = np.random.default_rng(seed)
+    lane = np.arange(agents) % lanes  # round robin: the lanes fill evenly
+    rng.shuffle(lane)
+    y0 = np.zeros(agents)  # m along the road at frame 1
+    for index in range(lanes):
+        members = np.flatnonzero(lane == index)
+        if len(members):
+            y0[members] = np.cumsum(rng.uniform(0.5, 1.5, size=len(members)) * 30.0)
+    speed = 10.0 + 20.0 * (0.3 + 0.4 * lane / max(lanes - 1, 1)) + rng.normal(0.0, 1.0, agents)  # m/s
+    t = np.arange(frames) * 0.1  # (F,) s
+    period, phase = rng.uniform(6.0, 14.0, agents), rng.uniform(0.0, 2 * np.pi, agents)
+    # m: the speed oscillates by +-1.5 m/s around the vehicle's mean (the integral of its sine)
+    y = y0[:, None] + speed[:, None] * t + 1.5 * period[:, None] / (2 * np.pi) * (
+        np.cos(phase[:, None]) - np.cos(2 * np.pi * t / period[:, None] + phase[:, None]))  # (N, F)
+    x = np.repeat(((lane + 0.5) * 3.7)[:, None], frames, axis=1)  # (N, F) m
+    changing = (rng.random(agents) < 0.1) & (lanes > 1)
+    side = np.where(lane == lanes - 1, -1.0, 1.0)
+    ramp = np.clip((t[None, :] - rng.uniform(0.0, max(t[-1] - 4.0, 0.0), agents)[:, None]) / 4.0, 0.0, 1.0)
+    x = x + np.where(changing, side, 0.0)[:, None] * 3.7 * (3 * ramp**2 - 2 * ramp**3)
+    lane_id = lane[:, None] + 1 + np.where(changing[:, None] & (ramp > 0.5), side[:, None], 0).astype(np.int64)
+    vehicle = np.repeat(np.arange(1, agents + 1), frames)  # rows by (vehicle, frame), as NGSIM's
+    frame = np.tile(np.arange(1, frames + 1), agents)
+    columns = {"Vehicle_ID": vehicle, "Frame_ID": frame, "Total_Frames": np.full(len(vehicle), frames),
+               "Global_Time": 1_000_000_000_000 + 100 * frame, "Local_X": x.ravel() / FEET_TO_METRES,
+               "Local_Y": y.ravel() / FEET_TO_METRES, "v_Vel": np.repeat(speed / FEET_TO_METRES, frames),
+               "Lane_ID": lane_id.ravel(), "v_Length": np.full(len(vehicle), 15.0), "v_Width": np.full(len(vehicle), 6.0),
+               "v_Class": np.full(len(vehicle), 2)}
+    for name in NGSIM_COLUMNS:
+        columns.setdefault(name, np.zeros(len(vehicle)))
+    write_classic_txt(path, columns)
+    return len(vehicle)
+
+
+def frames_needed(warmup: int, repeats: int) -> int:
+    """Frames of a recording enough for every path: 31 to fill a history, then the scenes timed."""
+    batches = max(3, repeats // 4)
+    return HISTORY_FRAMES + 1 + max(warmup + repeats, DEFAULT_BATCH_SIZE * (1 + batches)) + 1
+
+
+# ----------------------------------------------------------------------------- the timings
+def summary(times_ms: list[float]) -> dict:
+    """Median, p90, min and max of ``times_ms`` and their count (as ``measure_latency`` reports)."""
+    values = np.asarray(times_ms)
+    return {"median_ms": float(np.median(values)), "p90_ms": float(np.percentile(values, 90)),
+            "min_ms": float(values.min()), "max_ms": float(values.max()), "n": int(len(values))}
+
+
+def time_predict(model: TrajectoryModel, cache: TrajectoryCache, work: Path, batch_size: int, warmup: int,
+                 repeats: int) -> tuple[dict, dict]:
+    """``ded predict``'s loop per batch (module docstring): per-scene ms of scene building + prediction +
+    export rows, and per-scene ms of writing those rows to a file."""
+    dataset = SceneDataset(cache, partition="all", stride=1, require_future=False)
+    batches = iter(scene_loader(dataset, batch_size=batch_size))
+    per_scene, write = [], []
+    for index in range(warmup + repeats):
+        writer = PredictionWriter(work / "predictions.parquet", cache.recording_names)
+        began = time.perf_counter()
+        batch = next(batches)
+        full_history = batch.agent_valid & batch.history_valid.all(dim=-1)  # (B, N)
+        prediction = model.predict(batch, full_history, noise_seed=SEED)
+        writer.write(batch, prediction, full_history)
+        built = time.perf_counter()
+        writer.close()
+        closed = time.perf_counter()
+        if index >= warmup:
+            per_scene.append(1000.0 * (built - began) / batch.num_scenes)
+            write.append(1000.0 * (closed - built) / batch.num_scenes)
+    return summary(per_scene), summary(write)
+
+
+def time_streaming(model: TrajectoryModel, recording: Recording, warmup: int, repeats: int) -> dict:
+    """``Predictor.update + predict`` per frame (``replay_recording``), after 31 + ``warmup`` frames."""
+    predictor = Predictor(model, units="m", seed=SEED)
+    first = int(recording.frame.min())
+    filled = HISTORY_FRAMES + 1 + warmup
+    replay_recording(predictor, recording, start=first, seconds=filled / 10)
+    timed = replay_recording(predictor, recording, start=first + filled, seconds=repeats / 10)
+    latency = timed["latency_ms"]
+    return {"median_ms": latency["median"], "p90_ms": latency["p90"], "max_ms": latency["max"],
+            "n": timed["predicted_frames"], "agents_per_frame": timed["agents_per_frame_median"]}
+
+
+def build_cache(recording_file: Path, out: Path) -> tuple[TrajectoryCache, dict]:
+    """``ded predict``'s cache of one file, and its build's ms from the loaded recording (``prepare``
+    less its read phase, plus ``TrajectoryCache.open``)."""
+    began = time.perf_counter()
+    meta = prepare([recording_file], out, locations=BENCHMARK_LOCATIONS)
+    prepared = time.perf_counter()
+    cache = TrajectoryCache.open(out)
+    opened = time.perf_counter()
+    read_ms = 1000.0 * meta["phase_seconds"]["read"]
+    return cache, {"read_ms_excluded": round(read_ms, 2),
+                   "cache_build_ms": round(1000.0 * (prepared - began) - read_ms + 1000.0 * (opened - prepared), 2)}
+
+
+def measure_agents(models: dict[str, TrajectoryModel], agents: int, warmup: int, repeats: int, work: Path) -> list[dict]:
+    """Every path's timing for scenes of ``agents`` agents, one row per sampler."""
+    frames = frames_needed(warmup, repeats)
+    path = work / f"crowded-{agents}.txt"
+    rows_written = crowded_recording(path, agents, frames, seed=SEED)
+    (recording,) = read_ngsim(path)  # reading: outside every timing
+    cache, build = build_cache(path, work / f"cache-{agents}")
+    scene = collate_scenes([SceneDataset(cache, "all", stride=1, require_future=False)[0]])
+    load = os.getloadavg()
+    rows = []
+    for label, model in models.items():
+        predict, file_write = time_predict(model, cache, work, 1, warmup, repeats)
+        predict16, _ = time_predict(model, cache, work, DEFAULT_BATCH_SIZE, 1, max(3, repeats // 4))
+        streaming = time_streaming(model, recording, warmup, repeats)
+        model_only = measure_latency(model, scene, threads=1, repeats=repeats, warmup=warmup, seed=SEED)
+        rows.append({
+            "agents": agents, "sampler": label, "sampler_settings": model.sampler_description(),
+            "agents_per_scene": int(scene.agent_valid.sum()), "recording_frames": frames, "recording_rows": rows_written,
+            "load_average_before": [round(v, 2) for v in load],
+            "paths_ms": {"predict": predict, "predict_batch16": predict16, "streaming": streaming,
+                         "model_only": {k: model_only[k] for k in ("median_ms", "p90_ms", "min_ms")}
+                         | {"n": model_only["repeats"]}},
+            "file_write_ms_per_scene": file_write, **build,
+        })
+        print(format_row(rows[-1]), flush=True)
+    return rows
+
+
+# ----------------------------------------------------------------------------- the report
+def format_row(row: dict) -> str:
+    """One markdown table row: median (p90) ms of each path."""
+    cells = [f"{row['paths_ms'][p]['median_ms']:.1f} ({row['paths_ms'][p]['p90_ms']:.1f})" for p in PATHS]
+    return f"| {row['agents']} | {row['sampler']} | " + " | ".join(cells) + " |"
+
+
+def table_header() -> str:
+    """The markdown table's header (median (p90) ms)."""
+    return ("| agents | sampler | " + " | ".join(LABELS[p] for p in PATHS) + " |\n"
+            + "| ---: | --- | " + " | ".join("---:" for _ in PATHS) + " |")
+
+
+def sampler_label(model: TrajectoryModel, sampler: Sampler) -> str:
+    settings = model.sampler_description()
+    name = f"M = {settings['M']}, S = {settings['S']}"
+    return f"{name} (stored, the default)" if sampler.samples is None else name
+
+
+def run(agents: list[int], repeats: int, warmup: int, samplers: list[Sampler]) -> dict:
+    """Every path for every ``agents`` count and sampler (module docstring); a JSON-ready result."""
+    torch.set_num_threads(1)
+    load_start = os.getloadavg()
+    began = time.perf_counter()
+    models = {}
+    for sampler in samplers:
+        model, _ = load_model(shipped_checkpoint(), sampler.overrides)
+        models[sampler_label(model, sampler)] = model.eval()
+    print(table_header(), flush=True)
+    rows = []
+    with tempfile.TemporaryDirectory(prefix="ded-e2e-") as work:
+        for n in agents:
+            rows += measure_agents(models, n, warmup, repeats, Path(work))
+    load_end = os.getloadavg()
+    return {
+        "model": "shipped ded-us101", "checkpoint": shipped_checkpoint().name, "threads": torch.get_num_threads(),
+        "torch": torch.__version__, "repeats": repeats, "warmup": warmup, "cpu_count": os.cpu_count(),
+        "load_average_start": [round(v, 2) for v in load_start], "load_average_end": [round(v, 2) for v in load_end],
+        "seconds": round(time.perf_counter() - began, 1),
+        "scenes": ("crowded_recording: a synthetic classic NGSIM .txt per N, N vehicles on 5 lanes all present "
+                   "in every frame, written to a temporary folder and read with read_ngsim; every scene and "
+                   "frame holds exactly N agents"),
+        "paths": {
+            "predict": "ded predict's loop per scene at batch size 1 (scene built by the loader, model.predict "
+                       "with keyed noise, PredictionWriter.write's export rows); excludes reading the file, the "
+                       "cache build (cache_build_ms, per file) and the file write (file_write_ms_per_scene)",
+            "predict_batch16": "the same at ded predict's default --batch-size 16: a batch's ms / 16",
+            "streaming": "Predictor.update(frame) + predict() per frame via replay_recording, every agent, "
+                         "after 31 + warmup frames",
+            "model_only": "measure_latency: model(batch) on the prebuilt first scene of the recording",
+        },
+        "rows": rows, **provenance(),
+    }
+
+
+def main(argv: list[str] | None = None) -> dict:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--agents", type=int, nargs="+", default=[50, 100, 150, 300])
+    parser.add_argument("--repeats", type=int, default=20, help="scenes / frames timed per path (default 20)")
+    parser.add_argument("--warmup", type=int, default=3, help="scenes / frames run first, untimed (default 3)")
+    parser.add_argument("--samplers", type=sampler_argument, nargs="+", default=[Sampler(), Sampler(8, 3)],
+                        help="'stored' (the shipped model's M = 16, S = 5) and / or M,S (default: stored 8,3)")
+    parser.add_argument("--out", type=Path, default=Path("benchmarks/out/e2e-latency.json"))
+    parser.add_argument("--quick", action="store_true", help="the short form for tests: 20 agents, 3 repeats, "
+                        "1 warm-up, the stored sampler")
+    args = parser.parse_args(argv)
+    if args.quick:
+        args.agents, args.repeats, args.warmup, args.samplers = [20], 3, 1, [Sampler()]
+    if min(args.agents) < 1 or args.repeats < 1 or args.warmup < 0:
+        parser.error("--agents and --repeats must be positive, --warmup not negative")
+    result = run(args.agents, args.repeats, args.warmup, args.samplers)
+    write_result_json(result, args.out)
+    print(f"load average (1, 5, 15 min) at the start {result['load_average_start']}, at the end "
+          f"{result['load_average_end']}; torch {result['torch']}, {result['threads']} thread, commit "
+          f"{result['git_commit'][:12]} -> {args.out}")
+    return result
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,50 @@
+"""The end-to-end latency benchmark of issue 21 in its short form (the figures are in docs/results.md; this
+checks that the script runs and reports what it says, never how fast)."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from ded.data.readers import read_ngsim
+
+BENCHMARK = Path(__file__).resolve().parents[1] / "benchmarks" / "e2e_latency.py"
+
+
+def _load():
+    spec = importlib.util.spec_from_file_location("e2e_latency_benchmark", BENCHMARK)
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module  # its dataclass looks its module up there
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_crowded_recording_holds_every_vehicle_in_every_frame(tmp_path):
+    path = tmp_path / "crowded.txt"
+    rows = _load().crowded_recording(path, agents=12, frames=40)
+    (recording,) = read_ngsim(path)
+    assert rows == recording.num_rows == 12 * 40
+    frames, counts = np.unique(recording.frame, return_counts=True)
+    assert len(frames) == 40 and (counts == 12).all()
+
+
+def test_e2e_latency_short_form(tmp_path):
+    out = tmp_path / "e2e.json"
+    _load().main(["--quick", "--out", str(out)])
+    result = json.loads(out.read_text())
+    assert result["threads"] == 1 and result["torch"] and result["git_commit"]
+    assert len(result["load_average_start"]) == len(result["load_average_end"]) == 3
+    (row,) = result["rows"]
+    assert row["agents"] == row["agents_per_scene"] == 20
+    assert row["sampler_settings"]["M"] == 16 and row["sampler_settings"]["S"] == 5  # the shipped model's stored sampler
+    assert "stored" in row["sampler"]
+    assert set(row["paths_ms"]) == {"predict", "predict_batch16", "streaming", "model_only"}
+    assert row["paths_ms"]["streaming"]["agents_per_frame"] == 20
+    for name, timing in [*row["paths_ms"].items(), ("file_write", row["file_write_ms_per_scene"])]:
+        assert 0 < timing["median_ms"] <= timing["p90_ms"], name
+        assert timing["n"] >= 3, name
+    assert row["cache_build_ms"] > 0 and row["read_ms_excluded"] > 0
