@@ -118,6 +118,50 @@ def test_rerun_skips_finished_entries_and_a_changed_input_reruns(quick_bench, ca
     assert results.read_text().count("<!-- bench:tiny:begin -->") == 1
 
 
+def test_paired_columns_and_ranking(quick_bench):
+    """Every row carries its per-vehicle errors; the ranking line and the `vs` columns are paired."""
+    from ded.evaluation.paired import VehicleErrors, paired_difference
+
+    folder, argv, results = quick_bench
+    assert main(argv + ["--models", "cv"]) == 0  # the tables of these settings again (an earlier test changed them)
+    text = results.read_text()
+    assert "Ranking at 5 s, here (paired bootstrap" in text and "Paired verdicts at 5 s" in text
+    assert "intervals do not overlap" not in text
+    errors = {name: VehicleErrors.from_json(json.loads((folder / "bench" / "results" / f"{name}.json").read_text())
+                                            ["result"]["per_vehicle"], name) for name in ("cv", "pecnet")}
+    cell = paired_difference(errors["pecnet"], errors["cv"], n_boot=100).cell()
+    assert next(line for line in text.splitlines() if line.startswith("| PECNet-style |")).split(" | ")[7] == cell
+
+
+def test_rows_from_before_are_rescored_and_other_folders_merge(quick_bench, tiny_cache, tmp_path, capsys):
+    """A kept row without per-vehicle errors gets them from its predictions (without counting a test
+    evaluation); --merge takes the finished entries of another output folder of the same bench."""
+    folder, argv, _ = quick_bench
+    path = folder / "bench" / "results" / "cv.json"
+    record = json.loads(path.read_text())
+    kept = record["result"].pop("per_vehicle")
+    path.write_text(json.dumps(record))
+    log = tiny_cache.root / "test-evaluations.json"
+    before = log.read_text() if log.is_file() else None
+    capsys.readouterr()
+    assert main(argv + ["--models", "cv"]) == 0
+    assert "[CV] per-vehicle errors re-scored from cv.parquet" in capsys.readouterr().out
+    rescored = json.loads(path.read_text())["result"]["per_vehicle"]
+    assert rescored["keys"] == kept["keys"] and rescored["targets"] == kept["targets"]
+    assert rescored["targets_sha256"] == kept["targets_sha256"]
+    assert (log.read_text() if log.is_file() else None) == before
+    # a second folder with only CV, merged with the first: every row, and the line that says where
+    results = tmp_path / "merged.md"
+    other = argv[:argv.index("--out") + 1] + [str(tmp_path / "other")] + argv[argv.index("--out") + 2:]
+    other[other.index("--results") + 1] = str(results)
+    assert main(other + ["--models", "cv"]) == 0
+    assert "Not finished yet" in results.read_text()
+    assert main(other + ["--models", "cv", "--merge", str(folder / "bench")]) == 0
+    text = results.read_text()
+    assert "| DED (ours) |" in text and "| MID-style |" in text and "| CV-Kalman |" in text  # from the merge
+    assert f"in `{folder / 'bench'}`" in text and "--merge" in text
+
+
 def test_interrupted_training_starts_again(quick_bench, capsys):
     folder, argv, _ = quick_bench
     run = folder / "bench" / "runs" / "cslstm"

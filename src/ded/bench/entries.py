@@ -89,3 +89,4 @@ class BenchSettings:
     latency_agents: int = 100
     latency_repeats: int = 10
     command: str = ""
+    merge: tuple[Path, ...] = ()  # other output folders of the same bench whose finished entries join the tables

@@ -373,18 +373,26 @@ def run_bench(settings: BenchSettings, log=print) -> dict[str, dict]:
         rmse = record["result"]["rmse_m"]
         log(f"  RMSE {' / '.join(f'{v:.2f}' for v in rmse)} m ({record['bench_seconds']:.0f} s)")
         records[job.name] = record
-    # the tables hold every entry finished with these settings, run now or in an earlier sitting
+    # the tables hold every entry finished with these settings, run now or in an earlier sitting, here
+    # or in a --merge folder (the same keys: the same data, config, budget and seed)
+    folders = {name: settings.out for name in records}
     for job in jobs_for(_all_models(settings)):
-        if job.name not in records and (kept := finished_record(job, settings, cache.meta["key"], pretrain_key)) is not None:
-            records[job.name] = kept
+        for folder in (settings.out, *settings.merge):
+            if job.name in records:
+                break
+            there = replace(settings, out=folder)
+            if (kept := finished_record(job, there, cache.meta["key"], pretrain_key)) is not None:
+                records[job.name], folders[job.name] = kept, folder
     order = [job.name for job in jobs_for(_all_models(settings))]
     records = {name: records[name] for name in order if name in records}
     for name, record in records.items():
         if "per_vehicle" not in record["result"]:
-            record["result"]["per_vehicle"] = rescored_per_vehicle(record, predictions_path(settings, name), settings,
+            there = replace(settings, out=folders[name])
+            record["result"]["per_vehicle"] = rescored_per_vehicle(record, predictions_path(there, name), settings,
                                                                    cache, log)
-            _write_json(_result_path(settings, name), record)
-    text = render_tables(records, settings, cache.meta)
+            _write_json(_result_path(there, name), record)
+    merged = {name: folder for name, folder in folders.items() if folder != settings.out and name in records}
+    text = render_tables(records, settings, cache.meta, merged)
     with atomic_path(settings.out / "tables.md") as temporary:
         temporary.write_text(text)
     if settings.results is not None:

@@ -68,8 +68,10 @@ class PairedVerdicts:
         return [*lines, ""]
 
 
-def render_tables(records: dict[str, dict], settings: BenchSettings, meta: dict) -> str:
-    """The markdown of tables I, II and III (and the sampling cost) from the finished records."""
+def render_tables(records: dict[str, dict], settings: BenchSettings, meta: dict,
+                  merged: dict[str, Path] | None = None) -> str:
+    """The markdown of tables I, II and III (and the sampling cost) from the finished records;
+    ``merged`` names the entries taken from another output folder of the same bench (``--merge``)."""
     first = next(iter(records.values()), None)
     if first is None:
         return f"### Bench `{settings.name}`\n\nNo finished entries yet.\n"
@@ -94,6 +96,7 @@ def render_tables(records: dict[str, dict], settings: BenchSettings, meta: dict)
         f"`{settings.out}/predictions/ENTRY.parquet` and each trained model's checkpoint, the one scored here, in "
         f"`{settings.out}/checkpoints/ENTRY.pt` (ENTRY the name the bench gives the model: `cv`, `cslstm`, `ded`, ...).",
         "",
+        _merged_line(records, merged or {}),
         f"Not finished yet: {', '.join(missing)}." if missing else None,
         "" if missing else None,
         f"Commit{'s' if len(commits) > 1 else ''}: {', '.join(f'`{c[:12]}`' for c in commits)}. "
@@ -146,6 +149,17 @@ def render_tables(records: dict[str, dict], settings: BenchSettings, meta: dict)
                   "(paired, as in Table I).", ""]
     lines += _sampling_table(records)
     return "\n".join(line for line in lines if line is not None).rstrip("\n") + "\n"
+
+
+def _merged_line(records: dict[str, dict], merged: dict[str, Path]) -> str | None:
+    if not merged:
+        return None
+    by_folder: dict[Path, list[str]] = {}
+    for name, folder in merged.items():
+        by_folder.setdefault(folder, []).append(records[name]["label"])
+    return ("Rows run in another output folder of the same bench (the same keys: data, config, budget, seed; "
+            "`--merge`), whose predictions and checkpoints are there: "
+            + "; ".join(f"{', '.join(labels)} in `{folder}`" for folder, labels in by_folder.items()) + ".\n")
 
 
 def _entry(record: dict) -> Entry:

@@ -36,6 +36,9 @@ def add_parsers(commands) -> None:
     bench.add_argument("--models", nargs="+", metavar="MODEL", help="a subset of the entries (default: all)")
     bench.add_argument("--results", type=Path, default=Path("docs/results.md"),
                        help="markdown file whose bench:NAME section is (re)written (default docs/results.md)")
+    bench.add_argument("--merge", type=Path, nargs="+", default=[], metavar="DIR",
+                       help="other output folders of this bench (the same settings, run side by side) whose "
+                            "finished entries join the tables")
     bench.add_argument("--quick", action="store_true", help="the whole pipeline on a tiny budget (a check, not a result)")
     bench.set_defaults(run=run_bench_command)
 
@@ -61,7 +64,7 @@ def run_bench_command(args: argparse.Namespace) -> int:
         max_minutes_per_model=args.max_minutes_per_model, seed=args.seed, extra_seeds=tuple(args.extra_seeds),
         seed_models=tuple(args.seed_models), pretrain_data=args.pretrain_data, pretrain_steps=args.pretrain_steps,
         test_stride=args.test_stride, ddpm_stride=args.ddpm_stride, models=tuple(args.models or ENTRY_NAMES),
-        results=args.results, quick=args.quick, command=shlex.join(words), **quick,
+        results=args.results, quick=args.quick, command=shlex.join(words), merge=tuple(args.merge), **quick,
     )
     started = time.perf_counter()
     records = run_bench(settings, log=lambda text: print(text, flush=True))
