@@ -33,7 +33,8 @@ def add_parsers(commands) -> None:
     diagnose.add_argument("--checkpoint", type=Path, metavar="CKPT", help="a full DED from `ded train`")
     diagnose.add_argument("--data", type=Path, metavar="CACHE")
     diagnose.add_argument("--render", type=Path, metavar="JSON",
-                          help="print the table of an earlier --json instead (no checkpoint or cache needed)")
+                          help="print the table of an earlier --json (or of benchmarks/ded_val_sweep.py's JSON) "
+                               "instead: no checkpoint or cache needed")
     diagnose.add_argument("--split", choices=("train", "val", "test", "all"), default="val")
     diagnose.add_argument("--stride", type=positive_int, default=10, help="anchor stride (default 10)")
     diagnose.add_argument("--samples", type=positive_int, help="ED samples per agent M (default: the config's)")
@@ -187,7 +188,13 @@ def run_diagnose(args: argparse.Namespace) -> int:
             raise DedError("--render prints a saved table; give it alone, without --checkpoint and --data.")
         from ded.evaluation.compare import read_json
 
-        print(format_diagnostics(read_json(args.render, required=("rows", "targets", "descriptions"))))
+        table = read_json(args.render)
+        if isinstance(table.get("diagnostics"), dict):  # benchmarks/ded_val_sweep.py holds the table inside
+            table = table["diagnostics"]
+        missing = [key for key in ("rows", "targets", "descriptions", "partition", "stride") if key not in table]
+        if missing:
+            raise DedError(f"{args.render}: is not a `ded diagnose --json` table (it lacks {', '.join(missing)}).")
+        print(format_diagnostics(table))
         return 0
     if args.checkpoint is None or args.data is None:
         raise DedError("ded diagnose needs --checkpoint CKPT and --data CACHE (or --render JSON).")
