@@ -2,11 +2,14 @@
 
 from __future__ import annotations
 
+from dataclasses import fields
+
 import pytest
 import torch
 from test_contract import small_ded_config
 from torch import nn
 
+from ded.data.batch import Batch
 from ded.data.synthetic import synthetic_scene
 from ded.evaluation.complexity import complexity_report, count_parameters, measure_latency
 from ded.evaluation.flops import count_flops, format_flops, rnn_flops
@@ -128,14 +131,123 @@ def test_diffusion_flops_include_every_sampling_step(name):
     assert counts[4] - counts[2] == pytest.approx(2 * per_step, rel=1e-6)
 
 
+def _twice(scene: Batch) -> Batch:
+    """The same scene twice: a batch of B = 2 identical scenes."""
+    return Batch(**{f.name: torch.cat([getattr(scene, f.name)] * 2) for f in fields(Batch)})
+
+
 def test_report_and_latency():
-    model = small_models()["pecnet"]
-    report = complexity_report(model, num_agents=10, repeats=2, warmup=0)
-    assert report["parameters"] == count_parameters(model) > 0
-    assert report["flops_per_scene"] > 0 and report["settings"]["agents_per_scene"] == 10
+    """The report's parameters, FLOPs and latency are those of the model and the scene, measured on
+    the threads asked for (restored afterwards), over the repeats asked for, in inference mode."""
+    model = small_models()["pecnet"].train()
+    passes = []  # (threads, training, inference mode) of every forward pass
+
+    def probe(module, inputs) -> None:
+        passes.append((torch.get_num_threads(), module.training, torch.is_inference_mode_enabled()))
+
+    handle = model.register_forward_pre_hook(probe)
+    before = torch.get_num_threads()
+    asked = 1 if before > 1 else 2
+    rng = torch.random.get_rng_state()
+    try:
+        report = complexity_report(model, num_agents=10, threads=asked, repeats=4, warmup=2)
+    finally:
+        handle.remove()
+        threads_after = torch.get_num_threads()
+        torch.set_num_threads(before)  # a broken restore must not slow the rest of the session
+    assert threads_after == before
+    # one pass under the FLOP counter, then warm-up + repeats timed passes on the threads asked for
+    assert len(passes) == 1 + 2 + 4
+    assert [threads for threads, _, _ in passes[1:]] == [asked] * 6
+    assert not any(training for _, training, _ in passes) and all(inference for _, _, inference in passes)
+    assert model.training and torch.equal(torch.random.get_rng_state(), rng)  # the caller's state is back
+
+    # parameters: every trainable parameter, no buffer (the standardiser's are not weights)
+    assert report["parameters"] == sum(p.numel() for p in model.parameters()) > 0
+    assert sum(b.numel() for b in model.buffers()) > 0
+    frozen = sum(p.numel() for p in model.predictor.parameters())
+    model.predictor.requires_grad_(False)
+    assert count_parameters(model) == report["parameters"] - frozen
+    assert count_parameters(model, trainable_only=False) == report["parameters"]
+
+    # FLOPs: those of one counted pass over the same scene, all charged to a submodule or the model
+    scene = synthetic_scene(10, seed=0)
+    flops = count_flops(model, scene, seed=0)
+    assert report["flops"] == report["flops_per_scene"] == flops.total > 0
+    assert report["gflops_per_scene"] == pytest.approx(flops.total / 1e9)
+    assert sum(report["flops_by_submodule"].values()) == flops.total
+    assert report["modules_not_run"] == ["encode_latent"] and report["zero_flop_modules"] == []
+    settings = report["settings"]
+    assert settings["agents_per_scene"] == 10 and settings["scenes"] == 1 and settings["threads"] == asked
+
+    # latency: positive order statistics of the timed passes, with the settings echoed
     latency = report["latency_ms_per_scene"]
-    assert latency["threads"] == 1 and 0 < latency["min_ms"] <= latency["median_ms"]
-    assert torch.get_num_threads() >= 1
-    with pytest.raises(ValueError):
-        measure_latency(model, synthetic_scene(2), repeats=0)
+    assert 0 < latency["min_ms"] <= latency["median_ms"] <= latency["p90_ms"]
+    assert latency["min_ms"] <= latency["mean_ms"]
+    assert (latency["repeats"], latency["warmup"], latency["threads"], latency["scenes"]) == (4, 2, asked, 1)
+
+    # per scene: two copies of the scene cost twice the FLOPs of one, the same per scene
+    two = complexity_report(model, batch=_twice(scene), repeats=1, warmup=0)
+    assert two["flops"] == 2 * flops.total and two["flops_per_scene"] == flops.total
+    assert two["settings"]["scenes"] == two["latency_ms_per_scene"]["scenes"] == 2
+    assert two["settings"]["agents_per_scene"] == 10
     assert format_flops(1.23e9) == "1.23 GFLOPs" and format_flops(0) == "0 FLOPs"
+
+
+class _Clock:
+    """A stand-in for ``time``: the clock moves only when a pass says so."""
+
+    def __init__(self) -> None:
+        self.now_s = 0.0
+
+    def perf_counter(self) -> float:
+        return self.now_s
+
+
+class _Timed(nn.Module):
+    """Forward passes that take the given milliseconds on ``clock``, one after the other."""
+
+    def __init__(self, clock: _Clock, durations_ms: list[float]) -> None:
+        super().__init__()
+        self.clock, self.durations_ms, self.calls = clock, durations_ms, 0
+
+    def forward(self, batch):
+        self.clock.now_s += 1e-3 * self.durations_ms[self.calls]
+        self.calls += 1
+
+
+def test_latency_is_per_scene_over_the_timed_repeats(monkeypatch):
+    """With a clock the test controls (no real timing): warm-up passes are left out, each timed pass is
+    divided by the scenes, and median, p90, mean and min are those of the timed passes."""
+    import ded.evaluation.complexity as complexity
+
+    clock = _Clock()
+    monkeypatch.setattr(complexity, "time", clock)
+    model = _Timed(clock, [1.0, 4.0, 36.0, 9.0, 49.0, 16.0, 25.0, 100.0])  # two warm-up passes, five timed
+    latency = measure_latency(model, _twice(synthetic_scene(3)), repeats=5, warmup=2)
+    assert model.calls == 2 + 5
+    # per scene, the timed passes are 18, 4.5, 24.5, 8 and 12.5 ms
+    assert latency["median_ms"] == pytest.approx(12.5)
+    assert latency["mean_ms"] == pytest.approx(13.5)
+    assert latency["min_ms"] == pytest.approx(4.5)
+    assert latency["p90_ms"] == pytest.approx(18.0 + 0.6 * (24.5 - 18.0))  # numpy's linear interpolation
+    assert latency["scenes"] == 2 and latency["repeats"] == 5 and latency["warmup"] == 2
+
+
+def test_latency_refuses_bad_settings_and_restores_the_threads_after_a_failure():
+    class Failing(nn.Module):
+        def forward(self, batch):
+            raise RuntimeError("the model failed")
+
+    batch = synthetic_scene(2)
+    for bad in ({"repeats": 0}, {"warmup": -1}, {"threads": 0}):
+        with pytest.raises(ValueError):
+            measure_latency(Failing(), batch, **bad)
+    before = torch.get_num_threads()
+    model = Failing().train()
+    try:
+        with pytest.raises(RuntimeError, match="the model failed"):
+            measure_latency(model, batch, threads=1 if before > 1 else 2)
+        assert torch.get_num_threads() == before and model.training
+    finally:
+        torch.set_num_threads(before)

@@ -83,10 +83,46 @@ def test_a_neighbour_outside_the_window_changes_nothing(model_and_batch):
     b = model.predict(farther)
     torch.testing.assert_close(a.trajectories[others], b.trajectories[others])
     torch.testing.assert_close(a.probs[others], b.probs[others])
-    # while inside the window, a neighbour does change the guidance
-    near = replace(batch, position=batch.position.clone())
-    neighbour_of_0 = model.guidance(*model.guidance_inputs(near))[1][0, 0].any()
-    assert neighbour_of_0 or batch.agent_valid[0].sum() == 1
+    with torch.no_grad():
+        guidance_far, neighbours_far = model.guidance(*model.guidance_inputs(far))  # (B, N, 2H), (B, N, J)
+        guidance_farther, _ = model.guidance(*model.guidance_inputs(farther))
+    torch.testing.assert_close(guidance_far[others], guidance_farther[others])
+
+    # inside a window it does change the guidance: agent 0 put next to the agent of scene 0 with the
+    # fewest neighbours (fewer than GE keeps, so agent 0 joins them), 12 m, then 4 m ahead of it,
+    # then at the edges of its window
+    count = neighbours_far[0].sum(-1).masked_fill(~batch.agent_valid[0], 10**6)
+    count[0] = 10**6
+    target = int(count.argmin())
+    assert count[target] < model.config.guidance.max_neighbours
+
+    def placed_by_target(offset_m: list[float]):  # (x across, y along), m
+        placed = replace(far, position=far.position.clone())
+        placed.position[0, 0] = far.position[0, target] + torch.tensor(offset_m)
+        return placed
+
+    near, nearer = placed_by_target([0.5, 12.0]), placed_by_target([0.5, 4.0])  # both inside +-8 m, +-30 m
+    with torch.no_grad():
+        guidance_near, neighbours_near = model.guidance(*model.guidance_inputs(near))
+        guidance_nearer, _ = model.guidance(*model.guidance_inputs(nearer))
+    assert int(neighbours_near[0, target].sum()) == int(neighbours_far[0, target].sum()) + 1
+    hidden = model.config.guidance.hidden  # gi = (temp, spat): H each
+    # its own history is the same (temp); its neighbourhood (spat) changes when 0 arrives and when 0 moves
+    torch.testing.assert_close(guidance_near[0, target, :hidden], guidance_far[0, target, :hidden])
+    assert (guidance_near[0, target, hidden:] - guidance_far[0, target, hidden:]).abs().max() > 1e-3
+    assert (guidance_nearer[0, target, hidden:] - guidance_near[0, target, hidden:]).abs().max() > 1e-3
+    # the agents whose window the new place is outside (and the other scenes) see nothing
+    unaffected = batch.agent_valid[0] & ~near.neighbour_mask()[0, :, 0]
+    unaffected[0] = False
+    assert unaffected.any()
+    torch.testing.assert_close(guidance_near[0, unaffected], guidance_far[0, unaffected])
+    torch.testing.assert_close(guidance_near[1:], guidance_far[1:])
+    # the window's edges (+-30 m along, +-8 m across), seen from the target
+    for offset_m, inside in (([0.0, 29.0], True), ([0.0, -31.0], False), ([-7.5, 0.0], True), ([8.5, 0.0], False)):
+        with torch.no_grad():
+            guidance, _ = model.guidance(*model.guidance_inputs(placed_by_target(offset_m)))
+        changed = not torch.allclose(guidance[0, target], guidance_far[0, target])
+        assert changed == inside, offset_m
 
 
 def test_checkpoint_round_trip(tmp_path, model_and_batch):

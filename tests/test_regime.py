@@ -165,6 +165,7 @@ def test_calibration_tuning_and_diagnostics(tiny_cache, tmp_path, capsys):
     val = SceneDataset(tiny_cache, "val", stride=5)
     tuning = tune_calibration(model, val, temperatures=(0.5, 1.0), logit_weights=(0.0, 1.0, 4.0))
     assert len(tuning["grid"]) == 6 and tuning["targets"] > 0
+    # (true by construction, as the next one: the constructed case below tells the settings apart)
     assert tuning["best"]["val_rmse_5s_m"] <= tuning["paper_rule_val_rmse_5s_m"]
     table = diagnose(model, val)
     rows, n = table["rows"], table["targets"]
@@ -181,6 +182,78 @@ def test_calibration_tuning_and_diagnostics(tiny_cache, tmp_path, capsys):
     save_checkpoint(tmp_path / "v.pt", "ded", variant, to_dict(RunConfig(model=variant.config)))
     assert main(["diagnose", "--checkpoint", str(tmp_path / "v.pt"), "--data", str(tiny_cache.root)]) == 2
     assert "need a full DED" in capsys.readouterr().err
+
+
+WRONG_BY_M = 10.0  # the wrong candidate's distance from the truth at 5 s
+
+
+def _known_proposals(model: DED, monkeypatch) -> dict[str, int]:
+    """Give ``model`` EP / ED outputs whose best calibration is known: of K = 3 candidates, one is the
+    true endpoint, one ``WRONG_BY_M`` m along the road from it and one 30 m back. Even-numbered targets
+    of a batch ("led astray") have the density favour the wrong one by 3 nats and EP's logits the right
+    one by 1; odd-numbered ones ("well served") the density the right one by 6 nats and the logits the
+    wrong one by 1. The right one wins for both iff 3 < logit_weight x temperature < 6.
+    Returns the counts of both kinds, filled as the model runs."""
+    truth: dict[str, torch.Tensor] = {}
+    counts = {"led_astray": 0, "well_served": 0}
+    encode = model.encode
+
+    def encode_and_keep_the_truth(batch, select, noise_seed=None):
+        truth["endpoint"] = batch.future[select][:, -1]  # (A, 2) m
+        return encode(batch, select, noise_seed=noise_seed)
+
+    def scored_proposals(inputs, num_samples=None, steps=None):
+        endpoint = truth["endpoint"]
+        a = len(endpoint)
+        along = torch.tensor([0.0, 1.0])
+        endpoints = torch.stack([endpoint, endpoint + WRONG_BY_M * along, endpoint - 30.0 * along], 1)  # (A, 3, 2)
+        astray = torch.arange(a) % 2 == 0
+        nll = torch.where(astray[:, None], torch.tensor([3.0, 0.0, 50.0]), torch.tensor([0.0, 6.0, 50.0]))
+        logits = torch.where(astray[:, None], torch.tensor([1.0, 0.0, -20.0]), torch.tensor([0.0, 1.0, -20.0]))
+        counts["led_astray"] += int(astray.sum())
+        counts["well_served"] += int((~astray).sum())
+        return endpoints, logits, nll, endpoints[:, 1:2].expand(a, 8, 2)  # ED's samples: the wrong one
+
+    monkeypatch.setattr(model, "encode", encode_and_keep_the_truth)
+    monkeypatch.setattr(model, "scored_proposals", scored_proposals)
+    return counts
+
+
+def test_the_tuned_calibration_beats_the_paper_rule_where_the_logits_know_better(tiny_cache, monkeypatch):
+    """A case where the density misleads on some targets and EP's logits on others: the tuner finds the
+    one setting that serves both (temperature 1, logit weight 4, by a strictly lower val RMSE than the
+    paper's rule), and the diagnostics' calibrated choice falls short of the nearest candidate until
+    the model is given that setting. The head is zero, so TP passes through its endpoint (the
+    anchored prior): the errors at 5 s are the candidates' own."""
+    model = _fitted(tiny_cache).eval()
+    counts = _known_proposals(model, monkeypatch)
+    val = SceneDataset(tiny_cache, "val", stride=5)
+    tuning = tune_calibration(model, val, temperatures=(0.5, 1.0, 2.0), logit_weights=(0.0, 1.0, 4.0))
+    n, astray, served = tuning["targets"], counts["led_astray"], counts["well_served"]
+    assert astray + served == n and astray > 0 and served > 0
+    rmse = {(row["temperature"], row["logit_weight"]): row["val_rmse_5s_m"] for row in tuning["grid"]}
+    paper = WRONG_BY_M * (astray / n) ** 0.5  # the density's choice: wrong for the led-astray targets
+    logits_rule = WRONG_BY_M * (served / n) ** 0.5  # weight x temperature 8: the logits' choice
+    assert tuning["paper_rule_val_rmse_5s_m"] == pytest.approx(paper, abs=1e-3)
+    for setting, value in rmse.items():
+        expected = 0.0 if setting == (1.0, 4.0) else logits_rule if setting == (2.0, 4.0) else paper
+        assert value == pytest.approx(expected, abs=1e-3), setting
+    assert (tuning["best"]["temperature"], tuning["best"]["logit_weight"]) == (1.0, 4.0)
+    assert tuning["best"]["val_rmse_5s_m"] < tuning["paper_rule_val_rmse_5s_m"] - 1.0
+
+    # the diagnostics on the same outputs: the paper's rule (the model's calibration) and EP's logits
+    # each pick the wrong candidate for one kind of target, the oracle never
+    rows = diagnose(model, val)["rows"]
+    assert rows["nearest_candidate"]["all"][-1] == pytest.approx(0.0, abs=1e-3)
+    assert rows["tp_true_endpoint"]["all"][-1] == pytest.approx(0.0, abs=1e-3)
+    assert rows["calibrated"]["all"][-1] == pytest.approx(paper, abs=1e-3)
+    assert rows["ep_logits"]["all"][-1] == pytest.approx(logits_rule, abs=1e-3)
+    assert rows["nearest_candidate"]["all"][-1] < rows["calibrated"]["all"][-1] - 1.0
+    assert rows["ed_mean"]["all"][-1] == pytest.approx(WRONG_BY_M, abs=1e-3)
+    # given the tuned setting, the model's calibrated choice is the nearest candidate
+    model.config = replace(model.config, calibration=replace(model.config.calibration, temperature=1.0,
+                                                             logit_weight=4.0))
+    assert diagnose(model, val)["rows"]["calibrated"]["all"][-1] == pytest.approx(0.0, abs=1e-3)
 
 
 def test_no_checkpoint_with_worse_gaussians_than_cv_kalman_is_selected(tmp_path, tiny_cache, monkeypatch, capsys):
