@@ -3,11 +3,14 @@
 from __future__ import annotations
 
 import contextlib
+import errno
 import os
 import shutil
 import tempfile
 from collections.abc import Iterator
 from pathlib import Path
+
+from ded.errors import DedError
 
 
 def make_readable(path: Path) -> None:
@@ -15,6 +18,26 @@ def make_readable(path: Path) -> None:
     umask = os.umask(0)
     os.umask(umask)
     os.chmod(path, 0o666 & ~umask)
+
+
+_FULL = (errno.ENOSPC, errno.EDQUOT)
+
+
+def full_disk_error(error: BaseException, folder: Path) -> Exception | None:
+    """A user error naming ``folder`` for a write that failed because its file system is full (ENOSPC,
+    a quota, or numpy's short write: "N requested and M written"), else None."""
+    if not isinstance(error, OSError):
+        return None
+    short = error.errno is None and "requested and" in str(error) and "written" in str(error)
+    if error.errno not in _FULL and not short:
+        return None
+    try:
+        free = f"{shutil.disk_usage(folder).free / 1e6:,.1f} MB free"
+    except OSError:
+        free = "free space unknown"
+    what = "no space left on the device" if error.errno in _FULL or short else str(error)
+    return DedError(f"{folder}: the file system is full ({what}, {free}); nothing was left behind. Free some "
+                    "space there or write somewhere else.")
 
 
 @contextlib.contextmanager
@@ -30,8 +53,10 @@ def atomic_path(target: str | Path) -> Iterator[Path]:
     try:
         yield temporary
         os.replace(temporary, target)
-    except BaseException:
+    except BaseException as error:
         temporary.unlink(missing_ok=True)
+        if (full := full_disk_error(error, target.parent)) is not None:
+            raise full from None
         raise
 
 
@@ -75,8 +100,10 @@ def atomic_directory(target: str | Path) -> Iterator[Path]:
             shutil.rmtree(old, ignore_errors=True)
         else:
             os.replace(temporary, target)
-    except BaseException:
+    except BaseException as error:
         shutil.rmtree(temporary, ignore_errors=True)
+        if (full := full_disk_error(error, target.parent)) is not None:
+            raise full from None
         raise
 
 

@@ -14,6 +14,7 @@ step validated by OmegaConf against the typed schema.
 from __future__ import annotations
 
 import functools
+import math
 from dataclasses import dataclass, field, make_dataclass
 from typing import Any
 
@@ -57,6 +58,20 @@ class TrainConfig:
     threads: int = 0  # torch threads (0: torch's default)
 
     def __post_init__(self) -> None:
+        at_least = {"batch_size": 1, "train_stride": 1, "val_stride": 1, "max_epochs": 1, "patience": 1,
+                    "val_max_scenes": 0, "max_train_scenes": 0, "lr_decay_epochs": 0, "max_steps": 0,
+                    "val_every_steps": 0, "lr_warmup_steps": 0, "threads": 0}
+        for name, low in at_least.items():
+            value = getattr(self, name)
+            if value < low:
+                raise ValueError(f"train.{name} must be an integer >= {low}, got {value}")
+        positive = ("learning_rate", "lr_decay")
+        non_negative = ("weight_decay", "gradient_clip", "max_minutes", "checkpoint_minutes", "lr_final_ratio")
+        for name in (*positive, *non_negative):
+            value = getattr(self, name)
+            if not math.isfinite(value) or value < 0 or (name in positive and value == 0):
+                kind = "a finite number > 0" if name in positive else "a finite number >= 0"
+                raise ValueError(f"train.{name} must be {kind}, got {value}")
         if self.lr_schedule not in ("step", "cosine"):
             raise ValueError(f"unknown lr_schedule {self.lr_schedule!r}; expected step or cosine")
         if self.num_workers < -1:
