@@ -137,6 +137,20 @@ def test_bad_bench_input(tiny_cache, tmp_path, capsys):
                  "--quick", "--results", str(tmp_path / "r.md")]) == 2
 
 
+def test_pretraining_on_a_seed_kept_for_evaluation_is_refused(tiny_cache, tmp_path, capsys):
+    from conftest import synthetic_highway
+    from ded.data.cache import prepare
+    from ded.data.seeds import EVALUATION_SEED_START
+
+    recording = tmp_path / f"us101-like-v2-seed{EVALUATION_SEED_START}-rec0.txt"
+    recording.write_text("\n".join(synthetic_highway(n_vehicles=6, frames=200)) + "\n")
+    prepare([recording], tmp_path / "sim")
+    assert main(["bench", "--data", str(tiny_cache.root), "--out", str(tmp_path / "out"), "--name", "x", "--quick",
+                 "--pretrain-data", str(tmp_path / "sim"), "--results", str(tmp_path / "r.md")]) == 2
+    assert "kept for evaluation" in capsys.readouterr().err
+    assert not (tmp_path / "out" / "pretrain").exists()
+
+
 def test_write_section_replaces_only_its_block(tmp_path):
     path = tmp_path / "r.md"
     write_section(path, "a", "first")

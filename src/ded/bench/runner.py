@@ -46,6 +46,7 @@ from ded.bench.entries import (
 from ded.bench.tables import render_tables, write_section
 from ded.config import to_dict
 from ded.data.cache import TrajectoryCache
+from ded.data.seeds import EVALUATION_SEED_START, is_evaluation_seed, parse_simulated_name
 from ded.data.synthetic import synthetic_scene
 from ded.errors import DedError
 from ded.evaluation.baselines import build_untrained
@@ -303,9 +304,17 @@ def _train_record(summary: dict) -> dict:
 
 
 def _pretrain_key(settings: BenchSettings) -> str | None:
+    """The pretraining cache's key; a cache holding a recording simulated with a seed kept for
+    evaluation is refused (``ded.data.seeds``: the demo and the tests' unseen traffic use those)."""
     if settings.pretrain_data is None:
         return None
-    return TrajectoryCache.open(settings.pretrain_data).meta["key"]
+    cache = TrajectoryCache.open(settings.pretrain_data)
+    reserved = [name for name in cache.recording_names
+                if (made := parse_simulated_name(name)) is not None and is_evaluation_seed(made.seed)]
+    if reserved:
+        raise DedError(f"{settings.pretrain_data}: {', '.join(reserved)} simulated with a seed kept for evaluation "
+                       f"(seeds from {EVALUATION_SEED_START} up); pretrain on lower seeds.")
+    return cache.meta["key"]
 
 
 def _result_path(settings: BenchSettings, name: str) -> Path:

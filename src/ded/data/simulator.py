@@ -13,7 +13,6 @@ from __future__ import annotations
 import logging
 import math
 import os
-import re
 import shutil
 import subprocess
 import tempfile
@@ -26,6 +25,7 @@ import numpy as np
 import pandas as pd
 
 from ded.data.readers import CLASSIC_COLUMNS
+from ded.data.seeds import SIMULATED_NAME
 from ded.data.sumo_scenario import (
     V_CLASSES,
     ScenarioConfig,
@@ -80,9 +80,6 @@ def recording_seeds(scenario_seed: int, seed: int, recordings: int) -> list[tupl
     children = np.random.SeedSequence([scenario_seed % 2**64, seed % 2**64]).spawn(recordings)
     states = [child.generate_state(2, dtype=np.uint32) for child in children]
     return [(int(s[0]) % (2**31 - 1), int(s[1])) for s in states]
-
-
-SIMULATED_NAME = re.compile(r".+-v\d+-seed\d+(-demand[0-9.]+)?-rec\d+")  # the stem recording_path gives
 
 
 def recording_path(out_dir: Path, scenario: ScenarioConfig, seed: int, index: int) -> Path:
