@@ -1,32 +1,99 @@
-"""Ship a trained DED inside the package: copy its checkpoint to ``src/ded/weights/`` and write its card.
+"""Ship a trained DED inside the package: write its checkpoint to ``src/ded/weights/`` and its card.
 
 Usage:
   python benchmarks/ship_model.py --checkpoint BENCH/checkpoints/ded.pt --real CACHE --sim CACHE \
-      --made-by "the command that trained it" [--name ded-us101] [--note TEXT]
+      --made-by "the command that trained it" [--pretrained-on SIMCACHE] [--name ded-us101] [--note TEXT]
 
 The card (``src/ded/weights/NAME.json``) holds the checkpoint's training record (commit, data, steps,
-the kept step) and what the model scores now, with this commit's code: RMSE at 1..5 s with
-intervals, NLL and coverage on the real val and test partitions (anchor stride 1) and on a simulated
-cache's test partition (anchor stride 10), each beside constant velocity's on the same targets.
-The checkpoint must be at most 5 MB.
+the kept step), the simulated recordings it was pretrained on (``pretraining``: scenario, version,
+seed, demand, recording index, minutes, file name and sha256, read from ``--pretrained-on``; none of
+them may use a seed kept for evaluation, ``ded.data.seeds``), and what the model scores now, with
+this commit's code: RMSE at 1..5 s with intervals, NLL and coverage on the real val and test
+partitions (anchor stride 1) and on a simulated cache's test partition (anchor stride 10), each
+beside constant velocity's on the same targets, and a cheap figure that ``tests/test_shipped.py``
+re-derives (``check``: the real test partition at anchor stride 20).
+
+Neither the card nor the shipped checkpoint holds a path of this machine: every data file and
+checkpoint the training record names is written as its file name and sha256 (null where the file is
+not here to hash), the checkpoint is re-written with that record and the same weights (through
+``ded.models.checkpoint.save_checkpoint``, keeping the commit that trained it), and a string that
+still looks like a path (``ded.models.shipped.path_like_strings``) stops the script before it
+writes anything. The checkpoint must be at most 5 MB.
 """
 
 from __future__ import annotations
 
 import argparse
+import hashlib
 import json
-import shutil
+import tempfile
 from pathlib import Path
 
+import numpy as np
+
 from ded.data.cache import TrajectoryCache
+from ded.data.seeds import EVALUATION_SEED_START, is_evaluation_seed, parse_simulated_name
 from ded.evaluation.baselines import build_untrained
 from ded.evaluation.evaluate import evaluate
 from ded.io import atomic_path
-from ded.models.checkpoint import load_model
+from ded.models.checkpoint import load_checkpoint, load_model, save_checkpoint
+from ded.models.shipped import path_like_strings
 from ded.provenance import provenance
+from ded.units import FRAME_RATE_HZ
 
 MAX_BYTES = 5 * 1024 * 1024
 WEIGHTS = Path(__file__).resolve().parents[1] / "src" / "ded" / "weights"
+CHECK = {"partition": "test", "stride": 20}  # the card's cheap figure, re-derived by tests/test_shipped.py
+PAYLOAD_FIELDS = ("format", "format_version", "architecture", "config", "state_dict")  # save_checkpoint's own
+
+
+def file_record(path: str | Path) -> dict:
+    """A file by its name and sha256 (``None`` when it is not on this machine to hash)."""
+    path = Path(path)
+    if not path.is_file():
+        return {"name": path.name, "sha256": None}
+    digest = hashlib.sha256()
+    with open(path, "rb") as handle:
+        for block in iter(lambda: handle.read(1 << 22), b""):
+            digest.update(block)
+    return {"name": path.name, "sha256": digest.hexdigest()}
+
+
+def portable_train_record(train: dict | None) -> dict | None:
+    """The checkpoint's training record with every path in it (data files, the checkpoint it started
+    from) replaced by that file's name and sha256."""
+    if train is None:
+        return None
+    record = dict(train)
+    if record.get("data_files") is not None:
+        record["data_files"] = [file_record(p) if isinstance(p, str) else p for p in record["data_files"]]
+    if isinstance(record.get("init_from"), str):
+        record["init_from"] = file_record(record["init_from"])
+    statistics = record.get("endpoint_statistics")
+    if isinstance(statistics, dict) and isinstance(statistics.get("from_checkpoint"), str):
+        record["endpoint_statistics"] = {**statistics, "from_checkpoint": file_record(statistics["from_checkpoint"])}
+    return record
+
+
+def pretraining_record(cache: TrajectoryCache) -> dict:
+    """The simulated recordings of the pretraining cache, one structured entry each; refuses a
+    recording `ded simulate` did not name, or one whose seed is kept for evaluation."""
+    frames = np.bincount(cache.arrays["frame_key_recording"], minlength=len(cache.meta["recordings"]))
+    recordings = []
+    for index, summary in enumerate(cache.meta["recordings"]):
+        made = parse_simulated_name(summary["name"])
+        if made is None:
+            raise SystemExit(f"{summary['name']}: not a recording of `ded simulate`; --pretrained-on takes a "
+                             "cache of simulated recordings")
+        if is_evaluation_seed(made.seed):
+            raise SystemExit(f"{summary['name']}: seed {made.seed} is kept for evaluation (seeds from "
+                             f"{EVALUATION_SEED_START} up); a shipped model is never pretrained on one")
+        recordings.append({"scenario": made.scenario, "scenario_version": made.version, "seed": made.seed,
+                           "demand": made.demand, "recording": made.index,
+                           "minutes": round(float(frames[index]) / FRAME_RATE_HZ / 60.0, 2),
+                           "file": file_record(summary["source"])})
+    return {"recordings": recordings, "split_rule": cache.meta["split_rule"],
+            "partitions": "trained on the train partition of these recordings, the kept step chosen on their val"}
 
 
 def _scores(model, cache: TrajectoryCache, partition: str, stride: int) -> dict:
@@ -40,42 +107,79 @@ def _scores(model, cache: TrajectoryCache, partition: str, stride: int) -> dict:
     return out
 
 
+def check_figure(model, cache: TrajectoryCache) -> dict:
+    """The card's cheap figure: the model alone on the real test partition at anchor stride 20, with
+    the commit that scored it (a test re-derives it: wrong weights or a changed sampler move it)."""
+    result = evaluate(model, cache, partition=CHECK["partition"], stride=CHECK["stride"], n_boot=50, seed=0)
+    return {"data": cache.recording_names, "partition": CHECK["partition"], "anchor_stride": CHECK["stride"],
+            **{key: result[key] for key in ("n_targets", "n_vehicles", "rmse_m", "nll")},
+            "scored_with": provenance()}
+
+
+def portable_checkpoint(source: Path, target: Path) -> dict:
+    """Write ``source`` to ``target`` with the same weights and a portable training record (the
+    commit and version that trained it kept); returns the written payload."""
+    model, _ = load_model(source)
+    payload = load_checkpoint(source)
+    extra = {key: value for key, value in payload.items() if key not in PAYLOAD_FIELDS}
+    extra["train"] = portable_train_record(payload.get("train"))
+    save_checkpoint(target, payload["architecture"], model, payload["config"], extra)
+    return load_checkpoint(target)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--checkpoint", required=True, type=Path)
     parser.add_argument("--real", required=True, type=Path, help="the real cache it was trained on")
     parser.add_argument("--sim", required=True, type=Path, help="a simulated cache (its test partition is scored)")
-    parser.add_argument("--made-by", required=True, help="the command that trained it")
+    parser.add_argument("--pretrained-on", type=Path, metavar="SIMCACHE",
+                        help="the simulated cache it was pretrained on (its recordings are listed in the card)")
+    parser.add_argument("--made-by", required=True, help="the command that trained it (data as CACHE, SIMCACHE: no paths)")
     parser.add_argument("--name", default="ded-us101")
     parser.add_argument("--note", default="")
     args = parser.parse_args()
     if args.checkpoint.stat().st_size > MAX_BYTES:
         raise SystemExit(f"{args.checkpoint}: {args.checkpoint.stat().st_size:,} bytes; the shipped model is at most 5 MB")
-    model, payload = load_model(args.checkpoint)
-    card = {
-        "name": args.name,
-        "architecture": payload["architecture"],
-        "parameters": int(sum(p.numel() for p in model.parameters())),
-        "bytes": args.checkpoint.stat().st_size,
-        "made_by": args.made_by,
-        "trained_at_commit": payload.get("git_commit"),
-        "trained": payload.get("train"),
-        "model_details": model.describe(),
-        "note": args.note,
-        "scores": {
-            "real_val": _scores(model, TrajectoryCache.open(args.real), "val", 1),
-            "real_test": _scores(model, TrajectoryCache.open(args.real), "test", 1),
-            "sim_test": _scores(model, TrajectoryCache.open(args.sim), "test", 10),
-        },
-        "scored_with": provenance(),
-    }
-    WEIGHTS.mkdir(parents=True, exist_ok=True)
-    shutil.copyfile(args.checkpoint, WEIGHTS / f"{args.name}.pt")
+    model, _ = load_model(args.checkpoint)
+    real = TrajectoryCache.open(args.real)
+    with tempfile.TemporaryDirectory() as folder:
+        written = Path(folder) / f"{args.name}.pt"
+        payload = portable_checkpoint(args.checkpoint, written)
+        card = {
+            "name": args.name,
+            "architecture": payload["architecture"],
+            "parameters": int(sum(p.numel() for p in model.parameters())),
+            "bytes": written.stat().st_size,
+            "made_by": args.made_by,
+            "trained_at_commit": payload.get("git_commit"),
+            "trained": payload.get("train"),
+            "pretraining": pretraining_record(TrajectoryCache.open(args.pretrained_on)) if args.pretrained_on else None,
+            "model_details": model.describe(),
+            "note": args.note,
+            "scores": {
+                "real_val": _scores(model, real, "val", 1),
+                "real_test": _scores(model, real, "test", 1),
+                "sim_test": _scores(model, TrajectoryCache.open(args.sim), "test", 10),
+                "check": check_figure(model, real),
+            },
+            "scored_with": provenance(),
+        }
+        metadata = {key: value for key, value in payload.items() if key != "state_dict"}
+        if found := path_like_strings(card) + path_like_strings(metadata):
+            raise SystemExit(f"the card or the checkpoint would name paths of this machine: {found}; "
+                             "write them as names (--made-by: CACHE, SIMCACHE)")
+        if written.stat().st_size > MAX_BYTES:
+            raise SystemExit(f"{written}: {written.stat().st_size:,} bytes; the shipped model is at most 5 MB")
+        WEIGHTS.mkdir(parents=True, exist_ok=True)
+        with atomic_path(WEIGHTS / f"{args.name}.pt") as temporary:
+            temporary.write_bytes(written.read_bytes())
     with atomic_path(WEIGHTS / f"{args.name}.json") as temporary:
         temporary.write_text(json.dumps(card, indent=2) + "\n")
     for split, scores in card["scores"].items():
-        print(f"{split}: {scores['n_targets']:,} targets, RMSE at 5 s {scores['model']['rmse_m'][-1]:.2f} m "
-              f"(CV {scores['cv']['rmse_m'][-1]:.2f} m, {scores['ratio_to_cv_5s']:.2f} x), NLL {scores['model']['nll']}")
+        if split != "check":
+            print(f"{split}: {scores['n_targets']:,} targets, RMSE at 5 s {scores['model']['rmse_m'][-1]:.2f} m "
+                  f"(CV {scores['cv']['rmse_m'][-1]:.2f} m, {scores['ratio_to_cv_5s']:.2f} x), "
+                  f"NLL {scores['model']['nll']}")
     print(f"shipped: {WEIGHTS / (args.name + '.pt')} and its card")
 
 

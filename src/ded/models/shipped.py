@@ -1,7 +1,9 @@
 """The pretrained DED shipped inside the package (``ded/weights/``), used when no checkpoint is given.
 
-Its card (``ded/weights/ded-us101.json``) says how it was made: the command, the commit, the data,
-its selection on val, and its val and test figures (also in docs/results.md, "The shipped model").
+Its card (``ded/weights/ded-us101.json``) says how it was made: the command, the commit, the data
+(files by name and sha256), the simulated recordings it was pretrained on (``pretraining``), its
+selection on val, and its val and test figures (also in docs/results.md, "The shipped model").
+Neither the card nor the checkpoint's metadata holds a path of the machine that made them.
 """
 
 from __future__ import annotations
@@ -9,6 +11,7 @@ from __future__ import annotations
 import json
 from importlib import resources
 from pathlib import Path
+from typing import Any
 
 from ded.errors import DedError
 
@@ -32,3 +35,22 @@ def shipped_card() -> dict:
 def checkpoint_or_shipped(path: str | Path | None) -> Path:
     """``path``, or the shipped checkpoint when None."""
     return Path(path) if path is not None else shipped_checkpoint()
+
+
+def pretraining_seeds(card: dict | None = None) -> set[int]:
+    """The simulator seeds of every recording the shipped model was pretrained on (from its card)."""
+    card = shipped_card() if card is None else card
+    return {int(r["seed"]) for r in (card.get("pretraining") or {}).get("recordings", [])}
+
+
+def path_like_strings(value: Any) -> list[str]:
+    """Every string inside ``value`` (dict keys and values, lists, nested) that holds a path with a folder
+    component or an absolute path (a ``/`` or ``\\`` anywhere, or a leading ``~``): what a
+    shipped card or checkpoint must not hold, since it names the machine that made it."""
+    if isinstance(value, dict):
+        return [s for item in (*value.keys(), *value.values()) for s in path_like_strings(item)]
+    if isinstance(value, (list, tuple)):
+        return [s for item in value for s in path_like_strings(item)]
+    if isinstance(value, str) and ("/" in value or "\\" in value or value.startswith("~")):
+        return [value]
+    return []
