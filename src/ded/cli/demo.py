@@ -9,13 +9,16 @@ import time
 from pathlib import Path
 
 from ded.cli.common import format_counts, positive_float, positive_int
+from ded.data.seeds import DEMO_SEED, EVALUATION_SEED_START, is_evaluation_seed
 
 
 def add_parsers(commands) -> None:
     demo = commands.add_parser("demo", help="the shipped model on simulated traffic: a table, a figure, a replay")
     demo.add_argument("--out", type=Path, default=Path("demo-out"), help="working folder")
     demo.add_argument("--minutes", type=positive_float, default=5.0, help="simulated minutes (default 5)")
-    demo.add_argument("--seed", type=int, default=0)
+    demo.add_argument("--seed", type=int, default=DEMO_SEED,
+                      help=f"the simulation's seed (default {DEMO_SEED}; seeds from {EVALUATION_SEED_START} up are "
+                           "kept for evaluation: the shipped model was pretrained on lower ones)")
     demo.add_argument("--stride", type=positive_int, default=5, help="anchor stride of the table (default 5)")
     demo.add_argument("--train", action="store_true",
                       help="train a DED from scratch on the simulated train partition instead (15 simulated "
@@ -32,7 +35,7 @@ def run_demo(args: argparse.Namespace) -> int:
     from ded.evaluation.evaluate import evaluate, write_result_json
     from ded.models.checkpoint import load_model
     from ded.models.registry import UNTRAINED
-    from ded.models.shipped import shipped_card, shipped_checkpoint
+    from ded.models.shipped import pretraining_seeds, shipped_card, shipped_checkpoint
 
     out: Path = args.out
     started = time.perf_counter()
@@ -58,9 +61,16 @@ def run_demo(args: argparse.Namespace) -> int:
     else:
         checkpoint, partition = shipped_checkpoint(), "all"
         card = shipped_card()
-        print(f"[3/4] the shipped model ({card.get('name', checkpoint.stem)}: trained on real NGSIM US-101, "
-              "never on this simulation) ...", flush=True)
-        where = "the whole simulated recording (the shipped model never saw it)"
+        print(f"[3/4] the shipped model ({card.get('name', checkpoint.stem)}: pretrained on simulated US-101-like "
+              "traffic, then fine-tuned on real NGSIM US-101) ...", flush=True)
+        if args.seed in pretraining_seeds(card):
+            seen = "the shipped model was pretrained on the train partition of this seed's recordings: not unseen"
+        elif is_evaluation_seed(args.seed):
+            seen = f"kept for evaluation (seeds from {EVALUATION_SEED_START} up): never in the shipped model's pretraining"
+        else:
+            seen = "not among the seeds the shipped model was pretrained on"
+        print(f"      seed {args.seed}: {seen}", flush=True)
+        where = "the whole simulated recording"
     ded, _ = load_model(checkpoint)
     print(f"[4/4] evaluating on {where}, anchor stride {args.stride} ...", flush=True)
     results = []

@@ -5,8 +5,10 @@ and recording 0 of a seed is the same whatever ``--recordings`` is, so a shorter
 first minutes of the longer one. A model pretrained on a seed's recordings has therefore seen (the
 train partition of) every later simulation with that seed. Seeds from ``EVALUATION_SEED_START`` up
 are reserved for evaluation: the demo, the tests' unseen recordings and the documentation's figures
-use them, and no training corpus does (the bench refuses to pretrain on them, and the shipped
-model's card lists the recordings it was pretrained on, all below it).
+use them, and no pretraining corpus does (the bench refuses to pretrain on them, and the shipped
+model's card lists the recordings it was pretrained on, all below it). `ded demo --train` trains
+a throwaway model on its own simulation's train partition and scores it on that recording's test
+partition, as any split of one recording does; that model is never shipped.
 """
 
 from __future__ import annotations
