@@ -1,16 +1,34 @@
-"""The model shipped in the package: it loads, predicts, and beats constant velocity at 5 s on real and simulated data."""
+"""The model shipped in the package: it loads, scores what its card says, predicts, beats constant
+velocity at 5 s on real and simulated data, names no path of the machine that made it, and was
+pretrained on no recording that the demo or these tests call unseen."""
 
 from __future__ import annotations
 
+import hashlib
+import importlib.util
+import json
+from pathlib import Path
+
 import pandas as pd
 import pytest
+import torch
 
-from ded.cli import main
+from conftest import synthetic_highway
+from ded.cli import build_parser, main
 from ded.data.cache import TrajectoryCache, prepare
+from ded.data.seeds import EVALUATION_SEED_START, is_evaluation_seed, parse_simulated_name
 from ded.evaluation.baselines import build_untrained
 from ded.evaluation.evaluate import evaluate
-from ded.models.checkpoint import load_model
-from ded.models.shipped import shipped_card, shipped_checkpoint
+from ded.models.checkpoint import load_checkpoint, load_model
+from ded.models.shipped import (
+    path_like_strings,
+    pretraining_seeds,
+    shipped_card,
+    shipped_checkpoint,
+)
+
+UNSEEN_SEED = 1001  # the "fresh simulation" below: a seed kept for evaluation, never pretrained on
+BENCHMARKS = Path(__file__).resolve().parents[1] / "benchmarks"
 
 
 @pytest.fixture(scope="module")
@@ -18,19 +36,78 @@ def shipped():
     return load_model(shipped_checkpoint())
 
 
-def test_it_loads_is_small_and_has_its_card(shipped):
+@pytest.fixture(scope="module")
+def partial_cache(partial_csv, tmp_path_factory):
+    folder = tmp_path_factory.mktemp("partial")
+    prepare([partial_csv], folder / "cache")
+    return TrajectoryCache.open(folder / "cache")
+
+
+def ship_model():
+    spec = importlib.util.spec_from_file_location("ship_model_benchmark", BENCHMARKS / "ship_model.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_it_loads_is_small_and_scores_its_cards_figure(shipped, partial_cache):
+    """The card's check figure (the real test partition at anchor stride 20, DDIM with noise keyed
+    per prediction) re-derived from the shipped weights: other weights, or another sampler, move it."""
     model, payload = shipped
     assert payload["architecture"] == "ded" and payload["format_version"] == 3
     assert shipped_checkpoint().stat().st_size <= 5 * 1024 * 1024
     card = shipped_card()
-    assert card["made_by"] and card["trained_at_commit"]
-    assert card["scores"]["real_test"]["ratio_to_cv_5s"] < 1.0
+    assert card["made_by"] and card["trained_at_commit"] == payload["git_commit"]
+    assert card["bytes"] == shipped_checkpoint().stat().st_size
+    check = card["scores"]["check"]
+    assert check["data"] == partial_cache.recording_names
+    result = evaluate(model, partial_cache, partition=check["partition"], stride=check["anchor_stride"], n_boot=50)
+    assert (result["n_targets"], result["n_vehicles"]) == (check["n_targets"], check["n_vehicles"])
+    assert result["rmse_m"] == pytest.approx(check["rmse_m"], abs=2e-3)
+    assert result["nll"] == pytest.approx(check["nll"], abs=2e-3)
+    # and the figure sits where the card's stride-1 test figure puts it (every anchor, the same vehicles)
+    low, high = card["scores"]["real_test"]["model"]["rmse_ci95_m"][-1]
+    assert low < result["rmse_m"][-1] < high
 
 
-def test_it_beats_cv_on_the_real_test_partition(shipped, partial_csv, tmp_path):
+def test_the_card_and_the_checkpoint_name_no_path_of_the_machine_that_made_them():
+    card = shipped_card()
+    assert path_like_strings(card) == []
+    metadata = {key: value for key, value in load_checkpoint(shipped_checkpoint()).items() if key != "state_dict"}
+    assert path_like_strings(metadata) == []
+    data_files = [card["trained"]["data_files"], metadata["train"]["data_files"]]
+    for files in data_files:
+        assert [f["name"] for f in files] == ["us101-0750am-0805am-partial.csv"]
+        assert all(len(f["sha256"]) == 64 for f in files)
+    for recording in card["pretraining"]["recordings"]:
+        assert recording["file"]["name"].endswith(".txt") and len(recording["file"]["sha256"]) == 64
+    assert path_like_strings({"a": ["x", {"b": "/abs/file.csv"}]}) == ["/abs/file.csv"]
+    assert path_like_strings({"run/best.pt": 1, "c": "~x", "d": "C:\\data"}) == ["run/best.pt", "~x", "C:\\data"]
+
+
+def test_the_real_data_file_is_the_one_the_card_names(partial_csv):
+    (record,) = shipped_card()["trained"]["data_files"]
+    assert record["name"] == partial_csv.name
+    assert hashlib.sha256(partial_csv.read_bytes()).hexdigest() == record["sha256"]
+
+
+def test_no_unseen_recording_shares_a_seed_with_the_pretraining():
+    """The demo's simulation and this file's fresh one use seeds kept for evaluation, and the card's
+    pretraining recordings (a structured list, every one simulated) use none of them."""
+    card = shipped_card()
+    recordings = card["pretraining"]["recordings"]
+    assert recordings and {"scenario", "scenario_version", "seed", "demand", "recording", "minutes"} <= set(recordings[0])
+    seeds = pretraining_seeds(card)
+    assert not any(is_evaluation_seed(seed) for seed in seeds)
+    demo_seed = build_parser().parse_args(["demo"]).seed
+    for unseen in (demo_seed, UNSEEN_SEED):
+        assert is_evaluation_seed(unseen) and unseen not in seeds
+    assert pretraining_seeds({"pretraining": {"recordings": [{"seed": demo_seed}]}}) == {demo_seed}  # it can fail
+
+
+def test_it_beats_cv_on_the_real_test_partition(shipped, partial_cache):
     model, _ = shipped
-    prepare([partial_csv], tmp_path / "cache")
-    cache = TrajectoryCache.open(tmp_path / "cache")
+    cache = partial_cache
     ours = evaluate(model, cache, partition="test", stride=1, n_boot=50)
     cv = evaluate(build_untrained("cv", cache), cache, partition="test", stride=1, n_boot=50)
     assert ours["n_targets"] == cv["n_targets"] == 28_994
@@ -41,7 +118,7 @@ def test_it_beats_cv_on_the_real_test_partition(shipped, partial_csv, tmp_path):
 def test_it_beats_cv_on_a_seeded_simulated_set(shipped, tmp_path):
     pytest.importorskip("sumo", reason="the sim extra (eclipse-sumo) is not installed")
     model, _ = shipped
-    assert main(["simulate", "--out", str(tmp_path / "sim"), "--minutes", "3", "--seed", "11"]) == 0
+    assert main(["simulate", "--out", str(tmp_path / "sim"), "--minutes", "3", "--seed", str(UNSEEN_SEED)]) == 0
     prepare(sorted((tmp_path / "sim").glob("*.txt")), tmp_path / "cache")
     cache = TrajectoryCache.open(tmp_path / "cache")
     ours = evaluate(model, cache, partition="all", stride=5, n_boot=50)
@@ -57,3 +134,40 @@ def test_predict_and_replay_use_it_when_no_checkpoint_is_given(head_txt, tmp_pat
     assert rows["mode"].nunique() == 6 and len(rows) > 1000
     assert main(["replay", str(head_txt), "--start", "400", "--seconds", "1", "--every", "5"]) == 0
     assert "latency per frame" in capsys.readouterr().out
+
+
+def test_ship_model_writes_names_and_sha256_and_refuses_an_evaluation_seed(tmp_path):
+    """benchmarks/ship_model.py: the pretraining list from a cache of simulated recordings (name,
+    seed, minutes, sha256), a training record without paths, and no pretraining on a kept seed."""
+    ship = ship_model()
+    lines = "\n".join(synthetic_highway(n_vehicles=8, frames=1200)) + "\n"
+    seen = tmp_path / "us101-like-v2-seed7-demand0.9-rec1.txt"
+    seen.write_text(lines)
+    prepare([seen], tmp_path / "train-cache")
+    record = ship.pretraining_record(TrajectoryCache.open(tmp_path / "train-cache"))
+    (entry,) = record["recordings"]
+    assert {k: entry[k] for k in ("scenario", "scenario_version", "seed", "demand", "recording", "minutes")} == \
+        {"scenario": "us101-like", "scenario_version": 2, "seed": 7, "demand": 0.9, "recording": 1, "minutes": 2.0}
+    assert entry["file"] == {"name": seen.name, "sha256": hashlib.sha256(seen.read_bytes()).hexdigest()}
+    train = ship.portable_train_record({"data_files": [str(seen)], "init_from": str(tmp_path / "gone" / "best.pt"),
+                                        "endpoint_statistics": {"from_checkpoint": "run/best.pt", "mean": [0, 1]}})
+    assert path_like_strings(train) == []
+    assert train["init_from"] == {"name": "best.pt", "sha256": None}
+    kept = tmp_path / f"us101-like-v2-seed{EVALUATION_SEED_START}-rec0.txt"
+    kept.write_text(lines)
+    prepare([kept], tmp_path / "eval-cache")
+    with pytest.raises(SystemExit, match="kept for evaluation"):
+        ship.pretraining_record(TrajectoryCache.open(tmp_path / "eval-cache"))
+    assert parse_simulated_name(kept.stem).seed == EVALUATION_SEED_START
+
+
+def test_ship_model_rewrites_the_checkpoint_with_the_same_weights(tmp_path):
+    ship = ship_model()
+    payload = ship.portable_checkpoint(shipped_checkpoint(), tmp_path / "copy.pt")
+    original = load_checkpoint(shipped_checkpoint())
+    assert payload["state_dict"].keys() == original["state_dict"].keys()
+    assert all(torch.equal(payload["state_dict"][k], original["state_dict"][k]) for k in original["state_dict"])
+    assert payload["train"] == ship.portable_train_record(original["train"])
+    others = [json.dumps({k: v for k, v in p.items() if k not in ("state_dict", "train")}, sort_keys=True)
+              for p in (payload, original)]
+    assert others[0] == others[1]  # the commit and version that trained it are kept
