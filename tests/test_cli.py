@@ -117,6 +117,8 @@ def test_demo_runs_end_to_end(tmp_path, capsys):
     for row in ("cv ", "cv-kalman", "ded "):
         assert f"\n{row}" in out
     assert "the shipped model" in out
+    assert "pretrained on simulated US-101-like traffic, then fine-tuned on real NGSIM" in out
+    assert "seed 1000: kept for evaluation" in out and "never saw" not in out  # the default seed, not pretrained on
     for name in ("cv", "cv-kalman", "ded"):
         result = json.loads((tmp_path / "demo" / f"results-{name}.json").read_text())
         assert len(result["rmse_m"]) == 5 and result["partition"] == "all" and result["anchor_stride"] == 25
