@@ -17,7 +17,6 @@ time goes, beside the stage times. The goal (issue 10): a 150-agent scene in at 
 from __future__ import annotations
 
 import argparse
-import json
 import statistics
 import time
 from pathlib import Path
@@ -28,7 +27,7 @@ from torch.profiler import ProfilerActivity, profile, record_function
 from ded.data.synthetic import synthetic_scene
 from ded.evaluation.complexity import count_parameters, measure_latency
 from ded.evaluation.flops import count_flops
-from ded.io import atomic_path
+from ded.io import write_result_json
 from ded.models.registry import build
 from ded.provenance import provenance
 from ded.training.config import resolve_run_config
@@ -135,8 +134,7 @@ def main() -> None:
     by_agents = {row["agents"]: row for row in rows}
     if 150 in by_agents:
         result["goal_met"] = by_agents[150]["latency_ms"]["median_ms"] <= GOAL_MS_150
-    with atomic_path(args.out) as temporary:
-        temporary.write_text(json.dumps(result, indent=2) + "\n")
+    write_result_json(result, args.out)
     print(f"-> {args.out}")
 
 

@@ -25,7 +25,7 @@ from ded.evaluation.calibration_tuning import tune_calibration
 from ded.evaluation.diagnostics import diagnose, format_diagnostics
 from ded.evaluation.evaluate import evaluate
 from ded.evaluation.flops import count_flops
-from ded.io import atomic_path
+from ded.io import write_result_json
 from ded.models.checkpoint import load_model
 from ded.provenance import provenance
 
@@ -61,8 +61,7 @@ def main() -> None:
         print("tuned:", json.dumps(result["tuning"]["best"]), "paper rule:", result["tuning"]["paper_rule_val_rmse_5s_m"])
         result["diagnostics"] = diagnose(model, val)
         print(format_diagnostics(result["diagnostics"]), flush=True)
-    with atomic_path(args.out) as temporary:
-        temporary.write_text(json.dumps(result, indent=1) + "\n")
+    write_result_json(result, args.out)
 
 
 if __name__ == "__main__":

@@ -58,6 +58,7 @@ from ded.models.base import TrajectoryModel
 from ded.models.checkpoint import load_model
 from ded.models.shipped import shipped_checkpoint
 from ded.provenance import provenance
+from ded.timing import summary_ms
 from ded.units import FEET_TO_METRES, HISTORY_FRAMES
 
 PATHS = ("predict", "predict_batch16", "streaming", "model_only")
@@ -140,10 +141,9 @@ def frames_needed(warmup: int, repeats: int) -> int:
 
 # ----------------------------------------------------------------------------- the timings
 def summary(times_ms: list[float]) -> dict:
-    """Median, p90, min and max of ``times_ms`` and their count (as ``measure_latency`` reports)."""
-    values = np.asarray(times_ms)
-    return {"median_ms": float(np.median(values)), "p90_ms": float(np.percentile(values, 90)),
-            "min_ms": float(values.min()), "max_ms": float(values.max()), "n": int(len(values))}
+    """Median, p90, min and max of ``times_ms`` and their count (``ded.timing.summary_ms``'s formula)."""
+    figures = summary_ms(times_ms)
+    return {key: figures[key] for key in ("median_ms", "p90_ms", "min_ms", "max_ms", "n")}
 
 
 def time_predict(model: TrajectoryModel, cache: TrajectoryCache, work: Path, batch_size: int, warmup: int,

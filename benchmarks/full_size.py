@@ -29,51 +29,61 @@ import tempfile
 import time
 from pathlib import Path
 
-PREPARE = """
-import json, sys, threading, time
-import ded.data.cache as cache
-from ded.io import peak_resident_mb, resident_mb
-phase, peaks = ["read"], {}
-def note():
-    peaks[phase[0]] = max(peaks.get(phase[0], 0.0), resident_mb())
-def sample():  # resident memory every 20 ms, by phase: what bounds the peak
-    while True:
-        note(); time.sleep(0.02)
-def enter(name):  # a phase is sampled at its start and end too, however short
-    note(); phase[0] = name; note()
-threading.Thread(target=sample, daemon=True).start()
-build = cache._build_arrays
-def marked(*args):
-    enter("build"); out = build(*args); enter("write"); return out
-cache._build_arrays = marked
-started = time.perf_counter()
-meta = cache.prepare([__import__('pathlib').Path(p) for p in sys.argv[2:]], sys.argv[1], force=True)
-note()
-print(json.dumps({"wall_s": round(time.perf_counter() - started, 2), "rows": meta["counts"]["rows"],
-                  "recordings": len(meta["recordings"]), "phase_seconds": meta["phase_seconds"],
-                  "phase_peak_rss_mb": {k: round(v, 1) for k, v in peaks.items()},
-                  "peak_rss_mb": round(peak_resident_mb(), 1)}))
-"""
 
-TRAIN = """
-import json, sys
-from ded.io import peak_resident_mb, resident_mb
-from ded.training.train import plan_run, train
-plan = plan_run(sys.argv[1], sys.argv[2], model="ded", train_block="sim",
-                overrides=[f"train.max_steps={sys.argv[3]}", f"train.val_every_steps={sys.argv[3]}",
-                           "train.val_max_scenes=16", "train.threads=1"])
-summary = train(plan, progress=False)
-status = resident_mb("RssAnon", "RssFile")
-print(json.dumps({"steps": summary["optimiser_steps"], "train_scenes": summary["train_scenes"],
-                  "train_s": summary["train_seconds"],
-                  "peak_rss_mb": round(peak_resident_mb(), 1),
-                  "end_anonymous_mb": round(status["RssAnon"], 1),
-                  "end_file_backed_mb": round(status["RssFile"], 1)}))
-"""
+def measure_prepare(out: str, *files: str) -> dict:
+    """In a fresh process (``--measure-prepare``): ``prepare`` with resident memory sampled every 20 ms
+    and at each phase's start and end, by phase (``prepare``'s ``on_phase`` hook)."""
+    import threading
+
+    from ded.data.cache import prepare
+    from ded.io import peak_resident_mb, resident_mb
+
+    phase, peaks = ["read"], {}
+
+    def note() -> None:
+        peaks[phase[0]] = max(peaks.get(phase[0], 0.0), resident_mb())
+
+    def sample() -> None:  # what bounds the peak
+        while True:
+            note()
+            time.sleep(0.02)
+
+    def enter(name: str) -> None:  # a phase is sampled at its start and end too, however short
+        note()
+        phase[0] = name
+        note()
+
+    threading.Thread(target=sample, daemon=True).start()
+    started = time.perf_counter()
+    meta = prepare([Path(p) for p in files], out, force=True, on_phase=enter)
+    note()
+    return {"wall_s": round(time.perf_counter() - started, 2), "rows": meta["counts"]["rows"],
+            "recordings": len(meta["recordings"]), "phase_seconds": meta["phase_seconds"],
+            "phase_peak_rss_mb": {k: round(v, 1) for k, v in peaks.items()}, "peak_rss_mb": round(peak_resident_mb(), 1)}
 
 
-def _python(code: str, *args: str) -> dict:
-    done = subprocess.run([sys.executable, "-c", code, *args], capture_output=True, text=True)
+def measure_train(cache: str, run_folder: str, steps: str) -> dict:
+    """In a fresh process (``--measure-train``): ``steps`` steps of DED on the cache, and where its
+    resident memory is at the end (anonymous against file-backed: the cache is memory-mapped)."""
+    from ded.io import peak_resident_mb, resident_mb
+    from ded.training.train import plan_run, train
+
+    plan = plan_run(cache, run_folder, model="ded", train_block="sim",
+                    overrides=[f"train.max_steps={steps}", f"train.val_every_steps={steps}",
+                               "train.val_max_scenes=16", "train.threads=1"])
+    summary = train(plan, progress=False)
+    status = resident_mb("RssAnon", "RssFile")
+    return {"steps": summary["optimiser_steps"], "train_scenes": summary["train_scenes"],
+            "train_s": summary["train_seconds"], "peak_rss_mb": round(peak_resident_mb(), 1),
+            "end_anonymous_mb": round(status["RssAnon"], 1), "end_file_backed_mb": round(status["RssFile"], 1)}
+
+
+MEASURED = {"--measure-prepare": measure_prepare, "--measure-train": measure_train}
+
+
+def _python(mode: str, *args: str) -> dict:
+    """``mode``'s measurement in a fresh Python process (its own peak memory), as JSON on its last line."""
+    done = subprocess.run([sys.executable, __file__, mode, *args], capture_output=True, text=True)
     if done.returncode != 0:
         raise SystemExit(f"a measured process failed:\n{done.stderr[-3000:]}")
     return json.loads(done.stdout.strip().splitlines()[-1])
@@ -135,7 +145,7 @@ def run(recordings: int, minutes: float, other: int, other_minutes: float, train
     forms = {"classic": (main, sum(p.stat().st_size for p in main)), "csv": ([csv], csv.stat().st_size)}
     for name, (files, size) in forms.items():
         cache = work / f"cache-{name}"
-        measured = _python(PREPARE, str(cache), *map(str, files))
+        measured = _python("--measure-prepare", str(cache), *map(str, files))
         phases = measured["phase_seconds"]
         measured.update({
             "input_mb": round(size / 2**20, 1), "cache_mb": _size_mb(cache),
@@ -146,13 +156,16 @@ def run(recordings: int, minutes: float, other: int, other_minutes: float, train
     result["other_location_rows_skipped"] = csv_rows - result["prepare_csv"]["rows"]
     if train_steps > 0:
         shutil.rmtree(work / "run", ignore_errors=True)  # an earlier run's, with --work
-        trained = _python(TRAIN, str(work / "cache-classic"), str(work / "run"), str(train_steps))
+        trained = _python("--measure-train", str(work / "cache-classic"), str(work / "run"), str(train_steps))
         trained["cache_mb"] = result["prepare_classic"]["cache_mb"]
         result["train"] = trained
     return result
 
 
 def main() -> None:
+    if len(sys.argv) > 1 and sys.argv[1] in MEASURED:  # a measured process started by _python
+        print(json.dumps(MEASURED[sys.argv[1]](*sys.argv[2:])))
+        return
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--recordings", type=int, default=10)
     parser.add_argument("--minutes", type=float, default=15.3)
@@ -164,7 +177,7 @@ def main() -> None:
                         help="keep the simulated recordings already in WORK (made with the same --minutes)")
     parser.add_argument("--out", type=Path, default=Path("benchmarks/out/full-size.json"))
     args = parser.parse_args()
-    from ded.evaluation.evaluate import write_result_json
+    from ded.io import write_result_json
 
     with tempfile.TemporaryDirectory() as temporary:
         work = args.work or Path(temporary)

@@ -18,12 +18,13 @@ from __future__ import annotations
 
 import argparse
 import json
-import statistics
 import tempfile
 import time
 from pathlib import Path
 
 import torch
+
+from ded.timing import summary_ms, time_repeated
 
 
 def device_name() -> str:
@@ -38,20 +39,12 @@ def latency_ms(model, agents: int, device: torch.device, repeats: int = 20, warm
 
     batch = synthetic_scene(agents, seed=0).to(device)
     model = model.to(device).eval()
-    times = []
+    synchronize = torch.cuda.synchronize if device.type == "cuda" else None
     with torch.inference_mode():
-        for index in range(warmup + repeats):
-            if device.type == "cuda":
-                torch.cuda.synchronize()
-            started = time.perf_counter()
-            model(batch, noise_seed=0)
-            if device.type == "cuda":
-                torch.cuda.synchronize()
-            if index >= warmup:
-                times.append(1000.0 * (time.perf_counter() - started))
-    times.sort()
-    return {"agents": agents, "median_ms": round(statistics.median(times), 2),
-            "p90_ms": round(times[int(0.9 * (len(times) - 1))], 2), "repeats": repeats}
+        times = time_repeated(lambda: model(batch, noise_seed=0), repeats, warmup, synchronize=synchronize)
+    figures = summary_ms(times)
+    return {"agents": agents, "median_ms": round(figures["median_ms"], 2), "p90_ms": round(figures["p90_ms"], 2),
+            "repeats": repeats}
 
 
 def run(steps: int, precision: str, agents: int, minutes: float, work: Path) -> dict:

@@ -22,6 +22,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from ded.io import write_result_json
+
 
 def run(minutes: float, stride: int, every: int, work: Path) -> dict:
     import torch
@@ -76,12 +78,10 @@ def main() -> None:
     parser.add_argument("--work", type=Path, help="working folder (default: a temporary one)")
     parser.add_argument("--out", type=Path, default=Path("benchmarks/out/load.json"))
     args = parser.parse_args()
-    from ded.io import atomic_path
 
     with tempfile.TemporaryDirectory() as temporary:
         result = run(args.minutes, args.stride, args.every, args.work or Path(temporary))
-    with atomic_path(args.out) as path:
-        path.write_text(json.dumps(result, indent=2) + "\n")
+    write_result_json(result, args.out)
     print(json.dumps({k: result[k] for k in ("rows", "predict", "stream")}, indent=2))
 
 

@@ -13,32 +13,24 @@ is the keyed x_T of seed 0 for both. Median of ``--repeats`` passes after 3 warm
 from __future__ import annotations
 
 import argparse
-import json
-import statistics
 import tempfile
-import time
 from pathlib import Path
 
 import torch
 
 from ded.data.synthetic import synthetic_scene
 from ded.evaluation.onnx_export import SceneGraph, export_onnx, scene_inputs
-from ded.io import atomic_path
+from ded.io import write_result_json
 from ded.models.checkpoint import load_model
 from ded.models.noise import KeyedNoise, batch_keys
 from ded.models.shipped import shipped_checkpoint
 from ded.provenance import provenance
+from ded.timing import summary_ms, time_repeated
 
 
 def timed(function, repeats: int) -> float:
-    for _ in range(3):
-        function()
-    times = []
-    for _ in range(repeats):
-        began = time.perf_counter()
-        function()
-        times.append((time.perf_counter() - began) * 1000)
-    return statistics.median(times)
+    """Median ms of ``function()`` over ``repeats`` calls after 3 untimed ones."""
+    return summary_ms(time_repeated(function, repeats, warmup=3))["median_ms"]
 
 
 def main() -> None:
@@ -81,8 +73,7 @@ def main() -> None:
             rows.append({"agents": n, "onnxruntime_ms": round(timed(run_onnx, args.repeats), 2),
                          "pytorch_ms": round(timed(run_torch, args.repeats), 2), "max_abs_difference_m": difference})
             print(rows[-1])
-    with atomic_path(args.out) as temporary:
-        temporary.write_text(json.dumps({"threads": 1, "sampler": model.sampler_description(), "rows": rows, **provenance()}, indent=2) + "\n")
+    write_result_json({"threads": 1, "sampler": model.sampler_description(), "rows": rows, **provenance()}, args.out)
 
 
 if __name__ == "__main__":

@@ -15,6 +15,7 @@ from pathlib import Path
 
 from ded.data.cache import prepare
 from ded.data.readers import read_ngsim
+from ded.io import write_result_json
 from ded.provenance import provenance
 
 REPO = Path(__file__).resolve().parents[1]
@@ -57,7 +58,7 @@ def main() -> None:
             files += [p for p in sorted(SHARED.glob("us101-*")) if p.suffix in (".txt", ".csv")]
         rows = [time_file(path, work) for path in files]
     report = {"simulate_15min_s": simulated_s, "files": rows, **provenance()}
-    (out / "prepare_speed.json").write_text(json.dumps(report, indent=2) + "\n")
+    write_result_json(report, out / "prepare_speed.json")
     print(json.dumps(report, indent=2))
 
 

@@ -8,7 +8,6 @@ wall time per scene (one thread). Validation only: the test partition is never t
 from __future__ import annotations
 
 import argparse
-import json
 import time
 from pathlib import Path
 
@@ -17,6 +16,7 @@ import torch
 from ded.data.cache import TrajectoryCache
 from ded.data.scenes import SceneDataset, scene_loader
 from ded.evaluation.evaluate import score_loader
+from ded.io import write_result_json
 from ded.models.checkpoint import load_model
 from ded.provenance import provenance
 
@@ -57,7 +57,7 @@ def main() -> None:
     out.mkdir(parents=True, exist_ok=True)
     report = {"checkpoint": str(args.checkpoint), "cache": str(args.cache), "partition": "val",
               "anchor_stride": args.stride, "M": base.num_samples, "threads": 1, "rows": rows, **provenance()}
-    (out / "sampler_tradeoff.json").write_text(json.dumps(report, indent=2) + "\n")
+    write_result_json(report, out / "sampler_tradeoff.json")
 
 
 if __name__ == "__main__":

@@ -13,7 +13,6 @@ with the reference (`ded.data.traffic_compare.compare`), target by target.
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import shlex
 import sys
@@ -24,6 +23,7 @@ from pathlib import Path
 from ded.data.readers import read_ngsim
 from ded.data.traffic_compare import TARGETS, compare
 from ded.data.traffic_stats import traffic_statistics
+from ded.io import write_result_json
 from ded.provenance import provenance
 
 REPO = Path(__file__).resolve().parents[1]
@@ -168,7 +168,7 @@ def main() -> None:
     }
     for path in (args.out, args.markdown):
         path.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps(_json_ready(report), indent=2, allow_nan=False) + "\n")
+    write_result_json(_json_ready(report), args.out)
     args.markdown.write_text(table)
     print(table)
     print(f"{elapsed:.1f} s; wrote {args.out} and {args.markdown}")

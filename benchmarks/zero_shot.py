@@ -21,6 +21,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+from ded.io import write_result_json
 from ded.provenance import provenance
 
 REPO = Path(__file__).resolve().parents[1]
@@ -107,8 +108,8 @@ def main() -> None:
         experiment(args.work, args.steps)
     text = report(args.work, args.steps)
     (args.work / "zero-shot.md").write_text(text)
-    (args.work / "zero-shot.json").write_text(json.dumps(
-        {"command": shlex.join(sys.argv), "steps": args.steps, "table": text, **provenance()}, indent=2) + "\n")
+    write_result_json({"command": shlex.join(sys.argv), "steps": args.steps, "table": text, **provenance()},
+                      args.work / "zero-shot.json")
     print(text)
 
 

@@ -219,10 +219,10 @@ class _Timed(nn.Module):
 def test_latency_is_per_scene_over_the_timed_repeats(monkeypatch):
     """With a clock the test controls (no real timing): warm-up passes are left out, each timed pass is
     divided by the scenes, and median, p90, mean and min are those of the timed passes."""
-    import ded.evaluation.complexity as complexity
+    import ded.timing as timing
 
     clock = _Clock()
-    monkeypatch.setattr(complexity, "time", clock)
+    monkeypatch.setattr(timing, "time", clock)  # the one timing loop of the project
     model = _Timed(clock, [1.0, 4.0, 36.0, 9.0, 49.0, 16.0, 25.0, 100.0])  # two warm-up passes, five timed
     latency = measure_latency(model, _twice(synthetic_scene(3)), repeats=5, warmup=2)
     assert model.calls == 2 + 5

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import contextlib
 import errno
+import json
+import math
 import os
 import shutil
 import tempfile
@@ -58,6 +60,24 @@ def atomic_path(target: str | Path) -> Iterator[Path]:
         if (full := full_disk_error(error, target.parent)) is not None:
             raise full from None
         raise
+
+
+def _finite_or_none(value):
+    """JSON has no NaN or Infinity: such a value is written as null."""
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    if isinstance(value, (list, tuple)):
+        return [_finite_or_none(v) for v in value]
+    if isinstance(value, dict):
+        return {k: _finite_or_none(v) for k, v in value.items()}
+    return value
+
+
+def write_result_json(result: dict, path: str | Path) -> None:
+    """Write a result atomically as JSON: the one way every command and benchmark script writes its
+    figures (NaN and infinities as null, paths and other objects as their text)."""
+    with atomic_path(path) as temporary:
+        temporary.write_text(json.dumps(_finite_or_none(result), indent=2, allow_nan=False, default=str) + "\n")
 
 
 def _alive(pid: int) -> bool:

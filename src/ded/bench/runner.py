@@ -54,7 +54,7 @@ from ded.evaluation.complexity import complexity_report
 from ded.evaluation.evaluate import evaluate
 from ded.evaluation.flops import count_flops
 from ded.evaluation.score import score_predictions
-from ded.io import atomic_path
+from ded.io import atomic_path, write_result_json
 from ded.models.checkpoint import load_model, save_checkpoint
 from ded.provenance import provenance
 from ded.training.train import RunPlan, plan_run, train
@@ -85,11 +85,6 @@ def jobs_for(settings: BenchSettings) -> list[Job]:
 
 def _digest(payload: Any) -> str:
     return hashlib.sha256(json.dumps(payload, sort_keys=True, default=str).encode()).hexdigest()
-
-
-def _write_json(path: Path, payload: dict) -> None:
-    with atomic_path(path) as temporary:
-        temporary.write_text(json.dumps(payload, indent=2, default=str) + "\n")
 
 
 def predictions_path(settings: BenchSettings, name: str) -> Path:
@@ -378,7 +373,7 @@ def run_bench(settings: BenchSettings, log=print) -> dict[str, dict]:
         for path in (_result_path(settings, job.name), *entry_files(job, settings)):
             path.unlink(missing_ok=True)
         record = run_entry(job, settings, cache, log, parent, pretrain_key)
-        _write_json(_result_path(settings, job.name), record)
+        write_result_json(_result_path(settings, job.name), record)
         rmse = record["result"]["rmse_m"]
         log(f"  RMSE {' / '.join(f'{v:.2f}' for v in rmse)} m ({record['bench_seconds']:.0f} s)")
         records[job.name] = record
@@ -399,7 +394,7 @@ def run_bench(settings: BenchSettings, log=print) -> dict[str, dict]:
             there = replace(settings, out=folders[name])
             record["result"]["per_vehicle"] = rescored_per_vehicle(record, predictions_path(there, name), settings,
                                                                    cache, log)
-            _write_json(_result_path(there, name), record)
+            write_result_json(_result_path(there, name), record)
     merged = {name: folder for name, folder in folders.items() if folder != settings.out and name in records}
     text = render_tables(records, settings, cache.meta, merged)
     with atomic_path(settings.out / "tables.md") as temporary:

@@ -15,6 +15,7 @@ import json
 import os
 import shutil
 import time
+from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
@@ -72,8 +73,12 @@ def prepare(
     split_rule: str | None = None,
     locations: tuple[str, ...] | None = BENCHMARK_LOCATIONS,
     force: bool = False,
+    on_phase: Callable[[str], None] | None = None,
 ) -> dict:
     """Read raw NGSIM files, split vehicles, build the cache at ``out``; returns its ``meta``.
+
+    ``on_phase`` is called with ``"read"``, ``"build"`` and ``"write"`` as each phase starts (a
+    measurement's hook: ``benchmarks/full_size.py`` samples memory by phase).
 
     ``split_rule``: one of ``SPLIT_RULES`` for NGSIM files (None: ``paper``); CS-LSTM .mat files carry
     their own split, so a rule given with them is refused and None records ``MAT_SPLIT_RULE``.
@@ -117,7 +122,9 @@ def prepare(
             existing["reused"] = True
             return existing
 
+    phase = on_phase or (lambda name: None)
     started = time.perf_counter()
+    phase("read")
     recordings: list[Recording] = []
     if mat_paths:
         recordings = read_cslstm_mat(mat_paths)
@@ -143,8 +150,10 @@ def prepare(
     ]
     read = found = None  # only ``recordings`` holds the rows now: the build frees each once copied
     read_done = time.perf_counter()
+    phase("build")
     arrays, counts = _build_arrays(recordings, split_rule)
     built = time.perf_counter()
+    phase("write")
     meta = {
         "format_version": FORMAT_VERSION,
         "key": key,

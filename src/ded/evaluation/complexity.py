@@ -8,9 +8,6 @@ unless the caller gives one.
 
 from __future__ import annotations
 
-import time
-
-import numpy as np
 import torch
 from torch import nn
 
@@ -18,6 +15,7 @@ from ded.data.batch import Batch
 from ded.data.synthetic import synthetic_scene
 from ded.evaluation.flops import count_flops, seeded_inference
 from ded.models.base import TrajectoryModel
+from ded.timing import summary_ms, time_repeated
 
 
 # ----------------------------------------------------------------------------- parameters
@@ -41,29 +39,15 @@ def measure_latency(
         raise ValueError(f"need repeats >= 1, warmup >= 0 and threads >= 1, got {repeats}, {warmup}, {threads}")
     scenes = batch.num_scenes if isinstance(batch, Batch) else 1
     before = torch.get_num_threads()
-    times = []
     try:
         torch.set_num_threads(threads)
         with seeded_inference(model, seed):
-            for index in range(warmup + repeats):
-                start = time.perf_counter()
-                model(batch)
-                elapsed = time.perf_counter() - start
-                if index >= warmup:
-                    times.append(1000.0 * elapsed / scenes)
+            times = time_repeated(lambda: model(batch), repeats, warmup, per=scenes)
     finally:
         torch.set_num_threads(before)
-    values = np.asarray(times)
-    return {
-        "median_ms": float(np.median(values)),
-        "p90_ms": float(np.percentile(values, 90)),
-        "mean_ms": float(values.mean()),
-        "min_ms": float(values.min()),
-        "repeats": repeats,
-        "warmup": warmup,
-        "threads": threads,
-        "scenes": scenes,
-    }
+    figures = summary_ms(times)
+    return {**{key: figures[key] for key in ("median_ms", "p90_ms", "mean_ms", "min_ms")},
+            "repeats": repeats, "warmup": warmup, "threads": threads, "scenes": scenes}
 
 
 # ----------------------------------------------------------------------------- table II

@@ -18,7 +18,7 @@ from ded.evaluation.bootstrap import rmse_interval
 from ded.evaluation.export import PredictionWriter
 from ded.evaluation.metrics import TrajectoryMetrics, horizon_squared_errors
 from ded.evaluation.paired import VehicleErrors
-from ded.io import atomic_path, release_memory
+from ded.io import atomic_path, release_memory, write_result_json  # noqa: F401 (re-exported: the one writer)
 from ded.models.base import TrajectoryModel
 from ded.provenance import provenance
 
@@ -180,23 +180,6 @@ def count_test_evaluation(cache: TrajectoryCache, model_name: str, checkpoint: s
     except OSError:
         return None
     return counts[key]
-
-
-def _finite_or_none(value):
-    """JSON has no NaN or Infinity: such a metric is written as null."""
-    if isinstance(value, float) and not math.isfinite(value):
-        return None
-    if isinstance(value, list):
-        return [_finite_or_none(v) for v in value]
-    if isinstance(value, dict):
-        return {k: _finite_or_none(v) for k, v in value.items()}
-    return value
-
-
-def write_result_json(result: dict, path: str | Path) -> None:
-    """Write a result atomically as JSON."""
-    with atomic_path(path) as temporary:
-        temporary.write_text(json.dumps(_finite_or_none(result), indent=2, allow_nan=False) + "\n")
 
 
 def _coverage_line(coverage: list | None) -> str:

@@ -33,6 +33,7 @@ from ded.models.ded import DED
 from ded.models.diffusion.density import DENSITY_DTYPE, sample_covariance, scott_factor
 from ded.models.diffusion.samplers import ddim_sample
 from ded.models.features import last_step_velocity, scaled_features
+from ded.timing import lap, summary_ms
 
 
 class GivenNoise:
@@ -193,7 +194,6 @@ def check_onnx(model: DED, path: str | Path, batches, noise_seed: int = 0, threa
     """Run the ONNX file with onnxruntime and ``SceneGraph(model)`` on every scene of ``batches`` with the
     same keyed noise; returns the largest differences (trajectories and sigma in m, probs) and the median
     latency per scene of each (ms, ``threads`` threads)."""
-    import time
 
     import numpy as np
     import onnxruntime as ort
@@ -217,14 +217,11 @@ def check_onnx(model: DED, path: str | Path, batches, noise_seed: int = 0, threa
             for scene in range(batch.agent_valid.shape[0]):
                 noise = KeyedNoise(keys[scene][batch.agent_valid[scene]]).normal((m, 2), 0)
                 feed, n = scene_inputs(batch, scene, noise, minimum)
-                began = time.perf_counter()
-                out = session.run(None, feed)
-                onnx_ms.append((time.perf_counter() - began) * 1000)
+                with lap(onnx_ms):
+                    out = session.run(None, feed)
                 inputs = [torch.from_numpy(feed[name]) for name in ("history", "history_valid", "position", "noise")]
-                began = time.perf_counter()
-                with torch.inference_mode():
+                with lap(torch_ms), torch.inference_mode():
                     mu, probs, sigma, _ = graph(*inputs)
-                torch_ms.append((time.perf_counter() - began) * 1000)
                 agents.append(n)
                 for key, ours, theirs in (("trajectories_m", mu, out[0]), ("probs", probs, out[1]),
                                           ("sigma_m", sigma, out[2])):
@@ -232,5 +229,5 @@ def check_onnx(model: DED, path: str | Path, batches, noise_seed: int = 0, threa
     finally:
         torch.set_num_threads(previous)
     return {"scenes": len(agents), "agents_median": float(np.median(agents)), "max_abs_difference": worst,
-            "onnx_ms_median": float(np.median(onnx_ms)), "torch_ms_median": float(np.median(torch_ms)),
+            "onnx_ms_median": summary_ms(onnx_ms)["median_ms"], "torch_ms_median": summary_ms(torch_ms)["median_ms"],
             "threads": threads}

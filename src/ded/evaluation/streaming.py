@@ -29,6 +29,7 @@ from ded.data.scenes import HISTORY_OFFSETS, collate_scenes
 from ded.errors import DedError
 from ded.io import release_memory
 from ded.models.base import TrajectoryModel
+from ded.timing import summary_ms
 from ded.units import FEET_TO_METRES, FUTURE_POINTS, HISTORY_FRAMES, HISTORY_POINTS, STEP_DT_S
 
 UNITS = {"ft": FEET_TO_METRES, "m": 1.0}
@@ -249,19 +250,18 @@ def replay_recording(predictor: Predictor, recording, start: int | None = None, 
         predictor.update(int(frame[lo]), np.column_stack([vehicle[lo:hi], xy[lo:hi]]))
         if i % every == every - 1:
             out = predictor.predict()
-            latencies.append((time.perf_counter() - began) * 1000.0)
+            latencies.append((time.perf_counter() - began) * 1000.0)  # update + predict: one lap over both
             agents.append(len(out.vehicle_id))
             if on_prediction is not None:
                 on_prediction(out)
-    latency = np.asarray(latencies)
+    figures = summary_ms(latencies) if latencies else None
     return {
         "recording": recording.name, "first_frame": int(frame[0]), "last_frame": int(frame[-1]),
-        "frames": len(starts), "predicted_frames": len(latency), "every": every,
+        "frames": len(starts), "predicted_frames": len(latencies), "every": every,
         "agents_per_frame_median": float(np.median(agents)) if agents else 0.0,
         "agents_per_frame_max": int(max(agents)) if agents else 0,
-        "latency_ms": {"median": float(np.median(latency)), "p90": float(np.percentile(latency, 90)),
-                       "p95": float(np.percentile(latency, 95)),
-                       "max": float(latency.max())} if len(latency) else None,
+        "latency_ms": {"median": figures["median_ms"], "p90": figures["p90_ms"], "p95": figures["p95_ms"],
+                       "max": figures["max_ms"]} if figures else None,
         "counts": dict(predictor.counts),
         "memory_points": predictor.memory_points(),
     }
