@@ -373,7 +373,7 @@ def run_bench(settings: BenchSettings, log=print) -> dict[str, dict]:
         for path in (_result_path(settings, job.name), *entry_files(job, settings)):
             path.unlink(missing_ok=True)
         record = run_entry(job, settings, cache, log, parent, pretrain_key)
-        write_result_json(_result_path(settings, job.name), record)
+        write_result_json(record, _result_path(settings, job.name))
         rmse = record["result"]["rmse_m"]
         log(f"  RMSE {' / '.join(f'{v:.2f}' for v in rmse)} m ({record['bench_seconds']:.0f} s)")
         records[job.name] = record
@@ -394,7 +394,7 @@ def run_bench(settings: BenchSettings, log=print) -> dict[str, dict]:
             there = replace(settings, out=folders[name])
             record["result"]["per_vehicle"] = rescored_per_vehicle(record, predictions_path(there, name), settings,
                                                                    cache, log)
-            write_result_json(_result_path(there, name), record)
+            write_result_json(record, _result_path(there, name))
     merged = {name: folder for name, folder in folders.items() if folder != settings.out and name in records}
     text = render_tables(records, settings, cache.meta, merged)
     with atomic_path(settings.out / "tables.md") as temporary:
