@@ -56,6 +56,7 @@ from ded.evaluation.export import PredictionWriter
 from ded.evaluation.streaming import Predictor, replay_recording
 from ded.models.base import TrajectoryModel
 from ded.models.checkpoint import load_model
+from ded.models.diffusion import SamplerChange
 from ded.models.shipped import shipped_checkpoint
 from ded.provenance import provenance
 from ded.timing import summary_ms
@@ -76,11 +77,11 @@ class Sampler:
     steps: int | None = None
 
     @property
-    def overrides(self) -> list[str]:
-        """The model-config overrides ``load_model`` takes (as ``--samples`` / ``--steps`` give them)."""
+    def change(self) -> SamplerChange | None:
+        """The typed change ``load_model`` takes (as ``--samples`` / ``--steps`` give it); None: the stored one."""
         if self.samples is None:
-            return []
-        return [f"diffusion.num_samples={self.samples}", f"diffusion.sample_steps={self.steps}"]
+            return None
+        return SamplerChange(num_samples=self.samples, sample_steps=self.steps)
 
 
 def sampler_argument(text: str) -> Sampler:
@@ -248,7 +249,7 @@ def run(agents: list[int], repeats: int, warmup: int, samplers: list[Sampler]) -
     began = time.perf_counter()
     models = {}
     for sampler in samplers:
-        model, _ = load_model(shipped_checkpoint(), sampler.overrides)
+        model, _ = load_model(shipped_checkpoint(), sampler.change)
         models[sampler_label(model, sampler)] = model.eval()
     print(table_header(), flush=True)
     rows = []

@@ -22,6 +22,7 @@ from ded.data.synthetic import synthetic_scene
 from ded.evaluation.onnx_export import SceneGraph, export_onnx, scene_inputs
 from ded.io import write_result_json
 from ded.models.checkpoint import load_model
+from ded.models.diffusion import SamplerChange
 from ded.models.noise import KeyedNoise, batch_keys
 from ded.models.shipped import shipped_checkpoint
 from ded.provenance import provenance
@@ -45,9 +46,7 @@ def main() -> None:
     import onnxruntime as ort
 
     torch.set_num_threads(1)
-    overrides = ([f"diffusion.num_samples={args.samples}"] if args.samples else []) + (
-        [f"diffusion.sample_steps={args.steps}"] if args.steps else [])
-    model, _ = load_model(shipped_checkpoint(), overrides)
+    model, _ = load_model(shipped_checkpoint(), SamplerChange(num_samples=args.samples, sample_steps=args.steps))
     graph = SceneGraph(model)
     rows = []
     with tempfile.TemporaryDirectory() as work:

@@ -18,6 +18,7 @@ from ded.data.scenes import SceneDataset, scene_loader
 from ded.evaluation.evaluate import score_loader
 from ded.io import write_result_json
 from ded.models.checkpoint import load_model
+from ded.models.diffusion import SamplerChange
 from ded.provenance import provenance
 
 REPO = Path(__file__).resolve().parents[1]
@@ -47,10 +48,10 @@ def main() -> None:
     base = model.config.diffusion
     rows = []
     for steps in args.steps:
-        model.set_sampler(sampler="ddim", sample_steps=steps, eta=0.0)
+        model.set_sampler(SamplerChange(sampler="ddim", sample_steps=steps, eta=0.0))
         rows.append({"sampler": "ddim", "S": steps, **score(model, loader)})
         print(rows[-1], flush=True)
-    model.set_sampler(sampler="ddpm", sample_steps=base.diffusion_steps)
+    model.set_sampler(SamplerChange(sampler="ddpm", sample_steps=base.diffusion_steps))
     rows.append({"sampler": f"ddpm ({base.ddpm_variance})", "S": base.diffusion_steps, **score(model, loader)})
     print(rows[-1], flush=True)
     out = REPO / "benchmarks" / "out"

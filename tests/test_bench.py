@@ -45,6 +45,7 @@ def test_quick_bench_writes_every_table(quick_bench):
         assert record["result"]["n_targets"] > 0 and len(record["result"]["rmse_m"]) == 5
     ded = json.loads((folder / "bench" / "results" / "ded.json").read_text())
     assert [row["sampler"] for row in ded["sampling"]] == ["ddim", "ddpm"]
+    assert ded["result"]["sampler"]["M"] == ded["inputs"]["config"]["model"]["diffusion"]["num_samples"]  # not null
     assert ded["sampling"][1]["steps"] == ded["inputs"]["config"]["model"]["diffusion"]["diffusion_steps"]
     complexity = ded["complexity"]
     assert complexity["parameters"] > 0 and complexity["flops_per_scene_ddpm"] > complexity["flops_per_scene"]

@@ -13,13 +13,35 @@ from test_contract import small_ded_config
 
 from ded.errors import DedError
 from ded.evaluation.evaluate import evaluate
+from ded.models.base import TrajectoryModel
 from ded.models.checkpoint import FORMAT_VERSION, load_checkpoint, load_model, save_checkpoint
 from ded.models.ded import DED
+from ded.models.ded_config import CalibrationConfig
+from ded.models.diffusion import SamplerChange
 
 FIXTURES = Path(__file__).parent / "data" / "checkpoints-c8276d5"
 EXPECTED = json.loads((FIXTURES / "expected.json").read_text())
 METRICS = ("rmse_m", "rmse_ci95_m", "ade_m", "fde_m", "min_ade_m", "min_fde_m", "k", "mr_2m", "nll", "n_targets",
            "n_vehicles", "n_scenes")
+
+
+class AsAtC8276d5(TrajectoryModel):
+    """A model predicted as ded did at c8276d5: every agent of each scene (whatever is selected), its
+    noise from torch's global generator (which ``evaluate`` seeds once), never keyed per prediction."""
+
+    def __init__(self, model: TrajectoryModel) -> None:
+        super().__init__()
+        self.model = model
+        self.name, self.most_likely = model.name, model.most_likely
+
+    def predict(self, batch, select=None, noise_seed=None):
+        return self.model.predict(batch, None, noise_seed=None)
+
+    def describe(self) -> dict:
+        return self.model.describe()
+
+    def diffusion_settings(self):
+        return self.model.diffusion_settings()
 
 
 @pytest.mark.parametrize("name", ["ded", "mid", "pecnet"])
@@ -30,9 +52,10 @@ def test_a_format_1_checkpoint_scores_as_it_did_at_c8276d5(tiny_cache, name):
     assert payload["format_version"] == FORMAT_VERSION and payload["architecture"] == name
     assert payload["upgraded_from_format"] == 1
     call = EXPECTED[name]["evaluate"]
-    result = evaluate(model, tiny_cache, call["partition"], stride=call["stride"], batch_size=call["batch_size"],
-                      n_boot=call["n_boot"], seed=call["seed"], sampler=model.sampler_description(),
-                      all_agents=True, keyed_noise=False)  # as then: every agent, one global generator
+    as_then = AsAtC8276d5(model)  # as then: every agent, one global generator
+    assert sum(p.numel() for p in as_then.parameters()) == sum(p.numel() for p in model.parameters())
+    result = evaluate(as_then, tiny_cache, call["partition"], stride=call["stride"], batch_size=call["batch_size"],
+                      n_boot=call["n_boot"], seed=call["seed"])
     for key in METRICS:
         expected = EXPECTED[name][key]
         if expected is None:
@@ -62,22 +85,50 @@ def test_unknown_and_newer_formats_are_refused(tmp_path, version, message):
 
 
 def test_only_sampling_settings_of_a_trained_model_may_be_overridden():
-    model, _ = load_model(FIXTURES / "ded.pt", ["diffusion.sample_steps=3", "diffusion.num_samples=4"])
+    model, _ = load_model(FIXTURES / "ded.pt", SamplerChange(sample_steps=3, num_samples=4))
     assert model.sampler_description()["S"] == 3 and model.sampler_description()["M"] == 4
-    with pytest.raises(DedError, match="only sampling settings.*diffusion.diffusion_steps=50"):
-        load_model(FIXTURES / "ded.pt", ["diffusion.diffusion_steps=50"])
-    with pytest.raises(DedError, match="only sampling settings"):
-        load_model(FIXTURES / "ded.pt", ["num_modes=3"])
+    # a structural change cannot be written: the typed change holds the sampling fields only
+    with pytest.raises(TypeError, match="diffusion_steps"):
+        load_model(FIXTURES / "ded.pt", SamplerChange(diffusion_steps=50))
+    with pytest.raises(TypeError, match="num_modes"):
+        load_model(FIXTURES / "ded.pt", SamplerChange(num_modes=3))
+    with pytest.raises(TypeError, match="a SamplerChange.*not key=value strings"):  # the old form, refused
+        load_model(FIXTURES / "ded.pt", ["diffusion.num_samples=4"])
     with pytest.raises(DedError, match="no diffusion sampler"):
-        load_model(FIXTURES / "pecnet.pt", ["diffusion.sample_steps=3"])
+        load_model(FIXTURES / "pecnet.pt", SamplerChange(sample_steps=3))
     # S is DDIM's: asking for it with DDPM is an error, not silently ignored
     with pytest.raises(DedError, match="DDIM's S, but this model samples with DDPM"):
-        load_model(FIXTURES / "ded.pt", ["diffusion.sampler=ddpm", "diffusion.sample_steps=3"])
+        load_model(FIXTURES / "ded.pt", SamplerChange(sampler="ddpm", sample_steps=3))
+    # a bad value is refused once, where the change is applied, with the field (and the file) named
+    with pytest.raises(DedError, match="ded.pt: num_samples must be positive, got 0"):
+        load_model(FIXTURES / "ded.pt", SamplerChange(num_samples=0))
     # DED's calibration changes no weights and may be set too
-    tuned, _ = load_model(FIXTURES / "ded.pt", ["calibration.logit_weight=0.5", "calibration.temperature=2"])
+    tuned, _ = load_model(FIXTURES / "ded.pt", calibration=CalibrationConfig(logit_weight=0.5, temperature=2))
     assert (tuned.config.calibration.logit_weight, tuned.config.calibration.temperature) == (0.5, 2.0)
     with pytest.raises(DedError, match="only sampling settings"):
-        load_model(FIXTURES / "mid.pt", ["calibration.logit_weight=0.5"])
+        load_model(FIXTURES / "mid.pt", calibration=CalibrationConfig(logit_weight=0.5))
+    with pytest.raises(ValueError, match="temperature must be positive"):
+        CalibrationConfig(temperature=0.0)
+
+
+@pytest.mark.parametrize("name", ["ded", "mid"])
+def test_a_change_at_load_time_is_the_same_as_set_sampler(tiny_cache, name):
+    from ded.data.scenes import SceneDataset, scene_loader
+
+    change = SamplerChange(num_samples=5, sample_steps=4, eta=0.5)
+    at_load, _ = load_model(FIXTURES / f"{name}.pt", change)
+    afterwards, _ = load_model(FIXTURES / f"{name}.pt")
+    assert afterwards.sampler_description() != at_load.sampler_description()
+    afterwards.set_sampler(change)
+    assert afterwards.config == at_load.config
+    batch = next(iter(scene_loader(SceneDataset(tiny_cache, "val", stride=20), batch_size=4)))
+    mask = batch.target_mask("val")
+    first, second = at_load.predict(batch, mask, noise_seed=3), afterwards.predict(batch, mask, noise_seed=3)
+    torch.testing.assert_close(first.trajectories, second.trajectories, rtol=0, atol=0)
+    torch.testing.assert_close(first.probs, second.probs, rtol=0, atol=0)
+    # and evaluate names the sampler it ran at, the model's own
+    result = evaluate(at_load, tiny_cache, "val", stride=20, n_boot=10, seed=3)
+    assert result["sampler"] == at_load.sampler_description() and result["sampler"]["M"] == 5
 
 
 def test_a_format_1_run_is_not_resumed_but_can_be_fine_tuned(tiny_cache, tmp_path):

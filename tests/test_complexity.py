@@ -17,7 +17,7 @@ from ded.models.baselines.mid import MIDConfig, MIDDenoiserConfig, MIDStyle
 from ded.models.baselines.pecnet import PECNetConfig, PECNetStyle
 from ded.models.ded import DED
 from ded.models.ded_config import GuidanceConfig
-from ded.models.diffusion import DiffusionConfig
+from ded.models.diffusion import DiffusionConfig, SamplerChange
 
 
 class Linear(nn.Module):
@@ -122,7 +122,7 @@ def test_diffusion_flops_include_every_sampling_step(name):
     denoiser = "diffusion"  # the one Gaussian diffusion, whose denoiser runs at every step
     counts = {}
     for steps in (1, 2, 4):
-        model.set_sampler(sample_steps=steps)
+        model.set_sampler(SamplerChange(sample_steps=steps))
         counts[steps] = count_flops(model, batch).inclusive[denoiser]
     # every step costs the same (ED's terms of the condition alone are computed once per run, so the
     # count is affine in S rather than proportional: the same increment per step)

@@ -3,6 +3,8 @@ KDE, and training sanity runs over both event shapes."""
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 import torch
@@ -13,6 +15,7 @@ from ded.models.diffusion import (
     DiffusionConfig,
     GaussianDiffusion,
     GaussianKDE,
+    SamplerChange,
     cosine_betas,
     ddim_sample,
     ddim_timesteps,
@@ -366,19 +369,20 @@ def test_training_recovers_conditional_clusters() -> None:
     assert loss.item() < 0.2
     for sampler in ("ddim", "ddpm"):
         config.sampler = sampler
-        samples = model.sample(torch.eye(2), config, num_samples=64, generator=seeded(1))  # (2, 64, 2)
+        samples = model.sample(torch.eye(2), replace(config, num_samples=64), generator=seeded(1))  # (2, 64, 2)
         assert samples.shape == (2, 64, 2)
         distance = (samples[:, :, None, :] - centres[None, None]).norm(dim=-1)  # (2, 64, 2)
         right = distance.argmin(dim=-1) == torch.arange(2)[:, None]
         assert right.float().mean() > 0.9, sampler
         assert torch.allclose(samples.median(dim=1).values, centres, atol=0.3), sampler
-    # per-call overrides: S for DDIM only; a changed schedule is refused
+    # a changed sampler: S for DDIM only; a changed schedule is refused
     config.sampler = "ddim"
     generator = seeded(2)
-    assert model.sample(torch.eye(2), config, 3, sample_steps=4, generator=generator).shape == (2, 3, 2)
+    changed = SamplerChange(num_samples=3, sample_steps=4).apply(config)
+    assert model.sample(torch.eye(2), changed, generator=generator).shape == (2, 3, 2)
     config.sampler = "ddpm"
     with pytest.raises(ValueError, match="ddim"):
-        model.sample(torch.eye(2), config, sample_steps=4)
+        model.sample(torch.eye(2), SamplerChange(sample_steps=4).apply(config))
     config.sampler = "euler"
     with pytest.raises(ValueError, match="sampler"):
         model.sample(torch.eye(2), config)
@@ -401,6 +405,6 @@ def test_whole_future_event_shape_with_the_exact_denoiser() -> None:
     assert model.loss(centres[label], cond, generator=seeded(0)).item() < 1e-20
     for sampler in ("ddim", "ddpm"):
         config.sampler = sampler
-        samples = model.sample(torch.eye(2, dtype=torch.float64), config, num_samples=5, generator=seeded(1))
+        samples = model.sample(torch.eye(2, dtype=torch.float64), replace(config, num_samples=5), generator=seeded(1))
         assert samples.shape == (2, 5, 50)
         torch.testing.assert_close(samples, centres[:, None].expand(2, 5, 50), atol=1e-6, rtol=0)

@@ -15,6 +15,7 @@ from ded.config import load_config
 from ded.errors import DedError
 from ded.models.baselines.mid import MIDConfig, MIDStyle
 from ded.models.ded import DED
+from ded.models.diffusion import SAMPLER_FIELDS, DiffusionConfig, SamplerChange
 from ded.models.registry import ARCHITECTURES, TRAINED, UNTRAINED
 from ded.models.standardiser import ResidualStandardiser
 from ded.training.config import default_train_block, resolve_run_config, train_block_names
@@ -77,21 +78,48 @@ def test_every_override_goes_through_one_validated_merge():
 def test_the_sampler_interface_changes_sampling_fields_only():
     for model in (DED(small_ded_config()), MIDStyle(load_config(MIDConfig, TINY["mid"]))):
         configured = model.diffusion_settings()
-        with model.sampling(sampler="ddpm", num_samples=3) as described:
+        with model.sampling(SamplerChange(sampler="ddpm", num_samples=3)) as described:
             assert described["sampler"] == "ddpm" and described["S"] == configured.diffusion_steps
             assert described["M"] == 3 and model.config.diffusion.num_samples == 3
         assert model.diffusion_settings() == configured  # restored
-        with pytest.raises(ValueError, match="only sampling settings"):
-            model.set_sampler(diffusion_steps=10)
-        with pytest.raises(ValueError, match="unknown sampler field"):
-            model.set_sampler(steps=3)
+        # a structural or unknown field cannot even be written: the change holds the sampling fields only
+        assert "diffusion_steps" not in SAMPLER_FIELDS and "schedule" not in SAMPLER_FIELDS
+        with pytest.raises(TypeError, match="diffusion_steps"):
+            model.set_sampler(SamplerChange(diffusion_steps=10))
+        with pytest.raises(TypeError, match="steps"):
+            model.set_sampler(SamplerChange(steps=3))
         with pytest.raises(ValueError, match="sample_steps"):
-            model.set_sampler(sample_steps=configured.diffusion_steps + 1)
+            model.set_sampler(SamplerChange(sample_steps=configured.diffusion_steps + 1))
         assert model.diffusion_settings() == configured
     no_ed = DED(small_ded_config(variant="variant2"))
     assert no_ed.sampler_description() is None
     with pytest.raises(ValueError, match="no diffusion sampler"):
-        no_ed.set_sampler(num_samples=4)
+        no_ed.set_sampler(SamplerChange(num_samples=4))
+
+
+def test_a_sampler_change_is_typed_and_validated_once_where_it_is_applied():
+    settings = DiffusionConfig(diffusion_steps=40, sample_steps=4, num_samples=8)
+    changed = SamplerChange(num_samples=3, eta=1).apply(settings)
+    assert (changed.num_samples, changed.eta, changed.sample_steps) == (3, 1.0, 4) and isinstance(changed.eta, float)
+    assert settings.num_samples == 8  # replaced, never changed in place
+    assert SamplerChange().apply(settings) == settings
+    # a value of the wrong type is refused when the change is written, with the field named
+    for bad, field in ((dict(num_samples="8"), "num_samples"), (dict(sample_steps=True), "sample_steps"),
+                       (dict(eta="0"), "eta")):
+        with pytest.raises(TypeError, match=f"SamplerChange.{field}"):
+            SamplerChange(**bad)
+    # an out-of-range value when it is applied, by DiffusionConfig.validate, with the field named
+    for bad, message in ((dict(num_samples=0), "num_samples must be positive"),
+                         (dict(sample_steps=41), "sample_steps must be in"), (dict(eta=-1.0), "eta"),
+                         (dict(sampler="euler"), "unknown sampler 'euler'"),
+                         (dict(clip_denoised=-1.0), "clip_denoised")):
+        with pytest.raises(ValueError, match=message):
+            SamplerChange(**bad).apply(settings)
+    # S is DDIM's: with DDPM (all T steps) any other S is refused, T itself is allowed
+    ddpm = SamplerChange(sampler="ddpm").apply(settings)
+    with pytest.raises(ValueError, match="DDIM's S, but this model samples with DDPM"):
+        SamplerChange(sample_steps=4).apply(ddpm)
+    assert SamplerChange(sample_steps=40).apply(ddpm).sample_steps == 40
 
 
 @pytest.mark.parametrize("event, shape", [("endpoint", (2,)), ("path", (25, 2))])

@@ -202,7 +202,7 @@ def _known_proposals(model: DED, monkeypatch) -> dict[str, int]:
         truth["endpoint"] = batch.future[select][:, -1]  # (A, 2) m
         return encode(batch, select, noise_seed=noise_seed)
 
-    def scored_proposals(inputs, num_samples=None, steps=None):
+    def scored_proposals(inputs):
         endpoint = truth["endpoint"]
         a = len(endpoint)
         along = torch.tensor([0.0, 1.0])

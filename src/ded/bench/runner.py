@@ -56,6 +56,8 @@ from ded.evaluation.flops import count_flops
 from ded.evaluation.score import score_predictions
 from ded.io import atomic_path, write_result_json
 from ded.models.checkpoint import load_model, save_checkpoint
+from ded.models.ded_config import CalibrationConfig
+from ded.models.diffusion import SamplerChange
 from ded.provenance import provenance
 from ded.training.train import RunPlan, plan_run, train
 
@@ -198,9 +200,9 @@ def _sampling_comparison(model, cache, settings: BenchSettings) -> list[dict]:
     configured = model.config.diffusion
     rows = []
     for sampler in ("ddim", "ddpm"):
-        with model.sampling(sampler=sampler) as described:
+        with model.sampling(SamplerChange(sampler=sampler)):
             result = evaluate(model, cache, "test", stride=settings.ddpm_stride, batch_size=settings.batch_size,
-                              n_boot=settings.bootstrap, seed=settings.seed, sampler=described)
+                              n_boot=settings.bootstrap, seed=settings.seed)
         steps = configured.sample_steps if sampler == "ddim" else configured.diffusion_steps
         rows.append({"sampler": sampler, "steps": steps, "M": configured.num_samples,
                      "anchor_stride": settings.ddpm_stride, "n_targets": result["n_targets"],
@@ -216,7 +218,7 @@ def _complexity(model, settings: BenchSettings) -> dict:
     report = complexity_report(model, seed=settings.seed, threads=1, repeats=settings.latency_repeats,
                                warmup=1 if settings.quick else 3, batch=batch)
     if model.name in SAMPLING_MODELS:  # the cost of full sampling too
-        with model.sampling(sampler="ddpm"):
+        with model.sampling(SamplerChange(sampler="ddpm")):
             report["flops_per_scene_ddpm"] = count_flops(model, batch, seed=settings.seed).total / batch.num_scenes
         report["ddpm_steps"] = model.config.diffusion.diffusion_steps
     return report
@@ -250,9 +252,8 @@ def run_entry(job: Job, settings: BenchSettings, cache, log, parent: dict | None
         base, _ = load_model(source)
         tuning = _tune(base, cache, settings, job.seed, log)
         best = tuning["best"]
-        calibration = [f"calibration.temperature={best['temperature']}",
-                       f"calibration.logit_weight={best['logit_weight']}"]
-        model, payload = load_model(source, calibration)
+        calibration = CalibrationConfig(temperature=best["temperature"], logit_weight=best["logit_weight"])
+        model, payload = load_model(source, calibration=calibration)
         payload["config"]["model"]["calibration"] = {"temperature": best["temperature"],
                                                      "logit_weight": best["logit_weight"]}
         payload["train"] = {**payload.get("train", {}), "calibration_tuning": tuning, "derived_from": str(source)}
@@ -267,13 +268,12 @@ def run_entry(job: Job, settings: BenchSettings, cache, log, parent: dict | None
         record["train"] = _train_record(summary)
         if pretrained is not None:
             record["pretrain"] = _train_record(pretrained)
-    sampler = model.sampler_description()
     record["most_likely"] = model.most_likely
     log(f"  evaluating {job.name} on test (anchor stride {settings.test_stride}) ...")
     torch.manual_seed(job.seed)
     result = evaluate(model, cache, "test", stride=settings.test_stride, batch_size=settings.batch_size,
                       n_boot=settings.bootstrap, seed=job.seed, checkpoint=str(checkpoint) if checkpoint else None,
-                      sampler=sampler, export=predictions_path(settings, job.name))
+                      export=predictions_path(settings, job.name))
     record["result"] = result
     main = job.seed == settings.seed and entry.derived_from is None
     if entry.arch in SAMPLING_MODELS and entry.table == "I" and main:  # the variants' samplers are DED's

@@ -5,8 +5,12 @@ from __future__ import annotations
 import argparse
 import os
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from ded.errors import DedError
+
+if TYPE_CHECKING:
+    from ded.models.diffusion import SamplerChange
 
 
 def positive_int(text: str) -> int:
@@ -68,11 +72,10 @@ def format_counts(meta: dict) -> str:
     return "\n".join(lines)
 
 
-def sampler_overrides(samples: int | None, steps: int | None) -> list[str]:
-    """``--samples`` / ``--steps`` as the model-config overrides every other setting uses."""
-    overrides = []
-    if samples is not None:
-        overrides.append(f"diffusion.num_samples={samples}")
-    if steps is not None:
-        overrides.append(f"diffusion.sample_steps={steps}")
-    return overrides
+def sampler_change(samples: int | None, steps: int | None) -> SamplerChange | None:
+    """``--samples`` / ``--steps`` as the typed change ``load_model`` applies (None: the checkpoint's own)."""
+    if samples is None and steps is None:
+        return None
+    from ded.models.diffusion import SamplerChange  # here: `ded --help` loads no torch
+
+    return SamplerChange(num_samples=samples, sample_steps=steps)

@@ -7,7 +7,7 @@ import json
 import sys
 from pathlib import Path
 
-from ded.cli.common import check_output_file, positive_int, sampler_overrides
+from ded.cli.common import check_output_file, positive_int, sampler_change
 from ded.models.registry import UNTRAINED
 
 
@@ -117,13 +117,13 @@ def run_evaluate(args: argparse.Namespace) -> int:
     check_output_file(args.export, "--export", (".csv", ".parquet"))
     cache = TrajectoryCache.open(args.data)
     if args.checkpoint is not None:
-        model, _ = load_model(args.checkpoint, sampler_overrides(args.samples, args.steps))
+        model, _ = load_model(args.checkpoint, sampler_change(args.samples, args.steps))
     else:
         model = build_untrained(args.model, cache)
     result = evaluate(
         model, cache, partition=args.split, stride=args.stride, batch_size=args.batch_size,
         export=args.export, n_boot=args.bootstrap, seed=args.seed, progress=sys.stderr.isatty(),
-        checkpoint=str(args.checkpoint) if args.checkpoint else None, sampler=model.sampler_description(),
+        checkpoint=str(args.checkpoint) if args.checkpoint else None,
     )
     print(format_result(result))
     if result["model_details"]:
@@ -199,7 +199,7 @@ def run_diagnose(args: argparse.Namespace) -> int:
     if args.checkpoint is None or args.data is None:
         raise DedError("ded diagnose needs --checkpoint CKPT and --data CACHE (or --render JSON).")
     check_output_file(args.json, "--json", (".json",))
-    model, payload = load_model(args.checkpoint, sampler_overrides(args.samples, args.steps))
+    model, payload = load_model(args.checkpoint, sampler_change(args.samples, args.steps))
     if payload["architecture"] != "ded" or not (model.config.use_ep and model.config.use_ed):
         raise DedError(f"{args.checkpoint}: holds a {model.name} model; the diagnostics need a full DED (EP and ED).")
     cache = TrajectoryCache.open(args.data)
@@ -234,7 +234,7 @@ def run_replay(args: argparse.Namespace) -> int:
         raise DedError(f"{args.file}: no recording {args.recording!r}; it holds {', '.join(names)}.")
     recording = recordings[0 if args.recording is None else names.index(args.recording)]
     predictor = Predictor.from_checkpoint(args.checkpoint, units="m", seed=args.seed,
-                                          overrides=sampler_overrides(args.samples, args.steps))
+                                          sampler=sampler_change(args.samples, args.steps))
     summary = replay_recording(predictor, recording, start=args.start, seconds=args.seconds, every=args.every)
     summary.update({"checkpoint": str(args.checkpoint or "shipped"), "model": predictor.model.name,
                     "sampler": predictor.model.sampler_description(), "threads": torch.get_num_threads()})
@@ -307,7 +307,7 @@ def run_predict(args: argparse.Namespace) -> int:
     from ded.models.shipped import checkpoint_or_shipped
 
     check_output_file(args.out, "--out", (".csv", ".parquet"))
-    model, _ = load_model(checkpoint_or_shipped(args.checkpoint), sampler_overrides(args.samples, args.steps))
+    model, _ = load_model(checkpoint_or_shipped(args.checkpoint), sampler_change(args.samples, args.steps))
     with tempfile.TemporaryDirectory(prefix="ded-predict-") as work:
         prepare(args.files, Path(work) / "cache", locations=None if args.all_locations else BENCHMARK_LOCATIONS)
         cache = TrajectoryCache.open(Path(work) / "cache")

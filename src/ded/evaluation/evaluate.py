@@ -35,23 +35,17 @@ def evaluate(
     n_boot: int = 1000,
     seed: int = 0,
     checkpoint: str | None = None,
-    sampler: dict | None = None,
     progress: bool = False,
-    all_agents: bool = False,
-    keyed_noise: bool = True,
 ) -> dict[str, Any]:
     """Score ``model`` on the targets of ``partition`` at every ``stride``-th anchor; returns the result dict.
 
-    The model's heads run for the scored targets only, unless ``all_agents``: then for every agent of
-    each scene, as ``ded predict`` does (slower; a sampling model then draws its noise in the same
-    stream as a whole-scene prediction, and as ded did up to checkpoint format 2).
+    The model's heads run for the scored targets only (GE still sees every agent of the scene). A
+    sampling model's noise is keyed per (recording, vehicle, anchor frame, ``seed``), so that no
+    score depends on the batch size or stride (``ded.models.noise``).
 
-    A sampling model's noise is keyed per (recording, vehicle, anchor frame, ``seed``), so that no
-    score depends on the batch size or stride (``ded.models.noise``); ``keyed_noise=False`` draws it
-    from torch's global generator seeded once, as ded did before (kept for the old fixtures).
-
-    The result holds the keys PROTOCOL section 4 lists (``rmse_m``, ``rmse_ci95_m``, ``ade_m``, ...)
-    and the provenance fields. With ``export``, the targets' predictions are written as PROTOCOL
+    The result holds the keys PROTOCOL section 4 lists (``rmse_m``, ``rmse_ci95_m``, ``ade_m``, ...),
+    the model's own sampler (``sampler_description()``: None for a model that does not sample) and
+    the provenance fields. With ``export``, the targets' predictions are written as PROTOCOL
     section 5 rows.
     """
     dataset = SceneDataset(cache, partition=partition, stride=stride)
@@ -74,7 +68,7 @@ def evaluate(
             if index % 10 == 9:
                 release_memory()  # resident memory stays bounded however long the partition
             mask = batch.target_mask(partition)  # (B, N)
-            prediction = model.predict(batch, None if all_agents else mask, noise_seed=seed if keyed_noise else None)
+            prediction = model.predict(batch, mask, noise_seed=seed)
             scored = prediction.select(mask)
             future = batch.future[mask]  # (T, 25, 2)
             metrics.update(scored.trajectories, scored.probs, future, scored.sigma, scored.rho)
@@ -96,7 +90,7 @@ def evaluate(
         "checkpoint": checkpoint,
         "parameters": int(sum(p.numel() for p in model.parameters())),
         **pooled_result(metrics, squared_errors, vehicle_keys, cache, dataset, n_boot, seed, frames),
-        "sampler": sampler,
+        "sampler": model.sampler_description(),
         "model_details": model.describe(),
         "elapsed_s": round(elapsed, 3),
     }

@@ -29,6 +29,7 @@ from ded.data.scenes import HISTORY_OFFSETS, collate_scenes
 from ded.errors import DedError
 from ded.io import release_memory
 from ded.models.base import TrajectoryModel
+from ded.models.diffusion import SamplerChange
 from ded.timing import summary_ms
 from ded.units import FEET_TO_METRES, FUTURE_POINTS, HISTORY_FRAMES, HISTORY_POINTS, STEP_DT_S
 
@@ -87,14 +88,15 @@ class Predictor:
                        "entered": 0, "left": 0, "predictions": 0, "short_history_predictions": 0}
 
     @classmethod
-    def from_checkpoint(cls, path: str | Path | None = None, **kwargs) -> Predictor:
+    def from_checkpoint(cls, path: str | Path | None = None, sampler: SamplerChange | None = None,
+                        **kwargs) -> Predictor:
         """A Predictor of the model in a checkpoint of ``ded train`` (the shipped model when ``path`` is
-        None; sampler overrides as keyword ``overrides=[...]``, e.g. ``["diffusion.num_samples=8"]``)."""
+        None), its sampler changed by ``sampler`` (e.g. ``SamplerChange(num_samples=8)``); ``kwargs``
+        go to the constructor."""
         from ded.models.checkpoint import load_model
         from ded.models.shipped import checkpoint_or_shipped
 
-        overrides = kwargs.pop("overrides", None)
-        model, _ = load_model(checkpoint_or_shipped(path), overrides)
+        model, _ = load_model(checkpoint_or_shipped(path), sampler)
         return cls(model, **kwargs)
 
     # ------------------------------------------------------------------ input

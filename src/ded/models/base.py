@@ -4,13 +4,13 @@ from __future__ import annotations
 
 import contextlib
 from collections.abc import Iterator
-from dataclasses import dataclass, fields, replace
+from dataclasses import dataclass, replace
 
 import torch
 from torch import Tensor, nn
 
 from ded.data.batch import Batch
-from ded.models.diffusion import SAMPLER_FIELDS, DiffusionConfig
+from ded.models.diffusion import DiffusionConfig, SamplerChange
 from ded.models.standardiser import ResidualStandardiser
 
 
@@ -92,8 +92,9 @@ class TrajectoryModel(nn.Module):
     - ``standardiser``: the model's ``ResidualStandardiser`` when it standardises its outputs by
       train statistics; ``fit_statistics`` fits it, ``statistics`` reports it.
     - ``diffusion_settings()``: the diffusion config of a model that samples (None otherwise);
-      ``set_sampler(**changes)`` and the ``sampling(**changes)`` block change its sampling fields only,
-      ``sampler_description()`` is how a result names them.
+      ``set_sampler(change)`` and the ``sampling(change)`` block (a typed ``SamplerChange``) are the
+      one channel that changes its sampling fields, ``sampler_description()`` is how a result names
+      them.
     - ``trained_steps``: a buffer counting the optimiser steps these weights have had (training
       increments it; it travels in the checkpoint, so a fine-tune from ``--init-from`` continues the
       count and never repeats a warm-up). Regimes (MSE warm-ups, DED's endpoint mix) read it.
@@ -154,28 +155,20 @@ class TrajectoryModel(nn.Module):
     def _store_diffusion_settings(self, settings: DiffusionConfig) -> None:
         self.config = replace(self.config, diffusion=settings)
 
-    def set_sampler(self, **changes) -> None:
-        """Change sampling fields (``sampler``, ``sample_steps``, ``eta``, ``num_samples``, ...) of a
-        trained model; weights, schedule and T stay. Unknown or structural fields are refused."""
+    def set_sampler(self, change: SamplerChange) -> None:
+        """Apply ``change`` to the sampling fields of a trained model (validated once, by
+        ``SamplerChange.apply``); weights, schedule and T stay. A model that does not sample refuses."""
         current = self.diffusion_settings()
         if current is None:
             raise ValueError(f"the {self.name} model has no diffusion sampler")
-        known = {f.name for f in fields(DiffusionConfig)}
-        if unknown := sorted(set(changes) - known):
-            raise ValueError(f"unknown sampler field(s) {', '.join(unknown)}; sampling fields are "
-                             f"{', '.join(SAMPLER_FIELDS)}")
-        if structural := sorted(k for k, v in changes.items() if k not in SAMPLER_FIELDS and getattr(current, k) != v):
-            raise ValueError(f"only sampling settings may change on a trained model, not {', '.join(structural)}")
-        updated = replace(current, **changes)
-        updated.validate()
-        self._store_diffusion_settings(updated)
+        self._store_diffusion_settings(change.apply(current))
 
     @contextlib.contextmanager
-    def sampling(self, **changes) -> Iterator[dict | None]:
-        """The sampler with ``changes`` applied inside the block, the configured one restored after;
+    def sampling(self, change: SamplerChange) -> Iterator[dict | None]:
+        """The sampler with ``change`` applied inside the block, the configured one restored after;
         yields the sampler's description."""
         configured = self.diffusion_settings()
-        self.set_sampler(**changes)
+        self.set_sampler(change)
         try:
             yield self.sampler_description()
         finally:

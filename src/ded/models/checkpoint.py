@@ -28,7 +28,7 @@ from __future__ import annotations
 
 import copy
 import pickle
-from dataclasses import fields
+from dataclasses import fields, replace
 from pathlib import Path
 from typing import Any
 
@@ -38,7 +38,8 @@ from ded.config import load_config
 from ded.errors import DedError
 from ded.io import atomic_path
 from ded.models.base import TrajectoryModel
-from ded.models.diffusion import SAMPLER_FIELDS
+from ded.models.ded_config import CalibrationConfig
+from ded.models.diffusion import SamplerChange
 from ded.models.registry import architecture, build
 from ded.provenance import provenance
 
@@ -146,41 +147,38 @@ def _upgrade_2_to_3(payload: dict) -> dict:
     return {**payload, "format_version": 3, "config": config, "state_dict": state}
 
 
-def load_model(path: str | Path, overrides: list[str] | None = None) -> tuple[TrajectoryModel, dict]:
+def load_model(path: str | Path, sampler: SamplerChange | None = None,
+               calibration: CalibrationConfig | None = None) -> tuple[TrajectoryModel, dict]:
     """Rebuild a trained model from a checkpoint; returns it (in eval mode) and the payload.
 
-    ``overrides`` are ``KEY=VALUE`` changes of settings that change no weights: the sampling fields
-    (``diffusion.num_samples=8``) and, for DED, the calibration (``calibration.logit_weight=1``),
-    merged and validated like every other config; any other key is refused.
+    Two typed changes of settings that change no weights may come with it: ``sampler``, applied by
+    the model's own ``set_sampler`` (the one channel: the same as calling it on the loaded model),
+    and, for DED, ``calibration``, which replaces the stored one. A model without a diffusion
+    sampler (or a calibration) refuses the change, naming the file.
     """
+    if sampler is not None and not isinstance(sampler, SamplerChange):
+        raise TypeError(f"sampler must be a SamplerChange, got {type(sampler).__name__} (not key=value strings)")
+    if calibration is not None and not isinstance(calibration, CalibrationConfig):
+        raise TypeError(f"calibration must be a CalibrationConfig, got {type(calibration).__name__}")
     payload = load_checkpoint(path)
     arch = architecture(payload["architecture"])
-    overrides = list(overrides or [])
-    sections = {f.name for f in fields(arch.config)}
-    keys = [o.split("=", 1)[0] for o in overrides]
-    if any(k.startswith("diffusion.") for k in keys) and "diffusion" not in sections:
-        raise DedError(f"{path}: this {payload.get('model', arch.name)} model has no diffusion sampler; "
-                       "drop --samples/--steps.")
-    allowed = {f"diffusion.{name}" for name in SAMPLER_FIELDS}
-    if "calibration" in sections:
-        allowed |= {"calibration.temperature", "calibration.logit_weight"}
-    structural = [o for o, k in zip(overrides, keys, strict=True) if k not in allowed]
-    if structural:
-        raise DedError(f"{path}: only sampling settings of a trained model may change "
-                       f"(diffusion.{{{', '.join(SAMPLER_FIELDS)}}}"
-                       + (", calibration.{temperature, logit_weight}" if "calibration" in sections else "")
-                       + f"), not {', '.join(structural)}.")
-    config = load_config(arch.config, payload["config"]["model"], overrides=overrides)
-    if "diffusion.sample_steps" in keys and config.diffusion.sampler != "ddim":
-        raise DedError(f"{path}: --steps (diffusion.sample_steps) is DDIM's S, but this model samples with "
-                       f"{config.diffusion.sampler.upper()} over all {config.diffusion.diffusion_steps} steps; "
-                       "drop --steps, or sample with DDIM (diffusion.sampler=ddim).")
+    config = load_config(arch.config, payload["config"]["model"])
+    if calibration is not None:
+        if "calibration" not in {f.name for f in fields(arch.config)}:
+            raise DedError(f"{path}: this {payload.get('model', arch.name)} model has no calibration; only sampling "
+                           "settings of a trained model may change (a SamplerChange).")
+        config = replace(config, calibration=calibration)
     try:
         model = build(arch.name, config)
     except ValueError as error:
         raise DedError(f"{path}: {error}.") from None
-    if any(k.startswith("diffusion.") for k in keys) and model.diffusion_settings() is None:
-        raise DedError(f"{path}: this {model.name} model has no diffusion sampler; drop --samples/--steps.")
+    if sampler is not None:
+        if model.diffusion_settings() is None:
+            raise DedError(f"{path}: this {model.name} model has no diffusion sampler; drop --samples/--steps.")
+        try:
+            model.set_sampler(sampler)
+        except ValueError as error:
+            raise DedError(f"{path}: {error}.") from None
     try:
         model.load_state_dict(payload["state_dict"], strict=True)
     except RuntimeError as error:

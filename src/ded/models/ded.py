@@ -6,7 +6,7 @@ whose losses count.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import torch
 import torch.nn.functional as F
@@ -17,7 +17,13 @@ from ded.models.base import LossTerms, Prediction, TrajectoryModel, scatter_mode
 from ded.models.calibration import calibrate
 from ded.models.decoder import TrajectoryDecoder
 from ded.models.ded_config import DEDConfig
-from ded.models.diffusion import Denoiser, DiffusionConfig, GaussianDiffusion, GaussianKDE
+from ded.models.diffusion import (
+    Denoiser,
+    DiffusionConfig,
+    GaussianDiffusion,
+    GaussianKDE,
+    SamplerChange,
+)
 from ded.models.endpoint import EndpointProposer, winner_takes_all_loss
 from ded.models.features import last_step_velocity, scaled_features
 from ded.models.gaussian import bivariate_normal_log_prob
@@ -143,46 +149,45 @@ class DED(TrajectoryModel):
         return guidance.detach() if head in self.config.regime.stop_gradient else guidance
 
     # ----------------------------------------------------------------- candidates and calibration
-    def sample_density(self, inputs: AgentInputs, num_samples: int, steps: int | None = None) -> tuple[Tensor, GaussianKDE]:
-        """ED's M endpoint samples (A, M, 2) in metres and their kernel density."""
+    def sample_density(self, inputs: AgentInputs, at_least: int = 1) -> tuple[Tensor, GaussianKDE]:
+        """ED's M endpoint samples (A, M, 2) in metres (M from the model's sampler, raised to
+        ``at_least`` where it is fewer) and their kernel density."""
         assert self.diffusion is not None
+        settings = self.config.diffusion
+        if settings.num_samples < at_least:
+            settings = replace(settings, num_samples=at_least)
         cond = self._guidance_for("ed", inputs.guidance)
-        samples = self.diffusion.sample(cond, self.config.diffusion, num_samples=num_samples, sample_steps=steps,
-                                        noise=inputs.noise)
+        samples = self.diffusion.sample(cond, settings, noise=inputs.noise)
         samples_m = self.decode_endpoint(samples, inputs.velocity)
-        return samples_m, GaussianKDE(samples_m, floor=self.config.diffusion.bandwidth_floor_m)
+        return samples_m, GaussianKDE(samples_m, floor=settings.bandwidth_floor_m)
 
-    def calibration_view(
-        self, inputs: AgentInputs, num_samples: int | None = None, steps: int | None = None
-    ) -> CalibrationView:
+    def calibration_view(self, inputs: AgentInputs) -> CalibrationView:
         """Everything the full model's calibration reads, with ED's density itself (for figures)."""
         proposals, logits = self.proposer(inputs.features, inputs.valid)  # (A, K, 2), (A, K)
         endpoints = self.decode_endpoint(proposals, inputs.velocity)
-        samples, density = self.sample_density(inputs, num_samples or self.config.diffusion.num_samples, steps)
+        samples, density = self.sample_density(inputs)
         return CalibrationView(endpoints, logits, -density.log_prob(endpoints), samples, density)
 
-    def scored_proposals(
-        self, inputs: AgentInputs, num_samples: int | None = None, steps: int | None = None
-    ) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+    def scored_proposals(self, inputs: AgentInputs) -> tuple[Tensor, Tensor, Tensor, Tensor]:
         """What the full model's calibration reads: EP's K endpoints (A, K, 2) m, their logits (A, K),
         their NLL under ED's density (A, K), and ED's M samples (A, M, 2) m."""
-        view = self.calibration_view(inputs, num_samples, steps)
+        view = self.calibration_view(inputs)
         return view.endpoints, view.logits, view.nll, view.samples
 
-    def candidates(self, inputs: AgentInputs, num_samples: int | None = None, steps: int | None = None) -> Candidates:
-        """The K endpoints of each agent and their probabilities, by the variant's rule."""
+    def candidates(self, inputs: AgentInputs) -> Candidates:
+        """The K endpoints of each agent and their probabilities, by the variant's rule, with the
+        model's sampler (``set_sampler`` / ``sampling`` change it)."""
         cfg = self.config
         k = cfg.num_modes
-        m = num_samples or cfg.diffusion.num_samples
         if cfg.use_ep and cfg.use_ed:  # the paper's calibration
-            endpoints, logits, nll, _ = self.scored_proposals(inputs, m, steps)
+            endpoints, logits, nll, _ = self.scored_proposals(inputs)
             probs = calibrate(nll, logits, cfg.calibration.temperature, cfg.calibration.logit_weight)
         elif cfg.use_ep:  # variant 2: EP alone
             proposals, logits = self.proposer(inputs.features, inputs.valid)
             endpoints = self.decode_endpoint(proposals, inputs.velocity)
             probs = torch.softmax(logits, dim=-1)
-        else:  # variant 1: the K highest-density ED samples
-            samples, density = self.sample_density(inputs, max(m, k), steps)
+        else:  # variant 1: the K highest-density ED samples (so at least K of them)
+            samples, density = self.sample_density(inputs, at_least=k)
             nll = -density.log_prob(samples)  # (A, M)
             order = nll.argsort(dim=-1)[:, :k]
             endpoints = samples.gather(1, order[..., None].expand(-1, -1, 2))
@@ -275,8 +280,13 @@ class DED(TrajectoryModel):
         states = [m.training for m in modules]
         for m in modules:
             m.eval()
+        sampler = SamplerChange(num_samples=regime.train_num_samples, sample_steps=regime.train_sample_steps)
         try:
-            cands = self.candidates(subset, regime.train_num_samples, regime.train_sample_steps)
+            if self.config.use_ed:
+                with self.sampling(sampler):
+                    cands = self.candidates(subset)
+            else:  # variant 2 does not sample
+                cands = self.candidates(subset)
         finally:
             for m, state in zip(modules, states, strict=True):
                 m.train(state)

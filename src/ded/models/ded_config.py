@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 from ded.models.diffusion import DiffusionConfig
@@ -93,6 +94,12 @@ class CalibrationConfig:
 
     temperature: float = 1.0  # probs = softmax(-NLL / temperature + logit_weight * log_softmax(logits))
     logit_weight: float = 0.0  # 0: the density alone, so the most likely mode is ep* = argmin NLL
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.temperature) and self.temperature > 0):
+            raise ValueError(f"calibration temperature must be positive, got {self.temperature}")
+        if not math.isfinite(self.logit_weight):
+            raise ValueError(f"calibration logit_weight must be finite, got {self.logit_weight}")
 
 
 @dataclass

@@ -126,10 +126,9 @@ class MIDStyle(TrajectoryModel):
         return guidance[select], velocity[select], batch.history[select], batch.history_valid[select]
 
     @torch.no_grad()
-    def sample(self, guidance: Tensor, velocity: Tensor, num_samples: int | None = None,
-               noise: KeyedNoise | None = None) -> Tensor:
+    def sample(self, guidance: Tensor, velocity: Tensor, noise: KeyedNoise | None = None) -> Tensor:
         """M future samples per agent with the configured sampler: (A, M, 25, 2) m."""
-        samples = self.diffusion.sample(guidance, self.config.diffusion, num_samples=num_samples, noise=noise)
+        samples = self.diffusion.sample(guidance, self.config.diffusion, noise=noise)
         return self.decode_future(samples, velocity)
 
     def forward(self, batch: Batch, select: Tensor | None = None, noise_seed: int | None = None) -> Prediction:

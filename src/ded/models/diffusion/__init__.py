@@ -6,6 +6,7 @@ from ded.models.diffusion.gaussian_diffusion import (
     SAMPLER_FIELDS,
     DiffusionConfig,
     GaussianDiffusion,
+    SamplerChange,
 )
 from ded.models.diffusion.samplers import (
     StepOutput,
@@ -29,6 +30,7 @@ __all__ = [
     "DiffusionConfig",
     "GaussianDiffusion",
     "SAMPLER_FIELDS",
+    "SamplerChange",
     "GaussianKDE",
     "Schedule",
     "StepOutput",

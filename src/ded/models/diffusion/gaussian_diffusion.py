@@ -6,12 +6,13 @@ schedule, the noise-MSE loss and the DDPM / DDIM samplers. It works in whatever 
 (the callers diffuse a standardised residual from constant velocity, ``ded.models.standardiser``).
 
 Its sampling settings are not stored here: the model's ``config.diffusion`` is the one place they
-live, changed through ``TrajectoryModel.set_sampler`` / ``sampling`` and passed to ``sample``.
+live (their defaults: ``DiffusionConfig``'s fields), changed on a trained model by a typed
+``SamplerChange`` through ``TrajectoryModel.set_sampler`` / ``sampling`` and read by ``sample``.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, fields, replace
 
 import torch
 from torch import Tensor, nn
@@ -23,8 +24,6 @@ from ded.models.diffusion.schedule import SCHEDULES, Schedule, make_schedule
 from ded.models.noise import KeyedNoise
 
 SAMPLERS = ("ddpm", "ddim")
-# the fields of DiffusionConfig that may change on a trained model (all others shape its weights or schedule)
-SAMPLER_FIELDS = ("sampler", "sample_steps", "eta", "ddpm_variance", "num_samples", "clip_denoised")
 
 
 @dataclass
@@ -72,12 +71,61 @@ class DiffusionConfig:
             raise ValueError(
                 f"bandwidth_floor_m must be non-negative, got {self.bandwidth_floor_m}"
             )
+        if self.clip_denoised < 0:
+            raise ValueError(f"clip_denoised must be non-negative (0: off), got {self.clip_denoised}")
 
     def describe_sampler(self) -> dict:
         """The sampling settings as printed beside a result (S is T for DDPM, which runs every step)."""
         steps = self.sample_steps if self.sampler == "ddim" else self.diffusion_steps
         return {"sampler": self.sampler, "S": steps, "eta": self.eta, "M": self.num_samples,
                 "diffusion_steps": self.diffusion_steps}
+
+
+@dataclass(frozen=True)
+class SamplerChange:
+    """A change of a trained diffusion's sampling settings (``SAMPLER_FIELDS``); a field left None
+    keeps the model's value. Its fields are the sampling fields only, so a change of the schedule,
+    T or the denoiser cannot be written; its values are checked once, by ``apply``.
+    """
+
+    sampler: str | None = None  # "ddpm" | "ddim"
+    sample_steps: int | None = None  # S, DDIM only
+    eta: float | None = None  # DDIM only
+    ddpm_variance: str | None = None  # DDPM only
+    num_samples: int | None = None  # M samples per agent
+    clip_denoised: float | None = None  # standardised units; 0: off
+
+    def __post_init__(self) -> None:
+        declared = {f.name: f.type for f in fields(DiffusionConfig)}  # the one declaration of each type
+        for name, value in self.changes().items():
+            kinds = _KINDS[declared[name]]
+            if isinstance(value, bool) or not isinstance(value, kinds):
+                raise TypeError(f"SamplerChange.{name} must be {declared[name]} or None, got {value!r}")
+            if declared[name] == "float":
+                object.__setattr__(self, name, float(value))  # eta=1 is stored (and described) as 1.0
+
+    def changes(self) -> dict:
+        """The fields this change sets (those not None)."""
+        return {f.name: getattr(self, f.name) for f in fields(self) if getattr(self, f.name) is not None}
+
+    def apply(self, settings: DiffusionConfig) -> DiffusionConfig:
+        """``settings`` with this change, validated (``DiffusionConfig.validate``, via ``replace``).
+
+        S is DDIM's: a change naming ``sample_steps`` other than T for a DDPM sampler (which runs all
+        T steps) is refused rather than silently ignored.
+        """
+        updated = replace(settings, **self.changes())
+        if self.sample_steps is not None and updated.sampler != "ddim" and self.sample_steps != updated.diffusion_steps:
+            raise ValueError(
+                f"sample_steps (--steps) is DDIM's S, but this model samples with {updated.sampler.upper()} over "
+                f"all {updated.diffusion_steps} steps; drop sample_steps, or sample with DDIM (sampler='ddim')"
+            )
+        return updated
+
+
+_KINDS = {"int": (int,), "float": (float, int), "str": (str,)}  # DiffusionConfig's annotations (strings here)
+# the fields of DiffusionConfig that may change on a trained model (all others shape its weights or schedule)
+SAMPLER_FIELDS = tuple(f.name for f in fields(SamplerChange))
 
 
 class GaussianDiffusion(nn.Module):
@@ -122,31 +170,21 @@ class GaussianDiffusion(nn.Module):
         self,
         cond: Tensor,
         settings: DiffusionConfig,
-        num_samples: int | None = None,
-        sample_steps: int | None = None,
         generator: torch.Generator | None = None,
         noise: KeyedNoise | None = None,
     ) -> Tensor:
-        """M samples per condition with the sampler of ``settings``: cond (A, C) -> (A, M, *E); with
-        ``noise`` (keyed per agent) every draw comes from it instead of the generator.
-
-        ``num_samples`` and ``sample_steps`` (DDIM's S) override ``settings`` for this call; DDPM
-        always runs all T steps, so it refuses any other ``sample_steps``.
-        """
+        """M = ``settings.num_samples`` samples per condition with the sampler of ``settings`` (DDIM
+        over its S = ``sample_steps``, or DDPM over all T): cond (A, C) -> (A, M, *E); with ``noise``
+        (keyed per agent) every draw comes from it instead of the generator. The one place M and S
+        are read."""
         self.check_settings(settings)
-        num_samples = settings.num_samples if num_samples is None else num_samples
         if settings.sampler == "ddpm":
-            if sample_steps is not None and sample_steps != settings.diffusion_steps:
-                raise ValueError(
-                    f"the DDPM sampler runs all {settings.diffusion_steps} steps; "
-                    f"sample_steps={sample_steps} needs sampler='ddim'"
-                )
-            return ddpm_sample(self.denoiser, self.schedule, cond, num_samples, settings.ddpm_variance, generator,
-                               settings.clip_denoised, event_shape=self.event_shape, noise=noise)
+            return ddpm_sample(self.denoiser, self.schedule, cond, settings.num_samples, settings.ddpm_variance,
+                               generator, settings.clip_denoised, event_shape=self.event_shape, noise=noise)
         if settings.sampler == "ddim":
-            steps = settings.sample_steps if sample_steps is None else sample_steps
-            return ddim_sample(self.denoiser, self.schedule, cond, num_samples, steps, settings.eta, generator,
-                               settings.clip_denoised, event_shape=self.event_shape, noise=noise)
+            return ddim_sample(self.denoiser, self.schedule, cond, settings.num_samples, settings.sample_steps,
+                               settings.eta, generator, settings.clip_denoised, event_shape=self.event_shape,
+                               noise=noise)
         raise ValueError(f"unknown sampler {settings.sampler!r}; choose one of {', '.join(SAMPLERS)}")
 
     def _schedule_on(self, device: torch.device) -> Schedule:
