@@ -37,14 +37,16 @@ TINY = {
     "mid": {"guidance": {"hidden": 16, "heads": 2, "max_neighbours": 6},
             "diffusion": {"diffusion_steps": 40, "sample_steps": 4, "num_samples": 8},
             "denoiser": {"d_model": 16, "heads": 2, "layers": 1, "feedforward": 32}},
+    "gbt": {"num_iterations": 20, "min_data_in_leaf": 5, "num_leaves": 7, "early_stopping_rounds": 5},
 }
 # output layers that start at zero get random weights, so that the outputs are real and non-trivial
 OUTPUT_LAYER = {"cslstm": "out", "cslstm-m": "out", "vlstm": "out", "pecnet": "predictor.2",
                 "mid": "diffusion.denoiser.out"}
 
 
-def build(name: str, batches) -> torch.nn.Module:
-    """Every model of the registry (DED as ``ded:VARIANT``), small, its statistics fitted on ``batches``."""
+def build(name: str, batches, val_batches=None) -> torch.nn.Module:
+    """Every model of the registry (DED as ``ded:VARIANT``), small, its statistics fitted on ``batches``
+    (a fitted model, ``gbt``, fitted on them, early-stopped on ``val_batches``)."""
     torch.manual_seed(0)
     if name.startswith("ded:"):
         model = DED(small_ded_config(variant=name.split(":")[1]))
@@ -53,6 +55,8 @@ def build(name: str, batches) -> torch.nn.Module:
         if not arch.trained:
             return arch.model.fit(batches, partition="train") if arch.fits_on_train else arch.model()
         model = arch.model(load_config(arch.config, TINY.get(name)))
+    if model.fitted:
+        model.fit(batches, val_batches if val_batches is not None else batches, threads=1, seed=0)
     model.fit_statistics(batches)
     if name in OUTPUT_LAYER:
         torch.nn.init.normal_(model.get_submodule(OUTPUT_LAYER[name]).weight, std=0.1)
@@ -65,13 +69,14 @@ MODELS = [name for name in ARCHITECTURES if name != "ded"] + [f"ded:{v}" for v i
 @pytest.mark.parametrize("name", MODELS)
 def test_model_contract(tiny_cache, name):
     batches = list(scene_loader(SceneDataset(tiny_cache, "train", stride=20), batch_size=4))
-    model = build(name, batches)
+    val_batches = list(scene_loader(SceneDataset(tiny_cache, "val", stride=20), batch_size=4))
+    model = build(name, batches, val_batches)
     batch = batches[0]
     torch.manual_seed(1)
     first = model.predict(batch)
     b, n = batch.agent_valid.shape
     k = first.num_modes
-    expected_k = {"cv": 1, "cv-kalman": 1, "vlstm": 1, "cslstm": 1, "cslstm-m": 6, "mid": 1,
+    expected_k = {"cv": 1, "cv-kalman": 1, "gbt": 1, "vlstm": 1, "cslstm": 1, "cslstm-m": 6, "mid": 1,
                   "ded:variant3": 1}.get(name, 3)
     assert k == expected_k
     assert first.trajectories.shape == (b, n, k, 25, 2)

@@ -55,6 +55,7 @@ from ded.evaluation.flops import count_flops
 from ded.evaluation.score import score_predictions
 from ded.io import atomic_path
 from ded.models.checkpoint import load_model, save_checkpoint
+from ded.models.registry import architecture
 from ded.provenance import provenance
 from ded.training.train import RunPlan, plan_run, train
 
@@ -115,6 +116,14 @@ def _budget_overrides(settings: BenchSettings, seed: int, steps: int) -> list[st
     return [f"train.seed={seed}", f"train.max_steps={steps}", f"train.max_minutes={settings.max_minutes_per_model:g}"]
 
 
+def pretrains(entry: Entry, settings: BenchSettings) -> bool:
+    """Whether ``entry`` is pretrained on the simulated cache first: a model learned by optimiser steps,
+    when the bench pretrains. A fitted model (``gbt``: trees have no weights to fine-tune) is fitted on
+    the bench's own data only."""
+    return (settings.pretrain_data is not None and entry.arch is not None
+            and not architecture(entry.arch).model.fitted)
+
+
 def pretrain_plan(job: Job, settings: BenchSettings) -> RunPlan:
     """The pretraining run of a trainable entry on the simulated cache (its train block by the data)."""
     entry = job.entry
@@ -128,7 +137,7 @@ def plan_for(job: Job, settings: BenchSettings, for_key: bool = False) -> RunPla
     the bench's seed and step budget (and the quick overrides), through `ded train`'s own path; from
     the pretrained weights when the bench pretrains (the path they will have)."""
     entry = job.entry
-    init_from = settings.out / "pretrain" / job.name / "best.pt" if settings.pretrain_data else None
+    init_from = settings.out / "pretrain" / job.name / "best.pt" if pretrains(entry, settings) else None
     overrides = [*entry.overrides, *_budget_overrides(settings, job.seed, settings.steps_per_model)]
     if init_from is None or not init_from.is_file() or for_key:
         # (and a fine-tune's config before its pretraining exists, or for the key: the same merge,
@@ -153,7 +162,7 @@ def entry_key(job: Job, settings: BenchSettings, cache_key: str, pretrain_key: s
         "config": to_dict(plan_for(job, settings, for_key=True).config) if trained else None,
         "pretrain": {"cache_key": pretrain_key, "steps": settings.pretrain_steps,
                      "config": to_dict(pretrain_plan(job, settings).config)}
-        if trained and settings.pretrain_data else None,
+        if trained and pretrains(entry, settings) else None,
         "cache_key": cache_key,
         "seed": job.seed,
         "test_stride": settings.test_stride,
@@ -189,7 +198,7 @@ def _train_entry(job: Job, settings: BenchSettings, key: str, log) -> tuple[Path
     """Train ``job`` (pretraining first when the bench pretrains); returns best.pt, its summary and
     the pretraining's summary."""
     pretrained = None
-    if settings.pretrain_data is not None:
+    if pretrains(job.entry, settings):
         _, pretrained = _train_once(pretrain_plan(job, settings), key, f"{job.name} (pretraining on "
                                     f"{Path(settings.pretrain_data).name})", log)
     best, summary = _train_once(plan_for(job, settings), key, job.name, log)

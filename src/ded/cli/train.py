@@ -60,6 +60,11 @@ def run_train(args: argparse.Namespace) -> int:
     summary = train(plan, progress=not args.no_progress and sys.stderr.isatty(), hardware=hardware)
     if "best_checkpoint" not in summary:  # a process of rank > 0: rank 0 reports
         return 0
+    if summary.get("fitted"):  # trees: no parameters, epochs or steps to count
+        trees = sum(summary["fit"]["trees"].values())
+        print(f"fitted {plan.architecture} ({trees:,} trees) in {summary['train_seconds']:.0f} s; val RMSE at 5 s "
+              f"{summary['best_val_rmse_5s_m']:.2f} m -> {summary['best_checkpoint']}")
+        return 0
     print(
         f"trained {summary['parameters']:,}-parameter {plan.architecture} for {summary['epochs_run']} epochs in "
         f"{summary['train_seconds']:.0f} s; best val RMSE at 5 s {summary['best_val_rmse_5s_m']:.2f} m "

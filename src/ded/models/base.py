@@ -100,6 +100,8 @@ class TrajectoryModel(nn.Module):
     - ``final_regime()``: whether the weights are past every warm-up; only such weights are
       selected as a run's best checkpoint. ``regime_change(step)``: a line to log at a step where
       the regime changes.
+    - ``fitted``: True for a model that `ded train` fits in one pass (``fit``) instead of training it
+      by optimiser steps (the trees of ``gbt``).
     - ``forward(batch, select)``: ``select`` (B, N) bool names the agents whose prediction is used
       (validation and evaluation pass the scored targets); a model may skip the others (they get
       padding), and must handle every agent when it is None.
@@ -107,6 +109,10 @@ class TrajectoryModel(nn.Module):
 
     name: str = "model"
     most_likely: str = "the mode of highest probability"
+    # True for a model fitted in one pass on the train partition (trees), not trained by optimiser
+    # steps: `ded train` calls its ``fit(train_batches, val_batches, threads, seed, log)`` instead of
+    # Lightning (ded.training.fit)
+    fitted: bool = False
 
     def __init__(self) -> None:
         super().__init__()

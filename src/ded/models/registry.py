@@ -11,6 +11,7 @@ from ded.models.base import TrajectoryModel
 from ded.models.baselines.cslstm import ConvSocialLSTM, CSLSTMConfig
 from ded.models.baselines.cv import ConstantVelocity
 from ded.models.baselines.cv_kalman import CVKalman
+from ded.models.baselines.gbt import GBTConfig, GradientBoostedTrees
 from ded.models.baselines.mid import MIDConfig, MIDStyle
 from ded.models.baselines.pecnet import PECNetConfig, PECNetStyle
 from ded.models.baselines.vlstm import VanillaLSTM, VLSTMConfig
@@ -46,6 +47,7 @@ ARCHITECTURES: dict[str, Architecture] = {a.name: a for a in (
     Architecture("cslstm-m", "CS-LSTM(M)", ConvSocialLSTM, CSLSTMConfig, "cslstm-m-cpu"),
     Architecture("pecnet", "PECNet-style", PECNetStyle, PECNetConfig, "pecnet-cpu"),
     Architecture("mid", "MID-style", MIDStyle, MIDConfig, "mid-cpu"),
+    Architecture("gbt", "GBT (trees, ours)", GradientBoostedTrees, GBTConfig, "gbt-cpu"),
     Architecture("ded", "DED (ours)", DED, DEDConfig, "ded-cpu"),
 )}
 TRAINED = tuple(name for name, a in ARCHITECTURES.items() if a.trained)

@@ -24,9 +24,10 @@ from ded.evaluation.evaluate import score_loader
 from ded.io import atomic_path
 from ded.models.baselines.cv import ConstantVelocity
 from ded.models.checkpoint import load_checkpoint, save_checkpoint
-from ded.models.registry import TRAINED, build
+from ded.models.registry import TRAINED, architecture, build
 from ded.training.config import RunConfig, resolve_run_config
 from ded.training.distributed import ShardedScenes
+from ded.training.fit import RUN_FILE, fit_run
 from ded.training.hardware import Hardware, global_rank
 from ded.training.module import TrajectoryLightning
 
@@ -63,7 +64,7 @@ class PeriodicCheckpoint(Callback):
         self._last = time.monotonic()
 
 
-RUN_FILE = "run.json"  # the run's architecture and config, written when training starts (resumable before best.pt)
+# RUN_FILE (ded.training.fit): the run's architecture and config, written when training starts (resumable before best.pt)
 
 
 class ExportBest(Callback):
@@ -204,6 +205,10 @@ def train(plan: RunPlan, progress: bool = True, hardware: Hardware | None = None
     """
     data, out, run_config, cfg = plan.data, plan.out, plan.config, plan.config.train
     hardware = hardware or Hardware()
+    fitted = architecture(plan.architecture).model.fitted
+    if fitted and (plan.resume or plan.init_from is not None or hardware.world_size > 1):
+        raise DedError(f"{plan.architecture} is fitted in one pass on one process: --resume, --init-from, "
+                       "--devices and --num-nodes do not apply to it; start a new run.")
     per_device_batch = hardware.per_device_batch(cfg.batch_size)
     say = print if global_rank() == 0 else (lambda *args, **kwargs: None)  # the launcher's rank (env)
     last = out / "lightning" / "last.ckpt"
@@ -258,6 +263,8 @@ def train(plan: RunPlan, progress: bool = True, hardware: Hardware | None = None
         "cv_kalman_val_nll": nll_bar,
         "init_from": str(plan.init_from) if plan.init_from is not None else None,
     }
+    if fitted:  # trees: fitted in one pass, no optimiser steps, no Lightning
+        return fit_run(plan, model, train_set, val_set, extra, say)
     out.mkdir(parents=True, exist_ok=True)
     callbacks = [
         ModelCheckpoint(dirpath=out / "lightning", filename="best", monitor=MONITOR, mode="min", save_last=True),

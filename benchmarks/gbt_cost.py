@@ -1,0 +1,102 @@
+"""The `gbt` baseline's cost per scene: one-thread predict latency, and where the time goes.
+
+Usage:
+  python benchmarks/gbt_cost.py --checkpoint RUN/best.pt [--agents 50 100 150 300] [--repeats 50]
+      [--out benchmarks/out/gbt-cost.json]
+
+The model is a fitted checkpoint (the cost depends on its trees, which the file records); the scene
+is ``ded.data.synthetic.synthetic_scene(N, seed=0)``, every agent predicted. Latency is
+``measure_latency`` on one thread (``model(batch)`` under inference mode, the model's ordinary path):
+median and p90 over ``--repeats`` passes after 5 warm-ups. The stages (the feature function, the
+trees, the rest: spline, CV path, padding) are timed the same way, median. The machine's load
+average is recorded before and after: on a busy machine every figure is slower than on an idle one.
+The goal (issue 22): a 150-agent scene in under 10 ms.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import sys
+import time
+from pathlib import Path
+
+import torch
+
+from ded.data.synthetic import synthetic_scene
+from ded.evaluation.complexity import measure_latency
+from ded.io import atomic_path
+from ded.models.baselines.gbt_features import scene_features
+from ded.models.checkpoint import load_model
+from ded.provenance import provenance
+
+GOAL_MS_150 = 10.0
+
+
+def stage_times(model, batch, repeats: int) -> dict[str, float]:
+    """Median milliseconds of the feature function and of the trees over every agent of ``batch``."""
+    features_ms, trees_ms = [], []
+    with torch.inference_mode():
+        for index in range(repeats + 5):
+            start = time.perf_counter()
+            features = scene_features(batch)[batch.agent_valid].double().numpy()
+            middle = time.perf_counter()
+            model.knot_residuals(features)
+            end = time.perf_counter()
+            if index >= 5:
+                features_ms.append(1000.0 * (middle - start))
+                trees_ms.append(1000.0 * (end - middle))
+    return {"features_ms": round(statistics.median(features_ms), 3), "trees_ms": round(statistics.median(trees_ms), 3)}
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--checkpoint", required=True, type=Path, help="a fitted gbt run's best.pt")
+    parser.add_argument("--agents", type=int, nargs="+", default=[50, 100, 150, 300])
+    parser.add_argument("--repeats", type=int, default=50)
+    parser.add_argument("--out", type=Path, default=Path("benchmarks/out/gbt-cost.json"))
+    args = parser.parse_args(argv)
+    model, payload = load_model(args.checkpoint)
+    if payload["architecture"] != "gbt":
+        print(f"{args.checkpoint}: holds a {payload['architecture']} model, not gbt", file=sys.stderr)
+        return 2
+    torch.set_num_threads(1)
+    load_before = os.getloadavg()
+    rows = []
+    for agents in args.agents:
+        batch = synthetic_scene(agents, seed=0)
+        latency = measure_latency(model, batch, threads=1, repeats=args.repeats, warmup=5)
+        stages = stage_times(model, batch, args.repeats)
+        rows.append({"agents": agents, "median_ms": round(latency["median_ms"], 3), "p90_ms": round(latency["p90_ms"], 3),
+                     "min_ms": round(latency["min_ms"], 3), **stages})
+        print(f"{agents:4d} agents: median {latency['median_ms']:.2f} ms, p90 {latency['p90_ms']:.2f} ms "
+              f"(features {stages['features_ms']:.2f} ms, trees {stages['trees_ms']:.2f} ms)", flush=True)
+    load_after = os.getloadavg()
+    at_150 = next((row for row in rows if row["agents"] == 150), None)
+    result = {
+        "what": "gbt predict latency per scene, one CPU thread, synthetic_scene(N, seed=0), every agent predicted",
+        "checkpoint": str(args.checkpoint),
+        "checkpoint_commit": payload.get("git_commit"),
+        "model": model.describe(),
+        "repeats": args.repeats,
+        "warmup": 5,
+        "threads": 1,
+        "rows": rows,
+        "goal_ms_150_agents": GOAL_MS_150,
+        "meets_goal": None if at_150 is None else at_150["median_ms"] < GOAL_MS_150,
+        "load_average_1_5_15_min": {"before": [round(v, 2) for v in load_before],
+                                    "after": [round(v, 2) for v in load_after]},
+        "cpu_count": os.cpu_count(),
+        **provenance(),
+    }
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    with atomic_path(args.out) as temporary:
+        temporary.write_text(json.dumps(result, indent=2) + "\n")
+    print(f"-> {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
