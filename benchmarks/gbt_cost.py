@@ -8,8 +8,11 @@ The model is a fitted checkpoint (the cost depends on its trees, which the file 
 is ``ded.data.synthetic.synthetic_scene(N, seed=0)``, every agent predicted. Latency is
 ``measure_latency`` on one thread (``model(batch)`` under inference mode, the model's ordinary path):
 median and p90 over ``--repeats`` passes after 5 warm-ups. The stages (the feature function, the
-trees, the rest: spline, CV path, padding) are timed the same way, median. The machine's load
-average is recorded before and after: on a busy machine every figure is slower than on an idle one.
+trees; the rest is the spline, the CV path and the padding) are timed the same way, median. The
+machine's load average is recorded before and after: on a busy machine (more runnable threads than
+cores) every wall-clock figure is slower than on an idle one, so the thread's own CPU time per pass
+(``time.thread_time``, median; LightGBM predicts in the calling thread with one thread) is recorded
+beside it: what the pass costs when the core is its own.
 The goal (issue 22): a 150-agent scene in under 10 ms.
 """
 
@@ -51,6 +54,20 @@ def stage_times(model, batch, repeats: int) -> dict[str, float]:
     return {"features_ms": round(statistics.median(features_ms), 3), "trees_ms": round(statistics.median(trees_ms), 3)}
 
 
+def cpu_times(model, batch, repeats: int) -> dict[str, float]:
+    """Median and p90 of the calling thread's CPU milliseconds per ``model(batch)`` pass (one thread)."""
+    times = []
+    with torch.inference_mode():
+        for index in range(repeats + 5):
+            start = time.thread_time()
+            model(batch)
+            if index >= 5:
+                times.append(1000.0 * (time.thread_time() - start))
+    times.sort()
+    return {"cpu_median_ms": round(statistics.median(times), 3),
+            "cpu_p90_ms": round(times[min(len(times) - 1, int(0.9 * len(times)))], 3)}
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--checkpoint", required=True, type=Path, help="a fitted gbt run's best.pt")
@@ -69,10 +86,12 @@ def main(argv: list[str] | None = None) -> int:
         batch = synthetic_scene(agents, seed=0)
         latency = measure_latency(model, batch, threads=1, repeats=args.repeats, warmup=5)
         stages = stage_times(model, batch, args.repeats)
+        cpu = cpu_times(model, batch, args.repeats)
         rows.append({"agents": agents, "median_ms": round(latency["median_ms"], 3), "p90_ms": round(latency["p90_ms"], 3),
-                     "min_ms": round(latency["min_ms"], 3), **stages})
-        print(f"{agents:4d} agents: median {latency['median_ms']:.2f} ms, p90 {latency['p90_ms']:.2f} ms "
-              f"(features {stages['features_ms']:.2f} ms, trees {stages['trees_ms']:.2f} ms)", flush=True)
+                     "min_ms": round(latency["min_ms"], 3), **cpu, **stages})
+        print(f"{agents:4d} agents: median {latency['median_ms']:.2f} ms, p90 {latency['p90_ms']:.2f} ms, CPU "
+              f"{cpu['cpu_median_ms']:.2f} ms (features {stages['features_ms']:.2f} ms, trees {stages['trees_ms']:.2f} ms)",
+              flush=True)
     load_after = os.getloadavg()
     at_150 = next((row for row in rows if row["agents"] == 150), None)
     result = {
@@ -85,7 +104,8 @@ def main(argv: list[str] | None = None) -> int:
         "threads": 1,
         "rows": rows,
         "goal_ms_150_agents": GOAL_MS_150,
-        "meets_goal": None if at_150 is None else at_150["median_ms"] < GOAL_MS_150,
+        "meets_goal_wall_median": None if at_150 is None else at_150["median_ms"] < GOAL_MS_150,
+        "meets_goal_cpu_median": None if at_150 is None else at_150["cpu_median_ms"] < GOAL_MS_150,
         "load_average_1_5_15_min": {"before": [round(v, 2) for v in load_before],
                                     "after": [round(v, 2) for v in load_after]},
         "cpu_count": os.cpu_count(),

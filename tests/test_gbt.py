@@ -252,4 +252,4 @@ def test_cost_benchmark_short_form(tiny_gbt, tmp_path):
     assert module.main(["--checkpoint", str(checkpoint), "--agents", "20", "150", "--repeats", "2", "--out", str(out)]) == 0
     result = json.loads(out.read_text())
     assert [row["agents"] for row in result["rows"]] == [20, 150] and result["threads"] == 1
-    assert result["meets_goal"] in (True, False) and len(result["load_average_1_5_15_min"]["before"]) == 3
+    assert result["meets_goal_wall_median"] in (True, False) and result["rows"][0]["cpu_median_ms"] > 0 and len(result["load_average_1_5_15_min"]["before"]) == 3

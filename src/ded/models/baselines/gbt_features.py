@@ -1,7 +1,10 @@
 """The hand-made features of the `gbt` baseline: the agent's own motion and the road ahead, per agent of a scene.
 
 One vectorised function, ``scene_features``, computes every feature of every agent of a Batch at
-once from pairwise (B, N, N) tensors (no Python loop over agents or scenes). Everything is observed
+once (no Python loop over agents or scenes): the agents of all scenes are sorted once by (scene,
+lane, position along the road), and the leader, the follower and the distance bins of every agent
+are binary searches in that order, with prefix sums for the bins' mean speeds (O(N log N) per scene
+instead of the N x N pairs; the pairwise definition is the test's reference). Everything is observed
 at or before the anchor frame ``f`` (PROTOCOL, scene context): each agent's history and the
 positions and last-step speeds at ``f`` of every agent of the scene, whatever its partition.
 Missing values are NaN (LightGBM treats NaN as missing natively): an empty distance bin, no
@@ -99,59 +102,83 @@ def scene_features(batch: Batch) -> Tensor:
     lateral_shift = torch.where(full, history[:, :, _LAST, 0] - history[:, :, 0, 0], torch.full_like(speed, nan))
     lane = agent_lanes(batch)  # (B, N)
 
-    # pairs [b, i, j]: j seen from i
-    n = batch.num_agents
     present = batch.agent_valid  # (B, N)
-    pair = present[:, :, None] & present[:, None, :] & ~torch.eye(n, dtype=torch.bool, device=present.device)
-    ahead_m = batch.position[:, None, :, 1] - batch.position[:, :, None, 1]  # (B, N, N) y_j - y_i, m
-    lane_offset = lane[:, None, :] - lane[:, :, None]  # (B, N, N) lane_j - lane_i
-    same_lane = pair & (lane_offset == 0)
-    speed_j = speed[:, None, :].expand(-1, n, -1)  # (B, N, N)
-
-    inf = torch.full_like(ahead_m, float("inf"))
-    front = torch.where(same_lane & (ahead_m > 0), ahead_m, inf)  # (B, N, N)
-    leader = front.argmin(dim=-1)  # (B, N)
-    leader_gap = front.gather(-1, leader[..., None])[..., 0]
-    follower_gap = torch.where(same_lane & (ahead_m < 0), -ahead_m, inf).amin(dim=-1)
-    has_leader = torch.isfinite(leader_gap)
-    leader_speed = speed.gather(1, leader)  # (B, N), NaN where the leader's speed is unknown
-    leader_difference = torch.where(has_leader, leader_speed - speed, torch.full_like(speed, nan))
-    leader_gap = torch.where(has_leader, leader_gap, torch.full_like(speed, nan))
-    follower_gap = torch.where(torch.isfinite(follower_gap), follower_gap, torch.full_like(speed, nan))
-
-    bin_means = _binned_relative_speed(ahead_m, lane_offset, pair & ~torch.isnan(speed_j), speed_j, speed)
+    road = _LaneOrder(batch.position[..., 1].double(), lane.double(), speed.double(), present)
+    leader_gap, leader_speed = road.neighbour(ahead=True)
+    follower_gap, _ = road.neighbour(ahead=False)
+    bin_means = road.binned_mean_speed() - speed.double()[..., None]  # (B, N, 15) m/s
     own = torch.stack([speed, velocity[..., 0], acceleration, speed_minus_mean, lateral_shift, lane,
-                       leader_gap, leader_difference, follower_gap], dim=-1)  # (B, N, 9)
-    features = torch.cat([own, bin_means], dim=-1).float()  # (B, N, F)
+                       leader_gap.float(), (leader_speed - speed.double()).float(), follower_gap.float()],
+                      dim=-1)  # (B, N, 9)
+    features = torch.cat([own, bin_means.float()], dim=-1)  # (B, N, F)
     return torch.where(present[..., None], features, torch.full_like(features, nan))
 
 
-def _binned_relative_speed(ahead_m: Tensor, lane_offset: Tensor, usable: Tensor, speed_j: Tensor,
-                           speed: Tensor) -> Tensor:
-    """(B, N, 7 + 4 + 4) m/s: mean speed of the agents in each (lane, distance bin) minus the agent's own.
+class _LaneOrder:
+    """Every agent of a batch sorted by (scene, lane, position along the road): the neighbours ahead
+    and behind and the distance bins of each agent by binary search, O(N log N) per scene.
 
-    ahead_m, lane_offset, usable, speed_j (B, N, N) over pairs [b, i, j]; speed (B, N). Each pair
-    falls into one slot ``lane group * bins + bin`` (lane groups: same, lane - 1, lane + 1), its bin
-    found by counting the edges below dy (what ``torch.bucketize`` computes, several times faster for
-    8 edges on a CPU), and is summed there by one ``scatter_add_``; pairs outside every bin go to a
-    discarded last slot.
+    The sort key is ``scene * 1e9 + lane * 1e5 + y`` in float64 (y relative to the scene's origin,
+    always within +-5e4 m; lanes within +-1e4), so one sorted vector holds every scene and lane,
+    and a query ``key_i + d`` finds the agents of i's lane up to d metres ahead. Bins are
+    (low, high] along the road, as the pairwise definition ``low < y_j - y_i <= high``: agent i itself
+    (dy = 0) is in none of them. Padding gets an infinite key and sorts last, never matched.
+
+    Args:
+        y_m: (B, N) position along the road relative to the scene origin, m.
+        lane: (B, N) lane numbers.
+        speed: (B, N) longitudinal speed, m/s, NaN where unknown (such agents count as neighbours
+            for the gaps, but not in the bins' means).
+        present: (B, N) bool, False for padding.
     """
-    edges = torch.tensor(OWN_LANE_BINS_M, dtype=ahead_m.dtype, device=ahead_m.device)
-    bins = len(OWN_LANE_BINS_M) - 1
-    bin_index = (ahead_m[..., None] > edges).sum(dim=-1) - 1  # (B, N, N) k where edge_k < dy <= edge_k+1
-    group = torch.full_like(bin_index, -1)
-    group = torch.where(lane_offset == 0, 0, group)
-    group = torch.where(lane_offset == -1, 1, group)
-    group = torch.where(lane_offset == 1, 2, group)
-    in_bin = usable & (group >= 0) & (bin_index >= 0) & (bin_index < bins)
-    discard = 3 * bins
-    slot = torch.where(in_bin, group * bins + bin_index, torch.full_like(bin_index, discard))  # (B, N, N)
-    shape = (*speed.shape, discard + 1)
-    sums = speed.new_zeros(shape).scatter_add_(-1, slot, torch.where(in_bin, speed_j, 0.0))
-    counts = speed.new_zeros(shape).scatter_add_(-1, slot, in_bin.to(speed.dtype))
-    means = (sums / counts)[..., :discard] - speed[..., None]  # (B, N, 21); 0 / 0 = NaN where empty
-    own, minus, plus = means[..., :bins], means[..., bins:bins + ADJACENT_LANE_BINS], means[..., 2 * bins:2 * bins + ADJACENT_LANE_BINS]
-    return torch.cat([own, minus, plus], dim=-1)
+
+    SCENE_SPACING = 1e9
+    LANE_SPACING = 1e5
+
+    def __init__(self, y_m: Tensor, lane: Tensor, speed: Tensor, present: Tensor) -> None:
+        b = y_m.shape[0]
+        self.scene_key = torch.arange(b, dtype=y_m.dtype, device=y_m.device)[:, None] * self.SCENE_SPACING  # (B, 1)
+        self.lane, self.y_m, self.speed = lane, y_m, speed
+        key = torch.where(present, self.scene_key + lane * self.LANE_SPACING + y_m, float("inf"))  # (B, N)
+        self.key = key
+        self.sorted_key, order = key.flatten().sort()  # (B N,)
+        usable = (present & ~speed.isnan()).flatten()[order]
+        zero = self.sorted_key.new_zeros(1)
+        self.count_before = torch.cat([zero, usable.double().cumsum(0)])  # (B N + 1,) usable agents before each slot
+        self.speed_before = torch.cat([zero, torch.where(usable, speed.flatten()[order], 0.0).cumsum(0)])
+        self.sorted_y = y_m.flatten()[order]
+        self.sorted_speed = speed.flatten()[order]
+        self.sorted_lane_key = (self.scene_key.expand_as(key) + lane * self.LANE_SPACING).flatten()[order]
+        self.sorted_lane_key = torch.where(present.flatten()[order], self.sorted_lane_key, float("nan"))
+
+    def neighbour(self, ahead: bool) -> tuple[Tensor, Tensor]:
+        """(B, N) gap (m) to the nearest agent ahead (or behind) in the same lane and that agent's
+        speed (m/s); NaN where there is none."""
+        query = self.key.flatten()
+        slot = (torch.searchsorted(self.sorted_key, query, right=True) if ahead
+                else torch.searchsorted(self.sorted_key, query, right=False) - 1)
+        slot = slot.clamp(0, len(self.sorted_key) - 1)
+        own_lane = (self.scene_key.expand_as(self.key) + self.lane * self.LANE_SPACING).flatten()
+        found = (self.sorted_lane_key[slot] == own_lane) & (self.sorted_key[slot] != query)
+        gap = (self.sorted_y[slot] - self.y_m.flatten()).abs()
+        nan = torch.full_like(gap, float("nan"))
+        shape = self.key.shape
+        return (torch.where(found, gap, nan).reshape(shape),
+                torch.where(found, self.sorted_speed[slot], nan).reshape(shape))
+
+    def binned_mean_speed(self) -> Tensor:
+        """(B, N, 7 + 4 + 4) m/s: the mean speed of the agents in each distance bin ahead, in the own
+        lane (7 bins to 500 m), then lane - 1 and lane + 1 (4 bins to 150 m); NaN where a bin is empty."""
+        edges = torch.tensor(OWN_LANE_BINS_M, dtype=self.key.dtype, device=self.key.device)  # (8,)
+        offsets = torch.tensor([0.0, -1.0, 1.0], dtype=self.key.dtype, device=self.key.device)  # (3,) lane groups
+        base = self.scene_key + self.lane * self.LANE_SPACING + self.y_m  # (B, N), also for padding
+        query = base[..., None, None] + offsets[:, None] * self.LANE_SPACING + edges  # (B, N, 3, 8)
+        slot = torch.searchsorted(self.sorted_key, query.flatten(), right=True).reshape(query.shape)
+        count = self.count_before[slot].diff(dim=-1)  # (B, N, 3, 7) agents in (edge_k, edge_k+1]
+        total = self.speed_before[slot].diff(dim=-1)
+        means = total / count  # 0 / 0 = NaN where empty
+        bins = ADJACENT_LANE_BINS
+        return torch.cat([means[..., 0, :], means[..., 1, :bins], means[..., 2, :bins]], dim=-1)
 
 
 __all__ = ["FEATURE_NAMES", "NUM_FEATURES", "agent_lanes", "scene_features", "step_velocity"]
