@@ -13,8 +13,12 @@ leader, a history too short for a difference.
 Lanes: the Batch carries each agent's ``Lane_ID`` at the anchor frame (-1 where the file has none).
 Where it is unknown the lane is derived from the lateral position in the recording's frame,
 ``floor(x / 3.66 m) + 1`` (NGSIM's 12 ft lanes numbered from the left edge, as ``Lane_ID``), per
-agent, so that a file without lanes still gets lane-wise context. "Lane - 1" is the lane of the
-next lower number, to the left in NGSIM's numbering.
+agent, so that a file without lanes still gets lane-wise context. The two agree closely: on the
+shared partial US-101 csv, where 69 % of the rows have no Lane_ID, the derived lane equals Lane_ID on
+98.6 % of the rows that have one (99 %+ on lanes 1-5, 86 % on the auxiliary lane 6; the ramps, 7 and
+8, are never derived), so agents with and without a Lane_ID are placed in one consistent set of
+lanes. The streaming ``Predictor`` carries no Lane_ID: there every lane is derived. "Lane - 1" is the
+lane of the next lower number, to the left in NGSIM's numbering.
 
 The features, in the order of ``FEATURE_NAMES`` (v is the last-step velocity
 ``(p(f) - p(f - 0.2 s)) / 0.2 s``, the CV rule; "ahead" is along the road, +y):
