@@ -34,12 +34,15 @@ def test_quick_bench_writes_every_table(quick_bench):
     assert text.count("<!-- bench:tiny:begin -->") == 1 and text.count("<!-- bench:tiny:end -->") == 1
     for heading in ("Table I", "Table II", "Table III", "Sampling cost: DDIM at S vs DDPM"):
         assert heading in text
-    for label in ("CV", "CV-Kalman", "V-LSTM", "CS-LSTM", "CS-LSTM(M)", "PECNet-style", "MID-style", "DED (ours)",
+    for label in ("CV", "CV-Kalman", "V-LSTM", "CS-LSTM", "CS-LSTM(M)", "PECNet-style", "MID-style", "GBT (trees, ours)", "DED (ours)",
                   "DED (calibration tuned on val)", "variant 1 (without EP)", "variant 2 (without ED)", "variant 3 (without both)"):
         assert f"| {label} |" in text
     assert "0.32 / 0.83 / 1.59 / 2.46 / 3.52" in text  # the paper's DED row, labelled as the paper's
     assert "paper rel. FLOPs" in text and "`--quick`" in text
     assert "ded bench --data" in text
+    assert "GBT (trees, ours): its size is its" in text  # trees, not parameters, said beside Table II
+    gbt = json.loads((folder / "bench" / "results" / "gbt.json").read_text())
+    assert gbt["result"]["nll"] is not None and gbt["train"]["optimiser_steps"] == 0
     for name in ENTRY_NAMES:
         record = json.loads((folder / "bench" / "results" / f"{name}.json").read_text())
         assert record["result"]["n_targets"] > 0 and len(record["result"]["rmse_m"]) == 5

@@ -241,6 +241,12 @@ def _table_two(records: dict[str, dict], settings: BenchSettings) -> list[str]:
             record["label"], f"{c['parameters']:,}", rel_p, format_flops(c["flops_per_scene"]), rel_f, ddpm,
             f"{latency['median_ms']:.1f} ({latency['p90_ms']:.1f})",
             f"{paper[0]:.2f}" if paper else "-", f"{paper[1]:.2f}" if paper else "-"]) + " |")
+    for record in measured:  # a tree model's size is its trees, and tree traversals are no multiply-accumulates
+        trees = (record["complexity"].get("settings", {}).get("describe") or {}).get("trees")
+        if trees:
+            lines += ["", f"{record['label']}: its size is its {trees:,} trees, not parameters, and its FLOPs count "
+                      "only the tensor operations of its features (the tree traversals are comparisons); its "
+                      "latency includes everything."]
     lines += ["", "FLOPs by top-level submodule:", ""]
     for record in measured:
         c = record["complexity"]

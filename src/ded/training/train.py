@@ -236,7 +236,7 @@ def train(plan: RunPlan, progress: bool = True, hardware: Hardware | None = None
     say(
         f"train: {len(train_set):,} scenes (stride {cfg.train_stride}); val: {len(val_set):,} scenes (stride "
         f"{cfg.val_stride}), where constant velocity scores RMSE {' / '.join(f'{v:.2f}' for v in cv_val_rmse)} m"
-        + (f" and CV-Kalman NLL {nll_bar:.2f} (a checkpoint with a worse val NLL is never selected)"
+        + (f" and CV-Kalman NLL {nll_bar:.2f}" + ("" if fitted else " (a checkpoint with a worse val NLL is never selected)")
            if nll_bar is not None else ""),
         flush=True,
     )
