@@ -7,6 +7,8 @@ import json
 import logging
 import time
 import warnings
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -22,6 +24,7 @@ from ded.errors import DedError
 from ded.evaluation.baselines import build_untrained
 from ded.evaluation.evaluate import score_loader
 from ded.io import atomic_path
+from ded.models.base import TrajectoryModel
 from ded.models.baselines.cv import ConstantVelocity
 from ded.models.checkpoint import load_checkpoint, save_checkpoint
 from ded.models.registry import TRAINED, architecture, build
@@ -127,6 +130,11 @@ class RunPlan:
     init_state: dict | None = None  # the weights a fine-tune starts from
     best_val_rmse_5s: float = float("inf")  # a resumed run's best so far, to beat
 
+    @property
+    def last_checkpoint(self) -> Path:
+        """Lightning's resumable checkpoint of the run (``--resume`` continues from it)."""
+        return self.out / "lightning" / "last.ckpt"
+
 
 def plan_run(
     data: str | Path,
@@ -203,15 +211,71 @@ def train(plan: RunPlan, progress: bool = True, hardware: Hardware | None = None
 
     Returns the training summary that is also written to ``OUT/train-summary.json`` (by rank 0).
     """
-    data, out, run_config, cfg = plan.data, plan.out, plan.config, plan.config.train
     hardware = hardware or Hardware()
     fitted = architecture(plan.architecture).model.fitted  # trees, fitted in one pass (not optimiser steps)
+    _check_and_seed(plan, hardware, fitted)
+    say = print if global_rank() == 0 else (lambda *args, **kwargs: None)  # the launcher's rank (env)
+    data = _load_data(plan, fitted, say)
+    model, statistics = _build_model(plan, data.cache)
+    extra = _provenance(plan, model, data, statistics)
+    if fitted:  # trees: fitted in one pass, no optimiser steps, no Lightning
+        return fit_run(plan, model, data.train_set, data.val_set, extra, say)
+    module = TrajectoryLightning(model, plan.config.train)
+    callbacks = _callbacks(plan, extra, data.nll_bar)
+    trainer = _trainer(plan, hardware, callbacks, progress)
+    _write_run_file(plan, trainer)
+    with _quiet_lightning_warnings():
+        fitting = _fit(plan, hardware, trainer, module, data)
+        if not trainer.is_global_zero:  # rank 0 writes what the run leaves
+            return {"out": str(plan.out), "global_rank": trainer.global_rank}
+        _export_final_weights_unless_selected(plan, trainer, module, callbacks.export_best, data.nll_bar)
+    return _write_summary(plan, hardware, trainer, module, callbacks, extra, fitting)
+
+
+@dataclass(frozen=True)
+class RunData:
+    """What a run trains and selects on: the cache, its train and val scenes, and the bars on val."""
+
+    cache: TrajectoryCache
+    train_set: SceneDataset
+    val_set: SceneDataset
+    cv_val_rmse: list[float]  # constant velocity's val RMSE at 1..5 s (m): the bar to beat
+    nll_bar: float | None  # CV-Kalman's val NLL (the selection rule's bar); None without the rule or a Kalman
+
+
+@dataclass(frozen=True)
+class RunCallbacks:
+    """The Lightning run's callbacks, by name; ``as_list()`` is the order the Trainer gets them in."""
+
+    lightning_checkpoint: ModelCheckpoint  # lightning/best.ckpt and last.ckpt at each validation
+    early_stopping: EarlyStopping
+    export_best: ExportBest  # best.pt, our format; holds the best val RMSE at 5 s so far
+    periodic_checkpoint: PeriodicCheckpoint  # lightning/last.ckpt between validations too
+
+    def as_list(self) -> list[Callback]:
+        return [self.lightning_checkpoint, self.early_stopping, self.export_best, self.periodic_checkpoint]
+
+
+@dataclass(frozen=True)
+class Fitting:
+    """What the fit step hands the summary."""
+
+    started: float  # time.perf_counter() just before fitting (s)
+    loader_workers: int  # per process
+
+
+def _check_and_seed(plan: RunPlan, hardware: Hardware, fitted: bool) -> None:
+    """Refuse a run that cannot go as asked before anything is read, then set the threads and seed everything.
+
+    Takes the plan, where it runs and whether its model is fitted in one pass; returns nothing, raises
+    ``DedError`` (a fitted model resumed, fine-tuned or spread over processes; a global batch that does
+    not divide over the processes; nothing to resume; an ``OUT`` that holds a finished or interrupted run).
+    """
+    cfg, out, last = plan.config.train, plan.out, plan.last_checkpoint
     if fitted and (plan.resume or plan.init_from is not None or hardware.world_size > 1):
         raise DedError(f"{plan.architecture} is fitted in one pass on one process: --resume, --init-from, "
                        "--devices and --num-nodes do not apply to it; start a new run.")
-    per_device_batch = hardware.per_device_batch(cfg.batch_size)
-    say = print if global_rank() == 0 else (lambda *args, **kwargs: None)  # the launcher's rank (env)
-    last = out / "lightning" / "last.ckpt"
+    hardware.per_device_batch(cfg.batch_size)  # raises where the global batch does not divide
     if plan.resume and not last.is_file():
         raise DedError(f"{out}: nothing to resume (no lightning/last.ckpt); start without --resume.")
     if not plan.resume and (out / "best.pt").exists():
@@ -223,12 +287,18 @@ def train(plan: RunPlan, progress: bool = True, hardware: Hardware | None = None
         torch.set_num_threads(cfg.threads)
     L.seed_everything(cfg.seed, workers=True, verbose=False)
 
-    cache = TrajectoryCache.open(data)
+
+def _load_data(plan: RunPlan, fitted: bool, say: Callable[..., None]) -> RunData:
+    """Open the cache, take its strided train and val scenes, score the bars on val (constant velocity's
+    RMSE, CV-Kalman's NLL) and say so. Takes the plan, whether the model is fitted (the message differs)
+    and the rank-0 printer; returns the ``RunData``; raises ``DedError`` where either partition is empty."""
+    cfg = plan.config.train
+    cache = TrajectoryCache.open(plan.data)
     train_set = SceneDataset(cache, "train", stride=cfg.train_stride, max_scenes=cfg.max_train_scenes or None)
     val_set = SceneDataset(cache, "val", stride=cfg.val_stride, max_scenes=cfg.val_max_scenes or None)
     if len(train_set) == 0 or len(val_set) == 0:
         raise DedError(
-            f"{data}: training needs train and val targets; found {len(train_set)} train and "
+            f"{plan.data}: training needs train and val targets; found {len(train_set)} train and "
             f"{len(val_set)} val scenes at strides {cfg.train_stride} / {cfg.val_stride}."
         )
     cv_val_rmse = constant_velocity_rmse(val_set, cfg.batch_size)
@@ -240,45 +310,72 @@ def train(plan: RunPlan, progress: bool = True, hardware: Hardware | None = None
            if nll_bar is not None else ""),
         flush=True,
     )
-    model = build(plan.architecture, run_config.model)
-    if plan.init_state is not None:
-        try:
-            model.load_state_dict(plan.init_state, strict=True)
-        except RuntimeError as error:
-            raise DedError(
-                f"{plan.init_from}: its weights do not fit this run's model config ({str(error).splitlines()[0]}); "
-                "only settings that keep the architecture (regime, calibration, sampler) may change."
-            ) from None
-        kept = model.statistics()
-        statistics = None if kept is None else {"from_checkpoint": str(plan.init_from), **kept}
-    else:
-        statistics = model.fit_statistics(scene_loader(SceneDataset(cache, "train", stride=5), batch_size=32))
-    module = TrajectoryLightning(model, cfg)
-    extra = {
+    return RunData(cache, train_set, val_set, cv_val_rmse, nll_bar)
+
+
+def _build_model(plan: RunPlan, cache: TrajectoryCache) -> tuple[TrajectoryModel, dict | None]:
+    """Build the plan's model and give it its starting point: a fine-tune's weights and statistics
+    (``plan.init_state``), else endpoint statistics fitted on the cache's train partition (stride 5).
+
+    Returns the model and its endpoint statistics for the provenance (None for a model without any);
+    raises ``DedError`` where a fine-tune's weights do not fit the model config.
+    """
+    model = build(plan.architecture, plan.config.model)
+    if plan.init_state is None:
+        return model, model.fit_statistics(scene_loader(SceneDataset(cache, "train", stride=5), batch_size=32))
+    try:
+        model.load_state_dict(plan.init_state, strict=True)
+    except RuntimeError as error:
+        raise DedError(
+            f"{plan.init_from}: its weights do not fit this run's model config ({str(error).splitlines()[0]}); "
+            "only settings that keep the architecture (regime, calibration, sampler) may change."
+        ) from None
+    kept = model.statistics()
+    return model, None if kept is None else {"from_checkpoint": str(plan.init_from), **kept}
+
+
+def _provenance(plan: RunPlan, model: TrajectoryModel, data: RunData, statistics: dict | None) -> dict:
+    """What every run records beside its weights (in ``best.pt`` and the summary): the data, the cache
+    key, the split rule, scene counts, endpoint statistics, parameter count, the bars on val, the fine-tune's source."""
+    meta = data.cache.meta
+    return {
         "architecture": plan.architecture,
-        "data_files": cache.meta["files"], "cache_key": cache.meta["key"], "split_rule": cache.meta["split_rule"],
-        "train_scenes": len(train_set), "val_scenes": len(val_set), "endpoint_statistics": statistics,
+        "data_files": meta["files"], "cache_key": meta["key"], "split_rule": meta["split_rule"],
+        "train_scenes": len(data.train_set), "val_scenes": len(data.val_set), "endpoint_statistics": statistics,
         "parameters": int(sum(p.numel() for p in model.parameters())),
-        "cv_val_rmse_m": cv_val_rmse,
-        "cv_kalman_val_nll": nll_bar,
+        "cv_val_rmse_m": data.cv_val_rmse,
+        "cv_kalman_val_nll": data.nll_bar,
         "init_from": str(plan.init_from) if plan.init_from is not None else None,
     }
-    if fitted:  # trees: fitted in one pass, no optimiser steps, no Lightning
-        return fit_run(plan, model, train_set, val_set, extra, say)
+
+
+def _callbacks(plan: RunPlan, extra: dict, nll_bar: float | None) -> RunCallbacks:
+    """Create ``OUT`` and the run's callbacks: Lightning's checkpoints, early stopping on val RMSE at 5 s,
+    the ``best.pt`` export (under the NLL rule, ``nll_bar``, with ``extra`` as provenance; a resumed
+    run's best so far to beat) and the periodic ``lightning/last.ckpt``. Returns them by name."""
+    cfg, out = plan.config.train, plan.out
     out.mkdir(parents=True, exist_ok=True)
-    callbacks = [
-        ModelCheckpoint(dirpath=out / "lightning", filename="best", monitor=MONITOR, mode="min", save_last=True),
-        EarlyStopping(monitor=MONITOR, mode="min", patience=cfg.patience, check_on_train_epoch_end=False),
-        ExportBest(out / "best.pt", plan.architecture, run_config, extra, best=plan.best_val_rmse_5s,
-                   nll_bar=nll_bar),
-        PeriodicCheckpoint(last, cfg.checkpoint_minutes),
-    ]
+    return RunCallbacks(
+        lightning_checkpoint=ModelCheckpoint(dirpath=out / "lightning", filename="best", monitor=MONITOR, mode="min",
+                                             save_last=True),
+        early_stopping=EarlyStopping(monitor=MONITOR, mode="min", patience=cfg.patience,
+                                     check_on_train_epoch_end=False),
+        export_best=ExportBest(out / "best.pt", plan.architecture, plan.config, extra, best=plan.best_val_rmse_5s,
+                               nll_bar=nll_bar),
+        periodic_checkpoint=PeriodicCheckpoint(plan.last_checkpoint, cfg.checkpoint_minutes),
+    )
+
+
+def _trainer(plan: RunPlan, hardware: Hardware, callbacks: RunCallbacks, progress: bool) -> L.Trainer:
+    """The Lightning Trainer for the plan's budgets and validation schedule, on ``hardware``, with
+    ``callbacks``, the CSV logs (``OUT/logs``; a resumed run's beside the earlier ones) and TensorBoard's."""
+    cfg, out = plan.config.train, plan.out
     # Lightning's start-up chatter (accelerator lines, tips) is not ours to print
     logging.getLogger("lightning.pytorch.utilities.rank_zero").setLevel(logging.WARNING)
     logging.getLogger("lightning.fabric").setLevel(logging.WARNING)
     # a resumed run logs beside the earlier logs (logs/resume-1/metrics.csv, ...), never over them
     log_version = f"resume-{len(list((out / 'logs').glob('resume-*'))) + 1}" if plan.resume else ""
-    trainer = L.Trainer(
+    return L.Trainer(
         max_epochs=cfg.max_epochs,  # with max_steps too, whichever comes first ends the run
         max_steps=cfg.max_steps if cfg.max_steps > 0 else -1,
         max_time=dt.timedelta(minutes=cfg.max_minutes) if cfg.max_minutes > 0 else None,
@@ -286,7 +383,7 @@ def train(plan: RunPlan, progress: bool = True, hardware: Hardware | None = None
         **hardware.trainer_arguments(),
         use_distributed_sampler=False,  # ShardedScenes shards (validation without DistributedSampler's repeats)
         logger=[CSVLogger(out, name="logs", version=log_version), TensorBoardLogger(out, name="tensorboard", version="")],
-        callbacks=callbacks,
+        callbacks=callbacks.as_list(),
         enable_progress_bar=progress,
         enable_model_summary=False,
         num_sanity_val_steps=0,
@@ -295,45 +392,79 @@ def train(plan: RunPlan, progress: bool = True, hardware: Hardware | None = None
         log_every_n_steps=10,
         deterministic=False,
     )
-    if trainer.is_global_zero:  # the launcher's ranks are known once the Trainer exists
-        with atomic_path(out / RUN_FILE) as temporary:
-            temporary.write_text(json.dumps({"architecture": plan.architecture, "config": to_dict(run_config)},
+
+
+def _write_run_file(plan: RunPlan, trainer: L.Trainer) -> None:
+    """Write ``OUT/run.json`` (architecture and config: a run killed before its first ``best.pt`` resumes
+    from it), on rank 0; the launcher's ranks are known once ``trainer`` exists."""
+    if trainer.is_global_zero:
+        with atomic_path(plan.out / RUN_FILE) as temporary:
+            temporary.write_text(json.dumps({"architecture": plan.architecture, "config": to_dict(plan.config)},
                                             indent=2) + "\n")
-    on_gpu = hardware.uses_cuda
-    workers = cfg.num_workers if cfg.num_workers >= 0 else default_workers(on_gpu)
-    scenes = ShardedScenes(train_set, val_set, per_device_batch, workers, cfg.seed, pin_memory=on_gpu)
-    started = time.perf_counter()
+
+
+@contextmanager
+def _quiet_lightning_warnings() -> Iterator[None]:
+    """Lightning's warnings that say nothing about this run (few loader workers, torch's LeafSpec), silenced."""
     with warnings.catch_warnings():
         warnings.filterwarnings("ignore", message=".*does not have many workers.*")
         warnings.filterwarnings("ignore", message=".*LeafSpec.*")
-        trainer.fit(module, datamodule=scenes, ckpt_path=str(last) if plan.resume else None)
-        # the time budget ran out before the first validation, or a step budget ended inside an epoch
-        # (its last steps are validated too, so that the final weights can be selected)
-        inside_an_epoch = cfg.max_steps > 0 and trainer.global_step % max(int(trainer.num_training_batches), 1) != 0
-        if MONITOR not in trainer.callback_metrics or inside_an_epoch:
-            trainer.validate(module, datamodule=scenes, verbose=False)
-        if not trainer.is_global_zero:  # rank 0 writes what the run leaves
-            return {"out": str(out), "global_rank": trainer.global_rank}
-        if not (out / "best.pt").is_file():  # nothing met the rules: the final weights, said so
-            callbacks[2].best = float(trainer.callback_metrics[MONITOR])
-            reason = (f"the budget ended inside the warm-up (step {model.steps})" if not model.final_regime() else
-                      f"no validation had an NLL at most CV-Kalman's ({nll_bar:.2f})")
-            print(f"warning: {reason}; best.pt holds the final weights, not a selection", flush=True)
-            callbacks[2].export(trainer, module, note=f"{reason}: these are the final weights, not a selection")
+        yield
+
+
+def _fit(plan: RunPlan, hardware: Hardware, trainer: L.Trainer, module: TrajectoryLightning,
+         data: RunData) -> Fitting:
+    """Fit ``module`` on this process's share of the scenes (from ``lightning/last.ckpt`` on ``--resume``),
+    and validate the final weights where no validation saw them. Returns when fitting started and the
+    loader workers."""
+    cfg = plan.config.train
+    on_gpu = hardware.uses_cuda
+    workers = cfg.num_workers if cfg.num_workers >= 0 else default_workers(on_gpu)
+    scenes = ShardedScenes(data.train_set, data.val_set, hardware.per_device_batch(cfg.batch_size), workers,
+                           cfg.seed, pin_memory=on_gpu)
+    started = time.perf_counter()
+    trainer.fit(module, datamodule=scenes, ckpt_path=str(plan.last_checkpoint) if plan.resume else None)
+    # the time budget ran out before the first validation, or a step budget ended inside an epoch
+    # (its last steps are validated too, so that the final weights can be selected)
+    inside_an_epoch = cfg.max_steps > 0 and trainer.global_step % max(int(trainer.num_training_batches), 1) != 0
+    if MONITOR not in trainer.callback_metrics or inside_an_epoch:
+        trainer.validate(module, datamodule=scenes, verbose=False)
+    return Fitting(started, workers)
+
+
+def _export_final_weights_unless_selected(plan: RunPlan, trainer: L.Trainer, module: TrajectoryLightning,
+                                          export_best: ExportBest, nll_bar: float | None) -> None:
+    """Where no validation met the selection rules (no ``best.pt``), export the final weights as ``best.pt``,
+    with a warning and a note in the checkpoint saying why they are not a selection. Returns nothing."""
+    if (plan.out / "best.pt").is_file():
+        return
+    model = module.model
+    export_best.best = float(trainer.callback_metrics[MONITOR])
+    reason = (f"the budget ended inside the warm-up (step {model.steps})" if not model.final_regime() else
+              f"no validation had an NLL at most CV-Kalman's ({nll_bar:.2f})")
+    print(f"warning: {reason}; best.pt holds the final weights, not a selection", flush=True)
+    export_best.export(trainer, module, note=f"{reason}: these are the final weights, not a selection")
+
+
+def _write_summary(plan: RunPlan, hardware: Hardware, trainer: L.Trainer, module: TrajectoryLightning,
+                   callbacks: RunCallbacks, extra: dict, fitting: Fitting) -> dict:
+    """Write ``OUT/train-summary.json``: epochs and steps run, the best val RMSE at 5 s, times, whether a
+    budget or early stopping ended the run, the hardware, the provenance ``extra`` and the config. Returns it."""
+    cfg, out = plan.config.train, plan.out
     summary = {
         "out": str(out),
         "best_checkpoint": str(out / "best.pt"),
         "epochs_run": trainer.current_epoch,
         "optimiser_steps": trainer.global_step,
-        "trained_steps": model.steps,  # the weights' own count (a fine-tune continues it)
-        "best_val_rmse_5s_m": callbacks[2].best,
-        "train_seconds": round(time.perf_counter() - started, 1),
+        "trained_steps": module.model.steps,  # the weights' own count (a fine-tune continues it)
+        "best_val_rmse_5s_m": callbacks.export_best.best,
+        "train_seconds": round(time.perf_counter() - fitting.started, 1),
         "val_seconds": round(module.validation_seconds, 1),
-        "hit_time_cap": bool(cfg.max_minutes > 0 and time.perf_counter() - started >= 60.0 * cfg.max_minutes),
-        "stopped_early": bool(callbacks[1].stopped_epoch),
-        "hardware": {**hardware.summary(cfg.batch_size), "loader_workers": workers},
+        "hit_time_cap": bool(cfg.max_minutes > 0 and time.perf_counter() - fitting.started >= 60.0 * cfg.max_minutes),
+        "stopped_early": bool(callbacks.early_stopping.stopped_epoch),
+        "hardware": {**hardware.summary(cfg.batch_size), "loader_workers": fitting.loader_workers},
         **extra,
-        "config": to_dict(run_config),
+        "config": to_dict(plan.config),
     }
     with atomic_path(out / "train-summary.json") as temporary:
         temporary.write_text(json.dumps(summary, indent=2) + "\n")
