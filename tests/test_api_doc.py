@@ -6,7 +6,7 @@ import re
 from pathlib import Path
 
 import pytest
-from test_contract import build
+from helpers import build
 
 from ded.config import to_dict
 from ded.data.cache import TrajectoryCache, prepare

@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from test_contract import small_ded_config
+from helpers import small_ded_config
 
 from ded.errors import DedError
 from ded.evaluation.evaluate import evaluate

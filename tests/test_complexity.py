@@ -6,7 +6,7 @@ from dataclasses import fields
 
 import pytest
 import torch
-from test_contract import small_ded_config
+from helpers import small_ded_config
 from torch import nn
 
 from ded.data.batch import Batch

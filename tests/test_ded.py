@@ -8,7 +8,7 @@ from dataclasses import replace
 import pandas as pd
 import pytest
 import torch
-from test_contract import small_ded_config
+from helpers import small_ded_config
 
 from ded.cli import main
 from ded.config import load_config, to_dict

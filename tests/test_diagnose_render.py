@@ -7,7 +7,7 @@ import math
 from pathlib import Path
 
 import torch
-from test_contract import small_ded_config
+from helpers import small_ded_config
 
 from ded.cli import main
 from ded.config import to_dict

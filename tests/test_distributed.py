@@ -17,6 +17,7 @@ from ded.data.scenes import SceneDataset, ShardSampler, scene_loader
 from ded.errors import DedError
 from ded.evaluation.metrics import TrajectoryMetrics
 from ded.models.checkpoint import load_model
+from ded.models.registry import ARCHITECTURES
 from ded.training.hardware import Hardware
 
 SMALL = ["--model", "vlstm", "--no-progress", "--accelerator", "cpu",
@@ -98,12 +99,14 @@ def test_two_processes_follow_one_reduce_their_metrics_write_once_and_resume(tin
         assert abs(a - b) <= 0.15 * a, (curve_one, curve_two)
 
 
-@pytest.mark.parametrize("model", ["vlstm", "cslstm", "cslstm-m", "pecnet", "mid", "ded"])
+# every model trained by optimiser steps (a fitted one, gbt, has no precision to mix)
+GRADIENT_TRAINED = [name for name, a in ARCHITECTURES.items() if a.trained and not a.model.fitted]
+
+
+@pytest.mark.parametrize("model", GRADIENT_TRAINED)
 def test_every_model_trains_in_bf16_mixed_precision_and_predicts_in_32_bit(tiny_cache, tmp_path, model):
-    from ded.models.registry import TRAINED
     from ded.training.train import plan_run, train
 
-    assert model in TRAINED
     preset = "ded-demo" if model == "ded" else None
     plan = plan_run(tiny_cache.root, tmp_path / model, model=model, preset=preset,
                     overrides=["train.max_steps=4", "train.val_every_steps=4", "train.max_train_scenes=8",

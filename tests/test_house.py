@@ -8,7 +8,7 @@ import sys
 
 import pytest
 import torch
-from test_contract import TINY, small_ded_config
+from helpers import TINY, small_ded_config
 
 from ded.cli import build_parser
 from ded.config import load_config

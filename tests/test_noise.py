@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
+from helpers import build
 from scipy import stats
-from test_contract import build
 
 from ded.data.scenes import SceneDataset, collate_scenes, scene_loader
 from ded.evaluation.evaluate import evaluate

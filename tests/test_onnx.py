@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 import torch
-from test_contract import build
+from helpers import build
 
 from ded.cli import main
 from ded.config import to_dict

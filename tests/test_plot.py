@@ -7,8 +7,8 @@ import json
 import numpy as np
 import pandas as pd
 import pytest
+from helpers import build
 from PIL import Image
-from test_contract import build
 
 from ded.cli import main
 from ded.config import to_dict

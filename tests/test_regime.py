@@ -7,7 +7,7 @@ from dataclasses import replace
 
 import pytest
 import torch
-from test_contract import small_ded_config
+from helpers import small_ded_config
 
 from ded.cli import main
 from ded.config import to_dict
@@ -306,7 +306,7 @@ def test_a_non_finite_loss_stops_training_and_keeps_the_last_good_checkpoint(tmp
 
 def test_extreme_but_finite_positions_give_finite_predictions(tmp_path, write_txt):
     """Vehicles a million feet down the road (and far across): every model's predictions stay finite."""
-    from test_contract import build
+    from helpers import build
 
     from conftest import straight_vehicle
     from ded.data.cache import TrajectoryCache, prepare

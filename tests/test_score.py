@@ -7,7 +7,7 @@ import json
 import numpy as np
 import pandas as pd
 import pytest
-from test_contract import build
+from helpers import build
 
 from ded.cli import main
 from ded.data.scenes import SceneDataset, scene_loader

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 import pytest
-from test_contract import build
+from helpers import build
 
 from ded.data.cache import TrajectoryCache, prepare
 from ded.data.scenes import SceneDataset, collate_scenes, scene_loader

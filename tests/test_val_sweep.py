@@ -7,7 +7,7 @@ import importlib.util
 import json
 from pathlib import Path
 
-from test_contract import small_ded_config
+from helpers import small_ded_config
 
 from ded.config import to_dict
 from ded.data.scenes import SceneDataset, scene_loader

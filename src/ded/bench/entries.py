@@ -12,7 +12,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
-from ded.models.registry import ARCHITECTURES
+from ded.models.registry import ARCHITECTURES, SAMPLING
 
 
 @dataclass(frozen=True)
@@ -57,7 +57,7 @@ ENTRIES: tuple[Entry, ...] = tuple(
 ENTRY_NAMES = tuple(entry.name for entry in ENTRIES)
 # table II: the paper's relative FLOPs and parameters (DED = 1)
 PAPER_COMPLEXITY = {"ded": (1.0, 1.0), "pecnet": (1.07, 6.12), "mid": (5.61, 2.94)}
-SAMPLING_MODELS = ("ded", "mid")  # the ones scored with DDIM and, on a subsample, with DDPM
+SAMPLING_MODELS = SAMPLING  # the registry's models that sample: scored with DDIM and, on a subsample, with DDPM
 
 
 def entry_named(name: str) -> Entry:

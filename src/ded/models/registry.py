@@ -4,7 +4,7 @@ its preset (``ded/configs/NAME-cpu.yaml``) and one line below."""
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 
 from ded.errors import DedError
 from ded.models.base import TrajectoryModel
@@ -38,6 +38,12 @@ class Architecture:
     def trained(self) -> bool:
         return self.config is not None
 
+    @property
+    def samples(self) -> bool:
+        """Whether the model draws its futures through the shared diffusion sampler (its typed config has
+        a ``diffusion`` block): such a model is scored with DDIM and, on a subsample, with DDPM."""
+        return self.config is not None and any(f.name == "diffusion" for f in fields(self.config))
+
 
 ARCHITECTURES: dict[str, Architecture] = {a.name: a for a in (
     Architecture("cv", "CV", ConstantVelocity),
@@ -52,6 +58,7 @@ ARCHITECTURES: dict[str, Architecture] = {a.name: a for a in (
 )}
 TRAINED = tuple(name for name, a in ARCHITECTURES.items() if a.trained)
 UNTRAINED = tuple(name for name, a in ARCHITECTURES.items() if not a.trained)
+SAMPLING = tuple(name for name, a in ARCHITECTURES.items() if a.samples)
 
 
 def architecture(name: str) -> Architecture:
