@@ -17,7 +17,8 @@ from ded.models.checkpoint import save_checkpoint
 from ded.models.ded import DED
 from ded.training.config import RunConfig
 
-LEGACY = Path(__file__).parents[1] / "benchmarks" / "out" / "sim-v2-ded-diagnose-test.json"
+LEGACY = Path(__file__).parents[1] / "docs" / "outputs" / "sim-v2-ded-diagnose-test.json"
+SWEEP = Path(__file__).parents[1] / "benchmarks" / "out" / "ded-val-sweep-eff.json"
 
 
 def test_diagnose_json_renders_again(tiny_cache, tmp_path, capsys):
@@ -56,7 +57,7 @@ def test_a_json_of_an_earlier_commit_renders_with_the_rows_named_as_they_are(cap
     assert "root mean square at 5 s" in out and "minFDE@6" not in out  # its row was an RMS, named so now
     assert main(["diagnose", "--render", str(LEGACY), "--checkpoint", "x.pt"]) == 2
     assert "give it alone" in capsys.readouterr().err
-    assert main(["diagnose", "--render", str(LEGACY.with_name("ded-cost.json"))]) == 2
+    assert main(["diagnose", "--render", str(SWEEP.with_name("ded-cost.json"))]) == 2
     assert "is not a `ded diagnose --json` table" in capsys.readouterr().err
-    assert main(["diagnose", "--render", str(LEGACY.with_name("ded-val-sweep-eff.json"))]) == 0  # nested table
+    assert main(["diagnose", "--render", str(SWEEP)]) == 0  # nested table
     assert "18,016 (lane change 1,199" in capsys.readouterr().out

@@ -8,6 +8,7 @@ from ded.bench.entries import ENTRIES, PAPER_COMPLEXITY, BenchSettings, Entry, e
 from ded.evaluation.flops import format_flops
 from ded.evaluation.paired import VehicleErrors, paired_ranks, verdict_matrix
 from ded.io import atomic_path
+from ded.models.registry import architecture
 
 
 def _cells(values, intervals=None) -> list[str]:
@@ -162,6 +163,12 @@ def _merged_line(records: dict[str, dict], merged: dict[str, Path]) -> str | Non
             + "; ".join(f"{', '.join(labels)} in `{folder}`" for folder, labels in by_folder.items()) + ".\n")
 
 
+def _fitted(record: dict) -> bool:
+    """A row of a model fitted in one pass (trees): it has no optimiser steps or scenes per second."""
+    arch = _entry(record).arch
+    return arch is not None and architecture(arch).model.fitted
+
+
 def _entry(record: dict) -> Entry:
     return entry_named(record["entry"])
 
@@ -187,8 +194,9 @@ def _table_row(record: dict, label: str | None = None, paired: PairedVerdicts | 
     cells = [label or record["label"], *_cells(result["rmse_m"], result["rmse_ci95_m"]), *versus,
              f"{nll:.2f}" if isinstance(nll, (int, float)) else "n/a",
              f"{coverage[-1]:.2f}" if coverage else "n/a",
-             _number(train.get("optimiser_steps", train.get("epochs_run")), ",") + capped,
-             _number(train.get("scenes_seen"), ","), _number(train.get("train_scenes_per_s"), ".1f"),
+             *(["fitted", "-", "-"] if _fitted(record) else [
+                 _number(train.get("optimiser_steps", train.get("epochs_run")), ",") + capped,
+                 _number(train.get("scenes_seen"), ","), _number(train.get("train_scenes_per_s"), ".1f")]),
              _number(train.get("train_seconds"), ".0f"),
              _paper(_entry(record).paper)]
     return "| " + " | ".join(cells) + " |"
