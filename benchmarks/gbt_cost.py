@@ -19,9 +19,7 @@ The goal (issue 22): a 150-agent scene in under 10 ms.
 from __future__ import annotations
 
 import argparse
-import json
 import os
-import statistics
 import sys
 import time
 from pathlib import Path
@@ -30,10 +28,11 @@ import torch
 
 from ded.data.synthetic import synthetic_scene
 from ded.evaluation.complexity import measure_latency
-from ded.io import atomic_path
+from ded.io import write_result_json
 from ded.models.baselines.gbt_features import scene_features
 from ded.models.checkpoint import load_model
 from ded.provenance import provenance
+from ded.timing import lap, summary_ms, time_repeated
 
 GOAL_MS_150 = 10.0
 
@@ -43,29 +42,20 @@ def stage_times(model, batch, repeats: int) -> dict[str, float]:
     features_ms, trees_ms = [], []
     with torch.inference_mode():
         for index in range(repeats + 5):
-            start = time.perf_counter()
-            features = scene_features(batch)[batch.agent_valid].double().numpy()
-            middle = time.perf_counter()
-            model.knot_residuals(features)
-            end = time.perf_counter()
-            if index >= 5:
-                features_ms.append(1000.0 * (middle - start))
-                trees_ms.append(1000.0 * (end - middle))
-    return {"features_ms": round(statistics.median(features_ms), 3), "trees_ms": round(statistics.median(trees_ms), 3)}
+            kept_features, kept_trees = (features_ms, trees_ms) if index >= 5 else ([], [])  # 5 warm-ups
+            with lap(kept_features):
+                features = scene_features(batch)[batch.agent_valid].double().numpy()
+            with lap(kept_trees):
+                model.knot_residuals(features)
+    return {"features_ms": round(summary_ms(features_ms)["median_ms"], 3),
+            "trees_ms": round(summary_ms(trees_ms)["median_ms"], 3)}
 
 
 def cpu_times(model, batch, repeats: int) -> dict[str, float]:
     """Median and p90 of the calling thread's CPU milliseconds per ``model(batch)`` pass (one thread)."""
-    times = []
     with torch.inference_mode():
-        for index in range(repeats + 5):
-            start = time.thread_time()
-            model(batch)
-            if index >= 5:
-                times.append(1000.0 * (time.thread_time() - start))
-    times.sort()
-    return {"cpu_median_ms": round(statistics.median(times), 3),
-            "cpu_p90_ms": round(times[min(len(times) - 1, int(0.9 * len(times)))], 3)}
+        figures = summary_ms(time_repeated(lambda: model(batch), repeats, warmup=5, clock=time.thread_time))
+    return {"cpu_median_ms": round(figures["median_ms"], 3), "cpu_p90_ms": round(figures["p90_ms"], 3)}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -111,9 +101,7 @@ def main(argv: list[str] | None = None) -> int:
         "cpu_count": os.cpu_count(),
         **provenance(),
     }
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    with atomic_path(args.out) as temporary:
-        temporary.write_text(json.dumps(result, indent=2) + "\n")
+    write_result_json(result, args.out)
     print(f"-> {args.out}")
     return 0
 

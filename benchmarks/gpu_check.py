@@ -88,7 +88,7 @@ def main() -> None:
     parser.add_argument("--work", type=Path, help="working folder (default: a temporary one)")
     parser.add_argument("--out", type=Path, default=Path("benchmarks/out/gpu-check.json"))
     args = parser.parse_args()
-    from ded.evaluation.evaluate import write_result_json
+    from ded.io import write_result_json
 
     with tempfile.TemporaryDirectory() as temporary:
         result = run(args.steps, args.precision, args.agents, args.minutes, args.work or Path(temporary))

@@ -58,7 +58,7 @@ def main() -> None:
     parser.add_argument("--batch-size", type=int, default=16)
     parser.add_argument("--out", type=Path, default=Path("benchmarks/out/inference-throughput.json"))
     args = parser.parse_args()
-    from ded.evaluation.evaluate import write_result_json
+    from ded.io import write_result_json
 
     result = run(args.cache, args.checkpoint, args.threads, args.stride, args.batch_size)
     write_result_json(result, args.out)

@@ -92,7 +92,7 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--out", type=Path, default=Path("benchmarks/out/loader-throughput.json"))
     args = parser.parse_args()
-    from ded.evaluation.evaluate import write_result_json
+    from ded.io import write_result_json
 
     result = run(args.cache, args.workers, args.batches, args.steps, args.threads)
     write_result_json(result, args.out)

@@ -96,7 +96,7 @@ def main() -> None:
     parser.add_argument("--work", type=Path, default=Path("/tmp/ded-memory-trace"))
     parser.add_argument("--out", type=Path, default=Path("benchmarks/out/memory-trace.json"))
     args = parser.parse_args()
-    from ded.evaluation.evaluate import write_result_json
+    from ded.io import write_result_json
 
     args.work.mkdir(parents=True, exist_ok=True)
     result = run(args.minutes, args.passes, args.stride, not args.no_writer, args.mmap_threshold, args.work)

@@ -103,7 +103,7 @@ def test_output_paths_are_checked_before_the_work(tmp_path, head_txt):
 
 
 def test_non_finite_metrics_are_written_as_null(tmp_path):
-    from ded.evaluation.evaluate import write_result_json
+    from ded.io import write_result_json
 
     write_result_json({"nll": float("inf"), "rmse_m": [1.0, float("nan")]}, tmp_path / "r.json")
     assert json.loads((tmp_path / "r.json").read_text()) == {"nll": None, "rmse_m": [1.0, None]}

@@ -105,6 +105,9 @@ def test_different_targets_are_refused():
     broken = a.to_json() | {"squared_error_sums": [[1.0, 2.0]]}
     with pytest.raises(DedError, match="bad.json: `per_vehicle` holds 10 keys"):
         VehicleErrors.from_json(broken, "bad.json")
+    shuffled = a.to_json() | {"keys": a.to_json()["keys"][::-1]}
+    with pytest.raises(DedError, match="keys must be sorted and unique"):
+        VehicleErrors.from_json(shuffled, "shuffled.json")
     round_trip = VehicleErrors.from_json(json.loads(json.dumps(a.to_json())), "a.json")
     np.testing.assert_array_equal(round_trip.sums, a.sums)
     assert round_trip.targets_sha256 == a.targets_sha256

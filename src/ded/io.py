@@ -37,7 +37,7 @@ def full_disk_error(error: BaseException, folder: Path) -> Exception | None:
         free = f"{shutil.disk_usage(folder).free / 1e6:,.1f} MB free"
     except OSError:
         free = "free space unknown"
-    what = "no space left on the device" if error.errno in _FULL or short else str(error)
+    what = "disk quota exceeded" if error.errno == errno.EDQUOT else "no space left on the device"
     return DedError(f"{folder}: the file system is full ({what}, {free}); nothing was left behind. Free some "
                     "space there or write somewhere else.")
 

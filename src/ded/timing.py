@@ -25,27 +25,32 @@ def summary_ms(times_ms: Sequence[float]) -> dict:
 
 
 @contextlib.contextmanager
-def lap(times_ms: list[float], per: float = 1.0, synchronize: Callable[[], None] | None = None) -> Iterator[None]:
-    """Append the block's wall-clock milliseconds (divided by ``per``) to ``times_ms``; ``synchronize``
-    (``torch.cuda.synchronize``) is called before the clock starts and before it stops."""
+def lap(times_ms: list[float], per: float = 1.0, synchronize: Callable[[], None] | None = None,
+        clock: Callable[[], float] | None = None) -> Iterator[None]:
+    """Append the block's milliseconds (divided by ``per``) to ``times_ms``: wall-clock time, or ``clock``'s
+    (``time.thread_time`` for the calling thread's CPU time); ``synchronize`` (``torch.cuda.synchronize``)
+    is called before the clock starts and before it stops."""
+    now = clock or time.perf_counter
     if synchronize is not None:
         synchronize()
-    began = time.perf_counter()
+    began = now()
     yield
     if synchronize is not None:
         synchronize()
-    times_ms.append(1000.0 * (time.perf_counter() - began) / per)
+    times_ms.append(1000.0 * (now() - began) / per)
 
 
 def time_repeated(function: Callable[[], object], repeats: int, warmup: int = 0, per: float = 1.0,
-                  synchronize: Callable[[], None] | None = None) -> list[float]:
-    """``function()`` run ``warmup`` times untimed, then ``repeats`` times, each timed (ms / ``per``)."""
+                  synchronize: Callable[[], None] | None = None,
+                  clock: Callable[[], float] | None = None) -> list[float]:
+    """``function()`` run ``warmup`` times untimed, then ``repeats`` times, each timed (ms / ``per``, by
+    ``clock`` as in ``lap``)."""
     if repeats < 1 or warmup < 0:
         raise ValueError(f"need repeats >= 1 and warmup >= 0, got {repeats} and {warmup}")
     for _ in range(warmup):
         function()
     times: list[float] = []
     for _ in range(repeats):
-        with lap(times, per, synchronize):
+        with lap(times, per, synchronize, clock):
             function()
     return times

@@ -403,7 +403,8 @@ def run_bench(settings: BenchSettings, log=print) -> dict[str, dict]:
             there = replace(settings, out=folders[name])
             record["result"]["per_vehicle"] = rescored_per_vehicle(record, predictions_path(there, name), settings,
                                                                    cache, log)
-            write_result_json(record, _result_path(there, name))
+            if folders[name] == settings.out:  # a --merge folder is read, never written
+                write_result_json(record, _result_path(settings, name))
     merged = {name: folder for name, folder in folders.items() if folder != settings.out and name in records}
     text = render_tables(records, settings, cache.meta, merged)
     with atomic_path(settings.out / "tables.md") as temporary:
@@ -417,7 +418,7 @@ def rescored_per_vehicle(record: dict, predictions: Path, settings: BenchSetting
     """The per-vehicle errors of a row kept from before they were recorded, from its predictions file
     (scored on the same test targets; checked against the row's own RMSE)."""
     scored = score_predictions(predictions, cache, partition="test", stride=settings.test_stride,
-                               n_boot=settings.bootstrap, seed=settings.seed, count_evaluation=False)
+                               n_boot=1, seed=settings.seed, count_evaluation=False)  # the errors, not an interval
     drift = max(abs(a - b) for a, b in zip(scored["rmse_m"], record["result"]["rmse_m"], strict=True))
     if drift > 1e-3:
         raise DedError(f"{predictions}: scores {scored['rmse_m'][-1]:.4f} m at 5 s, but its row says "

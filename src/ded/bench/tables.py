@@ -115,7 +115,7 @@ def render_tables(records: dict[str, dict], settings: BenchSettings, meta: dict,
     ]
     main = {name: r for name, r in records.items() if r.get("seed", settings.seed) == settings.seed}
     table_one = [r for r in main.values() if r["table"] == "I"]
-    paired = PairedVerdicts(table_one, n_boot=settings.bootstrap)
+    paired = PairedVerdicts(table_one, n_boot=settings.bootstrap, seed=settings.seed)
     cv = next((r["label"] for r in table_one if r["entry"] == "cv" and r["label"] in paired.rows), None)
     for record in table_one:
         lines.append(_table_row(record, paired=paired, cv=cv))
@@ -141,7 +141,8 @@ def render_tables(records: dict[str, dict], settings: BenchSettings, meta: dict,
     table_three = [r for r in main.values() if r["table"] == "III"]
     if table_three:
         rows = ([records["ded"]] if "ded" in records else []) + table_three
-        ablations = PairedVerdicts(rows + [r for r in table_one if r["entry"] == "cv"], n_boot=settings.bootstrap)
+        ablations = PairedVerdicts(rows + [r for r in table_one if r["entry"] == "cv"], n_boot=settings.bootstrap,
+                                    seed=settings.seed)
         ablations.best = min((r["label"] for r in rows if r["label"] in ablations.rows),
                              key=lambda name: ablations.rows[name].rmse[-1], default=None)
         lines += ["#### Table III: ablations (each trained with the same budget)", "", HEADER, RULE]

@@ -32,7 +32,8 @@ def run_demo(args: argparse.Namespace) -> int:
     from ded.data.cache import TrajectoryCache, prepare
     from ded.data.simulator import simulate
     from ded.evaluation.baselines import build_untrained
-    from ded.evaluation.evaluate import evaluate, write_result_json
+    from ded.evaluation.evaluate import evaluate
+    from ded.io import write_result_json
     from ded.models.checkpoint import load_model
     from ded.models.registry import UNTRAINED
     from ded.models.shipped import pretraining_seeds, shipped_card, shipped_checkpoint

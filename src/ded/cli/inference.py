@@ -110,7 +110,8 @@ def add_parsers(commands) -> None:
 def run_evaluate(args: argparse.Namespace) -> int:
     from ded.data.cache import TrajectoryCache
     from ded.evaluation.baselines import build_untrained
-    from ded.evaluation.evaluate import evaluate, format_result, write_result_json
+    from ded.evaluation.evaluate import evaluate, format_result
+    from ded.io import write_result_json
     from ded.models.checkpoint import load_model
 
     check_output_file(args.json, "--json", (".json",))
@@ -138,8 +139,9 @@ def run_evaluate(args: argparse.Namespace) -> int:
 
 def run_score(args: argparse.Namespace) -> int:
     from ded.data.cache import TrajectoryCache
-    from ded.evaluation.evaluate import format_result, write_result_json
+    from ded.evaluation.evaluate import format_result
     from ded.evaluation.score import score_predictions
+    from ded.io import write_result_json
 
     check_output_file(args.json, "--json", (".json",))
     cache = TrajectoryCache.open(args.data)
@@ -157,7 +159,7 @@ def run_score(args: argparse.Namespace) -> int:
 
 def run_compare(args: argparse.Namespace) -> int:
     from ded.evaluation.compare import compare_results, format_comparison, load_side
-    from ded.evaluation.evaluate import write_result_json
+    from ded.io import write_result_json
 
     check_output_file(args.json, "--json", (".json",))
     cache = None
@@ -180,7 +182,7 @@ def run_diagnose(args: argparse.Namespace) -> int:
     from ded.data.scenes import SceneDataset
     from ded.errors import DedError
     from ded.evaluation.diagnostics import diagnose, format_diagnostics
-    from ded.evaluation.evaluate import write_result_json
+    from ded.io import write_result_json
     from ded.models.checkpoint import load_model
 
     if args.render is not None:
@@ -220,8 +222,8 @@ def run_replay(args: argparse.Namespace) -> int:
 
     from ded.data.readers import read_ngsim
     from ded.errors import DedError
-    from ded.evaluation.evaluate import write_result_json
     from ded.evaluation.streaming import Predictor, replay_recording
+    from ded.io import write_result_json
 
     check_output_file(args.json, "--json", (".json",))
     if args.threads:
@@ -257,8 +259,8 @@ def run_replay(args: argparse.Namespace) -> int:
 
 def run_export_model(args: argparse.Namespace) -> int:
     from ded.errors import DedError
-    from ded.evaluation.evaluate import write_result_json
     from ded.evaluation.onnx_export import check_onnx, export_onnx, min_agents
+    from ded.io import write_result_json
     from ded.models.checkpoint import load_model
     from ded.models.shipped import checkpoint_or_shipped
 

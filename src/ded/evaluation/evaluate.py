@@ -18,7 +18,7 @@ from ded.evaluation.bootstrap import rmse_interval
 from ded.evaluation.export import PredictionWriter
 from ded.evaluation.metrics import TrajectoryMetrics, horizon_squared_errors
 from ded.evaluation.paired import VehicleErrors
-from ded.io import atomic_path, release_memory, write_result_json  # noqa: F401 (re-exported: the one writer)
+from ded.io import atomic_path, release_memory
 from ded.models.base import TrajectoryModel
 from ded.provenance import provenance
 

@@ -82,6 +82,8 @@ class VehicleErrors:
         if sums.ndim != 2 or sums.shape != (len(keys), len(HORIZONS_S)) or counts.shape != keys.shape:
             raise DedError(f"{source}: `per_vehicle` holds {len(keys)} keys, sums of shape {sums.shape} and "
                            f"{counts.size} counts; expected V keys, (V, 5) sums and V counts.")
+        if len(keys) and (np.diff(keys) <= 0).any():
+            raise DedError(f"{source}: `per_vehicle` keys must be sorted and unique (as ded writes them).")
         if len(keys) == 0 or (counts < 1).any() or not np.isfinite(sums).all() or (sums < 0).any():
             raise DedError(f"{source}: `per_vehicle` must hold at least one vehicle, positive target counts and "
                            "finite, non-negative squared-error sums.")
@@ -97,6 +99,8 @@ def check_same_targets(a: VehicleErrors, b: VehicleErrors, name_a: str, name_b: 
             f"{name_a} and {name_b} were not scored on the same targets: {len(only_a)} vehicle(s) only in the "
             f"first, {len(only_b)} only in the second ({len(a.keys)} against {len(b.keys)} vehicles); a paired "
             "comparison needs both rows on one cache, partition and anchor stride.")
+    if not np.array_equal(a.keys, b.keys):  # pragma: no cover - equal sets of sorted unique keys are equal
+        raise DedError(f"{name_a} and {name_b}: their vehicles are not in one order.")
     if not np.array_equal(a.counts, b.counts):
         different = int((a.counts != b.counts).sum())
         raise DedError(
@@ -141,15 +145,13 @@ def paired_difference(a: VehicleErrors, b: VehicleErrors, name_a: str = "the fir
                       name_b: str = "the second row", n_boot: int = 1000, seed: int = 0,
                       level: float = 0.95) -> PairedDifference:
     """The paired bootstrap of RMSE(a) - RMSE(b) over the shared test vehicles."""
-    check_same_targets(a, b, name_a, name_b)
-    order_b = np.searchsorted(b.keys, a.keys)  # keys are sorted and equal as sets
-    point, interval = paired_rmse_difference(a.sums, b.sums[order_b], a.counts, n_boot=n_boot, seed=seed,
-                                             level=level)
+    check_same_targets(a, b, name_a, name_b)  # the same sorted vehicles, row for row
+    point, interval = paired_rmse_difference(a.sums, b.sums, a.counts, n_boot=n_boot, seed=seed, level=level)
     return PairedDifference(point, interval, n_boot, seed, level)
 
 
-def verdict_matrix(rows: dict[str, VehicleErrors], n_boot: int = 1000, seed: int = 0,
-                   horizon: int = -1) -> dict[tuple[str, str], PairedDifference]:
+def verdict_matrix(rows: dict[str, VehicleErrors], n_boot: int = 1000,
+                   seed: int = 0) -> dict[tuple[str, str], PairedDifference]:
     """Every ordered pair of distinct rows' paired difference (computed once per unordered pair)."""
     names = list(rows)
     verdicts: dict[tuple[str, str], PairedDifference] = {}
