@@ -47,7 +47,6 @@ class PeriodicCheckpoint(Callback):
         self._last = time.monotonic()
 
 
-# RUN_FILE (ded.training.fit): the run's architecture and config, written when training starts (resumable before best.pt)
 
 
 class ExportBest(Callback):

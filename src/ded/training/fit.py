@@ -26,6 +26,15 @@ from ded.models.checkpoint import save_checkpoint
 RUN_FILE = "run.json"  # the run's architecture and config, written when training starts (resumable before best.pt)
 
 
+def write_run_file(plan) -> None:
+    """Write ``OUT/run.json``: the run's architecture and config (a run killed before its first
+    ``best.pt`` resumes from it). ``plan`` is a ``ded.training.train.RunPlan``."""
+    plan.out.mkdir(parents=True, exist_ok=True)
+    with atomic_path(plan.out / RUN_FILE) as temporary:
+        temporary.write_text(json.dumps({"architecture": plan.architecture, "config": to_dict(plan.config)},
+                                        indent=2) + "\n")
+
+
 def fit_run(plan, model: TrajectoryModel, train_set: SceneDataset, val_set: SceneDataset, extra: dict,
             say: Callable[..., None] = print) -> dict:
     """Fit ``model`` on ``train_set``'s train targets (val for early stopping and the spread), score it
@@ -37,10 +46,7 @@ def fit_run(plan, model: TrajectoryModel, train_set: SceneDataset, val_set: Scen
     cfg, out = plan.config.train, plan.out
     threads = cfg.threads if cfg.threads > 0 else torch.get_num_threads()
     torch.set_num_threads(threads)
-    out.mkdir(parents=True, exist_ok=True)
-    with atomic_path(out / RUN_FILE) as temporary:
-        temporary.write_text(json.dumps({"architecture": plan.architecture, "config": to_dict(plan.config)},
-                                        indent=2) + "\n")
+    write_run_file(plan)
     started = time.perf_counter()
     report = model.fit(scene_loader(train_set, batch_size=cfg.batch_size),
                        scene_loader(val_set, batch_size=cfg.batch_size),

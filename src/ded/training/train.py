@@ -31,7 +31,7 @@ from ded.models.registry import TRAINED, architecture, build
 from ded.training.callbacks import MONITOR, ExportBest, PeriodicCheckpoint
 from ded.training.config import RunConfig, resolve_run_config
 from ded.training.distributed import ShardedScenes
-from ded.training.fit import RUN_FILE, fit_run
+from ded.training.fit import RUN_FILE, fit_run, write_run_file
 from ded.training.hardware import Hardware, global_rank
 from ded.training.module import TrajectoryLightning
 
@@ -317,9 +317,7 @@ def _write_run_file(plan: RunPlan, trainer: L.Trainer) -> None:
     """Write ``OUT/run.json`` (architecture and config: a run killed before its first ``best.pt`` resumes
     from it), on rank 0; the launcher's ranks are known once ``trainer`` exists."""
     if trainer.is_global_zero:
-        with atomic_path(plan.out / RUN_FILE) as temporary:
-            temporary.write_text(json.dumps({"architecture": plan.architecture, "config": to_dict(plan.config)},
-                                            indent=2) + "\n")
+        write_run_file(plan)
 
 
 @contextmanager
