@@ -47,12 +47,12 @@ import numpy as np
 import torch
 
 from ded.data.cache import TrajectoryCache, prepare
+from ded.data.classic_txt import NGSIM_COLUMNS, write_classic_txt
 from ded.data.readers import BENCHMARK_LOCATIONS, Recording, read_ngsim
 from ded.data.scenes import SceneDataset, collate_scenes, scene_loader
-from ded.data.simulator import NGSIM_COLUMNS, write_classic_txt
+from ded.deploy.streaming import Predictor, replay_recording
 from ded.evaluation.complexity import measure_latency
 from ded.evaluation.export import PredictionWriter
-from ded.evaluation.streaming import Predictor, replay_recording
 from ded.io import write_result_json
 from ded.models.base import TrajectoryModel
 from ded.models.checkpoint import load_model

@@ -112,7 +112,7 @@ def _simulated(folder: Path, recordings: int, minutes: float, seed: int, reuse: 
     """``ded simulate``'s recordings; with ``reuse``, those already in ``folder`` under the names it gives
     are kept (a recording depends only on the scenario, the seed, its index and the minutes: the caller
     vouches for the minutes) and only the missing ones are simulated."""
-    from ded.data.simulator import load_scenario, recording_path, simulate
+    from ded.sim.simulator import load_scenario, recording_path, simulate
 
     scenario = load_scenario("us101-like")
     paths = [recording_path(folder, scenario, seed, i) for i in range(recordings)]

@@ -30,13 +30,13 @@ def run(minutes: float, stride: int, every: int, work: Path) -> dict:
 
     from ded.data.cache import TrajectoryCache, prepare
     from ded.data.readers import read_ngsim
-    from ded.data.simulator import simulate
+    from ded.deploy.streaming import Predictor, replay_recording
     from ded.evaluation.predict import predict_cache
-    from ded.evaluation.streaming import Predictor, replay_recording
     from ded.io import MemorySampler
     from ded.models.checkpoint import load_model
     from ded.models.shipped import shipped_checkpoint
     from ded.provenance import provenance
+    from ded.sim.simulator import simulate
 
     torch.set_num_threads(1)
     began = time.perf_counter()

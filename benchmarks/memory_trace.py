@@ -41,12 +41,12 @@ def run(minutes: float, passes: int, stride: int, writer: bool, mmap_threshold: 
 
     from ded.data.cache import TrajectoryCache, prepare
     from ded.data.scenes import SceneDataset, scene_loader
-    from ded.data.simulator import simulate
     from ded.evaluation.predict import predict_cache
     from ded.io import MemorySampler, release_memory
     from ded.models.checkpoint import load_model
     from ded.models.shipped import shipped_checkpoint
     from ded.provenance import provenance
+    from ded.sim.simulator import simulate
 
     torch.set_num_threads(1)
     if mmap_threshold is not None:

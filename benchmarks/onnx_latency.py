@@ -19,7 +19,7 @@ from pathlib import Path
 import torch
 
 from ded.data.synthetic import synthetic_scene
-from ded.evaluation.onnx_export import SceneGraph, export_onnx, scene_inputs
+from ded.deploy.onnx_export import SceneGraph, export_onnx, scene_inputs
 from ded.io import write_result_json
 from ded.models.checkpoint import load_model
 from ded.models.diffusion import SamplerChange

@@ -50,7 +50,7 @@ def main() -> None:
         files = [Path(a) for a in sys.argv[1:]]
         simulated_s = None
         if not files:
-            from ded.data.simulator import simulate
+            from ded.sim.simulator import simulate
 
             started = time.perf_counter()
             files = simulate(work / "sim", recordings=1, minutes=15.0, seed=0)

@@ -33,8 +33,8 @@ import numpy as np
 
 from ded.data.cache import TrajectoryCache
 from ded.data.seeds import EVALUATION_SEED_START, is_evaluation_seed, parse_simulated_name
-from ded.evaluation.baselines import build_untrained
 from ded.evaluation.evaluate import evaluate
+from ded.evaluation.untrained import build_untrained
 from ded.io import atomic_path
 from ded.models.checkpoint import load_checkpoint, load_model, save_checkpoint
 from ded.models.shipped import path_like_strings

@@ -7,7 +7,7 @@ Usage:
 
 The reference is the head file's full-scene stretch (frames 300-577, see the data README); the
 whole partial csv is shown beside it. Each simulated set is pooled over its files and compared
-with the reference (`ded.data.traffic_compare.compare`), target by target.
+with the reference (`ded.sim.traffic_compare.compare`), target by target.
 """
 
 from __future__ import annotations
@@ -21,10 +21,10 @@ from collections.abc import Callable
 from pathlib import Path
 
 from ded.data.readers import read_ngsim
-from ded.data.traffic_compare import TARGETS, compare
-from ded.data.traffic_stats import traffic_statistics
 from ded.io import write_result_json
 from ded.provenance import provenance
+from ded.sim.traffic_compare import TARGETS, compare
+from ded.sim.traffic_stats import traffic_statistics
 
 REPO = Path(__file__).resolve().parents[1]
 SHARED = REPO.parent / "shared" / "data" / "ngsim"

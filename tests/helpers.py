@@ -6,15 +6,15 @@ from __future__ import annotations
 import torch
 
 from ded.config import load_config
-from ded.models.ded import DED
-from ded.models.ded_config import DEDConfig, GuidanceConfig
+from ded.models.ded.config import DEDConfig, GuidanceConfig
+from ded.models.ded.model import DED
 from ded.models.diffusion import DiffusionConfig
 from ded.models.registry import architecture
 
 
 def small_ded_config(**overrides) -> DEDConfig:
     """A DED small enough for unit tests."""
-    from ded.models.ded_config import DecoderConfig, EndpointConfig
+    from ded.models.ded.config import DecoderConfig, EndpointConfig
 
     return DEDConfig(
         num_modes=overrides.pop("num_modes", 3),

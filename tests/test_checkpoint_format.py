@@ -15,8 +15,8 @@ from ded.errors import DedError
 from ded.evaluation.evaluate import evaluate
 from ded.models.base import TrajectoryModel
 from ded.models.checkpoint import FORMAT_VERSION, load_checkpoint, load_model, save_checkpoint
-from ded.models.ded import DED
-from ded.models.ded_config import CalibrationConfig
+from ded.models.ded.config import CalibrationConfig
+from ded.models.ded.model import DED
 from ded.models.diffusion import SamplerChange
 
 FIXTURES = Path(__file__).parent / "data" / "checkpoints-c8276d5"

@@ -15,8 +15,8 @@ from ded.evaluation.complexity import complexity_report, count_parameters, measu
 from ded.evaluation.flops import count_flops, format_flops, rnn_flops
 from ded.models.baselines.mid import MIDConfig, MIDDenoiserConfig, MIDStyle
 from ded.models.baselines.pecnet import PECNetConfig, PECNetStyle
-from ded.models.ded import DED
-from ded.models.ded_config import GuidanceConfig
+from ded.models.ded.config import GuidanceConfig
+from ded.models.ded.model import DED
 from ded.models.diffusion import DiffusionConfig, SamplerChange
 
 

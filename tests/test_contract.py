@@ -7,7 +7,7 @@ import torch
 from helpers import build
 
 from ded.data.scenes import SceneDataset, scene_loader
-from ded.models.ded_config import VARIANTS
+from ded.models.ded.config import VARIANTS
 from ded.models.registry import ARCHITECTURES
 
 MODELS = [name for name in ARCHITECTURES if name != "ded"] + [f"ded:{v}" for v in VARIANTS]

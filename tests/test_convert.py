@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-import ded.data.readers as readers
+import ded.data.readers.ngsim as readers
 from conftest import synthetic_highway
 from ded.cli import main
 from ded.data.cache import TrajectoryCache

@@ -14,10 +14,10 @@ from ded.cli import main
 from ded.config import load_config, to_dict
 from ded.data.scenes import SceneDataset, collate_scenes, scene_loader
 from ded.errors import DedError
-from ded.models.calibration import calibrate
 from ded.models.checkpoint import load_checkpoint, load_model, save_checkpoint
-from ded.models.ded import DED
-from ded.models.ded_config import DEDConfig
+from ded.models.ded.calibration import calibrate
+from ded.models.ded.config import DEDConfig
+from ded.models.ded.model import DED
 from ded.training.config import RunConfig, run_config_schema
 
 
@@ -204,7 +204,7 @@ def overfit(tmp_path_factory):
     """
     from conftest import synthetic_highway
     from ded.data.cache import TrajectoryCache, prepare
-    from ded.models.ded_config import DecoderConfig, EndpointConfig, GuidanceConfig, RegimeConfig
+    from ded.models.ded.config import DecoderConfig, EndpointConfig, GuidanceConfig, RegimeConfig
     from ded.models.diffusion import DiffusionConfig
 
     folder = tmp_path_factory.mktemp("overfit")

@@ -14,7 +14,7 @@ from ded.config import to_dict
 from ded.data.scenes import SceneDataset, scene_loader
 from ded.evaluation.diagnostics import diagnose, format_diagnostics
 from ded.models.checkpoint import save_checkpoint
-from ded.models.ded import DED
+from ded.models.ded.model import DED
 from ded.training.config import RunConfig
 
 LEGACY = Path(__file__).parents[1] / "docs" / "outputs" / "sim-v2-ded-diagnose-test.json"

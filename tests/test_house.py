@@ -14,7 +14,7 @@ from ded.cli import build_parser
 from ded.config import load_config
 from ded.errors import DedError
 from ded.models.baselines.mid import MIDConfig, MIDStyle
-from ded.models.ded import DED
+from ded.models.ded.model import DED
 from ded.models.diffusion import SAMPLER_FIELDS, DiffusionConfig, SamplerChange
 from ded.models.registry import ARCHITECTURES, TRAINED, UNTRAINED
 from ded.models.standardiser import ResidualStandardiser

@@ -9,7 +9,7 @@ from helpers import build
 from ded.cli import main
 from ded.config import to_dict
 from ded.data.scenes import SceneDataset, scene_loader
-from ded.evaluation.onnx_export import SceneGraph, check_onnx, export_onnx, min_agents, scene_inputs
+from ded.deploy.onnx_export import SceneGraph, check_onnx, export_onnx, min_agents, scene_inputs
 from ded.models.checkpoint import save_checkpoint
 from ded.models.noise import KeyedNoise, batch_keys
 from ded.training.config import RunConfig

@@ -92,7 +92,7 @@ def test_calibration_figure(tiny_cache, ded_checkpoint, tmp_path, capsys):
     assert code == 0, err
     assert image_size(out)[0] > 1000
     with pytest.raises(DedError, match="needs a full DED checkpoint"):
-        from ded.evaluation.baselines import build_untrained
+        from ded.evaluation.untrained import build_untrained
 
         plot_calibration(build_untrained("cv", tiny_cache), tiny_cache, tmp_path / "c.png")
 

@@ -159,7 +159,7 @@ def test_line_breaks_as_pandas_ends_lines(write_txt, tmp_path):
 def test_field_count_across_chunk_boundaries(tmp_path, separator):
     """The vectorised count equals a line split whatever the chunk size (fields cut by a chunk end,
     blank lines, CRLF, leading blanks, no final newline), and names the same first bad line."""
-    from ded.data.readers import _check_field_counts
+    from ded.data.readers.text_checks import check_field_counts as _check_field_counts
 
     rng = np.random.default_rng(0)
     lines = []

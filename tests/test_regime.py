@@ -15,8 +15,8 @@ from ded.data.scenes import SceneDataset, scene_loader
 from ded.evaluation.calibration_tuning import tune_calibration
 from ded.evaluation.diagnostics import diagnose
 from ded.models.checkpoint import load_model, save_checkpoint, upgrade
-from ded.models.ded import DED
-from ded.models.ded_config import DecoderConfig, RegimeConfig
+from ded.models.ded.config import DecoderConfig, RegimeConfig
+from ded.models.ded.model import DED
 from ded.models.paths import constant_velocity_path, path_prior
 from ded.training.config import RunConfig
 
@@ -41,7 +41,7 @@ def _randomise_head(model: DED) -> None:
 def test_decoder_priors(attention):
     """With a zero head the mean is the prior: cv ignores the endpoint, anchored passes through it,
     gated goes half way (g = 0.5 at initialisation)."""
-    from ded.models.decoder import TrajectoryDecoder
+    from ded.models.ded.decoder import TrajectoryDecoder
 
     torch.manual_seed(0)
     a, k = 4, 3

@@ -17,8 +17,8 @@ from conftest import synthetic_highway
 from ded.cli import build_parser, main
 from ded.data.cache import TrajectoryCache, prepare
 from ded.data.seeds import EVALUATION_SEED_START, is_evaluation_seed, parse_simulated_name
-from ded.evaluation.baselines import build_untrained
 from ded.evaluation.evaluate import evaluate
+from ded.evaluation.untrained import build_untrained
 from ded.models.checkpoint import load_checkpoint, load_model
 from ded.models.shipped import (
     path_like_strings,

@@ -12,15 +12,12 @@ from omegaconf import OmegaConf
 
 pytest.importorskip("sumo", reason="the simulator needs eclipse-sumo (pip install 'ded[sim]')")
 
+from ded.data.classic_txt import NGSIM_COLUMNS  # noqa: E402
 from ded.data.readers import read_ngsim  # noqa: E402
-from ded.data.simulator import (  # noqa: E402
-    NGSIM_COLUMNS,
-    simulate,
-    smoothed_noise,
-)
-from ded.data.sumo_scenario import load_scenario, scenario_path  # noqa: E402
-from ded.data.traffic_stats import traffic_statistics  # noqa: E402
 from ded.errors import DedError  # noqa: E402
+from ded.sim.scenario import load_scenario, scenario_path  # noqa: E402
+from ded.sim.simulator import simulate, smoothed_noise  # noqa: E402
+from ded.sim.traffic_stats import traffic_statistics  # noqa: E402
 from ded.units import FEET_TO_METRES  # noqa: E402
 
 MINUTES = 2.0  # recorded, after the scenario's warm-up (the queue is in place by then)
@@ -231,7 +228,7 @@ def test_missing_sumo_is_a_user_error(tmp_path, monkeypatch):
 
 
 def test_slow_zone_schedule():
-    from ded.data.sumo_scenario import _slow_zone_xml
+    from ded.sim.sumo_inputs import _slow_zone_xml
 
     scenario = load_scenario("us101-like-v1")  # a constant slow zone
     constant = _slow_zone_xml(scenario, end_s=1140.0)
@@ -267,7 +264,7 @@ def test_a_corpus_of_seeds_and_demand_levels_is_one_call(tmp_path, quick_scenari
     version = load_scenario(quick_scenario).version
     assert sorted(p.name for p in paths) == sorted(
         f"quick-v{version}-seed{s}{d}-rec0.txt" for s in (1, 2) for d in ("-demand0.8", ""))
-    from ded.data.simulator import is_simulated
+    from ded.data.seeds import is_simulated
 
     assert all(is_simulated(p.stem) for p in paths)
     low, high = (len(_read(tmp_path / f"quick-v{version}-seed1{d}-rec0.txt")) for d in ("-demand0.8", ""))
@@ -277,7 +274,7 @@ def test_a_corpus_of_seeds_and_demand_levels_is_one_call(tmp_path, quick_scenari
 
 
 def test_demand_variation_slices_follow_the_sinusoid():
-    from ded.data.sumo_scenario import _routes_xml, demand_slices
+    from ded.sim.sumo_inputs import _routes_xml, demand_slices
 
     scenario = load_scenario("us101-like-v1")
     assert demand_slices(scenario.demand, 600.0, 0.0) == [(0.0, 600.0, None)]

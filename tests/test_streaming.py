@@ -9,8 +9,8 @@ from helpers import build
 
 from ded.data.cache import TrajectoryCache, prepare
 from ded.data.scenes import SceneDataset, collate_scenes, scene_loader
+from ded.deploy.streaming import Predictor, stream_frames
 from ded.errors import DedError
-from ded.evaluation.streaming import Predictor, stream_frames
 from ded.models.baselines.cv import ConstantVelocity
 from ded.units import FEET_TO_METRES
 

@@ -7,8 +7,8 @@ import pytest
 
 from conftest import classic_rows, straight_vehicle, synthetic_highway
 from ded.data.readers import read_ngsim
-from ded.data.traffic_compare import compare
-from ded.data.traffic_stats import SAMPLE_KEYS, traffic_statistics
+from ded.sim.traffic_compare import compare
+from ded.sim.traffic_stats import SAMPLE_KEYS, traffic_statistics
 from ded.units import FEET_TO_METRES
 
 SPEED_FT_S = 50.0  # 5.000 ft a frame: exact in the files' three decimals

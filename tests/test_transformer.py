@@ -6,9 +6,9 @@ import pytest
 import torch
 from torch import nn
 
-from ded.models.decoder import QueryLayer
-from ded.models.ded_config import GuidanceConfig
-from ded.models.guidance import GuidanceExtractor, window_neighbours
+from ded.models.ded.config import GuidanceConfig
+from ded.models.ded.decoder import QueryLayer
+from ded.models.ded.guidance import GuidanceExtractor, window_neighbours
 from ded.models.transformer import Encoder, attention
 
 

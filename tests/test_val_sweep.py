@@ -12,7 +12,7 @@ from helpers import small_ded_config
 from ded.config import to_dict
 from ded.data.scenes import SceneDataset, scene_loader
 from ded.models.checkpoint import save_checkpoint
-from ded.models.ded import DED
+from ded.models.ded.model import DED
 from ded.training.config import RunConfig
 
 BENCHMARK = Path(__file__).resolve().parents[1] / "benchmarks" / "ded_val_sweep.py"

@@ -49,14 +49,14 @@ from ded.data.cache import TrajectoryCache
 from ded.data.seeds import EVALUATION_SEED_START, is_evaluation_seed, parse_simulated_name
 from ded.data.synthetic import synthetic_scene
 from ded.errors import DedError
-from ded.evaluation.baselines import build_untrained
 from ded.evaluation.complexity import complexity_report
 from ded.evaluation.evaluate import evaluate
 from ded.evaluation.flops import count_flops
 from ded.evaluation.score import score_predictions
+from ded.evaluation.untrained import build_untrained
 from ded.io import atomic_path, write_result_json
 from ded.models.checkpoint import load_model, save_checkpoint
-from ded.models.ded_config import CalibrationConfig
+from ded.models.ded.config import CalibrationConfig
 from ded.models.diffusion import SamplerChange
 from ded.models.registry import architecture
 from ded.provenance import provenance

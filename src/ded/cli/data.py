@@ -90,7 +90,7 @@ def run_convert(args: argparse.Namespace) -> int:
 
 
 def run_simulate(args: argparse.Namespace) -> int:
-    from ded.data.simulator import simulate
+    from ded.sim.simulator import simulate
 
     started = time.perf_counter()
     paths = simulate(

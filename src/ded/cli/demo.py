@@ -30,13 +30,13 @@ def add_parsers(commands) -> None:
 
 def run_demo(args: argparse.Namespace) -> int:
     from ded.data.cache import TrajectoryCache, prepare
-    from ded.data.simulator import simulate
-    from ded.evaluation.baselines import build_untrained
     from ded.evaluation.evaluate import evaluate
+    from ded.evaluation.untrained import build_untrained
     from ded.io import write_result_json
     from ded.models.checkpoint import load_model
     from ded.models.registry import UNTRAINED
     from ded.models.shipped import pretraining_seeds, shipped_card, shipped_checkpoint
+    from ded.sim.simulator import simulate
 
     out: Path = args.out
     started = time.perf_counter()

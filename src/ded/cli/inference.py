@@ -109,8 +109,8 @@ def add_parsers(commands) -> None:
 
 def run_evaluate(args: argparse.Namespace) -> int:
     from ded.data.cache import TrajectoryCache
-    from ded.evaluation.baselines import build_untrained
     from ded.evaluation.evaluate import evaluate, format_result
+    from ded.evaluation.untrained import build_untrained
     from ded.io import write_result_json
     from ded.models.checkpoint import load_model
 
@@ -221,8 +221,8 @@ def run_replay(args: argparse.Namespace) -> int:
     import torch
 
     from ded.data.readers import read_ngsim
+    from ded.deploy.streaming import Predictor, replay_recording
     from ded.errors import DedError
-    from ded.evaluation.streaming import Predictor, replay_recording
     from ded.io import write_result_json
 
     check_output_file(args.json, "--json", (".json",))
@@ -258,8 +258,8 @@ def run_replay(args: argparse.Namespace) -> int:
 
 
 def run_export_model(args: argparse.Namespace) -> int:
+    from ded.deploy.onnx_export import check_onnx, export_onnx, min_agents
     from ded.errors import DedError
-    from ded.evaluation.onnx_export import check_onnx, export_onnx, min_agents
     from ded.io import write_result_json
     from ded.models.checkpoint import load_model
     from ded.models.shipped import checkpoint_or_shipped

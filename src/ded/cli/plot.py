@@ -71,7 +71,7 @@ def add_parsers(commands) -> None:
 
 
 def _load(args, cache):
-    from ded.evaluation.baselines import build_untrained
+    from ded.evaluation.untrained import build_untrained
     from ded.models.checkpoint import load_model
     from ded.models.shipped import checkpoint_or_shipped
 

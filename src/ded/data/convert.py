@@ -17,7 +17,13 @@ import pandas as pd
 import pyarrow as pa
 import pyarrow.csv as pacsv
 
-from ded.data.readers import CLASSIC_COLUMNS, REQUIRED, InputFileError, _locate_bad_line, _sniff
+from ded.data.readers.ngsim import (
+    CLASSIC_COLUMNS,
+    REQUIRED,
+    InputFileError,
+    _locate_bad_line,
+    _sniff,
+)
 from ded.io import atomic_path
 
 EXPORT_SPELLING = {"v_Length": "v_length"}  # the public export's header spells these so

@@ -49,3 +49,8 @@ def parse_simulated_name(name: str) -> SimulatedRecording | None:
         return None
     return SimulatedRecording(match["scenario"], int(match["version"]), int(match["seed"]),
                               float(match["demand"]) if match["demand"] else 1.0, int(match["index"]))
+
+
+def is_simulated(recording_name: str) -> bool:
+    """Whether a cache recording was written by `ded simulate` (by the name it gives its files)."""
+    return SIMULATED_NAME.fullmatch(recording_name) is not None

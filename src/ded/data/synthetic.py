@@ -101,7 +101,7 @@ def write_synthetic_recording(
     recordings meant for one csv distinct offsets). With the defaults about 70
     vehicles are on the road at once. Returns the rows written.
     """
-    from ded.data.simulator import NGSIM_COLUMNS, write_classic_txt
+    from ded.data.classic_txt import NGSIM_COLUMNS, write_classic_txt
 
     rng = np.random.default_rng(seed)
     frames = int(round(minutes * 600))

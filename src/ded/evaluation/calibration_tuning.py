@@ -15,8 +15,8 @@ import itertools
 import torch
 
 from ded.data.scenes import SceneDataset, scene_loader
-from ded.models.calibration import calibrate
-from ded.models.ded import DED
+from ded.models.ded.calibration import calibrate
+from ded.models.ded.model import DED
 
 TEMPERATURES = (0.25, 0.5, 1.0, 2.0, 4.0, 8.0)
 LOGIT_WEIGHTS = (0.0, 0.25, 0.5, 1.0, 2.0, 4.0, 16.0)

@@ -26,8 +26,8 @@ from torch import Tensor
 
 from ded.data.scenes import SceneDataset, scene_loader
 from ded.models.baselines.cv import ConstantVelocity
-from ded.models.calibration import calibrate
-from ded.models.ded import DED
+from ded.models.ded.calibration import calibrate
+from ded.models.ded.model import DED
 from ded.units import HORIZON_STEPS
 
 LANE_CHANGE_M = 1.8  # as cslstm's manoeuvre labels (CSLSTMConfig.lane_change_m)

@@ -38,7 +38,7 @@ from ded.config import load_config
 from ded.errors import DedError
 from ded.io import atomic_path
 from ded.models.base import TrajectoryModel
-from ded.models.ded_config import CalibrationConfig
+from ded.models.ded.config import CalibrationConfig
 from ded.models.diffusion import SamplerChange
 from ded.models.registry import architecture, build
 from ded.provenance import provenance

@@ -15,8 +15,8 @@ from ded.models.baselines.gbt import GBTConfig, GradientBoostedTrees
 from ded.models.baselines.mid import MIDConfig, MIDStyle
 from ded.models.baselines.pecnet import PECNetConfig, PECNetStyle
 from ded.models.baselines.vlstm import VanillaLSTM, VLSTMConfig
-from ded.models.ded import DED
-from ded.models.ded_config import DEDConfig
+from ded.models.ded.config import DEDConfig
+from ded.models.ded.model import DED
 
 
 @dataclass(frozen=True)
@@ -24,7 +24,7 @@ class Architecture:
     """How to build one model.
 
     ``config`` is the typed model config of a trained model (None: an untrained baseline, built from
-    the cache's train partition by ``ded.evaluation.baselines.build_untrained``); ``preset`` its default YAML in ``ded/configs``.
+    the cache's train partition by ``ded.evaluation.untrained.build_untrained``); ``preset`` its default YAML in ``ded/configs``.
     """
 
     name: str

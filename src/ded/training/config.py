@@ -21,7 +21,7 @@ from typing import Any
 from omegaconf import OmegaConf
 
 from ded.config import PACKAGE_CONFIGS, load_config, resolve_config_path
-from ded.data.simulator import is_simulated
+from ded.data.seeds import is_simulated
 from ded.errors import DedError
 from ded.models.registry import architecture
 

@@ -21,8 +21,8 @@ from ded.config import to_dict
 from ded.data.cache import TrajectoryCache
 from ded.data.scenes import SceneDataset, default_workers, scene_loader
 from ded.errors import DedError
-from ded.evaluation.baselines import build_untrained
 from ded.evaluation.evaluate import score_loader
+from ded.evaluation.untrained import build_untrained
 from ded.io import atomic_path
 from ded.models.base import TrajectoryModel
 from ded.models.baselines.cv import ConstantVelocity

@@ -15,8 +15,8 @@ import torch
 
 from ded.data.cache import TrajectoryCache
 from ded.errors import DedError
-from ded.models.calibration import calibrate
-from ded.models.ded import DED
+from ded.models.ded.calibration import calibrate
+from ded.models.ded.model import DED
 from ded.units import STEP_DT_S
 from ded.viz.common import STYLE, find_scene, new_figure, save_figure
 

@@ -28,8 +28,8 @@ import torch
 from torch import Tensor, nn
 
 from ded.errors import DedError
-from ded.models.calibration import calibrate
-from ded.models.ded import DED
+from ded.models.ded.calibration import calibrate
+from ded.models.ded.model import DED
 from ded.models.diffusion.density import DENSITY_DTYPE, sample_covariance, scott_factor
 from ded.models.diffusion.samplers import ddim_sample
 from ded.models.features import last_step_velocity, scaled_features

@@ -1,4 +1,4 @@
-"""Distances between two sets of traffic statistics (`ded.data.traffic_stats`), and the targets a
+"""Distances between two sets of traffic statistics (`ded.sim.traffic_stats`), and the targets a
 simulator calibration must meet against real NGSIM.
 
 Measures: percentile statistics by the largest relative difference ``|sim - real| / |real|`` over
@@ -14,7 +14,7 @@ import math
 
 from scipy.stats import wasserstein_distance
 
-from ded.data.traffic_stats import SAMPLE_KEYS
+from ded.sim.traffic_stats import SAMPLE_KEYS
 
 __all__ = ["TARGETS", "compare"]
 

@@ -7,7 +7,7 @@ import math
 import torch
 from torch import Tensor, nn
 
-from ded.models.ded_config import GuidanceConfig
+from ded.models.ded.config import GuidanceConfig
 from ded.models.recurrent import LSTM
 
 

@@ -3,7 +3,7 @@
 Models see positions only, so every statistic here comes from ``Local_X`` / ``Local_Y`` (metres)
 and ``Lane_ID``; the files' own ``v_Vel``, ``v_Acc`` and headway columns are never read. The same
 code measures a real NGSIM file and a simulated recording, which is what makes the numbers
-comparable (`ded.data.traffic_compare.compare` gives the distances and the calibration targets).
+comparable (`ded.sim.traffic_compare.compare` gives the distances and the calibration targets).
 
 A track is a run of consecutive frames of one vehicle; a difference over frames ``f - k .. f`` is
 only taken where all those frames are present (rows are sorted by vehicle, then frame).

@@ -6,7 +6,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from ded.models.ded_config import DecoderConfig
+from ded.models.ded.config import DecoderConfig
 from ded.models.gaussian import gaussian_head
 from ded.models.paths import constant_velocity_endpoint, path_prior
 from ded.models.transformer import HistoryTokens, attention, encoder

@@ -1,7 +1,7 @@
 """`ded simulate`: classic NGSIM `.txt` recordings from SUMO on a US-101-like section.
 
 SUMO (the optional ``eclipse-sumo`` package, extra ``sim``) runs the scenario of
-:mod:`ded.data.sumo_scenario` at 10 steps a second and writes its floating-car data (FCD) as
+:mod:`ded.sim.scenario` at 10 steps a second and writes its floating-car data (FCD) as
 Parquet; everything after that is vectorised numpy: cut to the section and the recorded window,
 split tracks at any gap or jump, number vehicles by entry, NGSIM lanes from positions, smoothed
 position noise, leaders and followers per frame and lane, feet, one atomic write per recording.
@@ -24,25 +24,17 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from ded.data.readers import CLASSIC_COLUMNS
-from ded.data.seeds import SIMULATED_NAME
-from ded.data.sumo_scenario import (
-    V_CLASSES,
-    ScenarioConfig,
-    load_scenario,
-    write_sumo_inputs,
-)
+from ded.data.classic_txt import DECIMALS, write_classic_txt
 from ded.errors import DedError
 from ded.io import atomic_path
+from ded.sim.scenario import V_CLASSES, ScenarioConfig, load_scenario
+from ded.sim.sumo_inputs import write_sumo_inputs
 from ded.units import FEET_TO_METRES, FRAME_DT_S, FRAME_RATE_HZ
 
 __all__ = ["ScenarioConfig", "load_scenario", "simulate", "sumo_binaries"]
 
 log = logging.getLogger(__name__)
 
-NGSIM_COLUMNS = CLASSIC_COLUMNS  # the 18 columns written, in order
-DECIMALS = {"Local_X": 3, "Local_Y": 3, "Global_X": 3, "Global_Y": 3, "v_Length": 1, "v_Width": 1,
-            "v_Vel": 2, "v_Acc": 2, "Space_Headway": 2, "Time_Headway": 2}
 NO_HEADWAY_S = 9999.99  # NGSIM's Time_Headway of a stopped vehicle with a leader
 JUMP_M = 1.0  # a step that far from the kinematics (a teleport) splits a track
 FCD_ATTRIBUTES = "x,y,speed,acceleration,type"
@@ -88,11 +80,6 @@ def recording_path(out_dir: Path, scenario: ScenarioConfig, seed: int, index: in
     level = scenario.demand.level
     demand = "" if level == 1.0 else f"-demand{level:g}"
     return Path(out_dir) / f"{scenario.name}-v{scenario.version}-seed{seed}{demand}-rec{index}.txt"
-
-
-def is_simulated(recording_name: str) -> bool:
-    """Whether a cache recording was written by `ded simulate` (by the name it gives its files)."""
-    return SIMULATED_NAME.fullmatch(recording_name) is not None
 
 
 def simulate(
@@ -340,21 +327,3 @@ def smoothed_noise(rng: np.random.Generator, starts: np.ndarray, n: int, sigma_f
     white = rng.standard_normal(int(lengths.sum() + 2 * radius * len(starts)))
     smooth = np.convolve(white, kernel, mode="same")
     return smooth[padded_start[block] + radius + (np.arange(n) - starts[block])]
-
-
-def write_classic_txt(path: Path, columns: dict[str, np.ndarray]) -> None:
-    """Write the 18 NGSIM columns as space-separated text without a header (pyarrow's C++ writer)."""
-    import pyarrow as pa
-    import pyarrow.csv as pa_csv
-
-    arrays = []
-    for name in NGSIM_COLUMNS:
-        values = columns[name]
-        if name in DECIMALS:
-            values = np.round(values.astype(np.float64), DECIMALS[name]) + 0.0  # + 0.0: no "-0"
-        else:
-            values = values.astype(np.int64)
-        arrays.append(pa.array(values))
-    table = pa.Table.from_arrays(arrays, names=NGSIM_COLUMNS)
-    options = pa_csv.WriteOptions(include_header=False, delimiter=" ", quoting_style="none")
-    pa_csv.write_csv(table, str(path), write_options=options)

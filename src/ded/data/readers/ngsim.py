@@ -1,4 +1,4 @@
-"""Readers for the two NGSIM layouts: classic whitespace `.txt` and modern `.csv` (PROTOCOL section 1).
+"""The reader of the two NGSIM layouts: classic whitespace `.txt` and modern `.csv` (PROTOCOL section 1).
 
 Both are parsed by pandas' C engine (vectorised: a 1.2 M-row recording takes about a second).
 Only when something is wrong does a slow line-by-line scan run, to name the line at fault.
@@ -7,12 +7,13 @@ Only when something is wrong does a slow line-by-line scan run, to name the line
 from __future__ import annotations
 
 import datetime as dt
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 
+from ded.data.readers.recording import Recording
+from ded.data.readers.text_checks import check_field_counts, line_of
 from ded.errors import InputFileError
 from ded.io import release_memory
 from ded.units import FEET_TO_METRES
@@ -26,32 +27,6 @@ REQUIRED = ("Vehicle_ID", "Frame_ID", "Local_X", "Local_Y")
 OPTIONAL = ("Global_Time", "Lane_ID", "Location")
 NUMERIC = ("Vehicle_ID", "Frame_ID", "Local_X", "Local_Y", "Global_Time", "Lane_ID")
 BENCHMARK_LOCATIONS = ("us-101", "i-80")
-
-
-@dataclass
-class Recording:
-    """One NGSIM recording, rows sorted by (vehicle, frame). Coordinates in metres."""
-
-    name: str  # file stem, or "<stem>:<location>-<UTC start>" when a csv holds several
-    source: Path
-    location: str | None  # lower-case Location column value, None if the file has none
-    time_offset_ms: int | None  # Global_Time - 100 * Frame_ID, constant within a recording
-    vehicle_id: np.ndarray  # (R,) int64
-    frame: np.ndarray  # (R,) int64, 10 Hz frame numbers
-    x_m: np.ndarray  # (R,) float64, Local_X (lateral) in metres
-    y_m: np.ndarray  # (R,) float64, Local_Y (longitudinal) in metres
-    lane_id: np.ndarray  # (R,) int64, -1 where unknown
-    has_location_column: bool = False
-    partition: np.ndarray | None = None  # (R,) int8 0 train / 1 val / 2 test fixed by the input
-    # (CS-LSTM .mat files); None: the split rule decides
-
-    @property
-    def num_rows(self) -> int:
-        return len(self.frame)
-
-    @property
-    def num_vehicles(self) -> int:
-        return len(np.unique(self.vehicle_id))
 
 
 def read_ngsim(path: str | Path, locations: tuple[str, ...] | None = None) -> list[Recording]:
@@ -126,7 +101,7 @@ def _read_classic(path: Path, first_line: str) -> pd.DataFrame:
                 f"(column {needed[name] + 1} of the classic 18-column layout) is missing."
             )
     usecols = {name: i for name, i in needed.items() if i < n_fields}
-    lines = _check_field_counts(path, n_fields, separator=r"\s+")  # usecols would not see a ragged row
+    lines = check_field_counts(path, n_fields, separator=r"\s+")  # usecols would not see a ragged row
     ordered = sorted(usecols.items(), key=lambda item: item[1])
     try:
         frame = pd.read_csv(
@@ -163,7 +138,7 @@ def _read_modern(path: Path, first_line: str, locations: tuple[str, ...] | None 
             )
     wanted = {name: by_lower[name.lower()] for name in REQUIRED + OPTIONAL if name.lower() in by_lower}
     if separator == ",":
-        _check_field_counts(path, len(names), separator=",")
+        check_field_counts(path, len(names), separator=",")
     dtypes = {wanted[name]: np.float64 for name in NUMERIC if name in wanted}
     if "Location" in wanted:
         dtypes[wanted["Location"]] = "category"  # a handful of values over millions of rows
@@ -201,82 +176,6 @@ def _read_modern(path: Path, first_line: str, locations: tuple[str, ...] | None 
     frame = pd.DataFrame(data, index=index, copy=False)  # the arrays themselves, not copies
     frame.attrs["rows_read"] = rows_read  # before the location filter
     return frame
-
-
-_SPACE = np.zeros(256, dtype=bool)
-_SPACE[[9, 13, 32]] = True  # what the C parser's whitespace separator skips (a line break apart)
-_BOM = b"\xef\xbb\xbf"
-
-
-def _check_field_counts(path: Path, n_fields: int, separator: str, chunk_bytes: int = 1 << 22) -> int:
-    """Every non-blank line has ``n_fields`` fields (pandas' usecols would ignore a ragged row); returns
-    the number of non-blank lines, which the parse must match.
-
-    Vectorised over the file's bytes, read chunk by chunk into one buffer (not memory-mapped: mapped
-    pages would stay resident and count against prepare's memory). Lines end as pandas' C parser ends
-    them: at LF, CRLF or a lone CR; a leading UTF-8 BOM is no field. With ``separator=","`` a field is
-    what lies between commas (NGSIM csv files hold no quoted commas); otherwise fields are runs of
-    bytes other than space, tab and CR, as ``sep=r"\\s+"`` splits them. Blank lines are skipped, as
-    pandas skips them, and counted in the line numbers.
-    """
-    size = path.stat().st_size
-    by_comma = separator == ","
-    lines_done = 0  # complete lines before the current chunk
-    non_blank = 0
-    previous_end = -1  # global position of the last line break seen
-    marks_before = 0  # field marks (commas, or field starts) between previous_end and the chunk
-    previous_in_field = False  # whether the byte before the chunk belongs to a field
-    buffer = bytearray(min(chunk_bytes, size))
-    with path.open("rb") as handle:
-        for start in range(0, size, chunk_bytes):
-            got = handle.readinto(buffer)
-            if not got:  # the file shrank while being read
-                break
-            chunk = np.frombuffer(buffer, dtype=np.uint8, count=got)
-            last = start + got >= size
-            following = handle.peek(1)[:1] if not last else b""  # the byte after the chunk
-            line_feed = chunk == 10
-            next_is_lf = np.append(line_feed[1:], following == b"\n")
-            newline = line_feed | ((chunk == 13) & ~next_is_lf)  # a CR before an LF is the LF's
-            newlines = np.flatnonzero(newline)
-            if last and not newline[-1]:
-                newlines = np.append(newlines, len(chunk))  # the last line has no line break
-            if by_comma:
-                marks = np.flatnonzero(chunk == 44)
-            else:
-                in_field = ~(_SPACE[chunk] | newline)
-                if start == 0 and bytes(chunk[:3]) == _BOM:
-                    in_field[:3] = False
-                before = np.concatenate(([previous_in_field], in_field[:-1]))
-                marks = np.flatnonzero(in_field & ~before)  # where a field starts
-                previous_in_field = bool(in_field[-1])
-            marks_upto = np.searchsorted(marks, newlines)  # marks in the chunk before each line break
-            per_line = np.diff(marks_upto, prepend=0)
-            per_line[:1] += marks_before
-            ends = newlines + start
-            if by_comma:
-                fields = per_line + 1
-                lengths = np.diff(ends, prepend=previous_end)  # including the line break itself
-                blank = lengths <= 2
-            else:
-                fields = per_line
-                blank = per_line == 0
-            bad = np.flatnonzero((fields != n_fields) & ~blank)
-            if len(bad):
-                kind = "comma-separated fields (as in the header)" if by_comma else (
-                    "whitespace-separated fields (as on the first line)")
-                raise InputFileError(
-                    f"{path}, line {lines_done + int(bad[0]) + 1}: expected {n_fields} {kind}, "
-                    f"found {int(fields[bad[0]])}."
-                )
-            non_blank += int((~blank).sum())
-            if len(newlines):
-                lines_done += len(newlines)
-                previous_end = int(ends[-1])
-                marks_before = len(marks) - int(marks_upto[-1])
-            else:
-                marks_before += len(marks)
-    return non_blank
 
 
 def _locate_bad_line(
@@ -327,20 +226,6 @@ def _locate_bad_line(
     return InputFileError(f"{path}: could not be parsed as NGSIM ({error}).")
 
 
-def _line_of(path: Path, row: int, line_offset: int) -> int:
-    """The physical line number of data row ``row`` (0-based), counting blank lines pandas skipped."""
-    seen = -1
-    with path.open("r", encoding="utf-8", errors="replace") as handle:
-        for number, line in enumerate(handle, start=1):
-            if number < line_offset:
-                continue
-            if line.strip():
-                seen += 1
-                if seen == row:
-                    return number
-    return row + line_offset
-
-
 def _check_values(path: Path, frame: pd.DataFrame, line_offset: int) -> None:
     """Required values present and finite, ids integral."""
     for name in REQUIRED:
@@ -351,7 +236,7 @@ def _check_values(path: Path, frame: pd.DataFrame, line_offset: int) -> None:
         if bad.any():
             row = int(np.flatnonzero(bad)[0])
             shown = "an empty value" if np.isnan(values[row]) else repr(values[row])
-            line = _line_of(path, int(frame.index[row]), line_offset)  # the index: the row's place in the file
+            line = line_of(path, int(frame.index[row]), line_offset)  # the index: the row's place in the file
             kind = "a finite number" if name in ("Local_X", "Local_Y") else "an integer"
             raise InputFileError(
                 f"{path}, line {line}: column {name} holds {shown}; "
@@ -417,8 +302,8 @@ def _split_recordings(path: Path, frame: pd.DataFrame, line_offset: int) -> list
         if len(duplicated):
             first, second = sorted(int(frame.index[order[duplicated[0] + i]]) for i in (0, 1))
             raise InputFileError(
-                f"{path}, lines {_line_of(path, first, line_offset)} and "
-                f"{_line_of(path, second, line_offset)}: vehicle {v[duplicated[0]]} appears twice "
+                f"{path}, lines {line_of(path, first, line_offset)} and "
+                f"{line_of(path, second, line_offset)}: vehicle {v[duplicated[0]]} appears twice "
                 f"at frame {f[duplicated[0]]} ({len(duplicated)} duplicated (Vehicle_ID, Frame_ID) "
                 "pairs in this recording); each vehicle may have one row per frame."
             )

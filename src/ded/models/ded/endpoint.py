@@ -6,7 +6,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from ded.models.ded_config import EndpointConfig
+from ded.models.ded.config import EndpointConfig
 from ded.models.transformer import HistoryTokens, encoder
 
 

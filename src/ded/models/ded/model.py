@@ -14,9 +14,11 @@ from torch import Tensor
 
 from ded.data.batch import Batch
 from ded.models.base import LossTerms, Prediction, TrajectoryModel, scatter_modes
-from ded.models.calibration import calibrate
-from ded.models.decoder import TrajectoryDecoder
-from ded.models.ded_config import DEDConfig
+from ded.models.ded.calibration import calibrate
+from ded.models.ded.config import DEDConfig
+from ded.models.ded.decoder import TrajectoryDecoder
+from ded.models.ded.endpoint import EndpointProposer, winner_takes_all_loss
+from ded.models.ded.guidance import GuidanceExtractor
 from ded.models.diffusion import (
     Denoiser,
     DiffusionConfig,
@@ -24,10 +26,8 @@ from ded.models.diffusion import (
     GaussianKDE,
     SamplerChange,
 )
-from ded.models.endpoint import EndpointProposer, winner_takes_all_loss
 from ded.models.features import last_step_velocity, scaled_features
 from ded.models.gaussian import bivariate_normal_log_prob
-from ded.models.guidance import GuidanceExtractor
 from ded.models.noise import KeyedNoise, batch_keys
 from ded.models.standardiser import ResidualStandardiser
 
