@@ -30,6 +30,11 @@ def small_ded_config(**overrides) -> DEDConfig:
 TINY = {
     "cslstm": {"encoder_hidden": 16, "decoder_hidden": 32, "conv1": 8, "conv2": 4},
     "cslstm-m": {"encoder_hidden": 16, "decoder_hidden": 32, "conv1": 8, "conv2": 4, "manoeuvres": True},
+    "cslstm-ahead": {"encoder_hidden": 16, "decoder_hidden": 32, "conv1": 8, "conv2": 4, "road_context": True},
+    "ded-ahead": {"num_modes": 3, "road_context": True, "guidance": {"hidden": 16, "heads": 2, "max_neighbours": 6},
+                  "diffusion": {"diffusion_steps": 40, "sample_steps": 4, "num_samples": 8, "hidden": 32, "depth": 1},
+                  "endpoint": {"d_model": 16, "heads": 2, "layers": 1, "feedforward": 32},
+                  "decoder": {"d_model": 16, "heads": 2, "layers": 1, "feedforward": 32}},
     "vlstm": {"encoder_hidden": 16, "decoder_hidden": 32},
     "pecnet": {"num_modes": 3, "past_hidden": [32, 16], "decoder_hidden": [32], "predictor_hidden": [32],
                "latent_hidden": [32], "pooling_dim": 16, "pooling_rounds": 1},
@@ -39,7 +44,7 @@ TINY = {
     "gbt": {"num_iterations": 20, "min_data_in_leaf": 5, "num_leaves": 7, "early_stopping_rounds": 5},
 }
 # output layers that start at zero get random weights, so that the outputs are real and non-trivial
-OUTPUT_LAYER = {"cslstm": "out", "cslstm-m": "out", "vlstm": "out", "pecnet": "predictor.2",
+OUTPUT_LAYER = {"cslstm": "out", "cslstm-m": "out", "cslstm-ahead": "out", "vlstm": "out", "pecnet": "predictor.2",
                 "mid": "diffusion.denoiser.out"}
 
 

@@ -8,17 +8,18 @@ import math
 import numpy as np
 import pytest
 import torch
+from random_scenes import random_scene
 
 from ded.cli import main
 from ded.config import load_config
 from ded.data.batch import PARTITION_CODES, SceneItem
+from ded.data.road import LANE_WIDTH_M
 from ded.data.scenes import SceneDataset, collate_scenes, scene_loader
 from ded.errors import DedError
 from ded.models.baselines.gbt import GBTConfig, GradientBoostedTrees, spline_matrix
 from ded.models.baselines.gbt_features import (
     ADJACENT_LANE_BINS,
     FEATURE_NAMES,
-    LANE_WIDTH_M,
     OWN_LANE_BINS_M,
     scene_features,
 )
@@ -29,31 +30,6 @@ TINY = GBTConfig(num_iterations=30, min_data_in_leaf=5, num_leaves=7, early_stop
 
 
 # ----------------------------------------------------------------------------- features
-def random_scene(n: int, seed: int) -> SceneItem:
-    """A random scene: agents on 4 lanes over 600 m, some with short histories, some without a lane id."""
-    rng = np.random.default_rng(seed)
-    lane = rng.integers(1, 5, size=n)
-    y0 = rng.uniform(0.0, 600.0, size=n)
-    x0 = (lane - 0.5) * LANE_WIDTH_M + rng.normal(0.0, 0.3, size=n)
-    speed = rng.uniform(2.0, 30.0, size=n)
-    t = np.arange(-(HISTORY_POINTS - 1), 1) * STEP_DT_S  # (16,)
-    y = y0[:, None] + speed[:, None] * t + rng.normal(0.0, 0.05, size=(n, len(t)))
-    x = x0[:, None] + rng.normal(0.0, 0.05, size=(n, len(t)))
-    points = np.stack([x, y], axis=-1)
-    anchor = points[:, -1]
-    start = np.where(rng.random(n) < 0.3, rng.integers(0, HISTORY_POINTS, size=n), 0)  # short histories
-    valid = np.arange(HISTORY_POINTS)[None, :] >= start[:, None]
-    relative = np.where(valid[..., None], points - anchor[:, None], 0.0).astype(np.float32)
-    lane_id = np.where(rng.random(n) < 0.15, -1, lane)  # some lanes unknown: derived from x
-    return SceneItem(
-        history=relative, history_valid=valid,
-        future=np.zeros((n, FUTURE_POINTS, 2), np.float32), future_valid=np.zeros((n, FUTURE_POINTS), bool),
-        anchor_position=anchor, is_target=np.zeros(n, bool), partition=np.zeros(n, np.int64),
-        lane_id=lane_id.astype(np.int64), vehicle_id=np.arange(n, dtype=np.int64), track=np.arange(n, dtype=np.int64),
-        recording=np.int64(0), frame=np.int64(100),
-    )
-
-
 def reference_features(scene: SceneItem, origin_x: float, position: np.ndarray) -> np.ndarray:
     """The features of every agent, one agent at a time in plain Python: the slow reference."""
     n = scene.num_agents

@@ -82,3 +82,17 @@ def test_export_model_cli(ded_and_batches, tiny_cache, tmp_path, capsys):
     save_checkpoint(tmp_path / "v2.pt", "ded", variant, to_dict(RunConfig(model=variant.config)), {"train": {}})
     assert main(["export-model", "--checkpoint", str(tmp_path / "v2.pt"), "--out", str(tmp_path / "v2.onnx")]) == 2
     assert "needs a full DED" in capsys.readouterr().err
+
+
+def test_a_road_context_model_is_refused_with_the_reason():
+    from helpers import TINY
+
+    from ded.config import load_config
+    from ded.deploy.onnx_export import export_onnx
+    from ded.errors import DedError
+    from ded.models.ded.config import DEDConfig
+    from ded.models.ded.model import DED
+
+    model = DED(load_config(DEDConfig, TINY["ded-ahead"]))
+    with pytest.raises(DedError, match="road context"):
+        export_onnx(model, "unused.onnx")

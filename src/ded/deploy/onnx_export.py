@@ -81,6 +81,10 @@ class SceneGraph(nn.Module):
         cfg = model.config
         if not (cfg.use_ep and cfg.use_ed):
             raise DedError(f"ONNX export needs a full DED (EP and ED); this is {cfg.variant}.")
+        if cfg.road_context:
+            raise DedError("ONNX export takes a scene's histories and positions alone; this model (ded-ahead) also "
+                           "reads the road context from lane ids, which the exported graph has no input for. "
+                           "Serve it with `ded predict` or the streaming Predictor.")
         diffusion = cfg.diffusion
         if diffusion.sampler != "ddim" or diffusion.eta != 0:
             raise DedError("ONNX export unrolls DDIM with eta = 0 (its noise is x_T alone); this model samples "

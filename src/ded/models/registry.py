@@ -51,10 +51,12 @@ ARCHITECTURES: dict[str, Architecture] = {a.name: a for a in (
     Architecture("vlstm", "V-LSTM", VanillaLSTM, VLSTMConfig, "vlstm-cpu"),
     Architecture("cslstm", "CS-LSTM", ConvSocialLSTM, CSLSTMConfig, "cslstm-cpu"),
     Architecture("cslstm-m", "CS-LSTM(M)", ConvSocialLSTM, CSLSTMConfig, "cslstm-m-cpu"),
+    Architecture("cslstm-ahead", "CS-LSTM + road ahead", ConvSocialLSTM, CSLSTMConfig, "cslstm-ahead-cpu"),
     Architecture("pecnet", "PECNet-style", PECNetStyle, PECNetConfig, "pecnet-cpu"),
     Architecture("mid", "MID-style", MIDStyle, MIDConfig, "mid-cpu"),
     Architecture("gbt", "GBT (trees, ours)", GradientBoostedTrees, GBTConfig, "gbt-cpu"),
     Architecture("ded", "DED (ours)", DED, DEDConfig, "ded-cpu"),
+    Architecture("ded-ahead", "DED + road ahead (ours)", DED, DEDConfig, "ded-ahead-cpu"),
 )}
 TRAINED = tuple(name for name, a in ARCHITECTURES.items() if a.trained)
 UNTRAINED = tuple(name for name, a in ARCHITECTURES.items() if not a.trained)

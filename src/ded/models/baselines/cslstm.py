@@ -23,6 +23,7 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from ded.data.batch import Batch
+from ded.data.road import ROAD_CONTEXT_DIM, road_context
 from ded.models.base import LossTerms, Prediction, scatter_modes
 from ded.models.baselines.lstm_gaussian import LSTMBaselineConfig, LSTMGaussianBaseline
 from ded.models.features import scaled_features
@@ -46,6 +47,9 @@ class CSLSTMConfig(LSTMBaselineConfig):
     # histories included, each history relative to its own agent) or "authors" (as their code: one
     # vehicle a cell, the nearest; a full 3 s history required; histories relative to the target)
     neighbours: str = "positions"
+    # the road ahead and behind, lane by lane to 250 m (``ded.data.road``), embedded beside the own encoding
+    # and the social tensor: the `cslstm-ahead` entry; off is the authors' model
+    road_context: bool = False
 
     def __post_init__(self) -> None:
         if self.neighbours not in ("positions", "authors"):
@@ -118,7 +122,7 @@ class ConvSocialLSTM(LSTMGaussianBaseline):
 
     def __init__(self, config: CSLSTMConfig) -> None:
         super().__init__(config)
-        self.name = "cslstm-m" if config.manoeuvres else "cslstm"
+        self.name = ("cslstm-m" if config.manoeuvres else "cslstm") + ("-ahead" if config.road_context else "")
         self.most_likely = "the manoeuvre with the highest predicted probability" if config.manoeuvres else "one mode"
         extra = LATERAL + LONGITUDINAL if config.manoeuvres else 0
         self.dynamics = nn.Sequential(nn.Linear(config.encoder_hidden, config.dynamics), nn.LeakyReLU(0.1))
@@ -128,14 +132,18 @@ class ConvSocialLSTM(LSTMGaussianBaseline):
             nn.MaxPool2d((2, 1), padding=(1, 0)),  # -> (5, 1)
         )
         social_dim = config.conv2 * 5
-        self.decoder = LSTM(config.dynamics + social_dim + extra, config.decoder_hidden, batch_first=True)
+        road_dim = config.dynamics if config.road_context else 0
+        self.road = nn.Sequential(nn.Linear(ROAD_CONTEXT_DIM, road_dim), nn.LeakyReLU(0.1)) if road_dim else None
+        width = config.dynamics + social_dim + road_dim
+        self.decoder = LSTM(width + extra, config.decoder_hidden, batch_first=True)
         if config.manoeuvres:
-            self.lateral = nn.Linear(config.dynamics + social_dim, LATERAL)
-            self.longitudinal = nn.Linear(config.dynamics + social_dim, LONGITUDINAL)
+            self.lateral = nn.Linear(width, LATERAL)
+            self.longitudinal = nn.Linear(width, LONGITUDINAL)
         self._init_output()
 
     def context(self, batch: Batch, select: Tensor) -> Tensor:
-        """(A, dynamics + 80): own encoding and social tensor of the agents where ``select`` (B, N)."""
+        """(A, dynamics + 80 [+ dynamics]): own encoding, social tensor [and road context] of the agents
+        where ``select`` (B, N)."""
         cfg = self.config
         b, n = batch.agent_valid.shape
         features = scaled_features(batch.history, batch.history_valid, tuple(cfg.feature_scales))
@@ -151,7 +159,10 @@ class ConvSocialLSTM(LSTMGaussianBaseline):
             grid.scatter_add_(1, slot[..., None].expand(-1, -1, encoding.shape[-1]), encoding[owner])
         social = grid[:, :-1].reshape(a, GRID_ROWS, GRID_COLUMNS, -1).permute(0, 3, 1, 2)  # (A, 64, 13, 3)
         social = self.social(social).flatten(1)  # (A, 80)
-        return torch.cat([self.dynamics(encoding[select]), social], dim=-1)
+        parts = [self.dynamics(encoding[select]), social]
+        if self.road is not None:
+            parts.append(self.road(road_context(batch)[select]))
+        return torch.cat(parts, dim=-1)
 
     def _authors_grid(self, grid: Tensor, batch: Batch, select: Tensor, owner: Tensor, cells: Tensor,
                       features: Tensor) -> None:

@@ -150,6 +150,9 @@ class DEDConfig:
     decoder: DecoderConfig = field(default_factory=DecoderConfig)
     calibration: CalibrationConfig = field(default_factory=CalibrationConfig)
     regime: RegimeConfig = field(default_factory=RegimeConfig)
+    # the road ahead and behind each agent, lane by lane to 250 m (``ded.data.road``), read by GE (added
+    # to its graph attention's output) and by EP (one more token): the `ded-ahead` entry; off is the paper's model
+    road_context: bool = False
 
     def __post_init__(self) -> None:
         if self.variant not in VARIANTS:

@@ -47,9 +47,11 @@ class GuidanceExtractor(nn.Module):
     Args:
         config: the GE settings.
         feature_dim: features per history point (7: position, velocity, acceleration, valid flag).
+        context_dim: road-context numbers per agent (``ded.data.road``), embedded and added to the
+            graph attention's output; 0 for none (the paper's GE).
     """
 
-    def __init__(self, config: GuidanceConfig, feature_dim: int = 7) -> None:
+    def __init__(self, config: GuidanceConfig, feature_dim: int = 7, context_dim: int = 0) -> None:
         super().__init__()
         if config.hidden % config.heads:
             raise ValueError(f"guidance.hidden ({config.hidden}) must be divisible by guidance.heads ({config.heads})")
@@ -61,6 +63,7 @@ class GuidanceExtractor(nn.Module):
         self.key = nn.Linear(hidden, hidden)
         self.value = nn.Linear(hidden, hidden)
         self.out = nn.Linear(hidden, hidden)
+        self.road = nn.Sequential(nn.Linear(context_dim, hidden), nn.SiLU(), nn.Linear(hidden, hidden)) if context_dim else None
         self.register_buffer(
             "relative_scale", torch.tensor(list(config.relative_position_scale_m) * 2, dtype=torch.float32),
             persistent=False,
@@ -77,7 +80,8 @@ class GuidanceExtractor(nn.Module):
         return hidden[-1].reshape(*lead, -1)
 
     def forward(
-        self, features: Tensor, position: Tensor, velocity: Tensor, agent_valid: Tensor
+        self, features: Tensor, position: Tensor, velocity: Tensor, agent_valid: Tensor,
+        context: Tensor | None = None,
     ) -> tuple[Tensor, Tensor]:
         """Guidance of every agent.
 
@@ -86,6 +90,7 @@ class GuidanceExtractor(nn.Module):
             position: (B, N, 2) anchor positions in the scene frame, m.
             velocity: (B, N, 2) last-step velocity, m/s.
             agent_valid: (B, N) bool.
+            context: (B, N, C) road context, required when GE was built with ``context_dim``.
 
         Returns:
             gi (B, N, 2H) and the neighbour validity (B, N, J) used (for inspection and tests).
@@ -118,4 +123,8 @@ class GuidanceExtractor(nn.Module):
         weights = torch.softmax(scores.masked_fill(~has_neighbour[..., None, None], 0.0), dim=2)
         spat = (weights[..., None] * v).sum(dim=2).reshape(b, n, -1)  # (B, N, H)
         spat = torch.where(has_neighbour[..., None], self.out(spat), torch.zeros_like(spat))
+        if self.road is not None:
+            if context is None:
+                raise ValueError("this GE reads the road context; pass context (B, N, C)")
+            spat = spat + self.road(context)
         return torch.cat([temp, spat], dim=-1), valid

@@ -13,6 +13,7 @@ import torch.nn.functional as F
 from torch import Tensor
 
 from ded.data.batch import Batch
+from ded.data.road import ROAD_CONTEXT_DIM, road_context
 from ded.models.base import LossTerms, Prediction, TrajectoryModel, scatter_modes
 from ded.models.ded.calibration import calibrate
 from ded.models.ded.config import DEDConfig
@@ -41,6 +42,7 @@ class AgentInputs:
     velocity: Tensor  # (A, 2) last-step velocity, m/s
     guidance: Tensor  # (A, G) gi
     noise: KeyedNoise | None = None  # the agents' keyed sampling noise (inference), else the global generator
+    context: Tensor | None = None  # (A, C) road context (`ded-ahead`), None for the paper's model
 
 
 @dataclass
@@ -77,14 +79,16 @@ class DED(TrajectoryModel):
     def __init__(self, config: DEDConfig) -> None:
         super().__init__()
         self.config = config
-        self.guidance = GuidanceExtractor(config.guidance)
+        context_dim = ROAD_CONTEXT_DIM if config.road_context else 0
+        self.guidance = GuidanceExtractor(config.guidance, context_dim=context_dim)
         g = self.guidance.output_dim
         d = config.diffusion
         self.diffusion = GaussianDiffusion(
             d, Denoiser(g, hidden=d.hidden, depth=d.depth, conditioning=d.conditioning, step_embedding=d.step_embedding),
             event_shape=(2,),
         ) if config.use_ed else None
-        self.proposer = EndpointProposer(config.endpoint, config.num_modes) if config.use_ep else None
+        self.proposer = (EndpointProposer(config.endpoint, config.num_modes, context_dim=context_dim)
+                         if config.use_ep else None)
         use_endpoint = config.use_ep or config.use_ed
         self.decoder = TrajectoryDecoder(config.decoder, g, use_endpoint=use_endpoint)
         # the endpoint representation (CV residual by default), standardised by train statistics
@@ -94,6 +98,8 @@ class DED(TrajectoryModel):
         if not config.variant == "full":
             self.name = f"ded-{config.variant}"
             self.most_likely = "one mode" if self.num_modes == 1 else "the mode of highest probability"
+        if config.road_context:
+            self.name = f"{self.name}-ahead"
 
     def final_regime(self) -> bool:
         return self.steps >= self.config.regime.mse_warmup_steps
@@ -130,9 +136,11 @@ class DED(TrajectoryModel):
         """GE over every agent of the scenes, then the selected agents (B, N) bool flattened (with their
         keyed noise when ``noise_seed`` is given)."""
         features, position, velocity, agent_valid = self.guidance_inputs(batch)
-        guidance, _ = self.guidance(features, position, velocity, agent_valid)
+        context = road_context(batch) if self.config.road_context else None
+        guidance, _ = self.guidance(features, position, velocity, agent_valid, context)
         noise = None if noise_seed is None else KeyedNoise(batch_keys(batch, noise_seed)[select])
-        return AgentInputs(features[select], batch.history_valid[select], velocity[select], guidance[select], noise)
+        return AgentInputs(features[select], batch.history_valid[select], velocity[select], guidance[select], noise,
+                           None if context is None else context[select])
 
     @torch.no_grad()
     def endpoint_proposals(self, batch: Batch) -> Tensor:
@@ -140,7 +148,8 @@ class DED(TrajectoryModel):
         if self.proposer is None:
             raise ValueError(f"the {self.config.variant} model has no EP module")
         features, _, velocity, agent_valid = self.guidance_inputs(batch)
-        proposals, _ = self.proposer(features[agent_valid], batch.history_valid[agent_valid])
+        context = road_context(batch)[agent_valid] if self.config.road_context else None
+        proposals, _ = self.proposer(features[agent_valid], batch.history_valid[agent_valid], context)
         out = proposals.new_zeros(*agent_valid.shape, *proposals.shape[1:])
         out[agent_valid] = self.decode_endpoint(proposals, velocity[agent_valid])
         return out
@@ -163,7 +172,7 @@ class DED(TrajectoryModel):
 
     def calibration_view(self, inputs: AgentInputs) -> CalibrationView:
         """Everything the full model's calibration reads, with ED's density itself (for figures)."""
-        proposals, logits = self.proposer(inputs.features, inputs.valid)  # (A, K, 2), (A, K)
+        proposals, logits = self.proposer(inputs.features, inputs.valid, inputs.context)  # (A, K, 2), (A, K)
         endpoints = self.decode_endpoint(proposals, inputs.velocity)
         samples, density = self.sample_density(inputs)
         return CalibrationView(endpoints, logits, -density.log_prob(endpoints), samples, density)
@@ -183,7 +192,7 @@ class DED(TrajectoryModel):
             endpoints, logits, nll, _ = self.scored_proposals(inputs)
             probs = calibrate(nll, logits, cfg.calibration.temperature, cfg.calibration.logit_weight)
         elif cfg.use_ep:  # variant 2: EP alone
-            proposals, logits = self.proposer(inputs.features, inputs.valid)
+            proposals, logits = self.proposer(inputs.features, inputs.valid, inputs.context)
             endpoints = self.decode_endpoint(proposals, inputs.velocity)
             probs = torch.softmax(logits, dim=-1)
         else:  # variant 1: the K highest-density ED samples (so at least K of them)
@@ -229,7 +238,9 @@ class DED(TrajectoryModel):
             loss_ed = self.diffusion.loss(target, self._guidance_for("ed", inputs.guidance))
         if cfg.use_ep:
             ep_inputs = inputs.features if "ep" not in regime.stop_gradient else inputs.features.detach()
-            proposals, logits = self.proposer(ep_inputs, inputs.valid)
+            ep_context = inputs.context if inputs.context is None or "ep" not in regime.stop_gradient else (
+                inputs.context.detach())
+            proposals, logits = self.proposer(ep_inputs, inputs.valid, ep_context)
             loss_ep, _ = winner_takes_all_loss(proposals, logits, target, cfg.endpoint.ce_weight)
 
         condition, own_share = None, zero
@@ -275,7 +286,8 @@ class DED(TrajectoryModel):
         mode (dropout off) with the training-time sampler, detached."""
         regime = self.config.regime
         subset = AgentInputs(inputs.features[rows].detach(), inputs.valid[rows], inputs.velocity[rows].detach(),
-                             inputs.guidance[rows].detach())
+                             inputs.guidance[rows].detach(),
+                             context=None if inputs.context is None else inputs.context[rows].detach())
         modules = [m for m in (self.proposer, self.diffusion) if m is not None]
         states = [m.training for m in modules]
         for m in modules:
@@ -296,6 +308,7 @@ class DED(TrajectoryModel):
         """What is printed beside a result: variant, K, sampler, endpoint statistics."""
         return {
             "variant": self.config.variant,
+            "road_context": self.config.road_context,
             "k": self.num_modes,
             "sampler": self.sampler_description(),
             "decoder": {"attention": self.config.decoder.attention, "prior": self.config.decoder.prior},

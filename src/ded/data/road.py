@@ -1,0 +1,192 @@
+"""The road ahead and behind each agent, lane by lane: a scene context any learned model can read.
+
+Computed from a ``Batch`` alone (every agent of each scene at the anchor frame ``f``, whatever its
+partition: PROTOCOL, scene context), for every agent of every scene at once. The agents of all
+scenes are sorted once by (scene, lane, position along the road); an agent's leader, follower and
+distance bins are binary searches in that order, with prefix sums for counts and speeds
+(O(N log N) per scene instead of the N x N pairs; the pairwise definition is the tests' reference).
+
+Lanes. The Batch carries each agent's ``Lane_ID`` at ``f`` (-1 where the file has none). Where it is
+unknown the lane is derived from the lateral position in the recording's frame,
+``floor(x / 3.66 m) + 1`` (NGSIM's 12 ft lanes numbered from the left edge, as ``Lane_ID``), so that
+a file without lanes still gets lane-wise context. On the shared partial US-101 csv, where 69 % of
+the rows have no Lane_ID, the derived lane equals Lane_ID on 98.6 % of the rows that have one (99 %+
+on lanes 1-5, 86 % on the auxiliary lane 6; the ramps, 7 and 8, are never derived). "Lane - 1" is
+the lane of the next lower number: to the left in NGSIM's numbering (and in highD's, turned to it).
+Mirroring a scene (training augmentation) mirrors lanes with positions, so lane + 1 stays the lane
+towards larger x.
+
+Speeds are last-step velocities, ``v = (p(f) - p(f - 0.2 s)) / 0.2 s`` (the CV rule); an agent with a
+single history point has none and counts in densities and gaps but not in mean speeds.
+
+``road_context(batch)`` gives each agent ``ROAD_CONTEXT_DIM`` numbers, in the order of
+``ROAD_CONTEXT_NAMES``, each scaled to order one (the scale is in its name's table below):
+
+| block | per | value | scale |
+| --- | --- | --- | --- |
+| mean speed | lane - 1, own lane, lane + 1 x 7 bins | mean v_y of the agents in the bin minus the agent's own v_y | / 10 m/s |
+| density | the same 21 cells | agents in the bin per km of the bin's length | / 100 veh/km |
+| empty | the same 21 cells | 1 where the bin holds no agent (its speed and density then read 0) | 1 |
+| leader, follower | nearest same-lane agent ahead, behind | gap (m), its v_y minus own (m/s), 1 where there is none | / 100 m, / 10 m/s |
+
+The bins along the road, ``dy = y_other - y_agent`` in metres, (low, high]: behind (-50, -25],
+(-25, 0), ahead (0, 25], (25, 50], (50, 100], (100, 150], (150, 250]: the queue that will reach the
+vehicle within 5 s is in the far bins (the road-ahead issue's measurement). Padding agents get zeros
+and are never anyone's neighbour.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import Tensor
+
+from ded.data.batch import Batch
+from ded.units import HISTORY_POINTS, STEP_DT_S
+
+LANE_WIDTH_M = 12 * 0.3048  # NGSIM's nominal lane width, for lanes derived from the lateral position
+# edges along the road, (low, high]; the bin (-BEHIND_GAP_M, 0] that holds the agent itself is skipped
+BEHIND_GAP_M = 1e-3
+CONTEXT_EDGES_M = (-50.0, -25.0, -BEHIND_GAP_M, 0.0, 25.0, 50.0, 100.0, 150.0, 250.0)
+SELF_BIN = 2  # index of the skipped bin (-1 mm, 0]
+CONTEXT_LANES = (-1, 0, 1)  # lane offsets: left, own, right
+SPEED_SCALE_M_S = 10.0
+DENSITY_SCALE_PER_KM = 100.0
+GAP_SCALE_M = 100.0
+_LAST = HISTORY_POINTS - 1  # index of the anchor point in a history
+
+
+def _bin_label(low: float, high: float) -> str:
+    def word(edge: float) -> str:
+        return f"{abs(edge):.0f}"
+    if high <= 0:
+        return f"behind_{word(high)}_{word(low)}_m"
+    return f"ahead_{word(low)}_{word(high)}_m"
+
+
+_BINS = [(CONTEXT_EDGES_M[k], CONTEXT_EDGES_M[k + 1]) for k in range(len(CONTEXT_EDGES_M) - 1) if k != SELF_BIN]
+_LANE_WORDS = {-1: "lane_minus_1", 0: "lane", 1: "lane_plus_1"}
+ROAD_CONTEXT_NAMES: tuple[str, ...] = (
+    *[f"{_LANE_WORDS[d]}_{_bin_label(lo, hi)}_speed" for d in CONTEXT_LANES for lo, hi in _BINS],
+    *[f"{_LANE_WORDS[d]}_{_bin_label(lo, hi)}_density" for d in CONTEXT_LANES for lo, hi in _BINS],
+    *[f"{_LANE_WORDS[d]}_{_bin_label(lo, hi)}_empty" for d in CONTEXT_LANES for lo, hi in _BINS],
+    "leader_gap", "leader_speed_difference", "no_leader",
+    "follower_gap", "follower_speed_difference", "no_follower",
+)
+ROAD_CONTEXT_DIM = len(ROAD_CONTEXT_NAMES)
+
+
+def step_velocity(history: Tensor, valid: Tensor, index: int) -> Tensor:
+    """(B, N, 2) m/s: ``(p[index] - p[index - 1]) / 0.2 s`` of history (B, N, 16, 2); NaN where either point is missing."""
+    step = (history[:, :, index] - history[:, :, index - 1]) / STEP_DT_S
+    known = (valid[:, :, index] & valid[:, :, index - 1])[..., None]
+    return torch.where(known, step, torch.full_like(step, float("nan")))
+
+
+def agent_lanes(batch: Batch) -> Tensor:
+    """(B, N) float: Lane_ID where known, else the lane derived from the lateral position (module docstring)."""
+    x_m = batch.position[..., 0].double() + batch.scene_origin[:, None, 0]  # (B, N) recording frame, m
+    derived = torch.floor(x_m / LANE_WIDTH_M) + 1.0
+    return torch.where(batch.lane_id >= 0, batch.lane_id.double(), derived).to(batch.position.dtype)
+
+
+class LaneOrder:
+    """Every agent of a batch sorted by (scene, lane, position along the road): the neighbours ahead
+    and behind and the distance bins of each agent by binary search, O(N log N) per scene.
+
+    The sort key is ``scene * 1e9 + lane * 1e5 + y`` in float64 (y relative to the scene's origin,
+    always within +-5e4 m; lanes within +-1e4), so one sorted vector holds every scene and lane,
+    and a query ``key_i + d`` finds the agents of i's lane up to d metres ahead. Bins are
+    (low, high] along the road, as the pairwise definition ``low < y_j - y_i <= high``. Padding gets
+    an infinite key and sorts last, never matched.
+
+    Args:
+        y_m: (B, N) position along the road relative to the scene origin, m.
+        lane: (B, N) lane numbers.
+        speed: (B, N) longitudinal speed, m/s, NaN where unknown (such agents count as neighbours
+            and in the bins' counts, but not in the bins' mean speeds).
+        present: (B, N) bool, False for padding.
+    """
+
+    SCENE_SPACING = 1e9
+    LANE_SPACING = 1e5
+
+    def __init__(self, y_m: Tensor, lane: Tensor, speed: Tensor, present: Tensor) -> None:
+        b = y_m.shape[0]
+        self.scene_key = torch.arange(b, dtype=y_m.dtype, device=y_m.device)[:, None] * self.SCENE_SPACING  # (B, 1)
+        self.lane, self.y_m, self.speed = lane, y_m, speed
+        key = torch.where(present, self.scene_key + lane * self.LANE_SPACING + y_m, float("inf"))  # (B, N)
+        self.key = key
+        self.sorted_key, order = key.flatten().sort()  # (B N,)
+        usable = (present & ~speed.isnan()).flatten()[order]
+        zero = self.sorted_key.new_zeros(1)
+        self.present_before = torch.cat([zero, present.flatten()[order].double().cumsum(0)])  # (B N + 1,)
+        self.count_before = torch.cat([zero, usable.double().cumsum(0)])  # usable agents before each slot
+        self.speed_before = torch.cat([zero, torch.where(usable, speed.flatten()[order], 0.0).cumsum(0)])
+        self.sorted_y = y_m.flatten()[order]
+        self.sorted_speed = speed.flatten()[order]
+        self.sorted_lane_key = (self.scene_key.expand_as(key) + lane * self.LANE_SPACING).flatten()[order]
+        self.sorted_lane_key = torch.where(present.flatten()[order], self.sorted_lane_key, float("nan"))
+
+    def neighbour(self, ahead: bool) -> tuple[Tensor, Tensor]:
+        """(B, N) gap (m) to the nearest agent ahead (or behind) in the same lane and that agent's
+        speed (m/s); NaN where there is none."""
+        query = self.key.flatten()
+        slot = (torch.searchsorted(self.sorted_key, query, right=True) if ahead
+                else torch.searchsorted(self.sorted_key, query, right=False) - 1)
+        slot = slot.clamp(0, len(self.sorted_key) - 1)
+        own_lane = (self.scene_key.expand_as(self.key) + self.lane * self.LANE_SPACING).flatten()
+        found = (self.sorted_lane_key[slot] == own_lane) & (self.sorted_key[slot] != query)
+        gap = (self.sorted_y[slot] - self.y_m.flatten()).abs()
+        nan = torch.full_like(gap, float("nan"))
+        shape = self.key.shape
+        return (torch.where(found, gap, nan).reshape(shape),
+                torch.where(found, self.sorted_speed[slot], nan).reshape(shape))
+
+    def binned(self, edges_m: tuple[float, ...], lane_offsets: tuple[int, ...]) -> tuple[Tensor, Tensor]:
+        """Per agent, lane offset and bin ``(edges_m[k], edges_m[k + 1]]``: the number of agents (B, N, L, K)
+        and their mean speed (B, N, L, K) m/s (NaN where the bin holds no agent with a speed)."""
+        edges = torch.tensor(edges_m, dtype=self.key.dtype, device=self.key.device)  # (K + 1,)
+        offsets = torch.tensor(lane_offsets, dtype=self.key.dtype, device=self.key.device)  # (L,)
+        base = self.scene_key + self.lane * self.LANE_SPACING + self.y_m  # (B, N), also for padding
+        query = base[..., None, None] + offsets[:, None] * self.LANE_SPACING + edges  # (B, N, L, K + 1)
+        slot = torch.searchsorted(self.sorted_key, query.flatten(), right=True).reshape(query.shape)
+        present = self.present_before[slot].diff(dim=-1)  # (B, N, L, K) agents in (edge_k, edge_k+1]
+        count = self.count_before[slot].diff(dim=-1)  # of them with a speed
+        means = self.speed_before[slot].diff(dim=-1) / count  # 0 / 0 = NaN where empty
+        return present, means
+
+
+def road_context(batch: Batch) -> Tensor:
+    """(B, N, ROAD_CONTEXT_DIM) float32: the road context of every agent (module docstring); zeros for padding."""
+    history = batch.history.float()
+    valid = batch.history_valid & batch.agent_valid[..., None]
+    speed = step_velocity(history, valid, _LAST)[..., 1].double()  # (B, N) m/s, NaN where unknown
+    present = batch.agent_valid
+    road = LaneOrder(batch.position[..., 1].double(), agent_lanes(batch).double(), speed, present)
+    count, means = road.binned(CONTEXT_EDGES_M, CONTEXT_LANES)  # (B, N, 3, 8)
+    keep = [k for k in range(len(CONTEXT_EDGES_M) - 1) if k != SELF_BIN]
+    count, means = count[..., keep], means[..., keep]  # (B, N, 3, 7)
+    edges = torch.tensor(CONTEXT_EDGES_M, dtype=torch.float64, device=count.device)
+    length_km = (edges[1:] - edges[:-1])[keep] / 1000.0  # (7,)
+    own = torch.nan_to_num(speed, nan=0.0)[..., None, None]  # an agent without a speed compares with 0
+    relative = torch.nan_to_num((means - own) / SPEED_SCALE_M_S, nan=0.0)
+    density = count / length_km / DENSITY_SCALE_PER_KM
+    empty = (count == 0).double()
+    leader_gap, leader_speed = road.neighbour(ahead=True)
+    follower_gap, follower_speed = road.neighbour(ahead=False)
+
+    def pair(gap: Tensor, other_speed: Tensor) -> list[Tensor]:
+        none = gap.isnan()
+        difference = torch.nan_to_num((other_speed - own[..., 0, 0]) / SPEED_SCALE_M_S, nan=0.0)
+        return [torch.where(none, 0.0, gap / GAP_SCALE_M), torch.where(none, 0.0, difference), none.double()]
+
+    b, n = present.shape
+    context = torch.cat([
+        relative.reshape(b, n, -1), density.reshape(b, n, -1), empty.reshape(b, n, -1),
+        torch.stack([*pair(leader_gap, leader_speed), *pair(follower_gap, follower_speed)], dim=-1),
+    ], dim=-1)
+    return torch.where(present[..., None], context, 0.0).float()
+
+
+__all__ = ["LANE_WIDTH_M", "ROAD_CONTEXT_DIM", "ROAD_CONTEXT_NAMES", "LaneOrder", "agent_lanes", "road_context",
+           "step_velocity"]
