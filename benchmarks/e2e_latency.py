@@ -2,7 +2,7 @@
 
 Usage:
   python benchmarks/e2e_latency.py [--agents 50 100 150 300] [--repeats 20] [--samplers stored 8,3]
-      [--out benchmarks/out/e2e-latency.json] [--quick]
+      [--presets ded ded-ahead] [--out benchmarks/out/e2e-latency.json] [--quick]
 
 The scenes: for each N, a synthetic recording of N vehicles that are all on the road for the whole
 recording (``crowded_recording``: 5 lanes 3.7 m apart, about 30 m between vehicles of a lane, speeds
@@ -10,7 +10,11 @@ recording (``crowded_recording``: 5 lanes 3.7 m apart, about 30 m between vehicl
 the classic 18-column NGSIM layout (feet) and read with ``read_ngsim`` like a real file, so every
 scene and every frame holds exactly N agents. The model: the shipped one (``ded/weights``) at the
 sampler stored in it (M = 16, S = 5, what ``ded predict``, ``ded replay`` and ``Predictor`` run when
-given no ``--samples`` / ``--steps``), and at each further ``--samplers M,S`` as another row.
+given no ``--samples`` / ``--steps``), and at each further ``--samplers M,S`` as another row. With
+``--presets NAME ...`` (``--samplers none`` drops the shipped rows), also each registry entry at its CPU
+preset with freshly initialised weights (the road-ahead issue's cost check: ``ded-ahead`` against
+``ded``, the same sizes and sampler, the road context the only difference; a fresh model costs what
+a trained one does).
 ``torch.set_num_threads(1)`` throughout. Timed, per N and sampler:
 
 - ``predict``: ``ded predict``'s work per scene (``ded.evaluation.predict.predict_cache``'s loop), from
@@ -84,8 +88,10 @@ class Sampler:
         return SamplerChange(num_samples=self.samples, sample_steps=self.steps)
 
 
-def sampler_argument(text: str) -> Sampler:
-    """``stored`` or ``M,S`` (argparse type)."""
+def sampler_argument(text: str) -> Sampler | None:
+    """``stored``, ``M,S`` or ``none`` (no shipped-model row; argparse type)."""
+    if text == "none":
+        return None
     if text == "stored":
         return Sampler()
     try:
@@ -242,15 +248,35 @@ def sampler_label(model: TrajectoryModel, sampler: Sampler) -> str:
     return f"{name} (stored, the default)" if sampler.samples is None else name
 
 
-def run(agents: list[int], repeats: int, warmup: int, samplers: list[Sampler]) -> dict:
+def preset_model(name: str) -> TrajectoryModel:
+    """The registry entry ``name`` at its CPU preset, weights freshly initialised (seeded)."""
+    from omegaconf import OmegaConf
+
+    from ded.config import load_config, resolve_config_path
+    from ded.models.registry import architecture, build
+
+    arch = architecture(name)
+    block = OmegaConf.to_container(OmegaConf.load(resolve_config_path(arch.preset)))["model"]
+    torch.manual_seed(SEED)
+    return build(name, load_config(arch.config, block)).eval()
+
+
+def run(agents: list[int], repeats: int, warmup: int, samplers: list[Sampler | None],
+        presets: tuple[str, ...] = ()) -> dict:
     """Every path for every ``agents`` count and sampler (module docstring); a JSON-ready result."""
     torch.set_num_threads(1)
     load_start = os.getloadavg()
     began = time.perf_counter()
     models = {}
     for sampler in samplers:
+        if sampler is None:
+            continue
         model, _ = load_model(shipped_checkpoint(), sampler.change)
         models[sampler_label(model, sampler)] = model.eval()
+    for name in presets:
+        model = preset_model(name)
+        settings = model.sampler_description() or {}
+        models[f"{name} preset, fresh weights" + (f" (M = {settings['M']}, S = {settings['S']})" if settings else "")] = model
     print(table_header(), flush=True)
     rows = []
     with tempfile.TemporaryDirectory(prefix="ded-e2e-") as work:
@@ -258,7 +284,7 @@ def run(agents: list[int], repeats: int, warmup: int, samplers: list[Sampler]) -
             rows += measure_agents(models, n, warmup, repeats, Path(work))
     load_end = os.getloadavg()
     return {
-        "model": "shipped ded-us101", "checkpoint": shipped_checkpoint().name, "threads": torch.get_num_threads(),
+        "model": "shipped ded-us101", "checkpoint": shipped_checkpoint().name, "presets": list(presets), "threads": torch.get_num_threads(),
         "torch": torch.__version__, "repeats": repeats, "warmup": warmup, "cpu_count": os.cpu_count(),
         "load_average_start": [round(v, 2) for v in load_start], "load_average_end": [round(v, 2) for v in load_end],
         "seconds": round(time.perf_counter() - began, 1),
@@ -284,7 +310,9 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--repeats", type=int, default=20, help="scenes / frames timed per path (default 20)")
     parser.add_argument("--warmup", type=int, default=3, help="scenes / frames run first, untimed (default 3)")
     parser.add_argument("--samplers", type=sampler_argument, nargs="+", default=[Sampler(), Sampler(8, 3)],
-                        help="'stored' (the shipped model's M = 16, S = 5) and / or M,S (default: stored 8,3)")
+                        help="'stored' (the shipped model's M = 16, S = 5) and / or M,S, or none (default: stored 8,3)")
+    parser.add_argument("--presets", nargs="+", default=[], metavar="MODEL",
+                        help="also these registry entries at their CPU presets, fresh weights (e.g. ded ded-ahead)")
     parser.add_argument("--out", type=Path, default=Path("benchmarks/out/e2e-latency.json"))
     parser.add_argument("--quick", action="store_true", help="the short form for tests: 20 agents, 3 repeats, "
                         "1 warm-up, the stored sampler")
@@ -293,7 +321,7 @@ def main(argv: list[str] | None = None) -> dict:
         args.agents, args.repeats, args.warmup, args.samplers = [20], 3, 1, [Sampler()]
     if min(args.agents) < 1 or args.repeats < 1 or args.warmup < 0:
         parser.error("--agents and --repeats must be positive, --warmup not negative")
-    result = run(args.agents, args.repeats, args.warmup, args.samplers)
+    result = run(args.agents, args.repeats, args.warmup, args.samplers, tuple(args.presets))
     write_result_json(result, args.out)
     print(f"load average (1, 5, 15 min) at the start {result['load_average_start']}, at the end "
           f"{result['load_average_end']}; torch {result['torch']}, {result['threads']} thread, commit "

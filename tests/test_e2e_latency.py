@@ -48,3 +48,17 @@ def test_e2e_latency_short_form(tmp_path):
         assert 0 < timing["median_ms"] <= timing["p90_ms"], name
         assert timing["n"] >= 3, name
     assert row["cache_build_ms"] > 0 and row["read_ms_excluded"] > 0
+
+
+def test_e2e_latency_compares_presets(tmp_path):
+    """``--presets``: fresh models at their CPU presets, one row each, the shipped rows dropped by ``none``."""
+    out = tmp_path / "e2e.json"
+    _load().main(["--agents", "12", "--repeats", "3", "--warmup", "1", "--samplers", "none",
+                  "--presets", "ded", "ded-ahead", "--out", str(out)])
+    result = json.loads(out.read_text())
+    assert result["presets"] == ["ded", "ded-ahead"]
+    labels = [row["sampler"] for row in result["rows"]]
+    assert len(labels) == 2 and labels[0].startswith("ded preset") and labels[1].startswith("ded-ahead preset")
+    assert result["rows"][0]["sampler_settings"] == result["rows"][1]["sampler_settings"]  # the same sampler
+    for row in result["rows"]:
+        assert row["agents_per_scene"] == 12 and 0 < row["paths_ms"]["predict"]["median_ms"]
