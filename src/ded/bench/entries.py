@@ -9,10 +9,11 @@ paper's figures beside ours and the ablation variants.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 from ded.models.registry import ARCHITECTURES, SAMPLING
+from ded.training.config import TrainBudget
 
 
 @dataclass(frozen=True)
@@ -64,6 +65,13 @@ def entry_named(name: str) -> Entry:
     return next(e for e in ENTRIES if e.name == name)
 
 
+# --quick: the whole pipeline on a tiny budget (CI); numbers from it are not results. Every default
+# that --quick changes is here: each training run's budget, and the bench settings below.
+QUICK_BUDGET = TrainBudget(max_steps=2, max_train_scenes=12, val_max_scenes=6, val_every_steps=0, lr_warmup_steps=1)
+QUICK_SETTINGS = {"latency_agents": 20, "latency_repeats": 1, "latency_warmup": 1, "bootstrap": 100,
+                  "tune_stride": 50}  # BenchSettings fields
+
+
 @dataclass(frozen=True)
 class BenchSettings:
     """One bench: its data, budget (optimiser steps, the same for every learned model), seeds, and
@@ -88,5 +96,14 @@ class BenchSettings:
     bootstrap: int = 1000
     latency_agents: int = 100
     latency_repeats: int = 10
+    latency_warmup: int = 3  # untimed passes before the timed ones
+    tune_stride: int = 10  # val anchor stride of DED's calibration tuning
     command: str = ""
     merge: tuple[Path, ...] = ()  # other output folders of the same bench whose finished entries join the tables
+
+    def train_budget(self, seed: int, steps: int) -> TrainBudget:
+        """The typed budget of one training run of this bench: ``steps`` optimiser steps (the entry's, or
+        the pretraining's) within the time cap, with ``seed``; with ``quick``, ``QUICK_BUDGET``'s instead."""
+        if self.quick:
+            return replace(QUICK_BUDGET, seed=seed)
+        return TrainBudget(seed=seed, max_steps=steps, max_minutes=self.max_minutes_per_model)

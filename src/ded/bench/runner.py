@@ -25,69 +25,32 @@ missing either is run again (its training kept when its run folder is). The tabl
 
 from __future__ import annotations
 
-import hashlib
+import functools
 import json
 import shutil
 import time
-from dataclasses import dataclass, replace
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
 import torch
 
-from ded.bench.entries import (
-    ENTRIES,
-    ENTRY_NAMES,
-    SAMPLING_MODELS,
-    BenchSettings,
-    Entry,
-    entry_named,
-)
+from ded.bench.entries import ENTRY_NAMES, SAMPLING_MODELS, BenchSettings, entry_named
+from ded.bench.extras import complexity, sampling_comparison, tuned_calibration
+from ded.bench.plans import Job, PlannedJob, jobs_for, plan_job
 from ded.bench.tables import render_tables, write_section
-from ded.config import to_dict
 from ded.data.cache import TrajectoryCache
 from ded.data.seeds import EVALUATION_SEED_START, is_evaluation_seed, parse_simulated_name
-from ded.data.synthetic import synthetic_scene
 from ded.errors import DedError
-from ded.evaluation.complexity import complexity_report
 from ded.evaluation.evaluate import evaluate
-from ded.evaluation.flops import count_flops
 from ded.evaluation.score import score_predictions
 from ded.evaluation.untrained import build_untrained
 from ded.io import atomic_path, write_result_json
 from ded.models.checkpoint import load_model, save_checkpoint
 from ded.models.ded.config import CalibrationConfig
-from ded.models.diffusion import SamplerChange
-from ded.models.registry import architecture
 from ded.provenance import provenance
-from ded.training.train import RunPlan, plan_run, train
-
-BENCH_VERSION = 2  # 2: step budgets, targets-only validation, DED's step regime (no row of version 1 is reused)
-# --quick: the whole pipeline on a tiny budget (CI); numbers from it are not results
-QUICK_OVERRIDES = ("train.max_steps=2", "train.max_train_scenes=12", "train.val_max_scenes=6",
-                   "train.val_every_steps=0", "train.lr_warmup_steps=1")
-
-
-@dataclass(frozen=True)
-class Job:
-    """One entry trained and scored with one seed; ``name`` is the entry's, with ``-seedS`` for an extra seed."""
-
-    entry: Entry
-    seed: int
-    name: str
-
-
-def jobs_for(settings: BenchSettings) -> list[Job]:
-    """Every selected entry with the bench's seed, then the seed models with each extra seed."""
-    selected = [e for e in ENTRIES if e.name in settings.models]
-    jobs = [Job(e, settings.seed, e.name) for e in selected]
-    for seed in settings.extra_seeds:
-        jobs += [Job(e, seed, f"{e.name}-seed{seed}") for e in selected if e.name in settings.seed_models]
-    return jobs
-
-
-def _digest(payload: Any) -> str:
-    return hashlib.sha256(json.dumps(payload, sort_keys=True, default=str).encode()).hexdigest()
+from ded.training.plan import RunPlan, load_init_weights
+from ded.training.train import train
 
 
 def predictions_path(settings: BenchSettings, name: str) -> Path:
@@ -106,71 +69,6 @@ def entry_files(job: Job, settings: BenchSettings) -> list[Path]:
     if job.entry.arch is not None:
         files.append(checkpoint_path(settings, job.name))
     return files
-
-
-def _budget_overrides(settings: BenchSettings, seed: int, steps: int) -> list[str]:
-    if settings.quick:
-        return [f"train.seed={seed}", *QUICK_OVERRIDES]
-    return [f"train.seed={seed}", f"train.max_steps={steps}", f"train.max_minutes={settings.max_minutes_per_model:g}"]
-
-
-def pretrains(entry: Entry, settings: BenchSettings) -> bool:
-    """Whether ``entry`` is pretrained on the simulated cache first: a model learned by optimiser steps,
-    when the bench pretrains. A fitted model (``gbt``: trees have no weights to fine-tune) is fitted on
-    the bench's own data only."""
-    return (settings.pretrain_data is not None and entry.arch is not None
-            and not architecture(entry.arch).model.fitted)
-
-
-def pretrain_plan(job: Job, settings: BenchSettings) -> RunPlan:
-    """The pretraining run of a trainable entry on the simulated cache (its train block by the data)."""
-    entry = job.entry
-    return plan_run(settings.pretrain_data, settings.out / "pretrain" / job.name, model=entry.arch,
-                    preset=entry.preset,
-                    overrides=[*entry.overrides, *_budget_overrides(settings, job.seed, settings.pretrain_steps)])
-
-
-def plan_for(job: Job, settings: BenchSettings, for_key: bool = False) -> RunPlan:
-    """The training run of a trainable entry: its preset under the data's train block, its overrides,
-    the bench's seed and step budget (and the quick overrides), through `ded train`'s own path; from
-    the pretrained weights when the bench pretrains (the path they will have)."""
-    entry = job.entry
-    init_from = settings.out / "pretrain" / job.name / "best.pt" if pretrains(entry, settings) else None
-    overrides = [*entry.overrides, *_budget_overrides(settings, job.seed, settings.steps_per_model)]
-    if init_from is None or not init_from.is_file() or for_key:
-        # (and a fine-tune's config before its pretraining exists, or for the key: the same merge,
-        # from the preset, so the key never depends on whether the pretraining has run)
-        plan = plan_run(settings.data, settings.out / "runs" / job.name, model=entry.arch, preset=entry.preset,
-                        overrides=overrides)
-        return plan if init_from is None else RunPlan(plan.data, plan.out, plan.architecture, plan.config,
-                                                      init_from=init_from)
-    return plan_run(settings.data, settings.out / "runs" / job.name, model=None if init_from else entry.arch,
-                    preset=entry.preset, overrides=overrides, init_from=init_from)
-
-
-def entry_key(job: Job, settings: BenchSettings, cache_key: str, pretrain_key: str | None = None) -> tuple[str, dict]:
-    """The key of everything an entry's result depends on, and what went into it."""
-    entry = job.entry
-    trained = entry.arch is not None
-    payload = {
-        "bench_version": BENCH_VERSION,
-        "entry": entry.name,
-        "arch": entry.arch,
-        "derived_from": entry.derived_from,
-        "config": to_dict(plan_for(job, settings, for_key=True).config) if trained else None,
-        "pretrain": {"cache_key": pretrain_key, "steps": settings.pretrain_steps,
-                     "config": to_dict(pretrain_plan(job, settings).config)}
-        if trained and pretrains(entry, settings) else None,
-        "cache_key": cache_key,
-        "seed": job.seed,
-        "test_stride": settings.test_stride,
-        "ddpm_stride": settings.ddpm_stride if entry.arch in SAMPLING_MODELS else None,
-        "bootstrap": settings.bootstrap,
-        "batch_size": settings.batch_size,
-        "latency": (settings.latency_agents, settings.latency_repeats) if trained else None,
-        "quick": settings.quick,
-    }
-    return _digest(payload), payload
 
 
 def _train_once(plan: RunPlan, key: str, label: str, log) -> tuple[Path, dict]:
@@ -192,74 +90,32 @@ def _train_once(plan: RunPlan, key: str, label: str, log) -> tuple[Path, dict]:
     return run / "best.pt", summary
 
 
-def _train_entry(job: Job, settings: BenchSettings, key: str, log) -> tuple[Path, dict, dict | None]:
-    """Train ``job`` (pretraining first when the bench pretrains); returns best.pt, its summary and
-    the pretraining's summary."""
-    pretrained = None
-    if pretrains(job.entry, settings):
-        _, pretrained = _train_once(pretrain_plan(job, settings), key, f"{job.name} (pretraining on "
-                                    f"{Path(settings.pretrain_data).name})", log)
-    best, summary = _train_once(plan_for(job, settings), key, job.name, log)
+def _train_entry(planned: PlannedJob, log) -> tuple[Path, dict, dict | None]:
+    """Train the job's run (its pretraining first when the bench pretrains it, then from those weights);
+    returns best.pt, its summary and the pretraining's summary."""
+    run, pretrained = planned.run, None
+    if planned.pretrain is not None:
+        _, pretrained = _train_once(planned.pretrain, planned.key, f"{planned.job.name} (pretraining on "
+                                    f"{planned.pretrain.data.name})", log)
+        run = load_init_weights(run)
+    best, summary = _train_once(run, planned.key, planned.job.name, log)
     return best, summary, pretrained
 
 
-def _sampling_comparison(model, cache, settings: BenchSettings) -> list[dict]:
-    """DDIM at the model's S and DDPM with all T steps, on the test anchors of stride ``ddpm_stride``."""
-
-    configured = model.config.diffusion
-    rows = []
-    for sampler in ("ddim", "ddpm"):
-        with model.sampling(SamplerChange(sampler=sampler)):
-            result = evaluate(model, cache, "test", stride=settings.ddpm_stride, batch_size=settings.batch_size,
-                              n_boot=settings.bootstrap, seed=settings.seed)
-        steps = configured.sample_steps if sampler == "ddim" else configured.diffusion_steps
-        rows.append({"sampler": sampler, "steps": steps, "M": configured.num_samples,
-                     "anchor_stride": settings.ddpm_stride, "n_targets": result["n_targets"],
-                     "n_vehicles": result["n_vehicles"], "rmse_m": result["rmse_m"],
-                     "rmse_ci95_m": result["rmse_ci95_m"], "ade_m": result["ade_m"],
-                     "elapsed_s": result["elapsed_s"]})
-    return rows
-
-
-def _complexity(model, settings: BenchSettings) -> dict:
-
-    batch = synthetic_scene(settings.latency_agents, seed=settings.seed)
-    report = complexity_report(model, seed=settings.seed, threads=1, repeats=settings.latency_repeats,
-                               warmup=1 if settings.quick else 3, batch=batch)
-    if model.name in SAMPLING_MODELS:  # the cost of full sampling too
-        with model.sampling(SamplerChange(sampler="ddpm")):
-            report["flops_per_scene_ddpm"] = count_flops(model, batch, seed=settings.seed).total / batch.num_scenes
-        report["ddpm_steps"] = model.config.diffusion.diffusion_steps
-    return report
-
-
-def _tune(model, cache, settings: BenchSettings, seed: int, log) -> dict:
-    """DED's calibration chosen on val (the scored val subset of its training run's train block)."""
-    from ded.data.scenes import SceneDataset
-    from ded.evaluation.calibration_tuning import tune_calibration
-
-    stride = 50 if settings.quick else 10
-    log(f"  tuning the calibration on val (anchor stride {stride}) ...")
-    return tune_calibration(model, SceneDataset(cache, "val", stride=stride), batch_size=settings.batch_size,
-                            seed=seed)
-
-
-def run_entry(job: Job, settings: BenchSettings, cache, log, parent: dict | None = None,
-              pretrain_key: str | None = None) -> dict:
+def run_entry(planned: PlannedJob, settings: BenchSettings, cache, log, parent: dict | None = None) -> dict:
     """Train (where it learns), evaluate, time: one finished entry's record. ``parent``: the record of
     the entry a derived entry re-uses."""
-    entry = job.entry
-    key, inputs = entry_key(job, settings, cache.meta["key"], pretrain_key)
+    job, entry = planned.job, planned.job.entry
     started = time.perf_counter()
     record: dict[str, Any] = {"entry": entry.name, "job": job.name, "seed": job.seed, "label": entry.label,
-                              "table": entry.table, "key": key, "inputs": inputs, **provenance()}
+                              "table": entry.table, "key": planned.key, "inputs": planned.inputs, **provenance()}
     checkpoint = checkpoint_path(settings, job.name) if entry.arch is not None else None
     if entry.arch is None:
         model = build_untrained(entry.name, cache)
     elif entry.derived_from is not None:
         source = checkpoint_path(settings, parent["job"])
         base, _ = load_model(source)
-        tuning = _tune(base, cache, settings, job.seed, log)
+        tuning = tuned_calibration(base, cache, settings, job.seed, log)
         best = tuning["best"]
         calibration = CalibrationConfig(temperature=best["temperature"], logit_weight=best["logit_weight"])
         model, payload = load_model(source, calibration=calibration)
@@ -270,7 +126,7 @@ def run_entry(job: Job, settings: BenchSettings, cache, log, parent: dict | None
         record["train"] = parent.get("train")
         record["calibration_tuning"] = tuning
     else:
-        best_path, summary, pretrained = _train_entry(job, settings, key, log)
+        best_path, summary, pretrained = _train_entry(planned, log)
         with atomic_path(checkpoint) as temporary:  # the published copy is the one scored below
             shutil.copyfile(best_path, temporary)
         model, _ = load_model(checkpoint)
@@ -287,10 +143,10 @@ def run_entry(job: Job, settings: BenchSettings, cache, log, parent: dict | None
     main = job.seed == settings.seed and entry.derived_from is None
     if entry.arch in SAMPLING_MODELS and entry.table == "I" and main:  # the variants' samplers are DED's
         log(f"  {job.name}: DDIM vs DDPM (all steps) on test anchor stride {settings.ddpm_stride} ...")
-        record["sampling"] = _sampling_comparison(model, cache, settings)
+        record["sampling"] = sampling_comparison(model, cache, settings)
     if entry.arch is not None and entry.table == "I" and main:
         log(f"  {job.name}: parameters, FLOPs and latency of a {settings.latency_agents}-agent scene ...")
-        record["complexity"] = _complexity(model, settings)
+        record["complexity"] = complexity(model, settings)
     record["bench_seconds"] = round(time.perf_counter() - started, 1)
     return record
 
@@ -326,8 +182,8 @@ def _result_path(settings: BenchSettings, name: str) -> Path:
     return settings.out / "results" / f"{name}.json"
 
 
-def _kept_record(job: Job, settings: BenchSettings, cache_key: str, pretrain_key: str | None = None) -> dict | None:
-    """The kept result of ``job`` if it was finished with exactly these inputs, else None."""
+def _kept_record(job: Job, settings: BenchSettings, key: str) -> dict | None:
+    """The kept result of ``job`` if it was finished with exactly these inputs (its ``key``), else None."""
     path = _result_path(settings, job.name)
     if not path.is_file():
         return None
@@ -335,13 +191,13 @@ def _kept_record(job: Job, settings: BenchSettings, cache_key: str, pretrain_key
         kept = json.loads(path.read_text())
     except json.JSONDecodeError:
         return None
-    return kept if kept.get("key") == entry_key(job, settings, cache_key, pretrain_key)[0] else None
+    return kept if kept.get("key") == key else None
 
 
-def finished_record(job: Job, settings: BenchSettings, cache_key: str, pretrain_key: str | None = None) -> dict | None:
-    """The kept result of ``job`` if it was finished with exactly these inputs and its predictions
-    (and checkpoint) are still beside it, else None: a row nobody can score again is not finished."""
-    kept = _kept_record(job, settings, cache_key, pretrain_key)
+def finished_record(job: Job, settings: BenchSettings, key: str) -> dict | None:
+    """The kept result of ``job`` if it was finished with exactly these inputs (its ``key``) and its
+    predictions (and checkpoint) are still beside it, else None: a row nobody can score again is not finished."""
+    kept = _kept_record(job, settings, key)
     return kept if kept is not None and all(path.is_file() for path in entry_files(job, settings)) else None
 
 
@@ -355,23 +211,25 @@ def run_bench(settings: BenchSettings, log=print) -> dict[str, dict]:
         raise DedError(f"--name {settings.name!r}: expected a short name without spaces, slashes or brackets.")
     cache = TrajectoryCache.open(settings.data)
     pretrain_key = _pretrain_key(settings)  # opened once, and a clear error now, not after the first model
+    # each job's runs resolved once, on first use, and its key computed from them
+    planned = functools.cache(lambda job: plan_job(job, settings, cache.meta["key"], pretrain_key))
     records: dict[str, dict] = {}
     for job in jobs_for(settings):
-        entry = job.entry
+        entry, key = job.entry, planned(job).key
         parent = None
         if entry.derived_from is not None:
             parent_name = entry.derived_from if job.seed == settings.seed else f"{entry.derived_from}-seed{job.seed}"
-            parent = records.get(parent_name) or finished_record(
-                Job(entry_named(entry.derived_from), job.seed, parent_name), settings, cache.meta["key"], pretrain_key)
+            parent_job = Job(entry_named(entry.derived_from), job.seed, parent_name)
+            parent = records.get(parent_name) or finished_record(parent_job, settings, planned(parent_job).key)
             if parent is None:
                 log(f"[{job.name}] skipped: it re-uses {parent_name}, which is not in this run")
                 continue
-        kept = finished_record(job, settings, cache.meta["key"], pretrain_key)
+        kept = finished_record(job, settings, key)
         if kept is not None and (parent is None or kept.get("train") == parent.get("train")):
             log(f"[{job.name}] finished earlier with the same data, config, budget and seed: kept")
             records[job.name] = kept
             continue
-        if _kept_record(job, settings, cache.meta["key"], pretrain_key) is not None:
+        if _kept_record(job, settings, key) is not None:
             lost = ", ".join(str(path.relative_to(settings.out)) for path in entry_files(job, settings)
                              if not path.is_file())
             log(f"[{job.name}] finished earlier, but without {lost or 'its parent run'}: run again")
@@ -381,7 +239,7 @@ def run_bench(settings: BenchSettings, log=print) -> dict[str, dict]:
         # kept beside predictions or a checkpoint of another run
         for path in (_result_path(settings, job.name), *entry_files(job, settings)):
             path.unlink(missing_ok=True)
-        record = run_entry(job, settings, cache, log, parent, pretrain_key)
+        record = run_entry(planned(job), settings, cache, log, parent)
         write_result_json(record, _result_path(settings, job.name))
         rmse = record["result"]["rmse_m"]
         log(f"  RMSE {' / '.join(f'{v:.2f}' for v in rmse)} m ({record['bench_seconds']:.0f} s)")
@@ -394,7 +252,7 @@ def run_bench(settings: BenchSettings, log=print) -> dict[str, dict]:
             if job.name in records:
                 break
             there = replace(settings, out=folder)
-            if (kept := finished_record(job, there, cache.meta["key"], pretrain_key)) is not None:
+            if (kept := finished_record(job, there, planned(job).key)) is not None:
                 records[job.name], folders[job.name] = kept, folder
     order = [job.name for job in jobs_for(_all_models(settings))]
     records = {name: records[name] for name in order if name in records}

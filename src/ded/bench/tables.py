@@ -4,7 +4,14 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from ded.bench.entries import ENTRIES, PAPER_COMPLEXITY, BenchSettings, Entry, entry_named
+from ded.bench.entries import (
+    ENTRIES,
+    PAPER_COMPLEXITY,
+    QUICK_BUDGET,
+    BenchSettings,
+    Entry,
+    entry_named,
+)
 from ded.evaluation.flops import format_flops
 from ded.evaluation.paired import VehicleErrors, paired_ranks, verdict_matrix
 from ded.io import atomic_path
@@ -79,7 +86,8 @@ def render_tables(records: dict[str, dict], settings: BenchSettings, meta: dict,
     result = first["result"]
     commits = sorted({r.get("git_commit", "unknown") for r in records.values()})
     files = ", ".join(Path(f["path"]).name if isinstance(f, dict) else Path(str(f)).name for f in meta["files"])
-    budget = "`--quick` (2 steps on 12 train scenes: a pipeline check, not a result)" if settings.quick else (
+    budget = (f"`--quick` ({QUICK_BUDGET.max_steps} steps on {QUICK_BUDGET.max_train_scenes} train scenes: a pipeline "
+              "check, not a result)") if settings.quick else (
         f"{settings.steps_per_model:,} optimiser steps per learned model (batch size and schedule in the columns and "
         f"the train block), validated on the scored val targets, the best checkpoint past every warm-up kept; "
         f"at most {settings.max_minutes_per_model:g} minutes each (1 thread)")

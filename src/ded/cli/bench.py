@@ -45,6 +45,7 @@ def add_parsers(commands) -> None:
 
 def run_bench_command(args: argparse.Namespace) -> int:
     from ded.bench import ENTRY_NAMES, BenchSettings, run_bench
+    from ded.bench.entries import QUICK_SETTINGS
 
     words = ["ded", "bench", "--data", str(args.data), "--out", str(args.out), "--name", args.name]
     if args.quick:
@@ -58,13 +59,13 @@ def run_bench_command(args: argparse.Namespace) -> int:
         words += ["--extra-seeds", *map(str, args.extra_seeds), "--seed-models", *args.seed_models]
     # the command that makes every table (a --models subset only runs part of it)
     words += ["--seed", str(args.seed), "--test-stride", str(args.test_stride), "--ddpm-stride", str(args.ddpm_stride)]
-    quick = {"latency_agents": 20, "latency_repeats": 1, "bootstrap": 100} if args.quick else {}
     settings = BenchSettings(
         data=args.data, out=args.out, name=args.name, steps_per_model=args.steps_per_model,
         max_minutes_per_model=args.max_minutes_per_model, seed=args.seed, extra_seeds=tuple(args.extra_seeds),
         seed_models=tuple(args.seed_models), pretrain_data=args.pretrain_data, pretrain_steps=args.pretrain_steps,
         test_stride=args.test_stride, ddpm_stride=args.ddpm_stride, models=tuple(args.models or ENTRY_NAMES),
-        results=args.results, quick=args.quick, command=shlex.join(words), merge=tuple(args.merge), **quick,
+        results=args.results, quick=args.quick, command=shlex.join(words), merge=tuple(args.merge),
+        **(QUICK_SETTINGS if args.quick else {}),
     )
     started = time.perf_counter()
     records = run_bench(settings, log=lambda text: print(text, flush=True))

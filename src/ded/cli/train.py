@@ -43,20 +43,16 @@ def add_parsers(commands) -> None:
 
 
 def run_train(args: argparse.Namespace) -> int:
+    from ded.training.config import TrainBudget
     from ded.training.hardware import Hardware
     from ded.training.train import plan_run, train
 
-    overrides = list(args.set)
-    if args.max_epochs is not None:
-        overrides.append(f"train.max_epochs={args.max_epochs}")
-    if args.max_minutes is not None:
-        overrides.append(f"train.max_minutes={args.max_minutes:g}")
-    if args.max_steps is not None:
-        overrides.append(f"train.max_steps={args.max_steps}")
+    # the budget flags travel typed, applied over --set's key=value strings (as they were given last)
+    budget = TrainBudget(max_epochs=args.max_epochs, max_minutes=args.max_minutes, max_steps=args.max_steps)
     hardware = Hardware(accelerator=args.accelerator, devices=args.devices, num_nodes=args.num_nodes,
                         strategy=args.strategy, precision=args.precision)
     plan = plan_run(args.data, args.out, model=args.model, preset=args.config, train_block=args.train_block,
-                    overrides=overrides, resume=args.resume, init_from=args.init_from)
+                    overrides=list(args.set), resume=args.resume, init_from=args.init_from, budget=budget)
     summary = train(plan, progress=not args.no_progress and sys.stderr.isatty(), hardware=hardware)
     if "best_checkpoint" not in summary:  # a process of rank > 0: rank 0 reports
         return 0

@@ -7,15 +7,17 @@ block on the same data: ``real`` for real NGSIM, ``sim`` for ``ded simulate`` re
 from the cache's recordings), or the one a preset names (``train_block: demo``), or ``--train-block``.
 
 ``resolve_run_config`` is the one merge: dataclass defaults <- train block <- preset <- a base
-(a run's own config on resume, a checkpoint's model on init-from) <- ``key=value`` overrides, every
-step validated by OmegaConf against the typed schema.
+(a run's own config on resume, a checkpoint's model on init-from) <- ``key=value`` overrides (what a
+user types after ``--set``), every step validated by OmegaConf against the typed schema <- a typed
+``TrainBudget`` (what code sets: ``ded bench``'s budget and seed, ``ded train``'s ``--max-steps``),
+applied with ``dataclasses.replace``.
 """
 
 from __future__ import annotations
 
 import functools
 import math
-from dataclasses import dataclass, field, make_dataclass
+from dataclasses import dataclass, field, fields, make_dataclass, replace
 from typing import Any
 
 from omegaconf import OmegaConf
@@ -80,6 +82,43 @@ class TrainConfig:
             raise ValueError("lr_schedule cosine needs train.max_steps > 0 (the schedule ends there)")
 
 
+@dataclass(frozen=True)
+class TrainBudget:
+    """What a command sets on a run's train block beside its YAML, typed: the budgets, the seed and the
+    data caps; None keeps the block's value.
+
+    Made where a command turns its arguments into settings (``ded train``'s ``--max-steps``, ``ded
+    bench``'s ``--steps-per-model`` and ``--quick``) and validated there, by ``TrainConfig``'s own rules;
+    ``applied_to`` replaces those fields of a resolved ``TrainConfig``.
+    """
+
+    seed: int | None = None
+    max_epochs: int | None = None
+    max_steps: int | None = None  # optimiser steps
+    max_minutes: float | None = None  # wall clock (min)
+    max_train_scenes: int | None = None  # training scenes per epoch, evenly spaced
+    val_max_scenes: int | None = None  # validation scenes each validation
+    val_every_steps: int | None = None  # 0: validate once per epoch
+    lr_warmup_steps: int | None = None  # cosine schedule's linear warm-up (optimiser steps)
+
+    def __post_init__(self) -> None:
+        try:
+            TrainConfig(**self.changes())  # each value checked by the train block's own rules
+        except ValueError as error:
+            raise DedError(f"the training budget: {error}.") from None
+
+    def changes(self) -> dict[str, int | float]:
+        """The fields this budget sets, by ``TrainConfig`` field name."""
+        return {f.name: getattr(self, f.name) for f in fields(self) if getattr(self, f.name) is not None}
+
+    def applied_to(self, train: TrainConfig) -> TrainConfig:
+        """``train`` with this budget's fields replaced (checked again together: a cosine schedule needs steps)."""
+        try:
+            return replace(train, **self.changes())
+        except ValueError as error:
+            raise DedError(f"the training budget: {error}.") from None
+
+
 @dataclass
 class RunConfig:
     """Everything `ded train` needs: the model (its architecture's typed config) and how to train it."""
@@ -123,6 +162,7 @@ def resolve_run_config(
     recording_names: list[str] | None = None,
     base: dict | None = None,
     overrides: list[str] | None = None,
+    budget: TrainBudget | None = None,
 ) -> RunConfig:
     """The run config of ``architecture_name``: see the module docstring for the order of the merge.
 
@@ -132,7 +172,8 @@ def resolve_run_config(
         train_block: a name in ``ded/configs/train`` (default: the preset's ``train_block``, else by data).
         recording_names: the cache's recordings, to choose the train block by data.
         base: a run config (or part of one) as plain dicts, merged over the preset.
-        overrides: ``section.key=value`` strings (``model.num_modes=3``, ``train.max_minutes=6``).
+        overrides: ``section.key=value`` strings as a user typed them (``--set model.num_modes=3``).
+        budget: the typed budget, seed and data caps a command sets, applied last.
     """
     sources: list[dict | str] = []
     preset_config: dict = {}
@@ -146,8 +187,9 @@ def resolve_run_config(
     sources.append(preset_config)
     if base is not None:
         sources.append(base)
-    return load_config(run_config_schema(architecture_name), sources, overrides=overrides)
+    config = load_config(run_config_schema(architecture_name), sources, overrides=overrides)
+    return config if budget is None else replace(config, train=budget.applied_to(config.train))
 
 
-__all__ = ["RunConfig", "TrainConfig", "default_train_block", "resolve_run_config", "run_config_schema",
+__all__ = ["RunConfig", "TrainBudget", "TrainConfig", "default_train_block", "resolve_run_config", "run_config_schema",
            "train_block_names"]

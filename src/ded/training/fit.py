@@ -22,25 +22,15 @@ from ded.evaluation.evaluate import score_loader
 from ded.io import atomic_path
 from ded.models.base import TrajectoryModel
 from ded.models.checkpoint import save_checkpoint
-
-RUN_FILE = "run.json"  # the run's architecture and config, written when training starts (resumable before best.pt)
-
-
-def write_run_file(plan) -> None:
-    """Write ``OUT/run.json``: the run's architecture and config (a run killed before its first
-    ``best.pt`` resumes from it). ``plan`` is a ``ded.training.train.RunPlan``."""
-    plan.out.mkdir(parents=True, exist_ok=True)
-    with atomic_path(plan.out / RUN_FILE) as temporary:
-        temporary.write_text(json.dumps({"architecture": plan.architecture, "config": to_dict(plan.config)},
-                                        indent=2) + "\n")
+from ded.training.plan import RunPlan, write_run_file
 
 
-def fit_run(plan, model: TrajectoryModel, train_set: SceneDataset, val_set: SceneDataset, extra: dict,
+def fit_run(plan: RunPlan, model: TrajectoryModel, train_set: SceneDataset, val_set: SceneDataset, extra: dict,
             say: Callable[..., None] = print) -> dict:
     """Fit ``model`` on ``train_set``'s train targets (val for early stopping and the spread), score it
     on val, and write ``best.pt``, ``run.json`` and ``train-summary.json`` under ``plan.out``.
 
-    ``plan`` is a ``ded.training.train.RunPlan``; ``extra`` the provenance `ded train` records for
+    ``extra`` is the provenance `ded train` records for
     every run. Returns the summary.
     """
     cfg, out = plan.config.train, plan.out
