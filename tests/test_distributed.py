@@ -8,6 +8,7 @@ import math
 import os
 import subprocess
 import sys
+from dataclasses import replace
 
 import pandas as pd
 import pytest
@@ -17,7 +18,7 @@ from ded.data.scenes import SceneDataset, ShardSampler, scene_loader
 from ded.errors import DedError
 from ded.evaluation.metrics import TrajectoryMetrics
 from ded.models.checkpoint import load_model
-from ded.models.registry import ARCHITECTURES
+from ded.models.registry import ARCHITECTURES, tiny_config
 from ded.training.hardware import Hardware
 
 SMALL = ["--model", "vlstm", "--no-progress", "--accelerator", "cpu",
@@ -107,10 +108,10 @@ GRADIENT_TRAINED = [name for name, a in ARCHITECTURES.items() if a.trained and n
 def test_every_model_trains_in_bf16_mixed_precision_and_predicts_in_32_bit(tiny_cache, tmp_path, model):
     from ded.training.train import plan_run, train
 
-    preset = "ded-demo" if model == "ded" else None
-    plan = plan_run(tiny_cache.root, tmp_path / model, model=model, preset=preset,
+    plan = plan_run(tiny_cache.root, tmp_path / model, model=model,
                     overrides=["train.max_steps=4", "train.val_every_steps=4", "train.max_train_scenes=8",
                                "train.val_max_scenes=4", "train.batch_size=4", "train.threads=1"])
+    plan = replace(plan, config=replace(plan.config, model=tiny_config(model)))  # the registry's tiny model
     summary = train(plan, progress=False, hardware=Hardware(accelerator="cpu", precision="bf16-mixed"))
     assert summary["hardware"]["precision"] == "bf16-mixed" and summary["optimiser_steps"] == 4
     assert math.isfinite(summary["best_val_rmse_5s_m"])

@@ -8,15 +8,14 @@ import sys
 
 import pytest
 import torch
-from helpers import TINY, small_ded_config
+from helpers import small_ded_config
 
 from ded.cli import build_parser
-from ded.config import load_config
 from ded.errors import DedError
-from ded.models.baselines.mid import MIDConfig, MIDStyle
+from ded.models.baselines.mid import MIDStyle
 from ded.models.ded.model import DED
 from ded.models.diffusion import SAMPLER_FIELDS, DiffusionConfig, SamplerChange
-from ded.models.registry import ARCHITECTURES, TRAINED, UNTRAINED
+from ded.models.registry import ARCHITECTURES, TRAINED, UNTRAINED, tiny_config
 from ded.models.standardiser import ResidualStandardiser
 from ded.training.config import default_train_block, resolve_run_config, train_block_names
 
@@ -76,7 +75,7 @@ def test_every_override_goes_through_one_validated_merge():
 
 
 def test_the_sampler_interface_changes_sampling_fields_only():
-    for model in (DED(small_ded_config()), MIDStyle(load_config(MIDConfig, TINY["mid"]))):
+    for model in (DED(small_ded_config()), MIDStyle(tiny_config("mid"))):
         configured = model.diffusion_settings()
         with model.sampling(SamplerChange(sampler="ddpm", num_samples=3)) as described:
             assert described["sampler"] == "ddpm" and described["S"] == configured.diffusion_steps

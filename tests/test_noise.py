@@ -10,7 +10,12 @@ from scipy import stats
 
 from ded.data.scenes import SceneDataset, collate_scenes, scene_loader
 from ded.evaluation.evaluate import evaluate
+from ded.models.ded.config import VARIANTS, DEDConfig
 from ded.models.noise import KeyedNoise, prediction_keys
+from ded.models.registry import STOCHASTIC
+
+# every model whose predictions draw noise (DED as each variant with its ED, which is where DED draws)
+NOISY = [f"ded:{v}" for v in VARIANTS if DEDConfig(variant=v).use_ed] + [name for name in STOCHASTIC if name != "ded"]
 
 
 def test_keyed_normals_are_standard_and_depend_on_the_key_only():
@@ -30,7 +35,7 @@ def test_keyed_normals_are_standard_and_depend_on_the_key_only():
     assert stats.kstest(many, "norm").pvalue > 1e-3
 
 
-@pytest.mark.parametrize("name", ["ded:full", "ded:variant1", "mid", "pecnet"])
+@pytest.mark.parametrize("name", NOISY)
 def test_a_prediction_does_not_depend_on_its_batch(tiny_cache, name):
     dataset = SceneDataset(tiny_cache, "val", stride=7)
     batches = list(scene_loader(SceneDataset(tiny_cache, "train", stride=20), batch_size=4))
