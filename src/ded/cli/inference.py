@@ -1,4 +1,8 @@
-"""`ded evaluate`, `ded score`, `ded diagnose`, `ded replay`, `ded export-model` and `ded predict`: inference only (nothing here imports the training layer or Lightning)."""
+"""`ded evaluate`, `ded score`, `ded diagnose`, `ded replay`, `ded export-model` and `ded predict`: inference only (nothing here imports the training layer or Lightning).
+
+Each command has one shape: check its output paths, load its model (``_load``: a checkpoint with the
+``--samples`` / ``--steps`` change) and open its cache (``_open_cache``), run, then ``_report``: print
+its table and write the result JSON (``ded.io.write_result_json``) where ``--json`` names a file."""
 
 from __future__ import annotations
 
@@ -6,9 +10,14 @@ import argparse
 import json
 import sys
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from ded.cli.common import check_output_file, positive_int, sampler_change
 from ded.models.registry import UNTRAINED
+
+if TYPE_CHECKING:
+    from ded.data.cache import TrajectoryCache
+    from ded.models.base import TrajectoryModel
 
 
 def add_parsers(commands) -> None:
@@ -107,18 +116,45 @@ def add_parsers(commands) -> None:
     predict.set_defaults(run=run_predict)
 
 
-def run_evaluate(args: argparse.Namespace) -> int:
+def _load(checkpoint: Path, samples: int | None = None, steps: int | None = None) -> tuple[TrajectoryModel, dict]:
+    """The model of ``checkpoint`` with ``--samples`` (M) / ``--steps`` (S) applied through the one sampler
+    channel (None: the checkpoint's own), and the checkpoint's payload."""
+    from ded.models.checkpoint import load_model
+
+    return load_model(checkpoint, sampler_change(samples, steps))
+
+
+def _open_cache(path: Path) -> TrajectoryCache:
+    """The prepared cache at ``path`` (``DedError`` where there is none)."""
     from ded.data.cache import TrajectoryCache
+
+    return TrajectoryCache.open(path)
+
+
+def _report(lines: list[str], result: dict, json_path: Path | None, noun: str | None) -> int:
+    """Print a command's table and notes (``lines``), write ``result`` to ``json_path`` through
+    ``write_result_json`` and say where (``NOUN JSON: PATH``; silently with ``noun`` None). Returns the
+    exit code, 0."""
+    from ded.io import write_result_json
+
+    for line in lines:
+        print(line)
+    if json_path:
+        write_result_json(result, json_path)
+        if noun is not None:
+            print(f"{noun} JSON: {json_path}")
+    return 0
+
+
+def run_evaluate(args: argparse.Namespace) -> int:
     from ded.evaluation.evaluate import evaluate, format_result
     from ded.evaluation.untrained import build_untrained
-    from ded.io import write_result_json
-    from ded.models.checkpoint import load_model
 
     check_output_file(args.json, "--json", (".json",))
     check_output_file(args.export, "--export", (".csv", ".parquet"))
-    cache = TrajectoryCache.open(args.data)
+    cache = _open_cache(args.data)
     if args.checkpoint is not None:
-        model, _ = load_model(args.checkpoint, sampler_change(args.samples, args.steps))
+        model, _ = _load(args.checkpoint, args.samples, args.steps)
     else:
         model = build_untrained(args.model, cache)
     result = evaluate(
@@ -126,64 +162,45 @@ def run_evaluate(args: argparse.Namespace) -> int:
         export=args.export, n_boot=args.bootstrap, seed=args.seed, progress=sys.stderr.isatty(),
         checkpoint=str(args.checkpoint) if args.checkpoint else None,
     )
-    print(format_result(result))
+    lines = [format_result(result)]
     if result["model_details"]:
-        print("model: " + json.dumps(result["model_details"]))
+        lines.append("model: " + json.dumps(result["model_details"]))
     if args.export:
-        print(f"predictions: {args.export} ({result['export']['rows']:,} rows)")
-    if args.json:
-        write_result_json(result, args.json)
-        print(f"metrics JSON: {args.json}")
-    return 0
+        lines.append(f"predictions: {args.export} ({result['export']['rows']:,} rows)")
+    return _report(lines, result, args.json, "metrics")
 
 
 def run_score(args: argparse.Namespace) -> int:
-    from ded.data.cache import TrajectoryCache
     from ded.evaluation.evaluate import format_result
     from ded.evaluation.score import score_predictions
-    from ded.io import write_result_json
 
     check_output_file(args.json, "--json", (".json",))
-    cache = TrajectoryCache.open(args.data)
+    cache = _open_cache(args.data)
     result = score_predictions(args.predictions, cache, partition=args.split, stride=args.stride,
                                n_boot=args.bootstrap, seed=args.seed)
-    print(format_result(result))
     info = result["predictions"]
-    print(f"predictions: {info['rows']:,} rows, K={info['k']}, {info['targets_in_file']:,} targets in the file, "
-          f"{info['targets_not_scored']:,} of them not {args.split} targets at anchor stride {args.stride} (ignored)")
-    if args.json:
-        write_result_json(result, args.json)
-        print(f"metrics JSON: {args.json}")
-    return 0
+    return _report([
+        format_result(result),
+        f"predictions: {info['rows']:,} rows, K={info['k']}, {info['targets_in_file']:,} targets in the file, "
+        f"{info['targets_not_scored']:,} of them not {args.split} targets at anchor stride {args.stride} (ignored)",
+    ], result, args.json, "metrics")
 
 
 def run_compare(args: argparse.Namespace) -> int:
     from ded.evaluation.compare import compare_results, format_comparison, load_side
-    from ded.io import write_result_json
 
     check_output_file(args.json, "--json", (".json",))
-    cache = None
-    if args.data is not None:
-        from ded.data.cache import TrajectoryCache
-
-        cache = TrajectoryCache.open(args.data)
+    cache = _open_cache(args.data) if args.data is not None else None
     sides = [load_side(path, cache, partition=args.split, stride=args.stride, n_boot=args.bootstrap, seed=args.seed)
              for path in (args.first, args.second)]
     comparison = compare_results(*sides, str(args.first), str(args.second), n_boot=args.bootstrap, seed=args.seed)
-    print(format_comparison(comparison))
-    if args.json:
-        write_result_json(comparison, args.json)
-        print(f"comparison JSON: {args.json}")
-    return 0
+    return _report([format_comparison(comparison)], comparison, args.json, "comparison")
 
 
 def run_diagnose(args: argparse.Namespace) -> int:
-    from ded.data.cache import TrajectoryCache
     from ded.data.scenes import SceneDataset
     from ded.errors import DedError
     from ded.evaluation.diagnostics import diagnose, format_diagnostics
-    from ded.io import write_result_json
-    from ded.models.checkpoint import load_model
 
     if args.render is not None:
         if args.checkpoint is not None or args.data is not None:
@@ -196,25 +213,20 @@ def run_diagnose(args: argparse.Namespace) -> int:
         missing = [key for key in ("rows", "targets", "descriptions", "partition", "stride") if key not in table]
         if missing:
             raise DedError(f"{args.render}: is not a `ded diagnose --json` table (it lacks {', '.join(missing)}).")
-        print(format_diagnostics(table))
-        return 0
+        return _report([format_diagnostics(table)], table, None, None)
     if args.checkpoint is None or args.data is None:
         raise DedError("ded diagnose needs --checkpoint CKPT and --data CACHE (or --render JSON).")
     check_output_file(args.json, "--json", (".json",))
-    model, payload = load_model(args.checkpoint, sampler_change(args.samples, args.steps))
+    model, payload = _load(args.checkpoint, args.samples, args.steps)
     if payload["architecture"] != "ded" or not (model.config.use_ep and model.config.use_ed):
         raise DedError(f"{args.checkpoint}: holds a {model.name} model; the diagnostics need a full DED (EP and ED).")
-    cache = TrajectoryCache.open(args.data)
+    cache = _open_cache(args.data)
     dataset = SceneDataset(cache, args.split, stride=args.stride)
     if len(dataset) == 0:
         raise DedError(f"{args.data}: the {args.split} partition has no targets at anchor stride {args.stride}.")
     table = diagnose(model, dataset, batch_size=args.batch_size, seed=args.seed)
     table["checkpoint"] = str(args.checkpoint)
-    print(format_diagnostics(table))
-    if args.json:
-        write_result_json(table, args.json)
-        print(f"diagnostics JSON: {args.json}")
-    return 0
+    return _report([format_diagnostics(table)], table, args.json, "diagnostics")
 
 
 def run_replay(args: argparse.Namespace) -> int:
@@ -223,7 +235,6 @@ def run_replay(args: argparse.Namespace) -> int:
     from ded.data.readers import read_ngsim
     from ded.deploy.streaming import Predictor, replay_recording
     from ded.errors import DedError
-    from ded.io import write_result_json
 
     check_output_file(args.json, "--json", (".json",))
     if args.threads:
@@ -235,33 +246,29 @@ def run_replay(args: argparse.Namespace) -> int:
     if args.recording is not None and args.recording not in names:
         raise DedError(f"{args.file}: no recording {args.recording!r}; it holds {', '.join(names)}.")
     recording = recordings[0 if args.recording is None else names.index(args.recording)]
+    # the streaming Predictor loads its model itself (the shipped one by default), with the same sampler change
     predictor = Predictor.from_checkpoint(args.checkpoint, units="m", seed=args.seed,
                                           sampler=sampler_change(args.samples, args.steps))
     summary = replay_recording(predictor, recording, start=args.start, seconds=args.seconds, every=args.every)
     summary.update({"checkpoint": str(args.checkpoint or "shipped"), "model": predictor.model.name,
                     "sampler": predictor.model.sampler_description(), "threads": torch.get_num_threads()})
     latency, counts = summary["latency_ms"], summary["counts"]
-    print(f"replayed {summary['recording']} frames {summary['first_frame']}-{summary['last_frame']} "
-          f"({summary['frames']:,} frames, predicted {summary['predicted_frames']:,}; agents per frame median "
-          f"{summary['agents_per_frame_median']:.0f}, max {summary['agents_per_frame_max']}) with {predictor.model.name} "
-          f"on {summary['threads']} thread(s)")
+    lines = [f"replayed {summary['recording']} frames {summary['first_frame']}-{summary['last_frame']} "
+             f"({summary['frames']:,} frames, predicted {summary['predicted_frames']:,}; agents per frame median "
+             f"{summary['agents_per_frame_median']:.0f}, max {summary['agents_per_frame_max']}) with "
+             f"{predictor.model.name} on {summary['threads']} thread(s)"]
     if latency:
-        print(f"latency per frame (update + predict): median {latency['median']:.1f} ms, p95 {latency['p95']:.1f} ms, "
-              f"max {latency['max']:.1f} ms")
-    print("frames late {late}, duplicated {duplicate}, missing {missing_frames}; vehicle gaps {vehicle_gaps}; "
-          "entered {entered}, left {left}; predictions {predictions:,} ({short_history_predictions:,} from less "
-          "than 3 s of history, flagged)".format(**counts))
-    if args.json:
-        write_result_json(summary, args.json)
-        print(f"summary JSON: {args.json}")
-    return 0
+        lines.append(f"latency per frame (update + predict): median {latency['median']:.1f} ms, p95 "
+                     f"{latency['p95']:.1f} ms, max {latency['max']:.1f} ms")
+    lines.append("frames late {late}, duplicated {duplicate}, missing {missing_frames}; vehicle gaps {vehicle_gaps}; "
+                 "entered {entered}, left {left}; predictions {predictions:,} ({short_history_predictions:,} from less "
+                 "than 3 s of history, flagged)".format(**counts))
+    return _report(lines, summary, args.json, "summary")
 
 
 def run_export_model(args: argparse.Namespace) -> int:
     from ded.deploy.onnx_export import check_onnx, export_onnx, min_agents
     from ded.errors import DedError
-    from ded.io import write_result_json
-    from ded.models.checkpoint import load_model
     from ded.models.shipped import checkpoint_or_shipped
 
     check_output_file(args.out, "--out", (".onnx",))
@@ -270,53 +277,49 @@ def run_export_model(args: argparse.Namespace) -> int:
         import onnx  # noqa: F401
     except ImportError:
         raise DedError("ONNX export needs the onnx package: pip install 'ded[onnx]'.") from None
-    model, payload = load_model(checkpoint_or_shipped(args.checkpoint))
+    model, payload = _load(checkpoint_or_shipped(args.checkpoint))  # the sampler it was trained with
     if payload["architecture"] != "ded":
         raise DedError(f"{args.checkpoint}: holds a {payload['architecture']} model; ONNX export is for DED.")
     path = export_onnx(model, args.out)
     cfg = model.config.diffusion
+    # said before the check, which takes a while and may fail on its own
     print(f"ONNX: {path} ({path.stat().st_size / 1e6:.1f} MB): one scene of N >= {min_agents(model)} agents; inputs "
           f"history (N, 16, 2), history_valid (N, 16), position (N, 2), noise (N, {cfg.num_samples}, 2) = x_T of "
           f"DDIM, S = {cfg.sample_steps} unrolled; outputs trajectories, probs, sigma, rho")
-    if args.check_data is not None:
-        from ded.data.cache import TrajectoryCache
-        from ded.data.scenes import SceneDataset, scene_loader
+    if args.check_data is None:
+        return 0
+    from ded.data.scenes import SceneDataset, scene_loader
 
-        try:
-            import onnxruntime  # noqa: F401
-        except ImportError:
-            raise DedError("--check-data runs the file with onnxruntime: pip install 'ded[onnx]'.") from None
-        dataset = SceneDataset(TrajectoryCache.open(args.check_data), args.check_split, stride=1,
-                               max_scenes=args.check_scenes)
-        check = check_onnx(model, path, scene_loader(dataset, batch_size=4))
-        worst = check["max_abs_difference"]
-        print(f"checked on {check['scenes']} {args.check_split} scenes (median {check['agents_median']:.0f} agents) "
-              f"against PyTorch with the same noise: largest difference {worst['trajectories_m']:.2e} m "
-              f"(trajectories), {worst['probs']:.2e} (probabilities); per scene on 1 thread: onnxruntime "
-              f"{check['onnx_ms_median']:.1f} ms, PyTorch {check['torch_ms_median']:.1f} ms")
-        if args.json:
-            write_result_json({"onnx": str(path), **check}, args.json)
-    return 0
+    try:
+        import onnxruntime  # noqa: F401
+    except ImportError:
+        raise DedError("--check-data runs the file with onnxruntime: pip install 'ded[onnx]'.") from None
+    dataset = SceneDataset(_open_cache(args.check_data), args.check_split, stride=1, max_scenes=args.check_scenes)
+    check = check_onnx(model, path, scene_loader(dataset, batch_size=4))
+    worst = check["max_abs_difference"]
+    return _report([
+        f"checked on {check['scenes']} {args.check_split} scenes (median {check['agents_median']:.0f} agents) "
+        f"against PyTorch with the same noise: largest difference {worst['trajectories_m']:.2e} m "
+        f"(trajectories), {worst['probs']:.2e} (probabilities); per scene on 1 thread: onnxruntime "
+        f"{check['onnx_ms_median']:.1f} ms, PyTorch {check['torch_ms_median']:.1f} ms",
+    ], {"onnx": str(path), **check}, args.json, None)  # (the JSON written without a line, as it always was)
 
 
 def run_predict(args: argparse.Namespace) -> int:
     import tempfile
 
-    from ded.data.cache import TrajectoryCache, prepare
+    from ded.data.cache import prepare
     from ded.data.readers import BENCHMARK_LOCATIONS
     from ded.evaluation.predict import predict_cache
-    from ded.models.checkpoint import load_model
     from ded.models.shipped import checkpoint_or_shipped
 
     check_output_file(args.out, "--out", (".csv", ".parquet"))
-    model, _ = load_model(checkpoint_or_shipped(args.checkpoint), sampler_change(args.samples, args.steps))
+    model, _ = _load(checkpoint_or_shipped(args.checkpoint), args.samples, args.steps)
     with tempfile.TemporaryDirectory(prefix="ded-predict-") as work:
         prepare(args.files, Path(work) / "cache", locations=None if args.all_locations else BENCHMARK_LOCATIONS)
-        cache = TrajectoryCache.open(Path(work) / "cache")
-        summary = predict_cache(model, cache, args.out, stride=args.stride, batch_size=args.batch_size,
-                                seed=args.seed, progress=sys.stderr.isatty())
-    print(
+        summary = predict_cache(model, _open_cache(Path(work) / "cache"), args.out, stride=args.stride,
+                                batch_size=args.batch_size, seed=args.seed, progress=sys.stderr.isatty())
+    return _report([
         f"predicted {summary['agents']:,} agent-anchors in {summary['scenes']:,} scenes "
         f"({summary['rows']:,} rows, K={model.describe().get('k')}, sampler {model.sampler_description()}) -> {args.out}"
-    )
-    return 0
+    ], summary, None, None)  # the predictions file is the result: no JSON
