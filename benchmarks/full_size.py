@@ -66,11 +66,11 @@ def measure_train(cache: str, run_folder: str, steps: str) -> dict:
     """In a fresh process (``--measure-train``): ``steps`` steps of DED on the cache, and where its
     resident memory is at the end (anonymous against file-backed: the cache is memory-mapped)."""
     from ded.io import peak_resident_mb, resident_mb
+    from ded.training.config import TrainBudget
     from ded.training.train import plan_run, train
 
-    plan = plan_run(cache, run_folder, model="ded", train_block="sim",
-                    overrides=[f"train.max_steps={steps}", f"train.val_every_steps={steps}",
-                               "train.val_max_scenes=16", "train.threads=1"])
+    plan = plan_run(cache, run_folder, model="ded", train_block="sim", overrides=["train.threads=1"],
+                    budget=TrainBudget(max_steps=int(steps), val_every_steps=int(steps), val_max_scenes=16))
     summary = train(plan, progress=False)
     status = resident_mb("RssAnon", "RssFile")
     return {"steps": summary["optimiser_steps"], "train_scenes": summary["train_scenes"],

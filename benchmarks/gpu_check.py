@@ -52,6 +52,7 @@ def run(steps: int, precision: str, agents: int, minutes: float, work: Path) -> 
     from ded.data.synthetic import write_synthetic_recording
     from ded.models.checkpoint import load_model
     from ded.provenance import provenance
+    from ded.training.config import TrainBudget
     from ded.training.hardware import Hardware
     from ded.training.train import plan_run, train
 
@@ -60,8 +61,7 @@ def run(steps: int, precision: str, agents: int, minutes: float, work: Path) -> 
     prepare([work / "synthetic.txt"], work / "cache", force=True)
     data_s = time.perf_counter() - began
     plan = plan_run(work / "cache", work / "run", model="ded", train_block="real",
-                    overrides=[f"train.max_steps={steps}", f"train.val_every_steps={steps}", "train.val_max_scenes=32",
-                               "train.lr_warmup_steps=10"])
+                    budget=TrainBudget(max_steps=steps, val_every_steps=steps, val_max_scenes=32, lr_warmup_steps=10))
     summary = train(plan, progress=False, hardware=Hardware(precision=precision))
     trained_s = summary["train_seconds"] - summary["val_seconds"]
     model, _ = load_model(work / "run" / "best.pt")

@@ -12,7 +12,7 @@ thread. Sampling-heavy models are scored with DDIM at their configured ``S``; DD
 steps is run on a stated subsample of the test anchors, beside DDIM on the same subsample.
 
 Resumable: each finished entry is kept as ``OUT/results/ENTRY.json`` under a key of everything it
-depends on (the bench version, the cache, the model's resolved config with the budget, the seed, the
+depends on (``ded.bench.plans``, computed from the job's runs as they will train: the bench version, the cache, the model's resolved config with the budget, the seed, the
 pretraining, the test stride, the evaluation settings, ``--quick``); a re-run with the same key skips
 it, a changed one redoes it. A training run that was interrupted is started again from scratch, so
 every model gets its budget in one piece. Every row can be scored again by anyone: each entry's test

@@ -102,6 +102,10 @@ class TrainBudget:
     lr_warmup_steps: int | None = None  # cosine schedule's linear warm-up (optimiser steps)
 
     def __post_init__(self) -> None:
+        for name, value in self.changes().items():
+            kinds = (int, float) if name == "max_minutes" else (int,)
+            if isinstance(value, bool) or not isinstance(value, kinds):
+                raise DedError(f"the training budget: train.{name} must be a number, got {value!r}.")
         try:
             TrainConfig(**self.changes())  # each value checked by the train block's own rules
         except ValueError as error:
