@@ -85,14 +85,11 @@ def test_export_model_cli(ded_and_batches, tiny_cache, tmp_path, capsys):
 
 
 def test_a_road_context_model_is_refused_with_the_reason():
-    from helpers import TINY
-
-    from ded.config import load_config
     from ded.deploy.onnx_export import export_onnx
     from ded.errors import DedError
-    from ded.models.ded.config import DEDConfig
     from ded.models.ded.model import DED
+    from ded.models.registry import tiny_config
 
-    model = DED(load_config(DEDConfig, TINY["ded-ahead"]))
+    model = DED(tiny_config("ded-ahead"))
     with pytest.raises(DedError, match="road context"):
         export_onnx(model, "unused.onnx")

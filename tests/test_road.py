@@ -124,10 +124,9 @@ def test_mirroring_the_scene_swaps_the_left_and_right_lanes():
 def test_the_ahead_models_see_traffic_beyond_their_window():
     """Traffic 200 m ahead in the own lane moves ded-ahead's and cslstm-ahead's prediction of an agent; the
     faithful models, whose neighbours are within +-30 m, do not see it."""
-    from helpers import TINY
+    from dataclasses import replace
 
-    from ded.config import load_config
-    from ded.models.registry import architecture
+    from ded.models.registry import architecture, tiny_config
 
     near = _straight_scene([0, 12], [2, 2], [25, 24])
     far = _straight_scene([0, 12, 200, 210, 220], [2, 2, 2, 2, 2], [25, 24, 3, 3, 3])
@@ -135,10 +134,8 @@ def test_the_ahead_models_see_traffic_beyond_their_window():
         outputs = {}
         for model_name in (name, faithful):
             arch = architecture(model_name)
-            tiny = dict(TINY.get(name, {}))
-            tiny["road_context"] = model_name == name
             torch.manual_seed(0)
-            model = arch.model(load_config(arch.config, tiny)).eval()
+            model = arch.model(replace(tiny_config(name), road_context=model_name == name)).eval()
             for parameter in model.parameters():  # weights at random, not the zero-initialised output
                 torch.nn.init.normal_(parameter, std=0.2)
             rows = []
