@@ -61,3 +61,18 @@ def test_a_json_of_an_earlier_commit_renders_with_the_rows_named_as_they_are(cap
     assert "is not a `ded diagnose --json` table" in capsys.readouterr().err
     assert main(["diagnose", "--render", str(SWEEP)]) == 0  # nested table
     assert "18,016 (lane change 1,199" in capsys.readouterr().out
+
+
+def test_diagnose_takes_a_road_context_ded_and_refuses_a_variant(tiny_cache, tmp_path, capsys):
+    from dataclasses import replace
+
+    torch.manual_seed(0)
+    ahead = DED(replace(small_ded_config(), road_context=True)).eval()
+    save_checkpoint(tmp_path / "a.pt", "ded-ahead", ahead, to_dict(RunConfig(model=ahead.config)))
+    assert main(["diagnose", "--checkpoint", str(tmp_path / "a.pt"), "--data", str(tiny_cache.root),
+                 "--split", "all", "--stride", "10"]) == 0
+    assert "the calibrated choice" in capsys.readouterr().out
+    variant = DED(small_ded_config(variant="variant2")).eval()
+    save_checkpoint(tmp_path / "v.pt", "ded", variant, to_dict(RunConfig(model=variant.config)))
+    assert main(["diagnose", "--checkpoint", str(tmp_path / "v.pt"), "--data", str(tiny_cache.root)]) == 2
+    assert "need a full DED" in capsys.readouterr().err
