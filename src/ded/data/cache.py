@@ -4,26 +4,28 @@ A cache is a folder of ``.npy`` arrays and a ``meta.json``. It is keyed by every
 it (input files, split rule, sampling constants, format version), written to a temporary folder
 and renamed when complete, so a reader never sees half of one.
 
-Rows are sorted by (recording, vehicle, frame); a *track* is a contiguous run of 10 Hz frames of
-one vehicle (a frame gap splits a vehicle into several tracks, and the number of splits is counted).
+Rows are sorted by (recording, vehicle, frame); a *track* is a contiguous run of frames of one
+vehicle (a frame gap splits a vehicle into several tracks, and the number of splits is counted).
+Each recording keeps its frame rate in ``meta["recordings"]`` (``frame_rate_hz``: 10 NGSIM, 25
+highD) and the step of its kept frames (``frame_step``: 1, or 5 for 25 Hz kept on the 5 Hz grid);
+the protocol's windows are taken at that rate (``ded.data.scenes.window_offsets``).
 """
 
 from __future__ import annotations
 
 import hashlib
 import json
-import os
 import shutil
 import time
 from collections.abc import Callable
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
+from ded.data.inputs import expand_inputs, read_inputs
 from ded.data.mat_reader import MAT_SPLIT_RULE, is_mat_file, read_cslstm_mat
-from ded.data.readers import BENCHMARK_LOCATIONS, Recording, read_ngsim
+from ded.data.readers import BENCHMARK_LOCATIONS, Recording
 from ded.data.splits import SPLIT_RULES
 from ded.data.tracks import ARRAYS, TrackTable, build_arrays
 from ded.errors import DedError
@@ -35,14 +37,22 @@ from ded.units import (
     HISTORY_POINTS,
 )
 
-FORMAT_VERSION = 1
+# Format 2 holds a recording at another rate than NGSIM's (each recording's frame_rate_hz and frame_step
+# in meta); a cache of 10 Hz recordings only is written as format 1 (its arrays what they were), so its
+# key (and every bench result keyed by it) stays, and a ded that predates format 2 refuses a highD cache.
+FORMAT_VERSION = 2
+NGSIM_RATE_FORMAT = 1
+READABLE_FORMATS = (NGSIM_RATE_FORMAT, FORMAT_VERSION)
 TEST_LOG = "test-evaluations.json"  # how often each model was scored on this cache's test partition
-READ_THREADS = 2  # files read at once by prepare (memory grows with it: one file's parse each)
 
-def cache_key(files: list[Path], split_rule: str, locations: tuple[str, ...] | None) -> str:
-    """A digest of what shapes a cache: the files (path, size, mtime), split rule, sampling, format."""
-    parts = [f"format={FORMAT_VERSION}", f"split={split_rule}", f"locations={locations}",
+
+def cache_key(files: list[Path], split_rule: str, locations: tuple[str, ...] | None, layout: str = "auto",
+              fps: float | None = None) -> str:
+    """A digest of what shapes a cache: the files (path, size, mtime), split rule, layout, sampling, format."""
+    parts = [f"format={NGSIM_RATE_FORMAT}", f"split={split_rule}", f"locations={locations}",
              f"history={HISTORY_POINTS}", f"future={FUTURE_POINTS}", f"downsample={DOWNSAMPLE}"]
+    if layout != "auto" or fps is not None:
+        parts += [f"layout={layout}", f"fps={fps}"]
     for path in files:
         stat = path.stat()
         parts.append(f"{path.resolve()}|{stat.st_size}|{stat.st_mtime_ns}")
@@ -56,8 +66,14 @@ def prepare(
     locations: tuple[str, ...] | None = BENCHMARK_LOCATIONS,
     force: bool = False,
     on_phase: Callable[[str], None] | None = None,
+    layout: str = "auto",
+    fps: float | None = None,
 ) -> dict:
-    """Read raw NGSIM files, split vehicles, build the cache at ``out``; returns its ``meta``.
+    """Read raw trajectory files, split vehicles, build the cache at ``out``; returns its ``meta``.
+
+    ``files``: NGSIM ``.txt`` / ``.csv``, highD ``NN_tracks.csv`` (or folders of them), generic tracks
+    csv files (``layout="tracks"`` with their ``fps``), or CS-LSTM ``.mat`` files; ``layout`` ``auto``
+    tells NGSIM and highD files apart by their header.
 
     ``on_phase`` is called with ``"read"``, ``"build"`` and ``"write"`` as each phase starts (a
     measurement's hook: ``benchmarks/full_size.py`` samples memory by phase).
@@ -72,10 +88,7 @@ def prepare(
         raise DedError(
             "no input files given; expected one or more NGSIM .txt or .csv files, or CS-LSTM .mat files."
         )
-    paths = [Path(f) for f in files]
-    for path in paths:
-        if not path.is_file():
-            raise DedError(f"{path}: no such file." if not path.exists() else f"{path}: is not a file.")
+    paths = expand_inputs([Path(f) for f in files], layout)
     mat_paths = [p for p in paths if p.suffix.lower() == ".mat" or is_mat_file(p)]  # by name or by content
     if mat_paths and len(mat_paths) != len(paths):
         raise DedError(
@@ -94,7 +107,7 @@ def prepare(
         split_rule = "paper"  # PROTOCOL section 3's default
     out = Path(out)
     _check_replaceable(out)
-    key = cache_key(paths, split_rule, locations)
+    key = cache_key(paths, split_rule, locations, layout, fps)
     if not force and (out / "meta.json").is_file():
         try:
             existing = json.loads((out / "meta.json").read_text())
@@ -111,33 +124,25 @@ def prepare(
     if mat_paths:
         recordings = read_cslstm_mat(mat_paths)
     else:
-        # the files are parsed side by side (pandas' C parser releases the GIL while it tokenises)
-        workers = max(1, min(len(paths), READ_THREADS, os.cpu_count() or 1))
-        with ThreadPoolExecutor(max_workers=workers) as pool:
-            read = list(pool.map(lambda path: read_ngsim(path, locations=locations), paths))
-        for path, found in zip(paths, read, strict=True):
-            if not found:
-                raise DedError(
-                    f"{path}: holds no recording at the locations {', '.join(locations or ())}; "
-                    "pass --all-locations to read every location."
-                )
-            recordings.extend(found)
+        recordings = read_inputs(paths, layout=layout, fps=fps, locations=locations)
     names = [r.name for r in recordings]
     if len(set(names)) != len(names):
         raise DedError(f"two input recordings share a name ({names}); give files distinct names.")
     summaries = [
         {"name": r.name, "source": str(r.source.resolve()), "location": r.location,
-         "time_offset_ms": r.time_offset_ms, "rows": r.num_rows, "vehicles": r.num_vehicles}
+         "time_offset_ms": r.time_offset_ms, "rows": r.num_rows, "vehicles": r.num_vehicles,
+         "layout": r.layout, "frame_rate_hz": r.frame_rate_hz, "frame_step": r.frame_step, **r.details}
         for r in recordings
     ]
-    read = found = None  # only ``recordings`` holds the rows now: the build frees each once copied
+    # only ``recordings`` holds the rows now: the build frees each once copied
     read_done = time.perf_counter()
     phase("build")
     arrays, counts = build_arrays(recordings, split_rule)
     built = time.perf_counter()
     phase("write")
+    at_ngsim_rate = all(r["frame_rate_hz"] == 10 and r["frame_step"] == 1 for r in summaries)
     meta = {
-        "format_version": FORMAT_VERSION,
+        "format_version": NGSIM_RATE_FORMAT if at_ngsim_rate else FORMAT_VERSION,
         "key": key,
         "files": [str(p.resolve()) for p in paths],
         "split_rule": split_rule,
@@ -145,7 +150,8 @@ def prepare(
         "history_points": HISTORY_POINTS,
         "future_points": FUTURE_POINTS,
         "downsample": DOWNSAMPLE,
-        "units": {"positions": "m", "input": "ft"},
+        "units": {"positions": "m", "input": "ft" if all(r["layout"] in ("ngsim", "mat") for r in summaries)
+                  else "m"},
         "recordings": summaries,
         "counts": counts,
         "prepare_seconds": round(time.perf_counter() - started, 3),
@@ -226,7 +232,7 @@ class TrajectoryCache:
             meta = json.loads(meta_path.read_text())
         except json.JSONDecodeError as error:
             raise DedError(f"{meta_path}: is not valid JSON ({error}); re-run `ded prepare`.") from None
-        if meta.get("format_version") != FORMAT_VERSION:
+        if meta.get("format_version") not in READABLE_FORMATS:
             raise DedError(
                 f"{root}: cache format {meta.get('format_version')} is not the format {FORMAT_VERSION} "
                 "this version of ded reads; re-run `ded prepare` to rebuild it."
@@ -250,5 +256,15 @@ class TrajectoryCache:
         return [r["name"] for r in self.meta["recordings"]]
 
     @property
+    def frame_rates_hz(self) -> list[int]:
+        """Each recording's frame rate (10 Hz in caches of format 1, which held NGSIM only)."""
+        return [int(r.get("frame_rate_hz", 10)) for r in self.meta["recordings"]]
+
+    @property
+    def frame_steps(self) -> list[int]:
+        """Each recording's kept-frame step (1: every frame)."""
+        return [int(r.get("frame_step", 1)) for r in self.meta["recordings"]]
+
+    @property
     def tracks(self) -> TrackTable:
-        return TrackTable(self.arrays)
+        return TrackTable(self.arrays, self.frame_rates_hz, self.frame_steps)

@@ -11,10 +11,17 @@ from torch.utils.data import DataLoader, Dataset
 from ded.data.batch import PARTITION_CODES, Batch, SceneItem
 from ded.data.cache import TrajectoryCache
 from ded.errors import DedError
-from ded.units import DOWNSAMPLE, FUTURE_POINTS, HISTORY_FRAMES
+from ded.units import FRAME_RATE_HZ, FUTURE_POINTS, HISTORY_POINTS, frames_per_step
 
-HISTORY_OFFSETS = np.arange(-HISTORY_FRAMES, 1, DOWNSAMPLE)  # (16,) frames f-30 .. f
-FUTURE_OFFSETS = np.arange(DOWNSAMPLE, DOWNSAMPLE * (FUTURE_POINTS + 1), DOWNSAMPLE)  # (25,) f+2 .. f+50
+
+def window_offsets(frame_rate_hz: int) -> tuple[np.ndarray, np.ndarray]:
+    """The history (16,) and future (25,) frame offsets from an anchor at ``frame_rate_hz``: every
+    ``frames_per_step`` frames (f-30 .. f and f+2 .. f+50 at 10 Hz; f-75 .. f and f+5 .. f+125 at 25 Hz)."""
+    per_point = frames_per_step(frame_rate_hz)
+    return (np.arange(-(HISTORY_POINTS - 1), 1) * per_point, np.arange(1, FUTURE_POINTS + 1) * per_point)
+
+
+HISTORY_OFFSETS, FUTURE_OFFSETS = window_offsets(FRAME_RATE_HZ)  # NGSIM's 10 Hz: (16,) f-30 .. f, (25,) f+2 .. f+50
 
 
 def partition_codes(partition: str) -> tuple[int, ...]:
@@ -65,6 +72,9 @@ class SceneDataset(Dataset):
         key_rec = np.asarray(arrays["frame_key_recording"])
         key_frame = np.asarray(arrays["frame_key_frame"])
         self._keys = key_rec * (1 << 40) + key_frame
+        tracks = cache.tracks
+        self.frame_step = tracks.step  # (N_rec,) frames between a track's rows
+        self.offsets = [np.concatenate(window_offsets(int(rate))) for rate in tracks.rate]  # per recording (41,)
         self.anchor_recording, self.anchor_frame = cache.tracks.anchors(
             partition_codes(partition), stride, require_future=require_future
         )
@@ -80,15 +90,16 @@ class SceneDataset(Dataset):
         k = int(np.searchsorted(self._keys, recording * (1 << 40) + frame))
         tracks = np.asarray(self.frame_tracks[self.frame_offsets[k] : self.frame_offsets[k + 1]])
         first, length = self.first[tracks], self.length[tracks]  # (N,)
-        offsets = np.concatenate([HISTORY_OFFSETS, FUTURE_OFFSETS])  # (41,)
-        local = frame - first[:, None] + offsets[None, :]  # (N, 41) index inside each track
-        valid = (local >= 0) & (local < length[:, None])
+        offsets, step = self.offsets[recording], int(self.frame_step[recording])  # (41,) frames, frames per row
+        since_first = frame - first[:, None] + offsets[None, :]  # (N, 41) frames after each track's first
+        local = since_first // step  # (N, 41) row inside each track (offsets are whole rows: see window_offsets)
+        valid = (since_first >= 0) & (local < length[:, None])
         rows = self.row_start[tracks][:, None] + np.clip(local, 0, length[:, None] - 1)
         points = np.asarray(self.positions[rows.ravel()], dtype=np.float32).reshape(*rows.shape, 2)
-        anchor = points[:, HISTORY_FRAMES // DOWNSAMPLE]  # (N, 2) position at f, m
+        n_history = HISTORY_POINTS
+        anchor = points[:, n_history - 1]  # (N, 2) position at f, m
         relative = np.where(valid[..., None], points - anchor[:, None], 0.0).astype(np.float32)
-        n_history = len(HISTORY_OFFSETS)
-        anchor_rows = self.row_start[tracks] + (frame - first)
+        anchor_rows = self.row_start[tracks] + (frame - first) // step
         return SceneItem(
             history=relative[:, :n_history],
             history_valid=valid[:, :n_history],

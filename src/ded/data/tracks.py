@@ -1,6 +1,11 @@
 """The per-track arrays of a cache: built from recordings (tracks cut at frame gaps and impossible
 jumps, vehicles split, frames indexed, everything counted) and queried (where targets and full
-histories are)."""
+histories are).
+
+Frames are the source's own numbers at the recording's frame rate; a recording may keep only every
+``frame_step``-th frame (25 Hz highD keeps the 5 Hz grid), so a track's rows lie at ``first``,
+``first + step``, ... and a track is contiguous when each row is one step after the one before.
+"""
 
 from __future__ import annotations
 
@@ -8,7 +13,14 @@ import numpy as np
 
 from ded.data.readers import Recording
 from ded.data.splits import split_vehicles
-from ded.units import FUTURE_FRAMES, HISTORY_FRAMES, PARTITIONS
+from ded.units import (
+    FRAME_RATE_HZ,
+    FUTURE_POINTS,
+    HISTORY_POINTS,
+    PARTITIONS,
+    STRIDE_UNIT_S,
+    frames_per_step,
+)
 
 ARRAYS = (
     "positions",  # (R, 2) float32, (x lateral, y longitudinal) in metres
@@ -38,7 +50,12 @@ def stray_recordings(recordings: list[Recording]) -> dict:
             "stray_examples": [f"{r.name}: {r.num_rows} rows of {r.num_vehicles} vehicle(s)" for r in stray[:3]]}
 
 
-SUSPECT_JUMP_M = 10.0  # metres in one 0.1 s frame (360 km/h): no vehicle does that; NGSIM's largest step is 5.0 m
+SUSPECT_SPEED_M_S = 100.0  # 10 m in one 0.1 s frame (360 km/h): no vehicle does that; NGSIM's largest step is 5.0 m
+
+
+def suspect_jump_m(frame_rate_hz: int, frame_step: int) -> float:
+    """Metres between two consecutive rows of a track beyond which the track is cut (10 m at 10 Hz)."""
+    return SUSPECT_SPEED_M_S * frame_step / frame_rate_hz
 
 
 def build_arrays(recordings: list[Recording], split_rule: str) -> tuple[dict[str, np.ndarray], dict]:
@@ -57,6 +74,9 @@ def build_arrays(recordings: list[Recording], split_rule: str) -> tuple[dict[str
     positions = np.empty((n_rows, 2), dtype=np.float32)
     lane = np.empty(n_rows, dtype=np.int16)
     partition_of_row = np.empty(n_rows, dtype=np.int8)
+    rates = np.array([r.frame_rate_hz for r in recordings], dtype=np.int64)  # (N_rec,) Hz
+    steps = np.array([r.frame_step for r in recordings], dtype=np.int64)  # (N_rec,) frames between rows
+    limit_m = np.array([suspect_jump_m(int(f), int(k)) for f, k in zip(rates, steps, strict=True)])
     at = 0
     for i in range(len(recordings)):
         r = recordings.pop(0)  # the list is consumed: a recording's rows are freed once copied
@@ -71,11 +91,13 @@ def build_arrays(recordings: list[Recording], split_rule: str) -> tuple[dict[str
     # or recording changes or a frame is skipped, and where a vehicle jumps farther in one frame than
     # any vehicle can drive (a suspect row: reported, and no history or future spans it)
     new_track = np.ones(len(frame), dtype=bool)
-    same = (rec_index[1:] == rec_index[:-1]) & (vehicle[1:] == vehicle[:-1]) & (frame[1:] == frame[:-1] + 1)
+    row_step = steps[rec_index[1:]] if len(set(steps.tolist())) > 1 else (int(steps[0]) if len(steps) else 1)
+    same = (rec_index[1:] == rec_index[:-1]) & (vehicle[1:] == vehicle[:-1]) & (frame[1:] == frame[:-1] + row_step)
     # (R - 1,) m between consecutive rows, from the stored float32 positions (a float32 difference
     # errs by under 1e-4 m on NGSIM's roads: nothing next to the 10 m threshold)
     step = np.hypot(np.diff(positions[:, 0]), np.diff(positions[:, 1]))
-    jump = same & (step > SUSPECT_JUMP_M)
+    limit = limit_m[rec_index[1:]] if len(set(limit_m.tolist())) > 1 else (float(limit_m[0]) if len(limit_m) else 0.0)
+    jump = same & (step > limit)
     new_track[1:] = ~same | jump
     track_row_start = np.flatnonzero(new_track)
     track_length = np.diff(np.append(track_row_start, len(frame)))
@@ -118,7 +140,7 @@ def build_arrays(recordings: list[Recording], split_rule: str) -> tuple[dict[str
         ],
         "partitions": {},
     }
-    tracks = TrackTable(arrays)
+    tracks = TrackTable(arrays, rates, steps)
     for code, name in enumerate(PARTITIONS):
         in_partition = arrays["track_partition"] == code
         counts["partitions"][name] = {
@@ -137,20 +159,39 @@ def build_arrays(recordings: list[Recording], split_rule: str) -> tuple[dict[str
 
 
 class TrackTable:
-    """Queries over the per-track arrays: where targets and full histories are."""
+    """Queries over the per-track arrays: where targets and full histories are.
 
-    def __init__(self, arrays: dict[str, np.ndarray]) -> None:
+    Args:
+        arrays: the cache's arrays (``ARRAYS``).
+        frame_rates_hz: (N_rec,) each recording's frame rate (None: every recording at NGSIM's 10 Hz).
+        frame_steps: (N_rec,) each recording's kept-frame step (None: every frame kept).
+    """
+
+    def __init__(self, arrays: dict[str, np.ndarray], frame_rates_hz=None, frame_steps=None) -> None:
         self.first = np.asarray(arrays["track_first_frame"])
         self.length = np.asarray(arrays["track_length"])
         self.recording = np.asarray(arrays["track_recording"])
         self.partition = np.asarray(arrays["track_partition"])
-        self.last = self.first + self.length - 1
+        n_rec = int(self.recording.max()) + 1 if len(self.recording) else 0
+        self.rate = (np.full(n_rec, FRAME_RATE_HZ, dtype=np.int64) if frame_rates_hz is None
+                     else np.asarray(frame_rates_hz, dtype=np.int64))  # (N_rec,) Hz
+        self.step = (np.ones(n_rec, dtype=np.int64) if frame_steps is None
+                     else np.asarray(frame_steps, dtype=np.int64))  # (N_rec,) frames between rows
+        per_point = np.array([frames_per_step(int(r)) for r in self.rate], dtype=np.int64)  # (N_rec,)
+        track_step = self.step[self.recording]  # (T,)
+        self.last = self.first + (self.length - 1) * track_step
+        # frames from the first history point to the anchor and from the anchor to the last future
+        # point (30 and 50 at 10 Hz, 75 and 125 at 25 Hz)
+        self.history_frames = (HISTORY_POINTS - 1) * per_point[self.recording]  # (T,)
+        self.future_frames = FUTURE_POINTS * per_point[self.recording]  # (T,)
+        self.track_step = track_step
 
     def target_count(self, partitions: tuple[int, ...]) -> int:
         """Number of (track, anchor) targets at stride 1 in those partitions."""
-        span = HISTORY_FRAMES + FUTURE_FRAMES  # a target needs f-30 .. f+50 inside the track
+        # a target needs f-30 .. f+50 (10 Hz) inside the track: rows of the span, over the row step
+        span = (self.history_frames + self.future_frames) // self.track_step
         chosen = np.isin(self.partition, partitions)
-        return int(np.maximum(self.length[chosen] - span, 0).sum())
+        return int(np.maximum(self.length[chosen] - span[chosen], 0).sum())
 
     def anchors(
         self, partitions: tuple[int, ...], stride: int, require_future: bool = True
@@ -158,11 +199,13 @@ class TrackTable:
         """(recording, frame) arrays of anchors where some track of ``partitions`` is a target.
 
         With ``require_future=False``: anchors where some track has a full 16-point history.
-        Only frames divisible by ``stride`` are kept.
+        ``stride`` is in units of 0.1 s (``STRIDE_UNIT_S``): anchors every ``stride`` x 0.1 s, rounded
+        up to the recording's kept grid (frames divisible by ``stride`` at 10 Hz, as ever; at 25 Hz
+        kept at 5 Hz, every ``ceil(stride / 2)``-th grid frame: ``--stride 10`` is 1 s on both).
         """
         chosen = np.isin(self.partition, partitions)
-        start = self.first + HISTORY_FRAMES
-        end = self.last - (FUTURE_FRAMES if require_future else 0)
+        start = self.first + self.history_frames
+        end = self.last - (self.future_frames if require_future else 0)
         chosen &= end >= start
         if not chosen.any():
             return np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64)
@@ -174,7 +217,14 @@ class TrackTable:
             np.add.at(coverage, start[mine] - lo, 1)
             np.add.at(coverage, end[mine] - lo + 1, -1)
             covered = np.flatnonzero(np.cumsum(coverage)[:-1] > 0) + lo
-            covered = covered[covered % stride == 0]
+            step = int(self.step[rec])
+            covered = covered[covered % step == 0]  # the kept grid
+            covered = covered[(covered // step) % self.grid_stride(int(rec), stride) == 0]
             recs.append(np.full(len(covered), rec, dtype=np.int64))
             frames.append(covered.astype(np.int64))
         return np.concatenate(recs), np.concatenate(frames)
+
+    def grid_stride(self, recording: int, stride: int) -> int:
+        """Kept-grid frames between anchors of ``stride`` x 0.1 s in ``recording`` (at least one)."""
+        grid_hz = int(self.rate[recording]) // int(self.step[recording])  # 10 Hz NGSIM, 5 Hz highD
+        return max(1, -(-stride * grid_hz // round(1 / STRIDE_UNIT_S)))  # ceil(stride * 0.1 s * grid rate)
