@@ -7,6 +7,7 @@ import time
 from pathlib import Path
 
 from ded.cli.common import format_counts, positive_float, positive_int
+from ded.errors import DedError
 
 
 def seed_list(text: str) -> list[int]:
@@ -47,18 +48,36 @@ def add_parsers(commands) -> None:
     simulate.set_defaults(run=run_simulate)
 
     convert = commands.add_parser(
-        "convert", help="classic NGSIM .txt files -> one csv in the public export's 25-column layout, with Location"
+        "convert", help="classic NGSIM .txt files -> one csv in the public export's 25-column layout, with Location; "
+                        "or (--to highd) a cache's or trajectory files' recordings -> highD's three-file layout"
     )
-    convert.add_argument("files", nargs="+", type=Path, metavar="FILE")
-    convert.add_argument("--out", required=True, type=Path, metavar="CSV")
+    convert.add_argument("files", nargs="+", type=Path, metavar="FILE",
+                         help="classic .txt files; with --to highd also a cache folder, NGSIM or highD files")
+    convert.add_argument("--out", required=True, type=Path, metavar="CSV|DIR",
+                         help="the csv; with --to highd the folder for NN_tracks.csv, NN_tracksMeta.csv, ...")
+    convert.add_argument("--to", choices=("ngsim-csv", "highd"), default="ngsim-csv",
+                         help="the output layout (default ngsim-csv, the public NGSIM export)")
     convert.add_argument("--location", nargs="+", default=["us-101"], metavar="NAME",
-                         help="the Location of every file, or one per file (default us-101)")
+                         help="ngsim-csv: the Location of every file, or one per file (default us-101)")
+    convert.add_argument("--fps", type=positive_int, default=None,
+                         help="highd: the output frame rate in Hz (default the source's; highD's is 25), positions "
+                              "interpolated linearly in time")
+    convert.add_argument("--both-directions", action="store_true",
+                         help="highd: pair the source recordings, the second of each pair on the upper carriageway")
     convert.set_defaults(run=run_convert)
 
     prepare = commands.add_parser(
-        "prepare", help="raw NGSIM files (or CS-LSTM's TrainSet/ValSet/TestSet.mat) -> a cache of tracks and scenes"
+        "prepare", help="raw NGSIM or highD files, a tracks csv (or CS-LSTM's TrainSet/ValSet/TestSet.mat) -> a cache "
+                        "of tracks and scenes"
     )
-    prepare.add_argument("files", nargs="+", type=Path, metavar="FILE")
+    prepare.add_argument("files", nargs="+", type=Path, metavar="FILE",
+                         help="NGSIM .txt / .csv, highD NN_tracks.csv or a folder of highD recordings, a tracks csv "
+                              "(--layout tracks), or .mat files")
+    prepare.add_argument("--layout", choices=("auto", "ngsim", "highd", "tracks"), default="auto",
+                         help="how to read the files (default auto: NGSIM or highD by the header; tracks: the generic "
+                              "csv of id, frame or time_s, x, y, optional lane, length, width, with --fps)")
+    prepare.add_argument("--fps", type=positive_float, default=None,
+                         help="--layout tracks: the file's frame rate in Hz, a multiple of 5")
     prepare.add_argument("--out", required=True, type=Path, metavar="CACHE")
     prepare.add_argument(
         "--split-rule", choices=("paper", "cslstm"), default=None,  # None: not given (see prepare)
@@ -84,8 +103,30 @@ def run_convert(args: argparse.Namespace) -> int:
     from ded.data.convert import to_modern_csv
 
     started = time.perf_counter()
+    if args.to == "highd":
+        return _convert_to_highd(args, started)
+    if args.fps is not None or args.both_directions:
+        raise DedError("--fps and --both-directions apply to --to highd only.")
     rows = to_modern_csv(args.files, args.out, args.location)
     print(f"wrote {rows:,} rows of {len(args.files)} file(s) to {args.out} in {time.perf_counter() - started:.1f} s")
+    return 0
+
+
+def _convert_to_highd(args: argparse.Namespace, started: float) -> int:
+    from ded.data.highd_writer import cache_recordings, to_highd
+    from ded.data.inputs import expand_inputs, read_inputs
+
+    if args.location != ["us-101"]:
+        raise DedError("--location applies to --to ngsim-csv only (highD's layout has locationId, not Location).")
+    if len(args.files) == 1 and (args.files[0] / "meta.json").is_file():
+        recordings = cache_recordings(args.files[0])
+    else:
+        recordings = read_inputs(expand_inputs(args.files, "auto"))
+    written = to_highd(recordings, args.out, fps=args.fps, both_directions=args.both_directions)
+    for item in written:
+        print(f"{args.out}/{item['number']:02d}_tracks.csv: {item['rows']:,} rows, {item['vehicles']:,} tracks, "
+              f"drivingDirection {'+'.join(str(d) for d in item['directions'])} (from {', '.join(item['sources'])})")
+    print(f"wrote {len(written)} highD recording(s) to {args.out} in {time.perf_counter() - started:.1f} s")
     return 0
 
 
@@ -113,6 +154,7 @@ def run_prepare(args: argparse.Namespace) -> int:
     meta = prepare(
         args.files, args.out, split_rule=args.split_rule,
         locations=None if args.all_locations else BENCHMARK_LOCATIONS, force=args.force,
+        layout=args.layout, fps=args.fps,
     )
     state = "up to date, kept" if meta.get("reused") else f"written in {meta['prepare_seconds']:.2f} s"
     print(f"cache {args.out} ({state})")

@@ -25,6 +25,9 @@ def add_parsers(commands) -> None:
                            "minutes by default, scored on its test partition)")
     demo.add_argument("--train-minutes", type=positive_float, default=3.0, help="with --train: DED's training budget")
     demo.add_argument("--no-figures", action="store_true", help="skip the scene figure and the replay")
+    demo.add_argument("--layout", choices=("ngsim", "highd"), default="ngsim",
+                      help="highd: simulate two recordings, write them as one 25 Hz highD recording (both carriageways, "
+                           "`ded convert --to highd`) and run the pipeline on those files")
     demo.set_defaults(run=run_demo)
 
 
@@ -41,8 +44,13 @@ def run_demo(args: argparse.Namespace) -> int:
     out: Path = args.out
     started = time.perf_counter()
     minutes = 15.0 if args.train and args.minutes == 5.0 else args.minutes
-    print(f"[1/4] simulating {minutes:g} minutes of US-101-like traffic with SUMO (seed {args.seed}) ...", flush=True)
-    paths = simulate(out / "sim", recordings=1, minutes=minutes, seed=args.seed)
+    highd = args.layout == "highd"
+    recordings = 2 if highd else 1
+    print(f"[1/4] simulating {recordings} x {minutes:g} minutes of US-101-like traffic with SUMO (seed {args.seed}) ...",
+          flush=True)
+    paths = simulate(out / "sim", recordings=recordings, minutes=minutes, seed=args.seed)
+    if highd:
+        paths = _as_highd(paths, out / "highd" / "data")
     print(f"[2/4] preparing {', '.join(p.name for p in paths)} ...", flush=True)
     meta = prepare(paths, out / "cache")
     print(format_counts(meta))
@@ -92,7 +100,11 @@ def run_demo(args: argparse.Namespace) -> int:
         from ded.viz.scene import plot_scene
 
         scene = plot_scene(cache, out / "scene.png", ded, seed=args.seed)
-        replay = plot_replay(cache, out / "replay.gif", ded, seconds=6.0, every=2, seed=args.seed)
+        from ded.units import frames_per_step
+
+        # one animation frame per protocol step (0.2 s: 2 frames at 10 Hz, 5 at 25 Hz)
+        every = frames_per_step(cache.frame_rates_hz[0])
+        replay = plot_replay(cache, out / "replay.gif", ded, seconds=6.0, every=every, seed=args.seed)
         print(f"\nfigures: {scene} (one anchor frame, every agent's modes) and {replay['path']} (6 s re-predicted "
               f"every 0.2 s; prediction per frame median {replay['predict_ms_median']:.0f} ms)")
     budget = f"a {args.train_minutes:g}-minute demo budget, not a result" if args.train else \
@@ -100,3 +112,15 @@ def run_demo(args: argparse.Namespace) -> int:
     print(f"\n[95% intervals: bootstrap over vehicles. DED: {budget}.] Results in {out}/; "
           f"{time.perf_counter() - started:.0f} s in all.")
     return 0
+
+
+def _as_highd(paths: list[Path], folder: Path) -> list[Path]:
+    """The simulated recordings as one 25 Hz highD recording, the second on the upper carriageway."""
+    from ded.data.highd_writer import to_highd
+    from ded.data.inputs import read_inputs
+
+    written = to_highd(read_inputs(paths), folder, fps=25, both_directions=True)
+    print(f"      written in highD's layout: {folder}/01_tracks.csv ({written[0]['rows']:,} rows at 25 Hz, "
+          f"{written[0]['vehicles']:,} tracks, drivingDirection 1 and 2) with its tracksMeta, recordingMeta and "
+          "highway.png", flush=True)
+    return [folder / f"{item['number']:02d}_tracks.csv" for item in written]

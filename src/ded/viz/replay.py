@@ -13,7 +13,6 @@ import numpy as np
 from ded.data.cache import TrajectoryCache
 from ded.errors import DedError
 from ded.models.base import TrajectoryModel
-from ded.units import FRAME_DT_S
 from ded.viz.common import SceneIndex, lanes_of, new_figure
 from ded.viz.scene import KEY, SceneDrawing, draw_scene, lateral_limits
 
@@ -58,7 +57,8 @@ def plot_replay(
     frames = index.frames(rec)
     if start is None:
         start = int(frames[len(frames) // 2])
-    wanted = np.arange(start, start + int(round(seconds / FRAME_DT_S)) + 1, every)
+    frame_dt_s = 1.0 / cache.frame_rates_hz[rec]  # the recording's own frames (0.1 s NGSIM, 0.04 s highD)
+    wanted = np.arange(start, start + int(round(seconds / frame_dt_s)) + 1, every)
     shown = wanted[np.isin(wanted, frames)]
     if len(shown) == 0:
         raise DedError(f"{cache.root}: recording {cache.recording_names[rec]} has no anchor between frames "
@@ -97,12 +97,12 @@ def plot_replay(
         ax.set_ylabel("across (m)", fontsize=7)
         ax.set_xlabel("along the road (m); to scale", fontsize=7)
         model_name = model.name if model is not None else "no model"
-        ax.set_title(f"{name}, frame {drawing.frame} (t = {(drawing.frame - shown[0]) * FRAME_DT_S:.1f} s); "
-                     f"predictions: {model_name}, re-predicted every {every * FRAME_DT_S:.1f} s", fontsize=8)
+        ax.set_title(f"{name}, frame {drawing.frame} (t = {(drawing.frame - shown[0]) * frame_dt_s:.1f} s); "
+                     f"predictions: {model_name}, re-predicted every {every * frame_dt_s:.1f} s", fontsize=8)
         return []
 
     movie = animation.FuncAnimation(figure, draw, frames=len(drawings), blit=False)
-    rate = fps or 1.0 / (every * FRAME_DT_S)
+    rate = fps or 1.0 / (every * frame_dt_s)
     suffix = out.suffix.lower()
     writer = animation.PillowWriter(fps=rate) if suffix == ".gif" else animation.FFMpegWriter(fps=rate)
     out.parent.mkdir(parents=True, exist_ok=True)

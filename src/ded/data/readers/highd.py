@@ -54,9 +54,9 @@ def looks_like_highd(header: list[str]) -> bool:
     return {"frame", "id", "x", "y", "width", "height"} <= set(header)
 
 
-def read_highd(path: str | Path) -> list[Recording]:
+def read_highd(path: str | Path, every_frame: bool = False) -> list[Recording]:
     """Read one highD recording (``NN_tracks.csv`` and its two meta files) into one ``Recording`` per
-    driving direction that has vehicles.
+    driving direction that has vehicles; ``every_frame`` keeps every row (default: the protocol's grid).
 
     Raises:
         InputFileError: naming the file and the field or line when the recording is not valid highD.
@@ -92,7 +92,7 @@ def read_highd(path: str | Path) -> list[Recording]:
     lane_given = None if lane_given is None else np.where(np.isfinite(lane_given[order]), lane_given[order], -1)
     if lane_given is not None:
         _check_carriageways(path, order, vehicle, direction, lane_given.astype(np.int64), len(upper), len(lower))
-    step = stored_frame_step(rate)
+    step = 1 if every_frame else stored_frame_step(rate)
     kept = frame % step == 0
     centre_x = (columns["x"] + columns["width"] / 2)[order]
     centre_y = (columns["y"] + columns["height"] / 2)[order]
