@@ -22,6 +22,7 @@ from pathlib import Path
 
 import numpy as np
 import pyarrow as pa
+import pyarrow.compute as pc
 import pyarrow.csv as pacsv
 
 from ded.data.readers import Recording
@@ -149,11 +150,9 @@ def write_highd_recording(folder: Path, number: int, ways: list[Carriageway], fp
         vx, ax = _derivatives(centre_x, starts, ends, track_of_row, fps)
         vy, ay = _derivatives(centre_y, starts, ends, track_of_row, fps)
         zeros = np.zeros(len(w.vehicle))
-        # positions to 0.1 mm (highD prints 0.01 m; NGSIM's 0.001 ft is 0.3 mm), the rest to highD's 0.01
-        values = {"frame": w.frame, "id": w.vehicle, "x": np.round(centre_x - length / 2, POSITION_DECIMALS),
-                  "y": np.round(centre_y - width / 2, POSITION_DECIMALS), "width": np.round(length, 2),
-                  "height": np.round(width, 2), "xVelocity": np.round(vx, 2), "yVelocity": np.round(vy, 2),
-                  "xAcceleration": np.round(ax, 2), "yAcceleration": np.round(ay, 2), "laneId": lane_id}
+        values = {"frame": w.frame, "id": w.vehicle, "x": centre_x - length / 2, "y": centre_y - width / 2,
+                  "width": length, "height": width, "xVelocity": vx, "yVelocity": vy, "xAcceleration": ax,
+                  "yAcceleration": ay, "laneId": lane_id}
         for name in TRACKS_COLUMNS:
             columns[name].append(values.get(name, zeros.astype(np.int64) if name.endswith("Id") else zeros))
         changes = np.add.reduceat(np.append(lane_id[1:] != lane_id[:-1], False) & (track_of_row == np.append(
@@ -172,17 +171,25 @@ def write_highd_recording(folder: Path, number: int, ways: list[Carriageway], fp
         })
     folder.mkdir(parents=True, exist_ok=True)
     prefix = f"{number:02d}_"
-    tracks = pa.table({name: np.concatenate(parts) for name, parts in columns.items()})
-    order = np.lexsort((tracks.column("frame").to_numpy(), tracks.column("id").to_numpy()))
-    _write_csv(folder / f"{prefix}tracks.csv", tracks.take(pa.array(order)))
-    meta = pa.table({name: np.concatenate([row[name] for row in meta_rows]) for name in TRACKS_META_COLUMNS})
-    _write_csv(folder / f"{prefix}tracksMeta.csv", meta.take(pa.array(np.argsort(meta.column("id").to_numpy()))))
+    merged = {name: np.concatenate(parts) for name, parts in columns.items()}
+    order = np.lexsort((merged["frame"], merged["id"]))
+    # floats printed as highD prints them, always with a decimal point (readers infer a column's type
+    # from its first rows): positions to 0.1 mm (NGSIM's 0.001 ft is 0.3 mm), the rest to highD's 0.01
+    tracks = pa.table({name: _fixed(values[order], POSITION_DECIMALS if name in ("x", "y") else 2)
+                       if values.dtype.kind == "f" else values[order] for name, values in merged.items()})
+    _write_csv(folder / f"{prefix}tracks.csv", tracks)
+    meta_values = {name: np.concatenate([row[name] for row in meta_rows]) for name in TRACKS_META_COLUMNS}
+    by_id = np.argsort(meta_values["id"])
+    meta = pa.table({name: _fixed(values[by_id].astype(np.float64), 2) if values.dtype.kind == "f"
+                     or name.startswith("min") or name == "traveledDistance" else values[by_id]
+                     for name, values in meta_values.items()})
+    _write_csv(folder / f"{prefix}tracksMeta.csv", meta)
     n_rows, last = tracks.num_rows, int(tracks.column("frame").to_numpy().max()) if tracks.num_rows else 0
     classes = meta.column("class").to_numpy(zero_copy_only=False)
     recording_meta = {
         "id": number, "frameRate": fps, "locationId": location_id, "speedLimit": -1, "month": "", "weekDay": "",
         "startTime": "", "duration": f"{last / fps:.2f}",
-        "totalDrivenDistance": f"{float(meta.column('traveledDistance').to_numpy().sum()):.2f}",
+        "totalDrivenDistance": f"{float(meta_values['traveledDistance'].sum()):.2f}",
         "totalDrivenTime": f"{n_rows / fps:.2f}", "numVehicles": meta.num_rows,
         "numCars": int((classes == "Car").sum()), "numTrucks": int((classes == "Truck").sum()),
         "upperLaneMarkings": ";".join(f"{v:g}" for v in upper), "lowerLaneMarkings": ";".join(f"{v:g}" for v in lower),
@@ -209,6 +216,17 @@ def _derivatives(values: np.ndarray, starts: np.ndarray, ends: np.ndarray, track
 
     first = derivative(np.asarray(values, np.float64))
     return first, derivative(first)
+
+
+def _fixed(values: np.ndarray, decimals: int) -> pa.Array:
+    """``values`` as text with exactly ``decimals`` decimals ("0.00", "-1.25"), vectorised in Arrow."""
+    scale = 10**decimals
+    scaled = np.rint(np.asarray(values, np.float64) * scale).astype(np.int64)
+    magnitude = np.abs(scaled)
+    whole = pc.cast(pa.array(magnitude // scale), pa.string())
+    fraction = pc.utf8_lpad(pc.cast(pa.array(magnitude % scale), pa.string()), width=decimals, padding="0")
+    sign = pa.array(np.where(scaled < 0, "-", ""))
+    return pc.binary_join_element_wise(sign, whole, ".", fraction, "")
 
 
 def _write_csv(path: Path, table: pa.Table) -> None:

@@ -16,6 +16,7 @@ from ded.data.readers import (
     read_tracks_csv,
 )
 from ded.data.readers.csv_table import header_of
+from ded.data.readers.highd import TRACKS_SUFFIX
 from ded.errors import DedError
 
 LAYOUTS = ("auto", "ngsim", "highd", "tracks")
@@ -38,10 +39,12 @@ def expand_inputs(paths: list[Path], layout: str) -> list[Path]:
 
 
 def layout_of(path: Path, layout: str) -> str:
-    """``layout`` itself, or for ``auto`` the layout the file's header shows (highD's or NGSIM's)."""
+    """``layout`` itself, or for ``auto`` highD's for a ``NN_tracks.csv`` or a csv with highD's header,
+    else NGSIM's."""
     if layout != "auto":
         return layout
-    if path.suffix.lower() == ".csv" and looks_like_highd(header_of(path, "a trajectory csv")):
+    if path.name.endswith(TRACKS_SUFFIX) or (path.suffix.lower() == ".csv"
+                                             and looks_like_highd(header_of(path, "a trajectory csv"))):
         return "highd"
     return "ngsim"
 

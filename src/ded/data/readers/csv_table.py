@@ -97,7 +97,7 @@ def check_values(path: Path, columns: dict[str, np.ndarray], required: tuple[str
         if bad.any():
             row = int(np.flatnonzero(bad)[0])
             what = "an integer" if name in integral else "a finite number"
-            raise InputFileError(f"{path}, line {line_of(path, row, 2)}: column {name} holds {values[row]!r}; "
+            raise InputFileError(f"{path}, line {line_of(path, row, 2)}: column {name} holds {float(values[row])!r}; "
                                  f"expected {what}.")
 
 

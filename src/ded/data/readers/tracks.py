@@ -59,7 +59,7 @@ def read_tracks_csv(path: str | Path, fps: float | None) -> list[Recording]:
         off = np.flatnonzero(np.abs(exact - frame) > TIME_TOLERANCE_FRAMES)
         if len(off):
             row = int(off[0])
-            raise InputFileError(f"{path}, line {line_of(path, row, 2)}: time_s {columns['time_s'][row]!r} is not on "
+            raise InputFileError(f"{path}, line {line_of(path, row, 2)}: time_s {float(columns['time_s'][row])!r} is not on "
                                  f"the {rate} Hz frame grid (a multiple of {1 / rate:g} s); expected times of "
                                  "whole frames at --fps.")
     order = sort_and_check_rows(path, vehicle, frame)
