@@ -1,7 +1,7 @@
 """highD's size in highD's layout: simulate, `ded convert --to highd`, repeat to 60 recordings, `ded prepare`.
 
 Usage:
-  python benchmarks/highd_size.py [--recordings 60] [--distinct 3] [--minutes 1.8] [--work DIR]
+  python benchmarks/highd_size.py [--recordings 60] [--distinct 3] [--minutes 2.0] [--work DIR]
       [--out benchmarks/out/highd-size.json]
 
 highD holds 60 recordings at 25 Hz, about 40 M rows of ``NN_tracks.csv`` in all. ``--distinct``
@@ -89,7 +89,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--recordings", type=int, default=60)
     parser.add_argument("--distinct", type=int, default=3, help="distinct simulated highD recordings (2 sims each)")
-    parser.add_argument("--minutes", type=float, default=1.8, help="simulated minutes of each carriageway")
+    parser.add_argument("--minutes", type=float, default=2.0, help="simulated minutes of each carriageway")
     parser.add_argument("--work", type=Path, help="working folder (default: a temporary one)")
     parser.add_argument("--out", type=Path, default=Path("benchmarks/out/highd-size.json"))
     args = parser.parse_args()

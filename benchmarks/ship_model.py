@@ -43,6 +43,11 @@ from ded.units import FRAME_RATE_HZ
 
 MAX_BYTES = 5 * 1024 * 1024
 WEIGHTS = Path(__file__).resolve().parents[1] / "src" / "ded" / "weights"
+# Where its training data came from, said on the card: a score on another road (I-80, highD, a user's
+# tracks) is a transfer to an unseen road, never an in-domain figure.
+TRAINED_ON = ("US-101 only: real NGSIM US-101 (the partial csv's train partition) after pretraining on simulated "
+              "US-101-like traffic; never trained on I-80, highD or any other road, so scores there are transfer "
+              "to an unseen road")
 CHECK = {"partition": "test", "stride": 20}  # the card's cheap figure, re-derived by tests/test_shipped.py
 PAYLOAD_FIELDS = ("format", "format_version", "architecture", "config", "state_dict")  # save_checkpoint's own
 
@@ -152,6 +157,7 @@ def main() -> None:
             "bytes": written.stat().st_size,
             "made_by": args.made_by,
             "trained_at_commit": payload.get("git_commit"),
+            "trained_on": TRAINED_ON,
             "trained": payload.get("train"),
             "pretraining": pretraining_record(TrajectoryCache.open(args.pretrained_on)) if args.pretrained_on else None,
             "model_details": model.describe(),

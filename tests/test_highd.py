@@ -4,6 +4,8 @@ protocol's windows at 25 Hz are NGSIM's at 10 Hz (the same targets and errors at
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -126,17 +128,12 @@ def test_a_cache_converts_back_to_highd_and_prepares_to_the_same_targets(highd_f
     assert first["partitions"] == second["partitions"]
 
 
-TRACKS_EXAMPLE = """id,frame,x,y,lane
-1,0,1.8,0.0,1
-1,1,1.8,1.2,1
-2,0,5.4,10.0,2
-2,1,5.5,11.1,2
-"""
-
-
 def test_the_readmes_tracks_example_prepares(tmp_path, capsys):
+    readme = (Path(__file__).resolve().parents[1] / "README.md").read_text()
+    example = readme.split("cat > mine.csv <<'CSV'\n", 1)[1].split("\nCSV\n", 1)[0]
+    assert len(example.splitlines()) == 5  # the README's five-line example, as printed there
     path = tmp_path / "mine.csv"
-    path.write_text(TRACKS_EXAMPLE)
+    path.write_text(example + "\n")
     assert main(["prepare", str(path), "--layout", "tracks", "--fps", "10", "--out", str(tmp_path / "c")]) == 0
     cache = TrajectoryCache.open(tmp_path / "c")
     assert cache.meta["counts"]["rows"] == 4 and cache.meta["recordings"][0]["layout"] == "tracks"

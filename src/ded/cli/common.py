@@ -56,6 +56,11 @@ def format_counts(meta: dict) -> str:
         f"split rule {meta['split_rule']}",
         f"{'partition':<10}{'vehicles':>10}{'segments':>10}{'anchors':>10}{'targets':>12}",
     ]
+    rates = sorted({(r.get("frame_rate_hz", 10), r.get("frame_step", 1)) for r in meta["recordings"]})
+    if rates != [(10, 1)]:  # anything but NGSIM's 10 Hz: say at what rate, and which rows are kept
+        lines.insert(1, "frame rate " + ", ".join(
+            f"{rate} Hz" + (f" (every {step}th frame kept: the {rate // step} Hz grid)" if step > 1 else "")
+            for rate, step in rates))
     for name, row in counts["partitions"].items():
         lines.append(
             f"{name:<10}{row['vehicles']:>10,}{row['segments']:>10,}{row['anchors']:>10,}{row['targets']:>12,}"
@@ -63,8 +68,8 @@ def format_counts(meta: dict) -> str:
     if counts.get("suspect_jumps"):
         examples = "; ".join(f"vehicle {e['vehicle']} at frame {e['frame']} of {e['recording']} ({e['metres']:g} m)"
                              for e in counts["suspect_examples"])
-        lines.append(f"warning: {counts['suspect_jumps']} suspect row(s) where a vehicle moves more than 10 m in one "
-                     f"frame, e.g. {examples}; the track is cut there, so no history or future spans the jump")
+        lines.append(f"warning: {counts['suspect_jumps']} suspect row(s) where a vehicle moves faster than 100 m/s "
+                     f"(10 m in one 0.1 s frame), e.g. {examples}; the track is cut there, so no history or future spans the jump")
     if counts.get("stray_rows"):
         lines.append(f"warning: {counts['stray_rows']} row(s) in {counts['stray_recordings']} tiny recording(s) of "
                      "their own (a Global_Time offset that no other rows share): "

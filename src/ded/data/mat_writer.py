@@ -79,6 +79,12 @@ def export_cache_mat(cache_dir: str | Path, out_dir: str | Path) -> MatExportSum
     out_dir = Path(out_dir)
     if out_dir.exists() and not out_dir.is_dir():
         raise DedError(f"{out_dir}: exists and is not a folder; choose another --out for the .mat files.")
+    other_rate = [name for name, rate, step in zip(cache.recording_names, cache.frame_rates_hz, cache.frame_steps,
+                                                   strict=True) if (rate, step) != (10, 1)]
+    if other_rate:  # CS-LSTM's files are NGSIM's 10 Hz frames in feet; its grid and manoeuvres count 10 Hz frames
+        raise DedError(f"{cache.root}: recording {other_rate[0]} is not at NGSIM's 10 Hz (every frame kept), and "
+                       "CS-LSTM's .mat layout holds 10 Hz NGSIM frames only; export-mat takes caches of NGSIM or "
+                       "10 Hz recordings.")
     arrays = cache.arrays
     length = np.asarray(arrays["track_length"])
     start = np.asarray(arrays["track_row_start"])
