@@ -153,3 +153,12 @@ def test_a_tracks_csv_in_seconds_at_25_hz_is_the_highd_cache(highd_files, tmp_pa
     np.testing.assert_array_equal(got.frame, recording.frame[kept])
     np.testing.assert_allclose(got.y_m, recording.y_m[kept], atol=1e-6)
     assert got.frame_rate_hz == 25 and got.frame_step == 5
+
+
+def test_export_mat_refuses_a_25_hz_cache(highd_files, tmp_path, capsys):
+    _, data = highd_files
+    assert main(["prepare", str(data), "--out", str(tmp_path / "c")]) == 0
+    assert "frame rate 25 Hz (every 5th frame kept: the 5 Hz grid)" in capsys.readouterr().out
+    assert main(["export-mat", "--data", str(tmp_path / "c"), "--out", str(tmp_path / "mat")]) == 2
+    assert "holds 10 Hz NGSIM frames only" in capsys.readouterr().err
+    assert not (tmp_path / "mat").exists()

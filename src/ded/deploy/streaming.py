@@ -234,6 +234,10 @@ def replay_recording(predictor: Predictor, recording, start: int | None = None, 
     predictor's counts. ``on_prediction(StreamPrediction)`` is called with each prediction."""
     if predictor.units != "m":
         raise DedError("replay_recording feeds metres (a Recording's unit): build the Predictor with units='m'.")
+    rate = getattr(recording, "frame_rate_hz", 10)
+    if (rate, getattr(recording, "frame_step", 1)) != (10, 1):  # the predictor's frames are NGSIM's 0.1 s
+        raise DedError(f"{recording.name}: a {rate} Hz recording; the streaming predictor takes 10 Hz frames (NGSIM's), "
+                       "every frame.")
     order = np.lexsort((recording.vehicle_id, recording.frame))
     frame, vehicle = recording.frame[order], recording.vehicle_id[order]
     xy = np.column_stack([recording.x_m, recording.y_m])[order]
