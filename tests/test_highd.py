@@ -162,3 +162,19 @@ def test_export_mat_refuses_a_25_hz_cache(highd_files, tmp_path, capsys):
     assert main(["export-mat", "--data", str(tmp_path / "c"), "--out", str(tmp_path / "mat")]) == 2
     assert "holds 10 Hz NGSIM frames only" in capsys.readouterr().err
     assert not (tmp_path / "mat").exists()
+
+
+def test_highd_recordings_written_back_keep_their_own_positions(highd_files, tmp_path):
+    """Recordings read from highD (the upper carriageway with y = -x <= 0) written as highD again are the
+    same tracks at the same positions, on both carriageways: no shift along the road."""
+    _, data = highd_files
+    first = read_highd(data / "01_tracks.csv")
+    to_highd(first, tmp_path / "again", fps=25)
+    second = read_highd(sorted((tmp_path / "again").glob("*_tracks.csv"))[0])
+    by_direction = {r.details["driving_direction"]: r for r in second}
+    for recording in first:
+        back = by_direction[recording.details["driving_direction"]]
+        np.testing.assert_array_equal(back.vehicle_id, recording.vehicle_id)
+        np.testing.assert_array_equal(back.frame, recording.frame)
+        np.testing.assert_allclose(back.y_m, recording.y_m, atol=2e-4)
+        np.testing.assert_allclose(back.x_m, recording.x_m, atol=2e-4)

@@ -93,3 +93,17 @@ def test_a_road_context_model_is_refused_with_the_reason():
     model = DED(tiny_config("ded-ahead"))
     with pytest.raises(DedError, match="road context"):
         export_onnx(model, "unused.onnx")
+
+
+def test_export_model_names_the_road_context_as_the_reason(tmp_path, capsys):
+    from ded.cli import main
+    from ded.config import to_dict
+    from ded.models.checkpoint import save_checkpoint
+    from ded.models.ded.model import DED
+    from ded.models.registry import tiny_config
+    from ded.training.config import RunConfig
+
+    model = DED(tiny_config("ded-ahead"))
+    save_checkpoint(tmp_path / "a.pt", "ded-ahead", model, to_dict(RunConfig(model=model.config)))
+    assert main(["export-model", "--checkpoint", str(tmp_path / "a.pt"), "--out", str(tmp_path / "a.onnx")]) == 2
+    assert "road context" in capsys.readouterr().err and not (tmp_path / "a.onnx").exists()

@@ -147,3 +147,23 @@ def test_the_ahead_models_see_traffic_beyond_their_window():
             outputs[model_name] = rows
         assert not torch.allclose(*outputs[name]), name
         torch.testing.assert_close(*outputs[faithful])
+
+
+def test_mirroring_keeps_derived_lanes_with_the_known_ones():
+    """A scene where some agents have no Lane_ID: after the mirror, the lanes derived from positions are
+    the known lanes' reflection too, so agents of one lane stay in one lane (the road context reads them)."""
+    from ded.data.road import agent_lanes
+    from ded.training.module import mirror_lateral
+
+    rng = np.random.default_rng(7)
+    n = 30
+    lanes = rng.integers(2, 6, n)  # lanes 2..5 of a 5-lane road
+    scene = _straight_scene(list(rng.uniform(0, 300, n)), list(lanes), list(rng.uniform(5, 30, n)))
+    scene.lane_id = np.where(rng.random(n) < 0.5, -1, scene.lane_id)  # half without a Lane_ID
+    batch = collate_scenes([scene])
+    known = batch.lane_id[0] >= 0
+    assert known.any() and (~known).any()
+    before, after = agent_lanes(batch)[0], agent_lanes(mirror_lateral(batch))[0]
+    low, high = int(batch.lane_id[0][known].min()), int(batch.lane_id[0][known].max())
+    torch.testing.assert_close(after, low + high - before)  # known and derived alike
+    torch.testing.assert_close(mirror_lateral(mirror_lateral(batch)).scene_origin, batch.scene_origin)

@@ -270,6 +270,7 @@ def run_replay(args: argparse.Namespace) -> int:
 def run_export_model(args: argparse.Namespace) -> int:
     from ded.deploy.onnx_export import check_onnx, export_onnx, min_agents
     from ded.errors import DedError
+    from ded.models.ded.model import DED
     from ded.models.shipped import checkpoint_or_shipped
 
     check_output_file(args.out, "--out", (".onnx",))
@@ -279,7 +280,7 @@ def run_export_model(args: argparse.Namespace) -> int:
     except ImportError:
         raise DedError("ONNX export needs the onnx package: pip install 'ded[onnx]'.") from None
     model, payload = _load(checkpoint_or_shipped(args.checkpoint))  # the sampler it was trained with
-    if payload["architecture"] != "ded":
+    if not isinstance(model, DED):  # a DED of any kind goes on: export_onnx names what it cannot export
         raise DedError(f"{args.checkpoint}: holds a {payload['architecture']} model; ONNX export is for DED.")
     path = export_onnx(model, args.out)
     cfg = model.config.diffusion

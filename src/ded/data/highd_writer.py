@@ -134,7 +134,9 @@ def write_highd_recording(folder: Path, number: int, ways: list[Carriageway], fp
         # lines, direction 1 travels -x (x = road length - y, kept positive) with the median at the largest
         sign = 1.0 if w.direction == 2 else -1.0
         origin = lower[0] if w.direction == 2 else upper[-1]
-        centre_x = w.y_m if w.direction == 2 else road_m - w.y_m
+        # (a recording read from highD's direction 1 already has y = -x <= 0: x = -y, exactly the file's)
+        shift = road_m if len(w.y_m) and float(w.y_m.max()) > 0 else 0.0
+        centre_x = w.y_m if w.direction == 2 else shift - w.y_m
         centre_y = origin + sign * w.x_m
         lanes_here = len(lower if w.direction == 2 else upper) - 1
         unknown_lane = np.clip(np.floor(w.x_m / LANE_WIDTH_M).astype(np.int64) + 1, 1, lanes_here)

@@ -10,6 +10,7 @@ import lightning as L
 import torch
 
 from ded.data.batch import Batch
+from ded.data.road import LANE_WIDTH_M
 from ded.errors import DedError
 from ded.evaluation.metrics import TrajectoryMetrics
 from ded.models.base import TrajectoryModel
@@ -26,7 +27,8 @@ def mirror_lateral(batch: Batch) -> Batch:
     lane difference inside a scene changes sign, the ids stay within the lanes of the scene (so they
     remain valid, non-negative ids), and mirroring twice gives the scene back. Unknown lanes (-1, and
     padding) stay unknown; where they are, CS-LSTM falls back to columns by lateral offset, which the
-    flipped x already mirrors.
+    flipped x already mirrors. The scene's origin is reflected about the same axis as its known lanes
+    (below), so that lanes derived from positions agree with the mirrored known ones.
     """
     flip = torch.tensor([-1.0, 1.0], dtype=batch.history.dtype, device=batch.history.device)
     lane = batch.lane_id  # (B, N), -1 unknown
@@ -35,9 +37,15 @@ def mirror_lateral(batch: Batch) -> Batch:
     lane_min = torch.where(known, lane, torch.full_like(lane, big)).amin(dim=1, keepdim=True)  # (B, 1)
     lane_max = torch.where(known, lane, torch.full_like(lane, -1)).amax(dim=1, keepdim=True)  # (B, 1)
     mirrored_lane = torch.where(known, lane_min + lane_max - lane, lane)  # (B, N); a scene without known lanes keeps -1
+    # the mirror's axis: x = (L_min + L_max - 1) w / 2 in the recording's frame (w the 12 ft lane), so that a
+    # lane derived from the lateral position, floor(x / w) + 1 (ded.data.road), is reflected as the known lanes
+    # are; a scene without known lanes is mirrored about x = 0
+    axis_m = torch.where(known.any(dim=1), (lane_min + lane_max - 1).squeeze(1).double() * LANE_WIDTH_M / 2, 0.0)
+    origin = batch.scene_origin * flip.double()
+    origin[:, 0] = origin[:, 0] + 2 * axis_m
     return replace(
         batch, history=batch.history * flip, future=batch.future * flip, position=batch.position * flip,
-        scene_origin=batch.scene_origin * flip.double(), lane_id=mirrored_lane,
+        scene_origin=origin, lane_id=mirrored_lane,
     )
 
 

@@ -64,6 +64,8 @@ def plot_replay(
         raise DedError(f"{cache.root}: recording {cache.recording_names[rec]} has no anchor between frames "
                        f"{int(wanted[0])} and {int(wanted[-1])}; its anchors run from {int(frames.min())} to "
                        f"{int(frames.max())}.")
+    # the frames actually shown are anchors (a 25 Hz recording keeps every 5th frame): time them by their spacing
+    step_s = (int(np.diff(shown).min()) if len(shown) > 1 else every) * frame_dt_s
     name = cache.recording_names[rec]
     drawings, timings = [], []
     for frame in shown:
@@ -98,11 +100,11 @@ def plot_replay(
         ax.set_xlabel("along the road (m); to scale", fontsize=7)
         model_name = model.name if model is not None else "no model"
         ax.set_title(f"{name}, frame {drawing.frame} (t = {(drawing.frame - shown[0]) * frame_dt_s:.1f} s); "
-                     f"predictions: {model_name}, re-predicted every {every * frame_dt_s:.1f} s", fontsize=8)
+                     f"predictions: {model_name}, re-predicted every {step_s:.1f} s", fontsize=8)
         return []
 
     movie = animation.FuncAnimation(figure, draw, frames=len(drawings), blit=False)
-    rate = fps or 1.0 / (every * frame_dt_s)
+    rate = fps or 1.0 / step_s
     suffix = out.suffix.lower()
     writer = animation.PillowWriter(fps=rate) if suffix == ".gif" else animation.FFMpegWriter(fps=rate)
     out.parent.mkdir(parents=True, exist_ok=True)

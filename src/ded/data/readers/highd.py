@@ -164,7 +164,7 @@ def _recording_meta(path: Path) -> tuple[int, list[float], list[float], int | No
 def _integer_or_none(row: pd.Series, name: str) -> int | None:
     try:
         return int(float(row[name]))
-    except (KeyError, ValueError):
+    except (KeyError, ValueError, OverflowError):  # absent, not a number, or infinite
         return None
 
 
