@@ -171,3 +171,10 @@ def test_ship_model_rewrites_the_checkpoint_with_the_same_weights(tmp_path):
     others = [json.dumps({k: v for k, v in p.items() if k not in ("state_dict", "train")}, sort_keys=True)
               for p in (payload, original)]
     assert others[0] == others[1]  # the commit and version that trained it are kept
+
+
+def test_the_card_says_the_model_saw_us101_only():
+    card = shipped_card()
+    assert card["trained_on"].startswith("US-101 only")
+    assert all("us101" in f["name"].lower() or "us-101" in f["name"].lower()
+               for f in card["trained"]["data_files"])
