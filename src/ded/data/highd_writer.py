@@ -28,6 +28,7 @@ import pyarrow.csv as pacsv
 from ded.data.readers import Recording
 from ded.errors import DedError
 from ded.io import atomic_path
+from ded.units import LANE_WIDTH_M
 
 TRACKS_COLUMNS = ("frame,id,x,y,width,height,xVelocity,yVelocity,xAcceleration,yAcceleration,frontSightDistance,"
                   "backSightDistance,dhw,thw,ttc,precedingXVelocity,precedingId,followingId,leftPrecedingId,"
@@ -36,7 +37,6 @@ TRACKS_META_COLUMNS = ("id,width,height,initialFrame,finalFrame,numFrames,class,
                        "minXVelocity,maxXVelocity,meanXVelocity,minDHW,minTHW,minTTC,numLaneChanges").split(",")
 RECORDING_META_COLUMNS = ("id,frameRate,locationId,speedLimit,month,weekDay,startTime,duration,totalDrivenDistance,"
                           "totalDrivenTime,numVehicles,numCars,numTrucks,upperLaneMarkings,lowerLaneMarkings").split(",")
-LANE_WIDTH_M = 3.6576  # 12 ft, NGSIM's lanes, where the source has no lane lines of its own
 EDGE_M, MEDIAN_M = 2.0, 2.0  # image margin above the upper lines, gap between the carriageways
 DEFAULT_LENGTH_M, DEFAULT_WIDTH_M = 4.5, 1.8  # a car, where the source has no vehicle size
 TRUCK_LENGTH_M = 6.0  # tracksMeta's class: Truck from this length up

@@ -41,9 +41,8 @@ import torch
 from torch import Tensor
 
 from ded.data.batch import Batch
-from ded.units import HISTORY_POINTS, STEP_DT_S
+from ded.units import HISTORY_POINTS, LANE_WIDTH_M, STEP_DT_S
 
-LANE_WIDTH_M = 12 * 0.3048  # NGSIM's nominal lane width, for lanes derived from the lateral position
 # edges along the road, (low, high]; the bin (-BEHIND_GAP_M, 0] that holds the agent itself is skipped
 BEHIND_GAP_M = 1e-3
 CONTEXT_EDGES_M = (-50.0, -25.0, -BEHIND_GAP_M, 0.0, 25.0, 50.0, 100.0, 150.0, 250.0)
