@@ -167,3 +167,40 @@ def test_mirroring_keeps_derived_lanes_with_the_known_ones():
     low, high = int(batch.lane_id[0][known].min()), int(batch.lane_id[0][known].max())
     torch.testing.assert_close(after, low + high - before)  # known and derived alike
     torch.testing.assert_close(mirror_lateral(mirror_lateral(batch)).scene_origin, batch.scene_origin)
+
+
+def test_the_last_second_is_the_scene_one_second_earlier():
+    """``last_second=True`` appends the context of the scene as it was at f - 1 s: for agents at constant
+    speeds, exactly the context of the same scene with every agent 1 s back along its lane; an agent
+    that was not there yet gets zeros in that half."""
+    from ded.data.road import LAST_SECOND_S, road_context_dim
+
+    rng = np.random.default_rng(11)
+    n = 30
+    y0, lanes, speeds = rng.uniform(0, 400, n), rng.integers(1, 6, n), rng.uniform(3, 30, n)
+    batch = collate_scenes([_straight_scene(list(y0), list(lanes), list(speeds))])
+    both = road_context(batch, last_second=True)
+    assert both.shape[-1] == road_context_dim(True) == 2 * ROAD_CONTEXT_DIM
+    torch.testing.assert_close(both[..., :ROAD_CONTEXT_DIM], road_context(batch))
+    earlier = collate_scenes([_straight_scene(list(y0 - speeds * LAST_SECOND_S), list(lanes), list(speeds))])
+    torch.testing.assert_close(both[..., ROAD_CONTEXT_DIM:], road_context(earlier), atol=1e-4, rtol=1e-4)
+    # agent 0 entered 0.4 s ago: no point at f - 1 s, so zeros there, and nobody's neighbour then
+    batch.history_valid[0, 0, :13] = False
+    late = road_context(batch, last_second=True)
+    assert torch.all(late[0, 0, ROAD_CONTEXT_DIM:] == 0) and torch.any(late[0, 0, :ROAD_CONTEXT_DIM] != 0)
+
+
+def test_the_last_second_switch_widens_the_models_context_and_needs_the_context():
+    from dataclasses import replace
+
+    from ded.models.registry import architecture, tiny_config
+
+    scene = _straight_scene([0, 12, 200, 210], [2, 2, 2, 2], [25, 24, 3, 3])
+    batch = collate_scenes([scene])
+    for name in ("ded-ahead", "cslstm-ahead"):
+        arch = architecture(name)
+        model = arch.model(replace(tiny_config(name), road_context_last_second=True)).eval()
+        with torch.no_grad():
+            assert torch.isfinite(model.predict(batch, noise_seed=0).trajectories).all()
+        with pytest.raises(ValueError, match="road_context_last_second needs"):
+            replace(tiny_config(name), road_context=False, road_context_last_second=True)

@@ -33,6 +33,12 @@ The bins along the road, ``dy = y_other - y_agent`` in metres, (low, high]: behi
 (-25, 0), ahead (0, 25], (25, 50], (50, 100], (100, 150], (150, 250]: the queue that will reach the
 vehicle within 5 s is in the far bins (the road-ahead issue's measurement). Padding agents get zeros
 and are never anyone's neighbour.
+
+``road_context(batch, last_second=True)`` appends the same numbers for the scene as it was one
+second earlier (every agent's position and last-step speed at f - 1 s, from the histories; lanes as
+at f where Lane_ID is known, since the Batch carries Lane_ID at f only, else derived from the
+position then), so that a queue's motion (a slowdown spreading back) is visible as a change, not
+only its state; an agent with no point at f - 1 s gets zeros there (``model.road_context_last_second``).
 """
 
 from __future__ import annotations
@@ -52,6 +58,7 @@ SPEED_SCALE_M_S = 10.0
 DENSITY_SCALE_PER_KM = 100.0
 GAP_SCALE_M = 100.0
 _LAST = HISTORY_POINTS - 1  # index of the anchor point in a history
+LAST_SECOND_S = 1.0  # how far back the optional second context looks (``road_context(..., last_second=True)``)
 
 
 def _bin_label(low: float, high: float) -> str:
@@ -81,9 +88,11 @@ def step_velocity(history: Tensor, valid: Tensor, index: int) -> Tensor:
     return torch.where(known, step, torch.full_like(step, float("nan")))
 
 
-def agent_lanes(batch: Batch) -> Tensor:
-    """(B, N) float: Lane_ID where known, else the lane derived from the lateral position (module docstring)."""
-    x_m = batch.position[..., 0].double() + batch.scene_origin[:, None, 0]  # (B, N) recording frame, m
+def agent_lanes(batch: Batch, position: Tensor | None = None) -> Tensor:
+    """(B, N) float: Lane_ID where known, else the lane derived from the lateral position (module
+    docstring): ``position`` (B, N, 2) relative to the scene origin, default the anchor's."""
+    position = batch.position if position is None else position
+    x_m = position[..., 0].double() + batch.scene_origin[:, None, 0]  # (B, N) recording frame, m
     derived = torch.floor(x_m / LANE_WIDTH_M) + 1.0
     return torch.where(batch.lane_id >= 0, batch.lane_id.double(), derived).to(batch.position.dtype)
 
@@ -155,13 +164,32 @@ class LaneOrder:
         return present, means
 
 
-def road_context(batch: Batch) -> Tensor:
-    """(B, N, ROAD_CONTEXT_DIM) float32: the road context of every agent (module docstring); zeros for padding."""
+def road_context_dim(last_second: bool = False) -> int:
+    """The width of ``road_context``'s rows: ``ROAD_CONTEXT_DIM``, twice that with the last second."""
+    return ROAD_CONTEXT_DIM * (2 if last_second else 1)
+
+
+def road_context(batch: Batch, last_second: bool = False) -> Tensor:
+    """(B, N, road_context_dim(last_second)) float32: the road context of every agent (module docstring),
+    zeros for padding. With ``last_second``, the same numbers one second before the anchor follow
+    (``LAST_SECOND_S``: every agent's position and last-step speed at f - 1 s, lanes as at f where
+    Lane_ID is known, else derived from the position then; an agent without that point gets zeros)."""
+    now = _context_at(batch, _LAST)
+    if not last_second:
+        return now
+    return torch.cat([now, _context_at(batch, _LAST - round(LAST_SECOND_S / STEP_DT_S))], dim=-1)
+
+
+def _context_at(batch: Batch, index: int) -> Tensor:
+    """The ``ROAD_CONTEXT_DIM`` numbers of every agent from the scene as it was at history point ``index``."""
     history = batch.history.float()
     valid = batch.history_valid & batch.agent_valid[..., None]
-    speed = step_velocity(history, valid, _LAST)[..., 1].double()  # (B, N) m/s, NaN where unknown
-    present = batch.agent_valid
-    road = LaneOrder(batch.position[..., 1].double(), agent_lanes(batch).double(), speed, present)
+    speed = step_velocity(history, valid, index)[..., 1].double()  # (B, N) m/s, NaN where unknown
+    if index == _LAST:  # the anchor: every agent of the scene, where it is
+        present, position = batch.agent_valid, batch.position
+    else:  # (B, N, 2) relative to the scene origin, at that earlier point
+        present, position = valid[:, :, index], batch.position + batch.history[:, :, index]
+    road = LaneOrder(position[..., 1].double(), agent_lanes(batch, position).double(), speed, present)
     count, means = road.binned(CONTEXT_EDGES_M, CONTEXT_LANES)  # (B, N, 3, 8)
     keep = [k for k in range(len(CONTEXT_EDGES_M) - 1) if k != SELF_BIN]
     count, means = count[..., keep], means[..., keep]  # (B, N, 3, 7)
@@ -187,5 +215,5 @@ def road_context(batch: Batch) -> Tensor:
     return torch.where(present[..., None], context, 0.0).float()
 
 
-__all__ = ["LANE_WIDTH_M", "ROAD_CONTEXT_DIM", "ROAD_CONTEXT_NAMES", "LaneOrder", "agent_lanes", "road_context",
-           "step_velocity"]
+__all__ = ["LANE_WIDTH_M", "LAST_SECOND_S", "ROAD_CONTEXT_DIM", "ROAD_CONTEXT_NAMES", "LaneOrder", "agent_lanes",
+           "road_context", "road_context_dim", "step_velocity"]

@@ -23,7 +23,7 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from ded.data.batch import Batch
-from ded.data.road import ROAD_CONTEXT_DIM, road_context
+from ded.data.road import road_context, road_context_dim
 from ded.models.base import LossTerms, Prediction, scatter_modes
 from ded.models.baselines.lstm_gaussian import LSTMBaselineConfig, LSTMGaussianBaseline
 from ded.models.features import scaled_features
@@ -50,8 +50,11 @@ class CSLSTMConfig(LSTMBaselineConfig):
     # the road ahead and behind, lane by lane to 250 m (``ded.data.road``), embedded beside the own encoding
     # and the social tensor: the `cslstm-ahead` entry; off is the authors' model
     road_context: bool = False
+    road_context_last_second: bool = False  # with it, also the context one second before the anchor
 
     def __post_init__(self) -> None:
+        if self.road_context_last_second and not self.road_context:
+            raise ValueError("model.road_context_last_second needs model.road_context: true")
         if self.neighbours not in ("positions", "authors"):
             raise ValueError(f"unknown CS-LSTM neighbours rule {self.neighbours!r}; expected positions or authors")
     lane_change_m: float = 1.8  # lateral displacement at 5 s that labels a lane change
@@ -133,7 +136,7 @@ class ConvSocialLSTM(LSTMGaussianBaseline):
         )
         social_dim = config.conv2 * 5
         road_dim = config.dynamics if config.road_context else 0
-        self.road = nn.Sequential(nn.Linear(ROAD_CONTEXT_DIM, road_dim), nn.LeakyReLU(0.1)) if road_dim else None
+        self.road = nn.Sequential(nn.Linear(road_context_dim(config.road_context_last_second), road_dim), nn.LeakyReLU(0.1)) if road_dim else None
         width = config.dynamics + social_dim + road_dim
         self.decoder = LSTM(width + extra, config.decoder_hidden, batch_first=True)
         if config.manoeuvres:
@@ -161,7 +164,7 @@ class ConvSocialLSTM(LSTMGaussianBaseline):
         social = self.social(social).flatten(1)  # (A, 80)
         parts = [self.dynamics(encoding[select]), social]
         if self.road is not None:
-            parts.append(self.road(road_context(batch)[select]))
+            parts.append(self.road(road_context(batch, last_second=cfg.road_context_last_second)[select]))
         return torch.cat(parts, dim=-1)
 
     def _authors_grid(self, grid: Tensor, batch: Batch, select: Tensor, owner: Tensor, cells: Tensor,

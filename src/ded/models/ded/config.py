@@ -153,8 +153,12 @@ class DEDConfig:
     # the road ahead and behind each agent, lane by lane to 250 m (``ded.data.road``), read by GE (added
     # to its graph attention's output) and by EP (one more token): the `ded-ahead` entry; off is the paper's model
     road_context: bool = False
+    # with the road context, also the context one second before the anchor (``ded.data.road``): tried on val
+    road_context_last_second: bool = False
 
     def __post_init__(self) -> None:
+        if self.road_context_last_second and not self.road_context:
+            raise ValueError("model.road_context_last_second needs model.road_context: true")
         if self.variant not in VARIANTS:
             raise ValueError(f"unknown variant {self.variant!r}; expected one of {', '.join(VARIANTS)}")
         if self.endpoint_representation not in ("cv_residual", "absolute"):

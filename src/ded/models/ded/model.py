@@ -13,7 +13,7 @@ import torch.nn.functional as F
 from torch import Tensor
 
 from ded.data.batch import Batch
-from ded.data.road import ROAD_CONTEXT_DIM, road_context
+from ded.data.road import road_context, road_context_dim
 from ded.models.base import LossTerms, Prediction, TrajectoryModel, scatter_modes
 from ded.models.ded.calibration import calibrate
 from ded.models.ded.config import DEDConfig
@@ -79,7 +79,7 @@ class DED(TrajectoryModel):
     def __init__(self, config: DEDConfig) -> None:
         super().__init__()
         self.config = config
-        context_dim = ROAD_CONTEXT_DIM if config.road_context else 0
+        context_dim = road_context_dim(config.road_context_last_second) if config.road_context else 0
         self.guidance = GuidanceExtractor(config.guidance, context_dim=context_dim)
         g = self.guidance.output_dim
         d = config.diffusion
@@ -126,6 +126,12 @@ class DED(TrajectoryModel):
         return self.standardiser.decode(representation, velocity)
 
     # ----------------------------------------------------------------- shared encoding
+    def road_context(self, batch: Batch) -> Tensor | None:
+        """The road context of every agent (B, N, C) when the model reads it (``ded.data.road``), else None."""
+        if not self.config.road_context:
+            return None
+        return road_context(batch, last_second=self.config.road_context_last_second)
+
     def guidance_inputs(self, batch: Batch) -> tuple[Tensor, Tensor, Tensor, Tensor]:
         """GE's inputs: features (B, N, 16, 7), position (B, N, 2), velocity (B, N, 2), agent_valid (B, N)."""
         features = scaled_features(batch.history, batch.history_valid, tuple(self.config.guidance.feature_scales))
@@ -136,7 +142,7 @@ class DED(TrajectoryModel):
         """GE over every agent of the scenes, then the selected agents (B, N) bool flattened (with their
         keyed noise when ``noise_seed`` is given)."""
         features, position, velocity, agent_valid = self.guidance_inputs(batch)
-        context = road_context(batch) if self.config.road_context else None
+        context = self.road_context(batch)
         guidance, _ = self.guidance(features, position, velocity, agent_valid, context)
         noise = None if noise_seed is None else KeyedNoise(batch_keys(batch, noise_seed)[select])
         return AgentInputs(features[select], batch.history_valid[select], velocity[select], guidance[select], noise,
@@ -148,7 +154,8 @@ class DED(TrajectoryModel):
         if self.proposer is None:
             raise ValueError(f"the {self.config.variant} model has no EP module")
         features, _, velocity, agent_valid = self.guidance_inputs(batch)
-        context = road_context(batch)[agent_valid] if self.config.road_context else None
+        context = self.road_context(batch)
+        context = None if context is None else context[agent_valid]
         proposals, _ = self.proposer(features[agent_valid], batch.history_valid[agent_valid], context)
         out = proposals.new_zeros(*agent_valid.shape, *proposals.shape[1:])
         out[agent_valid] = self.decode_endpoint(proposals, velocity[agent_valid])
@@ -309,6 +316,7 @@ class DED(TrajectoryModel):
         return {
             "variant": self.config.variant,
             "road_context": self.config.road_context,
+            "road_context_last_second": self.config.road_context_last_second,
             "k": self.num_modes,
             "sampler": self.sampler_description(),
             "decoder": {"attention": self.config.decoder.attention, "prior": self.config.decoder.prior},
