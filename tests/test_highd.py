@@ -178,3 +178,24 @@ def test_highd_recordings_written_back_keep_their_own_positions(highd_files, tmp
         np.testing.assert_array_equal(back.frame, recording.frame)
         np.testing.assert_allclose(back.y_m, recording.y_m, atol=2e-4)
         np.testing.assert_allclose(back.x_m, recording.x_m, atol=2e-4)
+
+
+def test_a_25_hz_replay_is_timed_by_its_anchors_spacing(highd_files, tmp_path):
+    """A 25 Hz recording's anchors are every 5th frame: the replay's frames are 0.2 s apart and play in
+    real time at 5 per second, as the 10 Hz recording of the same traffic every 2nd frame."""
+    from ded.viz.replay import plot_replay
+
+    texts, data = highd_files
+    prepare(texts[:1], tmp_path / "ngsim")
+    prepare([data.parent], tmp_path / "highd")
+    ngsim, highd = TrajectoryCache.open(tmp_path / "ngsim"), TrajectoryCache.open(tmp_path / "highd")
+    slow = plot_replay(ngsim, tmp_path / "ngsim.gif", None, start=100, seconds=1.0, every=2)
+    fast = plot_replay(highd, tmp_path / "highd.gif", None, recording=highd.recording_names[1], start=250,
+                       seconds=1.0, every=5)
+    for shown in (slow, fast):
+        assert shown["frames"] == 6 and shown["seconds_per_frame"] == pytest.approx(0.2)
+        assert shown["frames_per_second"] == pytest.approx(5.0)
+    # every 2nd 25 Hz frame asked for: only the anchors among them are shown, 0.4 s apart
+    sparse = plot_replay(highd, tmp_path / "sparse.gif", None, recording=highd.recording_names[1], start=250,
+                         seconds=2.0, every=2)
+    assert sparse["seconds_per_frame"] == pytest.approx(0.4) and sparse["frames"] == 6

@@ -48,7 +48,8 @@ def plot_replay(
     """Animate ``seconds`` of a recording from frame ``start`` (the middle of the recording when None),
     one animation frame every ``every`` recording frames (each re-predicted from what is known then),
     over a window of road that follows ``vehicle`` (or stays where the traffic was at the start).
-    Plays in real time by default. Returns the path, the frame count and the prediction time per frame."""
+    Plays in real time by default. Returns the path, the frame count, the time between shown frames
+    (and the playing rate) and the prediction time per frame."""
     out = check_animation_path(out)
     from matplotlib import animation
 
@@ -119,4 +120,5 @@ def plot_replay(
         raise
     per_frame = np.asarray(timings) * 1000.0
     return {"path": str(out), "frames": len(drawings), "first_frame": int(shown[0]), "last_frame": int(shown[-1]),
+            "seconds_per_frame": float(step_s), "frames_per_second": float(rate),
             "predict_ms_median": float(np.median(per_frame)), "predict_ms_p95": float(np.percentile(per_frame, 95))}
