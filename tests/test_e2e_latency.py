@@ -11,6 +11,7 @@ from pathlib import Path
 import numpy as np
 
 from ded.data.readers import read_ngsim
+from ded.models.shipped import shipped_card
 
 BENCHMARK = Path(__file__).resolve().parents[1] / "benchmarks" / "e2e_latency.py"
 
@@ -40,7 +41,8 @@ def test_e2e_latency_short_form(tmp_path):
     assert len(result["load_average_start"]) == len(result["load_average_end"]) == 3
     (row,) = result["rows"]
     assert row["agents"] == row["agents_per_scene"] == 20
-    assert row["sampler_settings"]["M"] == 16 and row["sampler_settings"]["S"] == 5  # the shipped model's stored sampler
+    stored = shipped_card()["model_details"]["sampler"]  # the shipped model's stored sampler
+    assert row["sampler_settings"]["M"] == stored["M"] and row["sampler_settings"]["S"] == stored["S"]
     assert "stored" in row["sampler"]
     assert set(row["paths_ms"]) == {"predict", "predict_batch16", "streaming", "model_only"}
     assert row["paths_ms"]["streaming"]["agents_per_frame"] == 20

@@ -1,6 +1,7 @@
-"""The model shipped in the package: it loads, scores what its card says, predicts, beats constant
-velocity at 5 s on real and simulated data, names no path of the machine that made it, and was
-pretrained on no recording that the demo or these tests call unseen."""
+"""The models shipped in the package: each loads, scores what its card says and names no path of the
+machine that made it; the default one (DED with the road context) predicts, beats constant velocity
+at 5 s on real and simulated data, and was pretrained on no recording that the demo or these tests
+call unseen; the other (the paper's DED) is what ONNX export takes by default."""
 
 from __future__ import annotations
 
@@ -21,6 +22,9 @@ from ded.evaluation.evaluate import evaluate
 from ded.evaluation.untrained import build_untrained
 from ded.models.checkpoint import load_checkpoint, load_model
 from ded.models.shipped import (
+    EXPORTABLE_NAME,
+    SHIPPED_NAME,
+    SHIPPED_NAMES,
     path_like_strings,
     pretraining_seeds,
     shipped_card,
@@ -29,6 +33,9 @@ from ded.models.shipped import (
 
 UNSEEN_SEED = 1001  # the "fresh simulation" below: a seed kept for evaluation, never pretrained on
 BENCHMARKS = Path(__file__).resolve().parents[1] / "benchmarks"
+
+
+ARCHITECTURES = {SHIPPED_NAME: "ded-ahead", EXPORTABLE_NAME: "ded"}
 
 
 @pytest.fixture(scope="module")
@@ -50,15 +57,17 @@ def ship_model():
     return module
 
 
-def test_it_loads_is_small_and_scores_its_cards_figure(shipped, partial_cache):
+@pytest.mark.parametrize("name", SHIPPED_NAMES)
+def test_it_loads_is_small_and_scores_its_cards_figure(name, partial_cache):
     """The card's check figure (the real test partition at anchor stride 20, DDIM with noise keyed
     per prediction) re-derived from the shipped weights: other weights, or another sampler, move it."""
-    model, payload = shipped
-    assert payload["architecture"] == "ded" and payload["format_version"] == 3
-    assert shipped_checkpoint().stat().st_size <= 5 * 1024 * 1024
-    card = shipped_card()
+    model, payload = load_model(shipped_checkpoint(name))
+    assert payload["architecture"] == ARCHITECTURES[name] and payload["format_version"] == 3
+    assert shipped_checkpoint(name).stat().st_size <= 5 * 1024 * 1024
+    card = shipped_card(name)
+    assert card["name"] == name and card["architecture"] == ARCHITECTURES[name]
     assert card["made_by"] and card["trained_at_commit"] == payload["git_commit"]
-    assert card["bytes"] == shipped_checkpoint().stat().st_size
+    assert card["bytes"] == shipped_checkpoint(name).stat().st_size
     check = card["scores"]["check"]
     assert check["data"] == partial_cache.recording_names
     result = evaluate(model, partial_cache, partition=check["partition"], stride=check["anchor_stride"], n_boot=50)
@@ -70,10 +79,11 @@ def test_it_loads_is_small_and_scores_its_cards_figure(shipped, partial_cache):
     assert low < result["rmse_m"][-1] < high
 
 
-def test_the_card_and_the_checkpoint_name_no_path_of_the_machine_that_made_them():
-    card = shipped_card()
+@pytest.mark.parametrize("name", SHIPPED_NAMES)
+def test_the_card_and_the_checkpoint_name_no_path_of_the_machine_that_made_them(name):
+    card = shipped_card(name)
     assert path_like_strings(card) == []
-    metadata = {key: value for key, value in load_checkpoint(shipped_checkpoint()).items() if key != "state_dict"}
+    metadata = {key: value for key, value in load_checkpoint(shipped_checkpoint(name)).items() if key != "state_dict"}
     assert path_like_strings(metadata) == []
     data_files = [card["trained"]["data_files"], metadata["train"]["data_files"]]
     for files in data_files:
@@ -85,16 +95,18 @@ def test_the_card_and_the_checkpoint_name_no_path_of_the_machine_that_made_them(
     assert path_like_strings({"run/best.pt": 1, "c": "~x", "d": "C:\\data"}) == ["run/best.pt", "~x", "C:\\data"]
 
 
-def test_the_real_data_file_is_the_one_the_card_names(partial_csv):
-    (record,) = shipped_card()["trained"]["data_files"]
+@pytest.mark.parametrize("name", SHIPPED_NAMES)
+def test_the_real_data_file_is_the_one_the_card_names(name, partial_csv):
+    (record,) = shipped_card(name)["trained"]["data_files"]
     assert record["name"] == partial_csv.name
     assert hashlib.sha256(partial_csv.read_bytes()).hexdigest() == record["sha256"]
 
 
-def test_no_unseen_recording_shares_a_seed_with_the_pretraining():
+@pytest.mark.parametrize("name", SHIPPED_NAMES)
+def test_no_unseen_recording_shares_a_seed_with_the_pretraining(name):
     """The demo's simulation and this file's fresh one use seeds kept for evaluation, and the card's
     pretraining recordings (a structured list, every one simulated) use none of them."""
-    card = shipped_card()
+    card = shipped_card(name)
     recordings = card["pretraining"]["recordings"]
     assert recordings and {"scenario", "scenario_version", "seed", "demand", "recording", "minutes"} <= set(recordings[0])
     seeds = pretraining_seeds(card)
@@ -173,8 +185,24 @@ def test_ship_model_rewrites_the_checkpoint_with_the_same_weights(tmp_path):
     assert others[0] == others[1]  # the commit and version that trained it are kept
 
 
-def test_the_card_says_the_model_saw_us101_only():
-    card = shipped_card()
+@pytest.mark.parametrize("name", SHIPPED_NAMES)
+def test_the_card_says_the_model_saw_us101_only(name):
+    card = shipped_card(name)
     assert card["trained_on"].startswith("US-101 only")
     assert all("us101" in f["name"].lower() or "us-101" in f["name"].lower()
                for f in card["trained"]["data_files"])
+
+
+def test_the_default_is_the_road_context_model_and_onnx_export_takes_the_other(tmp_path, capsys):
+    """predict, replay, evaluate and the Predictor default to ded-ahead-us101; `ded export-model` with
+    no checkpoint exports ded-us101, since a road-context model cannot be exported (and says why)."""
+    pytest.importorskip("onnx")
+    from ded.deploy.onnx_export import export_onnx
+
+    assert shipped_checkpoint().name == f"{SHIPPED_NAME}.pt" and SHIPPED_NAME == "ded-ahead-us101"
+    default, _ = load_model(shipped_checkpoint())
+    assert default.config.road_context
+    with pytest.raises(Exception, match="road context"):
+        export_onnx(default, tmp_path / "refused.onnx")
+    assert main(["export-model", "--out", str(tmp_path / "ded.onnx")]) == 0
+    assert (tmp_path / "ded.onnx").is_file()

@@ -93,7 +93,9 @@ def add_parsers(commands) -> None:
     replay.set_defaults(run=run_replay)
 
     export = commands.add_parser("export-model", help="write a DED's inference pass as ONNX, checked with onnxruntime")
-    export.add_argument("--checkpoint", type=Path, metavar="CKPT", help="a full DED (default: the shipped model)")
+    export.add_argument("--checkpoint", type=Path, metavar="CKPT",
+                        help="a full DED (default: the shipped ded-us101, the one without the road context, "
+                        "which the ONNX graph cannot take)")
     export.add_argument("--format", choices=("onnx",), default="onnx")
     export.add_argument("--out", required=True, type=Path, metavar="F", help=".onnx")
     export.add_argument("--check-data", type=Path, metavar="CACHE",
@@ -271,7 +273,7 @@ def run_export_model(args: argparse.Namespace) -> int:
     from ded.deploy.onnx_export import check_onnx, export_onnx, min_agents
     from ded.errors import DedError
     from ded.models.ded.model import DED
-    from ded.models.shipped import checkpoint_or_shipped
+    from ded.models.shipped import EXPORTABLE_NAME, checkpoint_or_shipped
 
     check_output_file(args.out, "--out", (".onnx",))
     check_output_file(args.json, "--json", (".json",))
@@ -279,7 +281,8 @@ def run_export_model(args: argparse.Namespace) -> int:
         import onnx  # noqa: F401
     except ImportError:
         raise DedError("ONNX export needs the onnx package: pip install 'ded[onnx]'.") from None
-    model, payload = _load(checkpoint_or_shipped(args.checkpoint))  # the sampler it was trained with
+    # the sampler it was trained with; by default the shipped DED without the road context
+    model, payload = _load(checkpoint_or_shipped(args.checkpoint, EXPORTABLE_NAME))
     if not isinstance(model, DED):  # a DED of any kind goes on: export_onnx names what it cannot export
         raise DedError(f"{args.checkpoint}: holds a {payload['architecture']} model; ONNX export is for DED.")
     path = export_onnx(model, args.out)

@@ -1,9 +1,17 @@
-"""The pretrained DED shipped inside the package (``ded/weights/``), used when no checkpoint is given.
+"""The pretrained models shipped inside the package (``ded/weights/``), used when no checkpoint is given.
 
-Its card (``ded/weights/ded-us101.json``) says how it was made: the command, the commit, the data
-(files by name and sha256), the simulated recordings it was pretrained on (``pretraining``), its
-selection on val, and its val and test figures (also in docs/results.md, "The shipped model").
-Neither the card nor the checkpoint's metadata holds a path of the machine that made them.
+Two are shipped, each with its card (``ded/weights/NAME.json``):
+
+- ``ded-ahead-us101`` (``SHIPPED_NAME``), the default of ``ded predict``, ``replay``, ``evaluate``
+  and the streaming ``Predictor``: DED with the road context (``ded-ahead``), which won on the
+  real val partition in the road-ahead round;
+- ``ded-us101`` (``EXPORTABLE_NAME``), the paper's DED without the context, kept as the default of
+  ``ded export-model``: the ONNX graph has no lane input, so a road-context model cannot be exported.
+
+A card says how its model was made: the command, the commit, the data (files by name and sha256),
+the simulated recordings it was pretrained on (``pretraining``), its selection on val, and its val
+and test figures (also in docs/results.md, "The shipped model"). Neither a card nor a checkpoint's
+metadata holds a path of the machine that made them.
 """
 
 from __future__ import annotations
@@ -15,26 +23,28 @@ from typing import Any
 
 from ded.errors import DedError
 
-SHIPPED_NAME = "ded-us101"
+SHIPPED_NAME = "ded-ahead-us101"  # the default model
+EXPORTABLE_NAME = "ded-us101"  # the shipped DED without the road context: ONNX export's default
+SHIPPED_NAMES = (SHIPPED_NAME, EXPORTABLE_NAME)
 
 
-def shipped_checkpoint() -> Path:
-    """The shipped checkpoint's path (a file of the installed package)."""
-    path = Path(str(resources.files("ded") / "weights" / f"{SHIPPED_NAME}.pt"))
+def shipped_checkpoint(name: str = SHIPPED_NAME) -> Path:
+    """A shipped checkpoint's path (a file of the installed package); the default model's by default."""
+    path = Path(str(resources.files("ded") / "weights" / f"{name}.pt"))
     if not path.is_file():
-        raise DedError(f"the shipped model is missing from this installation ({path}); give --checkpoint.")
+        raise DedError(f"the shipped model {name} is missing from this installation ({path}); give --checkpoint.")
     return path
 
 
-def shipped_card() -> dict:
-    """How the shipped model was made and what it scores (the JSON beside it)."""
-    path = Path(str(resources.files("ded") / "weights" / f"{SHIPPED_NAME}.json"))
+def shipped_card(name: str = SHIPPED_NAME) -> dict:
+    """How a shipped model was made and what it scores (the JSON beside it)."""
+    path = Path(str(resources.files("ded") / "weights" / f"{name}.json"))
     return json.loads(path.read_text()) if path.is_file() else {}
 
 
-def checkpoint_or_shipped(path: str | Path | None) -> Path:
-    """``path``, or the shipped checkpoint when None."""
-    return Path(path) if path is not None else shipped_checkpoint()
+def checkpoint_or_shipped(path: str | Path | None, name: str = SHIPPED_NAME) -> Path:
+    """``path``, or the shipped checkpoint ``name`` (the default model's) when None."""
+    return Path(path) if path is not None else shipped_checkpoint(name)
 
 
 def pretraining_seeds(card: dict | None = None) -> set[int]:
