@@ -284,7 +284,7 @@ def run(agents: list[int], repeats: int, warmup: int, samplers: list[Sampler | N
             rows += measure_agents(models, n, warmup, repeats, Path(work))
     load_end = os.getloadavg()
     return {
-        "model": "shipped ded-us101", "checkpoint": shipped_checkpoint().name, "presets": list(presets), "threads": torch.get_num_threads(),
+        "model": f"shipped {shipped_checkpoint().stem}", "checkpoint": shipped_checkpoint().name, "presets": list(presets), "threads": torch.get_num_threads(),
         "torch": torch.__version__, "repeats": repeats, "warmup": warmup, "cpu_count": os.cpu_count(),
         "load_average_start": [round(v, 2) for v in load_start], "load_average_end": [round(v, 2) for v in load_end],
         "seconds": round(time.perf_counter() - began, 1),

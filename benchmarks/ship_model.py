@@ -2,7 +2,7 @@
 
 Usage:
   python benchmarks/ship_model.py --checkpoint BENCH/checkpoints/ded.pt --real CACHE --sim CACHE \
-      --made-by "the command that trained it" [--pretrained-on SIMCACHE] [--name ded-us101] [--note TEXT]
+      --made-by "the command that trained it" [--pretrained-on SIMCACHE] [--name ded-ahead-us101] [--note TEXT]
 
 The card (``src/ded/weights/NAME.json``) holds the checkpoint's training record (commit, data, steps,
 the kept step), the simulated recordings it was pretrained on (``pretraining``: scenario, version,
@@ -37,7 +37,7 @@ from ded.evaluation.evaluate import evaluate
 from ded.evaluation.untrained import build_untrained
 from ded.io import atomic_path
 from ded.models.checkpoint import load_checkpoint, load_model, save_checkpoint
-from ded.models.shipped import path_like_strings
+from ded.models.shipped import SHIPPED_NAME, path_like_strings
 from ded.provenance import provenance
 from ded.units import FRAME_RATE_HZ
 
@@ -140,7 +140,7 @@ def main() -> None:
     parser.add_argument("--pretrained-on", type=Path, metavar="SIMCACHE",
                         help="the simulated cache it was pretrained on (its recordings are listed in the card)")
     parser.add_argument("--made-by", required=True, help="the command that trained it (data as CACHE, SIMCACHE: no paths)")
-    parser.add_argument("--name", default="ded-us101")
+    parser.add_argument("--name", default=SHIPPED_NAME, help=f"the weights file name (default {SHIPPED_NAME})")
     parser.add_argument("--note", default="")
     args = parser.parse_args()
     if args.checkpoint.stat().st_size > MAX_BYTES:
