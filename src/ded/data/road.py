@@ -164,6 +164,12 @@ class LaneOrder:
         return present, means
 
 
+def check_road_context_switches(enabled: bool, last_second: bool) -> None:
+    """A model config's two switches (``model.road_context``, ``model.road_context_last_second``) together."""
+    if last_second and not enabled:
+        raise ValueError("model.road_context_last_second needs model.road_context: true")
+
+
 def road_context_dim(last_second: bool = False) -> int:
     """The width of ``road_context``'s rows: ``ROAD_CONTEXT_DIM``, twice that with the last second."""
     return ROAD_CONTEXT_DIM * (2 if last_second else 1)
@@ -216,4 +222,4 @@ def _context_at(batch: Batch, index: int) -> Tensor:
 
 
 __all__ = ["LANE_WIDTH_M", "LAST_SECOND_S", "ROAD_CONTEXT_DIM", "ROAD_CONTEXT_NAMES", "LaneOrder", "agent_lanes",
-           "road_context", "road_context_dim", "step_velocity"]
+           "check_road_context_switches", "road_context", "road_context_dim", "step_velocity"]

@@ -23,7 +23,7 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from ded.data.batch import Batch
-from ded.data.road import road_context, road_context_dim
+from ded.data.road import check_road_context_switches, road_context, road_context_dim
 from ded.models.base import LossTerms, Prediction, scatter_modes
 from ded.models.baselines.lstm_gaussian import LSTMBaselineConfig, LSTMGaussianBaseline
 from ded.models.features import scaled_features
@@ -53,8 +53,7 @@ class CSLSTMConfig(LSTMBaselineConfig):
     road_context_last_second: bool = False  # with it, also the context one second before the anchor
 
     def __post_init__(self) -> None:
-        if self.road_context_last_second and not self.road_context:
-            raise ValueError("model.road_context_last_second needs model.road_context: true")
+        check_road_context_switches(self.road_context, self.road_context_last_second)
         if self.neighbours not in ("positions", "authors"):
             raise ValueError(f"unknown CS-LSTM neighbours rule {self.neighbours!r}; expected positions or authors")
     lane_change_m: float = 1.8  # lateral displacement at 5 s that labels a lane change
@@ -136,7 +135,8 @@ class ConvSocialLSTM(LSTMGaussianBaseline):
         )
         social_dim = config.conv2 * 5
         road_dim = config.dynamics if config.road_context else 0
-        self.road = nn.Sequential(nn.Linear(road_context_dim(config.road_context_last_second), road_dim), nn.LeakyReLU(0.1)) if road_dim else None
+        context_dim = road_context_dim(config.road_context_last_second)
+        self.road = nn.Sequential(nn.Linear(context_dim, road_dim), nn.LeakyReLU(0.1)) if road_dim else None
         width = config.dynamics + social_dim + road_dim
         self.decoder = LSTM(width + extra, config.decoder_hidden, batch_first=True)
         if config.manoeuvres:

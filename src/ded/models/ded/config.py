@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
+from ded.data.road import check_road_context_switches
 from ded.models.diffusion import DiffusionConfig
 
 VARIANTS = {  # paper table III: (use EP, use ED)
@@ -157,8 +158,7 @@ class DEDConfig:
     road_context_last_second: bool = False
 
     def __post_init__(self) -> None:
-        if self.road_context_last_second and not self.road_context:
-            raise ValueError("model.road_context_last_second needs model.road_context: true")
+        check_road_context_switches(self.road_context, self.road_context_last_second)
         if self.variant not in VARIANTS:
             raise ValueError(f"unknown variant {self.variant!r}; expected one of {', '.join(VARIANTS)}")
         if self.endpoint_representation not in ("cv_residual", "absolute"):
