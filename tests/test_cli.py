@@ -114,12 +114,12 @@ def test_demo_runs_end_to_end(tmp_path, capsys):
     pytest.importorskip("sumo")
     assert main(["demo", "--out", str(tmp_path / "demo"), "--minutes", "2", "--stride", "25"]) == 0
     out = capsys.readouterr().out
-    for row in ("cv ", "cv-kalman", "ded "):
+    for row in ("cv ", "cv-kalman", "ded-ahead "):  # the shipped default reads the road context
         assert f"\n{row}" in out
     assert "the shipped model" in out
     assert "pretrained on simulated US-101-like traffic, then fine-tuned on real NGSIM" in out
     assert "seed 1000: kept for evaluation" in out and "never saw" not in out  # the default seed, not pretrained on
-    for name in ("cv", "cv-kalman", "ded"):
+    for name in ("cv", "cv-kalman", "ded-ahead"):
         result = json.loads((tmp_path / "demo" / f"results-{name}.json").read_text())
         assert len(result["rmse_m"]) == 5 and result["partition"] == "all" and result["anchor_stride"] == 25
     assert (tmp_path / "demo" / "scene.png").stat().st_size > 10_000

@@ -45,6 +45,6 @@ def test_the_script_writes_its_json(tiny_cache, tmp_path):
     _load().main(["--data", str(tiny_cache.root), "--partition", "all", "--stride", "20", "--out", str(out)])
     result = json.loads(out.read_text())
     (row,) = result["caches"].values()
-    assert result["model"] == "ded" and result["git_commit"] and row["targets"] > 0
+    assert result["model"] == "ded-ahead" and result["git_commit"] and row["targets"] > 0  # the shipped default
     assert len(row["model"]["rmse_m"]) == len(row["cv"]["mean_error_y_m"]) == 5
     assert torch.tensor(row["model"]["rmse_m"]).gt(0).all()
