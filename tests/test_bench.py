@@ -164,6 +164,13 @@ def test_rows_from_before_are_rescored_and_other_folders_merge(quick_bench, tiny
     text = results.read_text()
     assert "| DED (ours) |" in text and "| MID-style |" in text and "| CV-Kalman |" in text  # from the merge
     assert f"in `{folder / 'bench'}`" in text and "--merge" in text
+    # an entry asked for here that the --merge folder finished is its row, not trained a second time
+    capsys.readouterr()
+    assert main(other + ["--models", "cv", "ded", "--merge", str(folder / "bench")]) == 0
+    out = capsys.readouterr().out
+    assert f"[ded] finished in the --merge folder {folder / 'bench'} with the same key: taken from there" in out
+    assert "training ded" not in out and not (tmp_path / "other" / "checkpoints" / "ded.pt").exists()
+    assert "| DED (ours) |" in results.read_text()
 
 
 def test_interrupted_training_starts_again(quick_bench, capsys):

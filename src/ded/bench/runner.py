@@ -201,6 +201,14 @@ def finished_record(job: Job, settings: BenchSettings, key: str) -> dict | None:
     return kept if kept is not None and all(path.is_file() for path in entry_files(job, settings)) else None
 
 
+def _finished_in_merge(job: Job, settings: BenchSettings, key: str) -> tuple[dict, Path] | None:
+    """The finished record of ``job`` with this key in the first ``--merge`` folder that has one, and that folder."""
+    for folder in settings.merge:
+        if (kept := finished_record(job, replace(settings, out=folder), key)) is not None:
+            return kept, folder
+    return None
+
+
 def run_bench(settings: BenchSettings, log=print) -> dict[str, dict]:
     """Run (or resume) every selected entry; write the tables; returns the records by job name."""
 
@@ -214,6 +222,7 @@ def run_bench(settings: BenchSettings, log=print) -> dict[str, dict]:
     # each job's runs resolved once, on first use, and its key computed from them
     planned = functools.cache(lambda job: plan_job(job, settings, cache.meta["key"], pretrain_key))
     records: dict[str, dict] = {}
+    merged_from: dict[str, Path] = {}  # the entries asked for here whose row is a --merge folder's
     for job in jobs_for(settings):
         entry, key = job.entry, planned(job).key
         parent = None
@@ -228,6 +237,11 @@ def run_bench(settings: BenchSettings, log=print) -> dict[str, dict]:
         if kept is not None and (parent is None or kept.get("train") == parent.get("train")):
             log(f"[{job.name}] finished earlier with the same data, config, budget and seed: kept")
             records[job.name] = kept
+            continue
+        if parent is None and (there := _finished_in_merge(job, settings, key)) is not None:
+            # an entry asked for here but finished in a --merge folder is that folder's row: never trained twice
+            records[job.name], merged_from[job.name] = there
+            log(f"[{job.name}] finished in the --merge folder {merged_from[job.name]} with the same key: taken from there")
             continue
         if _kept_record(job, settings, key) is not None:
             lost = ", ".join(str(path.relative_to(settings.out)) for path in entry_files(job, settings)
@@ -246,7 +260,7 @@ def run_bench(settings: BenchSettings, log=print) -> dict[str, dict]:
         records[job.name] = record
     # the tables hold every entry finished with these settings, run now or in an earlier sitting, here
     # or in a --merge folder (the same keys: the same data, config, budget and seed)
-    folders = {name: settings.out for name in records}
+    folders = {name: merged_from.get(name, settings.out) for name in records}
     for job in jobs_for(_all_models(settings)):
         for folder in (settings.out, *settings.merge):
             if job.name in records:

@@ -38,7 +38,8 @@ def add_parsers(commands) -> None:
                        help="markdown file whose bench:NAME section is (re)written (default docs/results.md)")
     bench.add_argument("--merge", type=Path, nargs="+", default=[], metavar="DIR",
                        help="other output folders of this bench (the same settings, run side by side) whose "
-                            "finished entries join the tables")
+                            "finished entries join the tables (an entry of --models that one of them finished "
+                            "is taken from there, not trained again)")
     bench.add_argument("--quick", action="store_true", help="the whole pipeline on a tiny budget (a check, not a result)")
     bench.set_defaults(run=run_bench_command)
 
