@@ -201,9 +201,10 @@ def finished_record(job: Job, settings: BenchSettings, key: str) -> dict | None:
     return kept if kept is not None and all(path.is_file() for path in entry_files(job, settings)) else None
 
 
-def _finished_in_merge(job: Job, settings: BenchSettings, key: str) -> tuple[dict, Path] | None:
-    """The finished record of ``job`` with this key in the first ``--merge`` folder that has one, and that folder."""
-    for folder in settings.merge:
+def _finished_in(folders, job: Job, settings: BenchSettings, key: str) -> tuple[dict, Path] | None:
+    """The finished record of ``job`` with this key in the first of ``folders`` (output folders of this
+    bench) that has one, and that folder."""
+    for folder in folders:
         if (kept := finished_record(job, replace(settings, out=folder), key)) is not None:
             return kept, folder
     return None
@@ -238,7 +239,7 @@ def run_bench(settings: BenchSettings, log=print) -> dict[str, dict]:
             log(f"[{job.name}] finished earlier with the same data, config, budget and seed: kept")
             records[job.name] = kept
             continue
-        if parent is None and (there := _finished_in_merge(job, settings, key)) is not None:
+        if parent is None and (there := _finished_in(settings.merge, job, settings, key)) is not None:
             # an entry asked for here but finished in a --merge folder is that folder's row: never trained twice
             records[job.name], merged_from[job.name] = there
             log(f"[{job.name}] finished in the --merge folder {merged_from[job.name]} with the same key: taken from there")
@@ -262,12 +263,9 @@ def run_bench(settings: BenchSettings, log=print) -> dict[str, dict]:
     # or in a --merge folder (the same keys: the same data, config, budget and seed)
     folders = {name: merged_from.get(name, settings.out) for name in records}
     for job in jobs_for(_all_models(settings)):
-        for folder in (settings.out, *settings.merge):
-            if job.name in records:
-                break
-            there = replace(settings, out=folder)
-            if (kept := finished_record(job, there, planned(job).key)) is not None:
-                records[job.name], folders[job.name] = kept, folder
+        if job.name not in records and (found := _finished_in((settings.out, *settings.merge), job, settings,
+                                                              planned(job).key)) is not None:
+            records[job.name], folders[job.name] = found
     order = [job.name for job in jobs_for(_all_models(settings))]
     records = {name: records[name] for name in order if name in records}
     for name, record in records.items():
