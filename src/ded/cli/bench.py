@@ -1,4 +1,5 @@
-"""`ded bench`: the paper's tables I-III on one cache, one budget and seed (resumable)."""
+"""`ded bench`: the paper's tables I-III on one cache, one budget and seed (resumable); `ded standing`: the page of
+where every model stands, from the committed result files."""
 
 from __future__ import annotations
 
@@ -42,6 +43,7 @@ def add_parsers(commands) -> None:
                             "is taken from there, not trained again)")
     bench.add_argument("--quick", action="store_true", help="the whole pipeline on a tiny budget (a check, not a result)")
     bench.set_defaults(run=run_bench_command)
+    add_standing_parser(commands)
 
 
 def run_bench_command(args: argparse.Namespace) -> int:
@@ -72,4 +74,27 @@ def run_bench_command(args: argparse.Namespace) -> int:
     records = run_bench(settings, log=lambda text: print(text, flush=True))
     print(f"{len(records)} entries in {time.perf_counter() - started:.0f} s; tables in {args.out / 'tables.md'}"
           + (f" and section bench:{args.name} of {args.results}" if args.results else ""))
+    return 0
+
+
+def add_standing_parser(commands) -> None:
+    standing = commands.add_parser(
+        "standing", help="write docs/standing.md, where every model stands per data set, from the committed "
+                         "raw result files its index lists")
+    standing.add_argument("--root", type=Path, default=Path("."), metavar="DIR",
+                          help="the repository root the index's paths are relative to (default: here)")
+    standing.add_argument("--index", type=Path, metavar="JSON",
+                          help="the index of result files (default ROOT/docs/outputs/standing-sources.json)")
+    standing.add_argument("--out", type=Path, metavar="FILE", help="the page (default ROOT/docs/standing.md)")
+    standing.set_defaults(run=run_standing_command)
+
+
+def run_standing_command(args: argparse.Namespace) -> int:
+    from ded.bench.standing import DEFAULT_INDEX, DEFAULT_PAGE
+    from ded.bench.standing_page import write_standing
+
+    out = args.out or args.root / DEFAULT_PAGE
+    summary = write_standing(args.root, args.index or args.root / DEFAULT_INDEX, out)
+    print("\n".join(summary))
+    print(f"written: {out}")
     return 0
