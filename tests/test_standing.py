@@ -113,7 +113,7 @@ def test_a_constructed_result_set_gives_verdicts_ratios_costs_and_what_is_missin
     assert "Caveats: 40 vehicles, 40 targets (partition test, paper split rule, anchor stride 1); scenes: full" in page
     assert summary == ["- **Tiny** (40 vehicles): best ded (x/best.pt), "
                        f"{float(good[5].split()[0]):.2f} m at 5 s ({good[6]} x CV); tied with it: GBT (trees); "
-                       "1 older row without per-vehicle errors not ranked."]
+                       "above it: cv; 1 older row without per-vehicle errors not ranked."]
     assert summary[0] in page
     first = out.read_bytes()
     write_standing(constructed, constructed / "index.json", out, date={"abc1234def": "2026-01-02"}.get)

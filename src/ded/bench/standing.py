@@ -159,7 +159,8 @@ def verdict_against(row: dict[str, Any], best: dict[str, Any], name: str, best_n
     difference = comparison["difference_m"][-1]
     low, high = comparison["difference_ci95_m"][-1]
     words = {"first lower": "below best", "tied": "tied with best", "second lower": "above best"}
-    return Verdict(f"{difference:+.2f} [{low:+.2f}, {high:+.2f}] {words[comparison['verdict'][-1]]}")
+    verdict = comparison["verdict"][-1]  # any other outcome of the comparison (say, too few vehicles) as it is
+    return Verdict(f"{difference:+.2f} [{low:+.2f}, {high:+.2f}] {words.get(verdict, verdict)}")
 
 
 def attach_verdicts(dataset: DataSet) -> None:

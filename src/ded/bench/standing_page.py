@@ -79,13 +79,21 @@ def summary_line(dataset: DataSet) -> str:
         return head + "no row carries per-vehicle errors, so no verdict; " + ", ".join(
             f"{row.label} {row.result['rmse_m'][-1]:.2f} m" for row in dataset.rows) + " at 5 s."
     ratio = _times_cv(best, _cv_row(dataset))
-    tied = [row.label for row in dataset.rows if row.verdict and "tied" in row.verdict.cell]
+    others = [row for row in dataset.rows if row is not best and row.verdict and row.verdict.cell != DASH]
+    above = [row for row in others if row.verdict.cell.endswith("above best")]
+    tied = [row.label for row in others if row.verdict.cell.endswith("tied with best")]
+    unsure = [f"{row.label} ({row.verdict.cell.split('] ', 1)[-1]})" for row in others
+              if row not in above and row.label not in tied]
     unpaired = sum(1 for row in dataset.rows if row.verdict and row.verdict.cell == DASH)
-    return (head + f"best {best.label}, {best.result['rmse_m'][-1]:.2f} m at 5 s"
-            + (f" ({ratio} x CV)" if ratio != DASH else "")
-            + (f"; tied with it: {', '.join(tied)}" if tied else "; every other paired row above it")
-            + (f"; {unpaired} older row{'s' if unpaired > 1 else ''} without per-vehicle errors not ranked"
-               if unpaired else "") + ".")
+    parts = [f"best {best.label}, {best.result['rmse_m'][-1]:.2f} m at 5 s" + (f" ({ratio} x CV)" if ratio != DASH else ""),
+             f"tied with it: {', '.join(tied)}" if tied else None,
+             f"other verdicts: {', '.join(unsure)}" if unsure else None,
+             ("every other paired row above it" if len(above) == len(others)
+              else f"above it: {', '.join(row.label for row in above)}")
+             if above else None,
+             f"{unpaired} older row{'s' if unpaired > 1 else ''} without per-vehicle errors not ranked" if unpaired
+             else None]
+    return head + "; ".join(part for part in parts if part) + "."
 
 
 def section(dataset: DataSet, date: Callable[[str], str | None]) -> list[str]:
