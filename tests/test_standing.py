@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 import shutil
 import subprocess
 from pathlib import Path
@@ -18,13 +19,18 @@ REPO = Path(__file__).resolve().parents[1]
 
 
 def _has_history() -> bool:
+    """Whether this checkout's git history holds every commit the committed page dates (not so in an unpacked
+    sdist or a shallow clone)."""
     if shutil.which("git") is None:
         return False
-    done = subprocess.run(["git", "rev-parse", "--is-inside-work-tree"], cwd=REPO, capture_output=True, text=True)
-    return done.returncode == 0 and done.stdout.strip() == "true"
+    commits = set(re.findall(r"\| `([0-9a-f]{7})`(?: \(dirty\))? \| \d{4}-\d\d-\d\d \|",
+                             (REPO / "docs" / "standing.md").read_text()))
+    done = subprocess.run(["git", "cat-file", "--batch-check"], cwd=REPO, capture_output=True, text=True,
+                          input="".join(f"{c}^{{commit}}\n" for c in commits))
+    return done.returncode == 0 and bool(commits) and "missing" not in done.stdout
 
 
-@pytest.mark.skipif(not _has_history(), reason="the page's dates come from the repository's git history")
+@pytest.mark.skipif(not _has_history(), reason="the page's dates come from git history this checkout lacks")
 def test_the_committed_page_is_what_the_command_writes_from_the_committed_files(tmp_path, capsys):
     out = tmp_path / "standing.md"
     assert main(["standing", "--root", str(REPO), "--out", str(out)]) == 0
@@ -143,3 +149,24 @@ def test_a_bad_index_is_one_error_line_naming_the_file(constructed, capsys):
     assert main(["standing", "--root", str(constructed), "--index", str(constructed / "bad.json"),
                  "--out", str(constructed / "page.md")]) == 2
     assert "lacks lane_id" in capsys.readouterr().err
+
+
+def test_five_rmse_values_are_required(constructed, capsys):
+    (constructed / "out" / "old.json").write_text(json.dumps({"model": "vlstm", "rmse_m": [1.0, 2.0, 3.0]}))
+    assert main(["standing", "--root", str(constructed), "--index", str(constructed / "index.json"),
+                 "--out", str(constructed / "page.md")]) == 2
+    assert "out/old.json: `rmse_m` must be the five RMSE values" in capsys.readouterr().err
+
+
+def test_the_verdict_comes_from_the_comparison_and_a_new_outcome_is_printed_as_it_is(constructed, monkeypatch):
+    import ded.bench.standing as standing
+
+    def compare(a, b, name_a, name_b):  # a comparison that can also say "too few vehicles"
+        return {"difference_m": [0.0] * 4 + [0.5], "difference_ci95_m": [[0.0, 0.0]] * 4 + [[-0.1, 1.2]],
+                "verdict": ["tied"] * 4 + ["too few vehicles"]}
+
+    monkeypatch.setattr(standing, "compare_results", compare)
+    out = constructed / "standing.md"
+    summary = write_standing(constructed, constructed / "index.json", out, date=lambda commit: None)
+    assert _row(out.read_text(), "cv")[7] == "+0.50 [-0.10, +1.20] too few vehicles"
+    assert "other verdicts: cv (too few vehicles), GBT (trees) (too few vehicles)" in summary[0]

@@ -56,6 +56,7 @@ class Row:
     note: str | None = None
     cost: Cost | None = None
     verdict: Verdict | None = None
+    date: str | None = None  # the committer date of the commit the row was scored at, YYYY-MM-DD
     missing: list[str] = field(default_factory=list)
 
 
@@ -133,6 +134,9 @@ def read_sources(root: Path, index: Path) -> tuple[list[DataSet], list[dict[str,
         for source in entry.get("results") or []:
             spec = _require(source, ("file",), f"{where} ({entry['name']})")
             result = read_result_json(_file(root, spec["file"], where))
+            rmse = result["rmse_m"]
+            if not isinstance(rmse, list) or len(rmse) != 5 or not all(isinstance(v, (int, float)) for v in rmse):
+                raise DedError(f"{spec['file']}: `rmse_m` must be the five RMSE values at 1..5 s.")
             cost = read_cost(root, spec["cost"], f"{where}, {spec['file']}") if "cost" in spec else None
             rows.append(Row(spec.get("label") or row_label(result), spec["file"], result, spec.get("note"), cost,
                             missing=missing_fields(result, cost)))
@@ -177,6 +181,15 @@ def attach_verdicts(dataset: DataSet) -> None:
             row.verdict = verdict_against(row.result, best.result, row.source, best.source)
             if row.verdict.missing:
                 row.missing.append(row.verdict.missing)
+
+
+def attach_dates(dataset: DataSet, date: Callable[[str], str | None]) -> None:
+    """Each row's commit date by ``date``; a commit it cannot date is listed as missing."""
+    for row in dataset.rows:
+        commit = row.result.get("git_commit")
+        row.date = date(str(commit)) if commit else None
+        if commit and row.date is None:
+            row.missing.append("the commit's date (not in this repository's history)")
 
 
 def git_dates(root: Path) -> Callable[[str], str | None]:

@@ -5,7 +5,15 @@ from __future__ import annotations
 from collections.abc import Callable
 from pathlib import Path
 
-from ded.bench.standing import COST_AGENTS, DataSet, Row, attach_verdicts, git_dates, read_sources
+from ded.bench.standing import (
+    COST_AGENTS,
+    DataSet,
+    Row,
+    attach_dates,
+    attach_verdicts,
+    git_dates,
+    read_sources,
+)
 from ded.io import atomic_path
 
 DASH = "—"
@@ -47,14 +55,11 @@ def _commit(result: dict) -> str:
     return f"`{commit[:7]}`" + (" (dirty)" if commit.endswith("-dirty") else "") if commit != DASH else DASH
 
 
-def table_row(row: Row, cv: Row | None, date: Callable[[str], str | None]) -> str:
+def table_row(row: Row, cv: Row | None) -> str:
     result = row.result
-    day = date(str(result.get("git_commit", ""))) if result.get("git_commit") else None
-    if day is None and "git_commit" in result:
-        row.missing.append("the commit's date (not in this repository's history)")
     cells = [row.label, *_rmse_cells(result), _times_cv(row, cv), row.verdict.cell if row.verdict else DASH,
              _optional(result, "nll", lambda v: f"{v:.2f}"), _optional(result, "coverage95", lambda v: f"{v[-1]:.2f}"),
-             f"{row.cost.median_ms:.1f}" if row.cost else DASH, _commit(result), day or DASH]
+             f"{row.cost.median_ms:.1f}" if row.cost else DASH, _commit(result), row.date or DASH]
     return "| " + " | ".join(cells) + " |"
 
 
@@ -63,7 +68,8 @@ def caveats(dataset: DataSet) -> str:
     counts = []
     for row in dataset.rows:
         r = row.result
-        text = (f"{r.get('n_vehicles', DASH)} vehicles, {r['n_targets']:,} targets (partition {r.get('partition')}, "
+        targets = f"{r['n_targets']:,}" if isinstance(r.get("n_targets"), int) else DASH
+        text = (f"{r.get('n_vehicles', DASH)} vehicles, {targets} targets (partition {r.get('partition')}, "
                 f"{r.get('split_rule')} split rule, anchor stride {r.get('anchor_stride')})")
         if text not in counts:
             counts.append(text)
@@ -96,12 +102,12 @@ def summary_line(dataset: DataSet) -> str:
     return head + "; ".join(part for part in parts if part) + "."
 
 
-def section(dataset: DataSet, date: Callable[[str], str | None]) -> list[str]:
+def section(dataset: DataSet) -> list[str]:
     cv = _cv_row(dataset)
     lines = [f"## {dataset.name}", "", dataset.data, "", caveats(dataset), ""]
     if dataset.note:
         lines += [dataset.note, ""]
-    lines += [HEADER, RULE, *(table_row(row, cv, date) for row in dataset.rows), ""]
+    lines += [HEADER, RULE, *(table_row(row, cv) for row in dataset.rows), ""]
     lines += ["Sources:", ""] + [f"- {row.label}: `{row.source}`" + (f"; {row.note}" if row.note else "")
                                  + (f"; cost: `{row.cost.source}`, row \"{row.cost.row}\"" if row.cost else "")
                                  for row in dataset.rows] + [""]
@@ -136,7 +142,8 @@ def render_standing(datasets: list[DataSet], left_out: list[dict[str, str]], ind
     """The page: the five-line standing, then per data set its caveats, table, sources and what is missing."""
     for dataset in datasets:
         attach_verdicts(dataset)
-    sections = [line for dataset in datasets for line in section(dataset, date)]
+        attach_dates(dataset, date)
+    sections = [line for dataset in datasets for line in section(dataset)]
     lines = [
         "# Where every model stands",
         "",
