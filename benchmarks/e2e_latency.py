@@ -2,7 +2,7 @@
 
 Usage:
   python benchmarks/e2e_latency.py [--agents 50 100 150 300] [--repeats 20] [--samplers stored 8,3]
-      [--presets ded ded-ahead] [--out benchmarks/out/e2e-latency.json] [--quick]
+      [--presets ded ded-ahead] [--checkpoints CKPT ...] [--out benchmarks/out/e2e-latency.json] [--quick]
 
 The scenes: for each N, a synthetic recording of N vehicles that are all on the road for the whole
 recording (``crowded_recording``: 5 lanes 3.7 m apart, about 30 m between vehicles of a lane, speeds
@@ -14,7 +14,8 @@ given no ``--samples`` / ``--steps``), and at each further ``--samplers M,S`` as
 ``--presets NAME ...`` (``--samplers none`` drops the shipped rows), also each registry entry at its CPU
 preset with freshly initialised weights (the road-ahead issue's cost check: ``ded-ahead`` against
 ``ded``, the same sizes and sampler, the road context the only difference; a fresh model costs what
-a trained one does).
+a trained one does). With ``--checkpoints CKPT ...``, also each of those checkpoints at its own stored
+sampler (both shipped models measured side by side, at one load: ``ded standing``'s cost column).
 ``torch.set_num_threads(1)`` throughout. Timed, per N and sampler:
 
 - ``predict``: ``ded predict``'s work per scene (``ded.evaluation.predict.predict_cache``'s loop), from
@@ -262,7 +263,7 @@ def preset_model(name: str) -> TrajectoryModel:
 
 
 def run(agents: list[int], repeats: int, warmup: int, samplers: list[Sampler | None],
-        presets: tuple[str, ...] = ()) -> dict:
+        presets: tuple[str, ...] = (), checkpoints: tuple[Path, ...] = ()) -> dict:
     """Every path for every ``agents`` count and sampler (module docstring); a JSON-ready result."""
     torch.set_num_threads(1)
     load_start = os.getloadavg()
@@ -273,6 +274,11 @@ def run(agents: list[int], repeats: int, warmup: int, samplers: list[Sampler | N
             continue
         model, _ = load_model(shipped_checkpoint(), sampler.change)
         models[sampler_label(model, sampler)] = model.eval()
+    for path in checkpoints:  # other checkpoints at their own stored samplers, measured beside the rest
+        model, _ = load_model(path)
+        settings = model.sampler_description() or {}
+        models[f"{path.name}, stored" + (f" (M = {settings['M']}, S = {settings['S']})" if settings else "")] = \
+            model.eval()
     for name in presets:
         model = preset_model(name)
         settings = model.sampler_description() or {}
@@ -284,7 +290,8 @@ def run(agents: list[int], repeats: int, warmup: int, samplers: list[Sampler | N
             rows += measure_agents(models, n, warmup, repeats, Path(work))
     load_end = os.getloadavg()
     return {
-        "model": f"shipped {shipped_checkpoint().stem}", "checkpoint": shipped_checkpoint().name, "presets": list(presets), "threads": torch.get_num_threads(),
+        "model": f"shipped {shipped_checkpoint().stem}", "checkpoint": shipped_checkpoint().name, "presets": list(presets),
+        "checkpoints": [path.name for path in checkpoints], "threads": torch.get_num_threads(),
         "torch": torch.__version__, "repeats": repeats, "warmup": warmup, "cpu_count": os.cpu_count(),
         "load_average_start": [round(v, 2) for v in load_start], "load_average_end": [round(v, 2) for v in load_end],
         "seconds": round(time.perf_counter() - began, 1),
@@ -313,6 +320,8 @@ def main(argv: list[str] | None = None) -> dict:
                         help="'stored' (the shipped model's M = 16, S = 5) and / or M,S, or none (default: stored 8,3)")
     parser.add_argument("--presets", nargs="+", default=[], metavar="MODEL",
                         help="also these registry entries at their CPU presets, fresh weights (e.g. ded ded-ahead)")
+    parser.add_argument("--checkpoints", type=Path, nargs="+", default=[], metavar="CKPT",
+                        help="also these checkpoints, each at its stored sampler (e.g. both shipped models)")
     parser.add_argument("--out", type=Path, default=Path("benchmarks/out/e2e-latency.json"))
     parser.add_argument("--quick", action="store_true", help="the short form for tests: 20 agents, 3 repeats, "
                         "1 warm-up, the stored sampler")
@@ -321,7 +330,7 @@ def main(argv: list[str] | None = None) -> dict:
         args.agents, args.repeats, args.warmup, args.samplers = [20], 3, 1, [Sampler()]
     if min(args.agents) < 1 or args.repeats < 1 or args.warmup < 0:
         parser.error("--agents and --repeats must be positive, --warmup not negative")
-    result = run(args.agents, args.repeats, args.warmup, args.samplers, tuple(args.presets))
+    result = run(args.agents, args.repeats, args.warmup, args.samplers, tuple(args.presets), tuple(args.checkpoints))
     write_result_json(result, args.out)
     print(f"load average (1, 5, 15 min) at the start {result['load_average_start']}, at the end "
           f"{result['load_average_end']}; torch {result['torch']}, {result['threads']} thread, commit "
