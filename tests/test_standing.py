@@ -79,7 +79,7 @@ def constructed(tmp_path):
     (tmp_path / "out").mkdir()
     for name, result in results.items():
         (tmp_path / "out" / f"{name}.json").write_text(json.dumps(result))
-    latency = {"git_commit": "feed123", "load_average_start": [1.5, 1.0, 0.5], "rows": [
+    latency = {"git_commit": "feed123", "load_average_start": [1.5, 1.0, 0.5], "cpu_count": 2, "rows": [
         {"agents": 150, "sampler": "M = 8, S = 3", "paths_ms": {"predict": {"median_ms": 33.84}}},
         {"agents": 50, "sampler": "M = 8, S = 3", "paths_ms": {"predict": {"median_ms": 10.0}}}]}
     (tmp_path / "out" / "latency.json").write_text(json.dumps(latency))
@@ -115,7 +115,7 @@ def test_a_constructed_result_set_gives_verdicts_ratios_costs_and_what_is_missin
     assert old[7] == "—" and old[9] == "—" and old[8] == "5.70" and old[5] == "9.00 [8.90, 9.10]"
     assert "- vlstm (v/best.pt): coverage; per-vehicle errors (so no verdict); cost" in page
     assert "- cv: cost" in page and "an old budget" in page and "`out/printout.txt`: a bench row" in page
-    assert "`latency.json`, row \"M = 8, S = 3\": 33.8 ms, commit `feed123`, load average before 1.5, 1, 0.5" in page
+    assert "`latency.json`, row \"M = 8, S = 3\": 33.8 ms, commit `feed123`, load average before 1.5, 1, 0.5 on 2 cores" in page
     assert "Caveats: 40 vehicles, 40 targets (partition test, paper split rule, anchor stride 1); scenes: full" in page
     assert summary == ["- **Tiny** (40 vehicles): best ded (x/best.pt), "
                        f"{float(good[5].split()[0]):.2f} m at 5 s ({good[6]} x CV); tied with it: GBT (trees); "

@@ -44,6 +44,7 @@ class Cost:
     row: str  # the latency file's own description of the row (its sampler)
     commit: str
     load_average: list[float] | None
+    cpu_count: int | None
 
 
 @dataclass
@@ -100,7 +101,7 @@ def read_cost(root: Path, spec: dict[str, Any], where: str) -> Cost:
             if not isinstance(median, (int, float)):
                 raise DedError(f"{spec['file']}: its row {spec['row']!r} has no {COST_PATH} median.")
             return Cost(float(median), Path(spec["file"]).name, spec["row"], str(payload.get("git_commit", "unknown")),
-                        row.get("load_average_before") or payload.get("load_average_start"))
+                        row.get("load_average_before") or payload.get("load_average_start"), payload.get("cpu_count"))
     raise DedError(f"{spec['file']}: no {COST_AGENTS}-agent row with sampler {spec['row']!r} ({where}).")
 
 

@@ -128,12 +128,13 @@ def _costs(datasets: list[DataSet]) -> list[str]:
         return []
     lines = ["## Cost sources", "", f"Median ms of one {COST_AGENTS}-agent scene through `ded predict`'s loop at "
              "batch size 1 on one CPU thread (`benchmarks/e2e_latency.py`: the scene built, predicted and turned "
-             "into export rows; reading the file, the cache build and the file write excluded). The machine's load "
-             "differed between the files, so costs from different files compare only roughly.", ""]
+             "into export rows; reading the file, the cache build and the file write excluded). A load average above "
+             "the machine's core count slows a run's figures: compare rows timed in one run (one file), and read "
+             "no figure as an idle machine's time.", ""]
     for cost in costs.values():
         load = ", ".join(f"{v:g}" for v in cost.load_average) if cost.load_average else DASH
         lines.append(f"- `{cost.source}`, row \"{cost.row}\": {cost.median_ms:.1f} ms, commit {_commit({'git_commit': cost.commit})}, "
-                     f"load average before {load}")
+                     f"load average before {load}" + (f" on {cost.cpu_count} cores" if cost.cpu_count else ""))
     return [*lines, ""]
 
 
