@@ -114,6 +114,7 @@ def test_a_constructed_result_set_gives_verdicts_ratios_costs_and_what_is_missin
     old = _row(page, "vlstm (v/best.pt)")
     assert old[7] == "—" and old[9] == "—" and old[8] == "5.70" and old[5] == "9.00 [8.90, 9.10]"
     assert "- vlstm (v/best.pt): coverage; per-vehicle errors (so no verdict); cost" in page
+    assert "No committed result on this data set for: `cv-kalman`, `cslstm`," in page and "`gbt`" not in page
     assert "- cv: cost" in page and "an old budget" in page and "`out/printout.txt`: a bench row" in page
     assert "`latency.json`, row \"M = 8, S = 3\": 33.8 ms, commit `feed123`, load average before 1.5, 1, 0.5 on 2 cores" in page
     assert "Caveats: 40 vehicles, 40 targets (partition test, paper split rule, anchor stride 1); scenes: full" in page

@@ -15,6 +15,7 @@ from ded.bench.standing import (
     read_sources,
 )
 from ded.io import atomic_path
+from ded.models.registry import ARCHITECTURES
 
 DASH = "—"
 HEADER = (f"| model | 1 s | 2 s | 3 s | 4 s | 5 s | x CV at 5 s | vs best at 5 s | NLL | coverage 95 % at 5 s | "
@@ -108,6 +109,10 @@ def section(dataset: DataSet) -> list[str]:
     if dataset.note:
         lines += [dataset.note, ""]
     lines += [HEADER, RULE, *(table_row(row, cv) for row in dataset.rows), ""]
+    scored = {row.result.get("model") for row in dataset.rows}
+    absent = [name for name in ARCHITECTURES if name not in scored]  # every model of the registry, named
+    if absent:
+        lines += [f"No committed result on this data set for: {', '.join(f'`{name}`' for name in absent)}.", ""]
     lines += ["Sources:", ""] + [f"- {row.label}: `{row.source}`" + (f"; {row.note}" if row.note else "")
                                  + (f"; cost: `{row.cost.source}`, row \"{row.cost.row}\"" if row.cost else "")
                                  for row in dataset.rows] + [""]
