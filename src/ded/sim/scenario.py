@@ -21,6 +21,8 @@ SCENARIO_PACKAGE_DIR = ("configs", "scenarios")
 V_CLASSES = {"car": ("passenger", 2), "truck": ("truck", 3)}  # ded name -> (SUMO vClass, NGSIM v_Class)
 LANE_AUX, LANE_ONRAMP, LANE_OFFRAMP = 6, 7, 8
 CAR_FOLLOW_MODELS = ("Krauss", "IDM")
+ROUTE_ORDERS = ("departure", "route")
+INSERTION_CHECKS = ("fail", "warn")
 SECTION_EDGES = ("a", "b", "c", "ramp", "off")  # edges whose vehicles are recorded (then cut to 0 <= x <= L)
 
 
@@ -117,6 +119,9 @@ class DemandConfig:
     variation: float = 0.0  # relative amplitude of the demand's slow variation (0: constant)
     variation_period_s: float = 600.0
     variation_slice_s: float = 60.0
+    # each slice inserts the whole vehicles its demand owes, the fraction carried to the next slice;
+    # false: a rate per slice (version 2's), which SUMO rounds up in every slice (+20 % on a 50 vph flow)
+    whole_vehicles: bool = True
 
 
 @dataclass
@@ -127,6 +132,12 @@ class SimulationConfig:
     action_step_s: float = 0.5  # drivers decide every action step (a reaction time); positions move every step
     warmup_s: float = 240.0  # simulated before the recording starts, so that the queue is in place
     teleport_after_s: float = 300.0  # sumo --time-to-teleport (-1: never); a teleport splits the track
+    # the route file's order of flows: departure (sorted by begin) | route (version 2's, with which
+    # SUMO silently dropped most flows; kept only to reproduce version 2)
+    route_order: str = "departure"
+    # a dropped flow, a teleport storm or an inserted count off the demand: fail (a DedError) | warn
+    # (logged; for the versions made before the check, whose recordings it would refuse)
+    insertion_check: str = "fail"
 
 
 @dataclass
@@ -251,6 +262,8 @@ def _validate(s: ScenarioConfig, path: Path) -> None:
     for share in (s.demand.offramp_share_mainline, s.demand.offramp_share_onramp):
         if not 0 <= share <= 1:
             problems.append("off-ramp shares must lie in [0, 1]")
+    if s.simulation.route_order not in ROUTE_ORDERS or s.simulation.insertion_check not in INSERTION_CHECKS:
+        problems.append(f"simulation needs route_order in {ROUTE_ORDERS} and insertion_check in {INSERTION_CHECKS}")
     if s.simulation.warmup_s < 0 or s.simulation.action_step_s < s.simulation.step_length_s:
         problems.append("simulation needs warmup_s >= 0 and action_step_s >= step_length_s")
     if min(s.noise.longitudinal_m, s.noise.lateral_m, s.noise.white_longitudinal_m, s.noise.white_lateral_m) < 0 \

@@ -16,7 +16,6 @@ import os
 import shutil
 import subprocess
 import tempfile
-import xml.etree.ElementTree as ET
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import replace
 from pathlib import Path
@@ -28,7 +27,8 @@ from ded.data.classic_txt import DECIMALS, write_classic_txt
 from ded.errors import DedError
 from ded.io import atomic_path
 from ded.sim.scenario import V_CLASSES, ScenarioConfig, load_scenario
-from ded.sim.sumo_inputs import write_sumo_inputs
+from ded.sim.sumo_checks import check_insertion, read_sumo_report
+from ded.sim.sumo_inputs import demand_flows, write_sumo_inputs
 from ded.units import FEET_TO_METRES, FRAME_DT_S, FRAME_RATE_HZ
 
 __all__ = ["ScenarioConfig", "load_scenario", "simulate", "sumo_binaries"]
@@ -164,26 +164,16 @@ def _simulate_recording(
               "--fcd-output.attributes", FCD_ATTRIBUTES, "--device.fcd.begin", f"{warmup_frames * FRAME_DT_S:.1f}",
               "--fcd-output.filter-edges.input-file", str(files["fcd_edges"]),
               "--statistic-output", str(folder / "statistics.xml"),
-              "--no-step-log", "true", "--no-warnings", "true", "--duration-log.disable", "true"],
+              "--error-log", str(folder / "sumo-warnings.log"),  # warnings into the recording's log
+              "--no-step-log", "true", "--duration-log.disable", "true"],
              env, folder, "sumo")
-        _log_sumo_statistics(folder / "statistics.xml", path.name)
+        report = read_sumo_report(folder / "statistics.xml", folder / "sumo-warnings.log")
+        check_insertion(report, demand_flows(config, end_s, phase), path.name, sim.insertion_check)
         columns = fcd_to_ngsim(pd.read_parquet(fcd), config, warmup_frames, n_frames, noise_seed, base_time_ms,
                                behaviour_seed=sumo_seed)
     with atomic_path(path) as temporary:
         write_classic_txt(temporary, columns)
     return path
-
-
-def _log_sumo_statistics(statistics: Path, name: str) -> None:
-    try:
-        root = ET.parse(statistics).getroot()
-    except (OSError, ET.ParseError):
-        return
-    teleports, safety = root.find("teleports"), root.find("safety")
-    log.info("%s: SUMO teleports %s, collisions %s, emergency braking %s", name,
-             None if teleports is None else teleports.get("total"),
-             None if safety is None else safety.get("collisions"),
-             None if safety is None else safety.get("emergencyBraking"))
 
 
 def _run(command: list[str], env: dict[str, str], cwd: Path, name: str) -> None:

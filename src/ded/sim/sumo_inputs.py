@@ -4,6 +4,7 @@ slow zone downstream, in SUMO's coordinates (see ``ded.sim.scenario``)."""
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 from pathlib import Path
 from xml.sax.saxutils import quoteattr
 
@@ -110,6 +111,75 @@ def demand_slices(d: DemandConfig, end_s: float, phase: float) -> list[tuple[flo
     return slices
 
 
+@dataclass(frozen=True)
+class Flow:
+    """One flow of the route file: ``vph`` vehicles per hour on ``route`` from ``begin_s`` to ``end_s``,
+    or, where ``number`` is given, exactly that many vehicles spaced evenly over that time."""
+
+    id: str
+    route: str
+    begin_s: float
+    end_s: float
+    vph: float
+    depart_lane: str
+    number: int | None = None
+
+    def expected_vehicles(self) -> int:
+        """How many vehicles SUMO inserts for it: ``number``, or one every 3600 / vph s from ``begin_s``
+        while < ``end_s`` (so a short flow of a small rate rounds up: 1 vehicle for 0.2 owed)."""
+        if self.number is not None:
+            return self.number
+        return max(0, math.ceil(round((self.end_s - self.begin_s) * self.vph / 3600.0, 9)))
+
+    def xml(self) -> str:
+        amount = f'vehsPerHour="{self.vph:.3f}"' if self.number is None else f'number="{self.number}"'
+        return (f'    <flow id="{self.id}" type="mix" route="{self.route}" begin="{self.begin_s:g}" '
+                f'end="{self.end_s:g}" {amount} departLane="{self.depart_lane}" '
+                'departSpeed="max" departPos="base"/>')
+
+
+ROUTES = {
+    "main_through": "a b c slowzone", "main_exit": "a b off off_out",
+    "ramp_through": "ramp_in ramp b c slowzone", "ramp_exit": "ramp_in ramp b off off_out",
+}
+
+
+def demand_flows(s: ScenarioConfig, end_s: float, phase: float = 0.0) -> list[Flow]:
+    """The flows of one run in the order the route file lists them.
+
+    SUMO reads a route file incrementally and silently drops a flow whose begin has passed when it
+    is read, so by default (``simulation.route_order: departure``) the flows are sorted by their
+    begin; with ``demand.whole_vehicles`` each slice of a varying demand gets the whole vehicles it
+    owes (the fractions carried to the next), since a rate per slice rounds every slice up; ``route`` is version 2's order (every slice of one route, then the next route's), which
+    dropped every route but the first from all slices but the last, kept to reproduce it."""
+    d = s.demand
+    rates = {
+        "main_through": d.mainline_vph * (1 - d.offramp_share_mainline),
+        "main_exit": d.mainline_vph * d.offramp_share_mainline,
+        "ramp_through": d.onramp_vph * (1 - d.offramp_share_onramp),
+        "ramp_exit": d.onramp_vph * d.offramp_share_onramp,
+    }
+    flows = []
+    for route, vph in rates.items():
+        if vph <= 0:
+            continue
+        depart_lane = "best" if route.endswith("exit") else "random"
+        owed = 0.0  # vehicles owed by the slices so far (a fraction carries over to the next slice)
+        for index, (begin, end, factor) in enumerate(demand_slices(d, end_s, phase)):
+            name = route if factor is None else f"{route}_{index}"
+            rate = vph * d.level * (1.0 if factor is None else factor)
+            number = None
+            if factor is not None and d.whole_vehicles:
+                number = round(owed + rate * (end - begin) / 3600.0) - round(owed)
+                owed += rate * (end - begin) / 3600.0
+                if number == 0:
+                    continue  # SUMO refuses a flow of 0 vehicles
+            flows.append(Flow(name, route, begin, end, rate, depart_lane, number))
+    if s.simulation.route_order == "departure":
+        flows.sort(key=lambda flow: flow.begin_s)  # stable: one slice keeps the routes' order
+    return flows
+
+
 def _routes_xml(s: ScenarioConfig, end_s: float, phase: float = 0.0) -> str:
     lc, sim = s.lane_change, s.simulation
     total = sum(t.probability for t in s.vehicle_types)
@@ -135,28 +205,7 @@ def _routes_xml(s: ScenarioConfig, end_s: float, phase: float = 0.0) -> str:
                               lcAssertive=f"{lc.assertive:g}", lcLaneDiscipline=f"{lc.lane_discipline:g}")
         lines.append("        <vType " + " ".join(f"{k}={quoteattr(v)}" for k, v in attributes.items()) + "/>")
     lines.append("    </vTypeDistribution>")
-    routes = {
-        "main_through": "a b c slowzone", "main_exit": "a b off off_out",
-        "ramp_through": "ramp_in ramp b c slowzone", "ramp_exit": "ramp_in ramp b off off_out",
-    }
-    lines += [f'    <route id="{r}" edges="{e}"/>' for r, e in routes.items()]
-    d = s.demand
-    flows = {
-        "main_through": d.mainline_vph * (1 - d.offramp_share_mainline),
-        "main_exit": d.mainline_vph * d.offramp_share_mainline,
-        "ramp_through": d.onramp_vph * (1 - d.offramp_share_onramp),
-        "ramp_exit": d.onramp_vph * d.offramp_share_onramp,
-    }
-    for route, vph in flows.items():
-        if vph <= 0:
-            continue
-        depart_lane = "best" if route.endswith("exit") else "random"
-        for index, (begin, end, factor) in enumerate(demand_slices(d, end_s, phase)):
-            name = route if factor is None else f"{route}_{index}"
-            lines.append(
-                f'    <flow id="{name}" type="mix" route="{route}" begin="{begin:g}" end="{end:g}" '
-                f'vehsPerHour="{vph * d.level * (1.0 if factor is None else factor):.3f}" '
-                f'departLane="{depart_lane}" departSpeed="max" departPos="base"/>'
-            )
+    lines += [f'    <route id="{r}" edges="{e}"/>' for r, e in ROUTES.items()]
+    lines += [flow.xml() for flow in demand_flows(s, end_s, phase)]
     lines.append("</routes>")
     return "\n".join(lines) + "\n"

@@ -67,6 +67,9 @@ simulation:
   action_step_s: 0.5
   warmup_s: 240.0
   teleport_after_s: 300.0         # a safety valve against a gridlock; a teleport splits the track
+  # added later, without changing a byte: version 1's demand is above the road's capacity by design
+  # (about 20 % of the vehicles are still waiting to enter when it ends), so its check only warns
+  insertion_check: warn
 
 noise:
   enabled: true

@@ -49,6 +49,7 @@ demand:
   variation: 0.10
   variation_period_s: 600.0
   variation_slice_s: 60.0
+  whole_vehicles: false        # added later, without changing a byte: a rate per slice, as made
 
 vehicle_types:
   - {id: car_compact, probability: 0.30, v_class: car, length_m: 4.3, width_m: 1.75, accel_mps2: 2.3, decel_mps2: 4.5, sigma: 0.35, tau_s: 0.5,
@@ -86,6 +87,11 @@ simulation:
   action_step_s: 0.1
   warmup_s: 240.0
   teleport_after_s: 300.0         # a safety valve against a gridlock; a teleport splits the track
+  # version 2 as it was made: its route file lists every time slice of one route before the next
+  # route's, so SUMO dropped most flows (the ramps and the auxiliary lane are empty but in the last
+  # minute), and its insertion check only warns; kept so that its recordings stay reproducible
+  route_order: route
+  insertion_check: warn
 
 noise:
   enabled: true
