@@ -1,5 +1,6 @@
 """The simulator inserts its whole demand: every lane and ramp carries traffic in every minute, the
-ramps' volumes are the demand's, and a run whose traffic is not its demand fails with a message."""
+ramps' volumes are the demand's, and a run whose traffic is not its demand fails with a message; its
+recorded footprints (wander and noise included) do not overlap."""
 
 from __future__ import annotations
 
@@ -38,16 +39,20 @@ def _scenario(tmp: Path, name: str, whole_vehicles: bool = True, **simulation) -
 
 @pytest.fixture(scope="module")
 def fixed(tmp_path_factory) -> Path:
-    return _scenario(tmp_path_factory.mktemp("scenario"), "fixed", route_order="departure", insertion_check="fail")
+    path = _scenario(tmp_path_factory.mktemp("scenario"), "fixed", route_order="departure", insertion_check="fail")
+    config = OmegaConf.load(path)
+    config.keep_footprints_apart = True
+    OmegaConf.save(config, path)
+    return path
 
 
 @pytest.fixture(scope="module")
 def fifteen_minutes(tmp_path_factory, fixed) -> pd.DataFrame:
-    """One 15-minute recording without noise, shared by the tests of this file (SUMO: about 40 s)."""
-    (path,) = simulate(tmp_path_factory.mktemp("sim-15"), scenario=str(fixed), minutes=MINUTES, seed=SEED,
-                       noise=False)
-    return pd.read_csv(path, sep=r"\s+", header=None, names=NGSIM_COLUMNS, usecols=["Vehicle_ID", "Frame_ID",
-                                                                                 "Lane_ID"])
+    """One 15-minute recording with the scenario's noise, shared by the tests of this file (about 50 s
+    on an idle 2-core machine, SUMO most of it)."""
+    (path,) = simulate(tmp_path_factory.mktemp("sim-15"), scenario=str(fixed), minutes=MINUTES, seed=SEED)
+    return pd.read_csv(path, sep=r"\s+", header=None, names=NGSIM_COLUMNS,
+                       usecols=["Vehicle_ID", "Frame_ID", "Local_X", "Local_Y", "v_Length", "v_Width", "Lane_ID"])
 
 
 def test_the_route_file_is_sorted_by_departure(fixed):
@@ -142,3 +147,15 @@ def test_slices_insert_the_whole_vehicles_they_owe(fixed):
     scenario.demand.whole_vehicles = False  # version 2's rate per slice
     rounded_up = sum(flow.expected_vehicles() for flow in demand_flows(scenario, 3600.0) if flow.route == "ramp_exit")
     assert rounded_up == 60 and owed < 52
+
+
+@pytest.mark.slow
+def test_recorded_footprints_stay_apart(fifteen_minutes):
+    """With the wander and the noise, at most 0.1 % of agents meet another's box within 5 s (real head
+    file: none; versions 1-2 with their noise: about 2 %)."""
+    from ded.sim.footprints import overlapping_agents
+
+    columns = ("Vehicle_ID", "Frame_ID", "Local_X", "Local_Y", "v_Length", "v_Width")
+    hits, agents = overlapping_agents(*(fifteen_minutes[c].to_numpy() for c in columns))
+    assert agents > 100_000
+    assert hits <= 1e-3 * agents, f"{hits} of {agents} agents overlap within 5 s"

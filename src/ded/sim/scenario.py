@@ -196,6 +196,9 @@ class ScenarioConfig:
     simulation: SimulationConfig = field(default_factory=SimulationConfig)
     noise: NoiseConfig = field(default_factory=NoiseConfig)
     lane_keeping: LaneKeepingConfig = field(default_factory=LaneKeepingConfig)
+    # the wander and the noise never make two footprints overlap that SUMO kept apart (ded.sim.positions);
+    # false: added without regard to the neighbours, as versions 1 and 2 did
+    keep_footprints_apart: bool = True
     output: OutputConfig = field(default_factory=OutputConfig)
 
 

@@ -26,12 +26,13 @@ import pandas as pd
 from ded.data.classic_txt import DECIMALS, write_classic_txt
 from ded.errors import DedError
 from ded.io import atomic_path
+from ded.sim.positions import displaced, displacements, smoothed_noise
 from ded.sim.scenario import V_CLASSES, ScenarioConfig, load_scenario
 from ded.sim.sumo_checks import check_insertion, read_sumo_report
 from ded.sim.sumo_inputs import demand_flows, write_sumo_inputs
 from ded.units import FEET_TO_METRES, FRAME_DT_S, FRAME_RATE_HZ
 
-__all__ = ["ScenarioConfig", "load_scenario", "simulate", "sumo_binaries"]
+__all__ = ["ScenarioConfig", "load_scenario", "simulate", "smoothed_noise", "sumo_binaries"]
 
 log = logging.getLogger(__name__)
 
@@ -240,30 +241,12 @@ def fcd_to_ngsim(
     outside = np.where(x < net.merge_m, lanes + 2, np.where(x < net.diverge_m, lanes + 1, lanes + 3))
     lane = np.where(on_main, np.clip(np.floor(lateral_m / width).astype(np.int64) + 1, 1, lanes), outside)
 
-    local_x_m, local_y_m = lateral_m.copy(), x.copy()
-    if config.lane_keeping.wander_m > 0:
-        # inside the main lanes: full at the lane centre, fading to 0 at its lines, so that the motion
-        # stays continuous through a lane change and the wander never moves a vehicle out of its Lane_ID
-        wander = config.lane_keeping.wander_m * smoothed_noise(
-            np.random.default_rng(behaviour_seed), first_rows, n,
-            config.lane_keeping.wander_correlation_s * FRAME_RATE_HZ)
-        half = 0.5 * width
-        fade = np.clip(1.0 - np.abs(lateral_m - (lane - 0.5) * width) / half, 0.0, 1.0)
-        local_x_m += np.where(on_main, fade * np.clip(wander, -0.99 * half, 0.99 * half), 0.0)
-    if noise_seed is not None:
-        rng = np.random.default_rng(noise_seed)
-        sigma_frames = config.noise.correlation_s * FRAME_RATE_HZ
-        local_y_m += config.noise.longitudinal_m * smoothed_noise(rng, first_rows, n, sigma_frames)
-        lateral_frames = (config.noise.lateral_correlation_s or config.noise.correlation_s) * FRAME_RATE_HZ
-        local_x_m += config.noise.lateral_m * smoothed_noise(rng, first_rows, n, lateral_frames)
-        noise = config.noise
-        if noise.white_longitudinal_m > 0 or noise.white_lateral_m > 0:
-            local_y_m += noise.white_longitudinal_m * rng.standard_normal(n)
-            local_x_m += noise.white_lateral_m * rng.standard_normal(n)
-        if noise.jitter_share > 0:
-            hit = rng.random(n) < noise.jitter_share
-            local_y_m += np.where(hit, noise.jitter_longitudinal_m * rng.standard_normal(n), 0.0)
-            local_x_m += np.where(hit, noise.jitter_lateral_m * rng.standard_normal(n), 0.0)
+    types = {t.id: t for t in config.vehicle_types}
+    known = [types[str(name)] for name in type_names]
+    length_m = np.array([t.length_m for t in known])[type_code]
+    width_m = np.array([t.width_m for t in known])[type_code]
+    parts = displacements(config, first_rows, lateral_m, lane, on_main, behaviour_seed, noise_seed)
+    local_x_m, local_y_m = displaced(config, step, lateral_m, x, length_m, width_m, parts)
 
     ft = 1.0 / FEET_TO_METRES
     local_x, local_y = local_x_m * ft, local_y_m * ft
@@ -272,10 +255,7 @@ def fcd_to_ngsim(
     global_x = out.global_origin_ft[0] + local_y * ux + local_x * uy
     global_y = out.global_origin_ft[1] + local_y * uy - local_x * ux
 
-    types = {t.id: t for t in config.vehicle_types}
-    known = [types[str(name)] for name in type_names]
-    v_length = np.array([t.length_m for t in known])[type_code] * ft
-    v_width = np.array([t.width_m for t in known])[type_code] * ft
+    v_length, v_width = length_m * ft, width_m * ft
     v_class = np.array([V_CLASSES[t.v_class][1] for t in known], dtype=np.int64)[type_code]
     v_vel, v_acc = speed * ft, accel * ft
 
@@ -302,18 +282,3 @@ def fcd_to_ngsim(
         "v_Class": v_class, "v_Vel": v_vel, "v_Acc": v_acc, "Lane_ID": lane, "Preceding": preceding,
         "Following": following, "Space_Headway": space_headway, "Time_Headway": time_headway,
     }
-
-
-def smoothed_noise(rng: np.random.Generator, starts: np.ndarray, n: int, sigma_frames: float) -> np.ndarray:
-    """Unit-variance Gaussian-smoothed white noise, independent per block of rows beginning at ``starts``."""
-    radius = max(1, int(4.0 * sigma_frames + 0.5))
-    taps = np.arange(-radius, radius + 1, dtype=np.float64)
-    kernel = np.exp(-0.5 * (taps / sigma_frames) ** 2)
-    kernel /= np.sqrt(np.sum(kernel**2))
-    lengths = np.diff(np.append(starts, n))
-    block = np.repeat(np.arange(len(starts)), lengths)
-    # Each block gets `radius` samples of its own white noise on each side, so blocks never mix.
-    padded_start = np.cumsum(np.r_[0, lengths[:-1] + 2 * radius])
-    white = rng.standard_normal(int(lengths.sum() + 2 * radius * len(starts)))
-    smooth = np.convolve(white, kernel, mode="same")
-    return smooth[padded_start[block] + radius + (np.arange(n) - starts[block])]

@@ -77,6 +77,10 @@ noise:
   lateral_m: 0.2
   correlation_s: 0.5
 
+# added later, without changing a byte: this version added the wander and the noise without regard to
+# the neighbours, which can make footprints overlap
+keep_footprints_apart: false
+
 output:
   base_time_ms: 1500000000000
   recording_spacing_ms: 86400000
