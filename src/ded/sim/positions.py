@@ -74,6 +74,9 @@ def displacements(
             hit = rng.random(n) < noise.jitter_share
             dy.append(np.where(hit, noise.jitter_longitudinal_m * rng.standard_normal(n), 0.0))
             dx.append(np.where(hit, noise.jitter_lateral_m * rng.standard_normal(n), 0.0))
+        if noise.fast_longitudinal_m > 0:  # drawn last: the versions without it keep their bytes
+            dy.append(noise.fast_longitudinal_m * smoothed_noise(
+                rng, first_rows, n, noise.fast_correlation_s * FRAME_RATE_HZ))
     return dx, dy
 
 

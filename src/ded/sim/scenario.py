@@ -157,6 +157,10 @@ class NoiseConfig:
     jitter_share: float = 0.0
     jitter_longitudinal_m: float = 0.0
     jitter_lateral_m: float = 0.0
+    # a second, fast smoothed error along the road (0: none): NGSIM's acceleration has most of its power
+    # at 0.5-1.5 Hz, which a slow error (correlation_s) cannot give without far too large a CV error
+    fast_longitudinal_m: float = 0.0
+    fast_correlation_s: float = 0.25
 
 
 @dataclass
@@ -270,8 +274,9 @@ def _validate(s: ScenarioConfig, path: Path) -> None:
     if s.simulation.warmup_s < 0 or s.simulation.action_step_s < s.simulation.step_length_s:
         problems.append("simulation needs warmup_s >= 0 and action_step_s >= step_length_s")
     if min(s.noise.longitudinal_m, s.noise.lateral_m, s.noise.white_longitudinal_m, s.noise.white_lateral_m) < 0 \
-            or s.noise.correlation_s <= 0 or s.noise.lateral_correlation_s < 0:
-        problems.append("noise needs standard deviations >= 0 and correlation_s > 0")
+            or s.noise.correlation_s <= 0 or s.noise.lateral_correlation_s < 0 \
+            or s.noise.fast_longitudinal_m < 0 or s.noise.fast_correlation_s <= 0:
+        problems.append("noise needs standard deviations >= 0 and correlation_s, fast_correlation_s > 0")
     if s.lane_keeping.wander_m < 0 or s.lane_keeping.wander_correlation_s <= 0:
         problems.append("lane_keeping needs wander_m >= 0 and wander_correlation_s > 0")
     if not 0 <= s.noise.jitter_share <= 1 or min(s.noise.jitter_longitudinal_m, s.noise.jitter_lateral_m) < 0:
