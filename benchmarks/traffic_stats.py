@@ -7,7 +7,8 @@ Usage:
 
 The reference is the head file's full-scene stretch (frames 300-577, see the data README); the
 whole partial csv is shown beside it. Each simulated set is pooled over its files and compared
-with the reference (`ded.sim.traffic_compare.compare`), target by target.
+with the reference (`ded.sim.traffic_compare.compare`), target by target; a second table gives every
+set lane by lane, ramps included (`ded.sim.lane_stats`).
 """
 
 from __future__ import annotations
@@ -23,6 +24,7 @@ from pathlib import Path
 from ded.data.readers import read_ngsim
 from ded.io import write_result_json
 from ded.provenance import provenance
+from ded.sim.lane_stats import LANES, lane_statistics
 from ded.sim.traffic_compare import TARGETS, compare
 from ded.sim.traffic_stats import traffic_statistics
 
@@ -95,6 +97,7 @@ def _statistics(files: list[Path], frames: tuple[int, int] | None = None) -> tup
     started = time.perf_counter()
     recordings = [r for path in files for r in read_ngsim(path)]
     stats = traffic_statistics(recordings, frames=frames)
+    stats["lanes"] = lane_statistics(recordings, frames=frames)
     stats["files"] = [str(path) for path in files]
     return stats, time.perf_counter() - started
 
@@ -120,6 +123,30 @@ def markdown(sets: dict[str, dict], distances: dict[str, dict]) -> str:
     for name, d in distances.items():
         lines.append(f"\n{name}: {'all targets met' if d['all_met'] else 'targets missed'} against {REFERENCE} "
                      f"(frames {FULL_SCENE_FRAMES[0]}-{FULL_SCENE_FRAMES[1]} of the head file).")
+    return "\n".join(lines) + "\n"
+
+
+LANE_TABLE = [  # (label, key, format)
+    ("share of rows", "row_share", "{:.3f}"),
+    ("vehicles per frame", "vehicles_per_frame", "{:.1f}"),
+    ("mean speed (m/s)", "speed_mean_mps", "{:.1f}"),
+    ("flow (veh/h) at the lane's median Local_Y", "flow_vph", "{:.0f}"),
+    ("fewest rows in a whole minute", "min_rows_per_minute", "{:.0f}"),
+]
+
+
+def lane_markdown(sets: dict[str, dict]) -> str:
+    """Lane by lane (1-5 main, 6 auxiliary, 7 on-ramp, 8 off-ramp): a row per lane, a column per
+    statistic, each cell every set's value in the order of the sets."""
+    head = ["lane", *(label for label, _, _ in LANE_TABLE)]
+    lines = [f"Each cell: {' / '.join(sets)}.", "", "| " + " | ".join(head) + " |", "|" + " --- |" * len(head)]
+    for lane in LANES:
+        cells = [str(lane)]
+        for _, key, fmt in LANE_TABLE:
+            values = [stats["lanes"][lane][key] for stats in sets.values()]
+            cells.append(" / ".join("-" if isinstance(v, float) and not math.isfinite(v) else fmt.format(v)
+                                    for v in values))
+        lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 
 
@@ -154,7 +181,7 @@ def main() -> None:
     for name, files in args.sim:
         sets[name], seconds[name] = _statistics(files)
     distances = {name: compare(sets[REFERENCE], sets[name]) for name in names}
-    table = markdown(sets, distances)
+    table = markdown(sets, distances) + "\nLane by lane:\n\n" + lane_markdown(sets)
     elapsed = time.perf_counter() - started
 
     report = {

@@ -26,7 +26,7 @@ from ded.provenance import provenance
 
 REPO = Path(__file__).resolve().parents[1]
 PARTIAL_CSV = REPO.parent / "shared" / "data" / "ngsim" / "us101-0750am-0805am-partial.csv"
-VERSIONS = {"v1": "us101-like-v1", "v2": "us101-like"}
+VERSIONS = {"v1": "us101-like-v1", "v2": "us101-like-v2"}  # the default is now version 3 (issue 29)
 DED = [sys.executable, "-m", "ded.cli"]
 
 

@@ -38,12 +38,12 @@ def _scenario(tmp: Path, name: str, whole_vehicles: bool = True, **simulation) -
 
 
 @pytest.fixture(scope="module")
-def fixed(tmp_path_factory) -> Path:
-    path = _scenario(tmp_path_factory.mktemp("scenario"), "fixed", route_order="departure", insertion_check="fail")
-    config = OmegaConf.load(path)
-    config.keep_footprints_apart = True
-    OmegaConf.save(config, path)
-    return path
+def fixed() -> Path:
+    """The default scenario (version 3), which sorts its routes, checks its insertion and keeps footprints apart."""
+    scenario = load_scenario("us101-like")
+    assert (scenario.simulation.route_order, scenario.simulation.insertion_check, scenario.demand.whole_vehicles,
+            scenario.keep_footprints_apart) == ("departure", "fail", True, True)
+    return scenario_path("us101-like")
 
 
 @pytest.fixture(scope="module")

@@ -295,3 +295,30 @@ def test_seed_ranges_and_demand_levels_on_the_command_line():
     for bad in (["--seed", "5-2"], ["--seed", "a"], ["--demand", "0"], ["--demand", "1,-1"]):
         with pytest.raises(SystemExit):
             build_parser().parse_args(["simulate", "--out", "x", *bad])
+
+
+# sha256 of `ded simulate --scenario us101-like-v2 --minutes 1 --seed 3` as written by commit b0e69cb (when
+# version 2 was the default, before its route file was sorted), per SUMO release
+V2_SHA256 = {"1.29.0": "3356d9ddc1ecf80ba381f70fce8a57eed459e10fdb6cdbb85628ee386e71609b"}
+
+
+def test_version_2_stays_runnable_by_name_with_its_flaws_and_bytes(tmp_path):
+    """Version 2 keeps its unsorted route file (SUMO dropped most of its flows: its ramps were empty),
+    its rate per slice and its unbounded wander and noise, so that its recordings stay reproducible."""
+    import hashlib
+    import importlib.metadata
+
+    from ded.sim.sumo_inputs import demand_flows
+
+    v2 = load_scenario("us101-like-v2")
+    assert (v2.version, v2.simulation.route_order, v2.demand.whole_vehicles, v2.keep_footprints_apart) == \
+        (2, "route", False, False)
+    routes = [flow.route for flow in demand_flows(v2, 600.0)]
+    assert routes == sorted(routes, key=["main_through", "main_exit", "ramp_through", "ramp_exit"].index)
+    assert load_scenario("us101-like").version == 3
+    sumo_version = importlib.metadata.version("eclipse-sumo")
+    if sumo_version not in V2_SHA256:
+        pytest.skip(f"the version-2 bytes are pinned for SUMO {', '.join(V2_SHA256)}, not {sumo_version}")
+    (path,) = simulate(tmp_path, scenario="us101-like-v2", minutes=1, seed=3)
+    assert path.name == "us101-like-v2-seed3-rec0.txt"
+    assert hashlib.sha256(path.read_bytes()).hexdigest() == V2_SHA256[sumo_version]

@@ -135,3 +135,20 @@ def test_frames_with_an_unknown_lane_give_no_headways(write_txt):
     assert stats["headway_frames_skipped_unknown_lane"] == 20
     assert stats["headway_pairs"] == 20
     assert stats["lane_known_share"] == pytest.approx(80 / 100)
+
+
+def test_lane_statistics_count_rows_speeds_and_crossings_per_lane(write_txt):
+    from ded.sim.lane_stats import lane_statistics
+
+    # lane 2: two vehicles one after the other over 2 minutes; lane 7: one vehicle in the first minute only
+    lines = (straight_vehicle(1, 0, 1200, SPEED_FT_S) + straight_vehicle(2, 0, 1200, SPEED_FT_S, y0_ft=-40.0)
+             + classic_rows(3, np.arange(0, 600), 60.0, 2.5 * np.arange(600), lane=7))
+    (recording,) = read_ngsim(write_txt(lines))
+    lanes = lane_statistics(recording)
+    assert lanes[2]["row_share"] == pytest.approx(2400 / 3000) and lanes[7]["row_share"] == pytest.approx(600 / 3000)
+    assert lanes[2]["vehicles_per_frame"] == pytest.approx(2.0)
+    assert lanes[2]["speed_mean_mps"] == pytest.approx(SPEED_FT_S * FEET_TO_METRES)
+    assert lanes[7]["speed_mean_mps"] == pytest.approx(25.0 * FEET_TO_METRES)
+    assert lanes[2]["flow_vph"] == pytest.approx(2 * 30.0)  # both cross the lane's median once in 2 minutes
+    assert lanes[2]["min_rows_per_minute"] == 1200 and lanes[7]["min_rows_per_minute"] == 0  # empty minute 2
+    assert lanes[5]["row_share"] == 0.0 and np.isnan(lanes[5]["speed_mean_mps"])

@@ -1,5 +1,5 @@
 # Version 1 of the US-101-like scenario, kept runnable by name (`--scenario us101-like-v1`); it writes
-# exactly the bytes it wrote when it was the default. The default is now version 2 (us101-like.yaml).
+# exactly the bytes it wrote when it was the default. The default is now version 3 (us101-like.yaml).
 # A US-101-like section (Los Angeles, southbound near Cahuenga,
 # as recorded by NGSIM at 7:50-8:05 am). About 640 m, 5 main lanes, an on-ramp (lane 7) joining
 # an auxiliary lane (6) that leaves as an off-ramp (8), cars and trucks with heterogeneous desired

@@ -1,23 +1,24 @@
-# The default simulator scenario, version 2: a US-101-like section (Los Angeles, southbound near
-# Cahuenga, as recorded by NGSIM at 7:50-8:05 am), calibrated against the head file's full-scene
-# stretch (frames 300-577) with benchmarks/traffic_stats.py (docs/results.md, "The simulator").
-# About 640 m, 5 main lanes, an on-ramp (lane 7) joining an auxiliary lane (6) that leaves as an
-# off-ramp (8). What changed from version 1 (us101-like-v1.yaml), and why:
-# - traffic leaves a queue upstream and speeds up along the section, as in NGSIM (about 11 m/s in
-#   its first 150 m, 17 m/s beyond 450 m): speed limits rise from 13.5 (entry) to 18.5 (weave) to
-#   24 m/s (exit), instead of a permanent downstream queue with stop-and-go; a downstream slow zone
-#   that lifts 60 s in every 150 s sends moderate slowdowns back through the section;
-# - shorter, heterogeneous time gaps (tau 0.5 .. 1.7 s by vehicle type, min gap 1.5 m): NGSIM's
-#   time headways start at about 1 s; less Krauss dawdling (sigma 0.35), drivers deciding every
-#   0.1 s; fewer discretionary lane changes (speed gain 1, keep right 0.3);
-# - demand 9,200 vph on the mainline, varying by +-10 % over 10 minutes;
-# - drivers wander slowly inside their lane (0.45 m, smoothed over 2.5 s), which SUMO does not;
-# - a noise model fitted to NGSIM's smoothed video tracks: smoothed errors (0.7 m along the road over
-#   0.8 s, 0.2 m across over 1.1 s), a little white noise, and sparse heavy jitter on 15 % of frames.
+# The default simulator scenario, version 3: a US-101-like section (Los Angeles, southbound near
+# Cahuenga, as recorded by NGSIM at 7:50-8:05 am), about 640 m, 5 main lanes, an on-ramp (lane 7)
+# joining an auxiliary lane (6) that leaves as an off-ramp (8). Its traffic is version 2's
+# (us101-like-v2.yaml: the calibration of speeds, headways and lane changes against the head file),
+# with what version 2 claimed but did not do (docs/simulator.md, issue 29):
+# - every flow inserted: the route file sorted by departure, so the on-ramp, the auxiliary lane and
+#   the off-ramp carry their demand in every minute (version 2's were empty but in its last minute),
+#   each demand slice inserting the whole vehicles it owes, and a run whose inserted vehicles are
+#   not its demand fails;
+# - physically possible positions: the drivers' wander and the measurement noise are bounded so that
+#   they never make two footprints overlap that SUMO kept apart (version 2: 1-2 % of agents met
+#   another's box within 5 s; the real head file: none);
+# - the noise along the road fitted to the head file's short-horizon statistics with
+#   benchmarks/sim_noise_fit.py (constant velocity's RMSE at 1, 2 and 5 s, the share of |a| > 3 m/s^2,
+#   the acceleration's spectrum): a slow error and a fast one (NGSIM's acceleration has most of its
+#   power at 0.5-1.5 Hz), no white part or jitter along the road (both put power above 1.5 Hz, where
+#   NGSIM has least); across the road version 2's smoothed error and sparse jitter.
 # Any change to this file bumps `version` (and re-runs every simulated result).
 name: us101-like
-version: 2
-description: US-101-like weaving section leaving a queue, 5 lanes + auxiliary lane, on- and off-ramp
+version: 3
+description: US-101-like weaving section leaving a queue, 5 lanes + auxiliary lane, on- and off-ramp, every flow inserted
 seed: 0
 
 network:
@@ -49,7 +50,7 @@ demand:
   variation: 0.10
   variation_period_s: 600.0
   variation_slice_s: 60.0
-  whole_vehicles: false        # added later, without changing a byte: a rate per slice, as made
+  whole_vehicles: true           # each slice inserts the whole vehicles it owes, fractions carried
 
 vehicle_types:
   - {id: car_compact, probability: 0.30, v_class: car, length_m: 4.3, width_m: 1.75, accel_mps2: 2.3, decel_mps2: 4.5, sigma: 0.35, tau_s: 0.5,
@@ -87,27 +88,24 @@ simulation:
   action_step_s: 0.1
   warmup_s: 240.0
   teleport_after_s: 300.0         # a safety valve against a gridlock; a teleport splits the track
-  # version 2 as it was made: its route file lists every time slice of one route before the next
-  # route's, so SUMO dropped most flows (the ramps and the auxiliary lane are empty but in the last
-  # minute), and its insertion check only warns; kept so that its recordings stay reproducible
-  route_order: route
-  insertion_check: warn
+  route_order: departure          # the route file sorted by begin: SUMO drops a flow read late
+  insertion_check: fail           # a dropped flow, a teleport storm or a count off the demand fails
+
+keep_footprints_apart: true     # the wander and the noise never make footprints overlap
 
 noise:
   enabled: true
-  longitudinal_m: 0.7
+  longitudinal_m: 0.45            # the slow error along the road ...
+  correlation_s: 0.6              # ... smoothed over this long
+  fast_longitudinal_m: 0.095      # the fast error along the road ...
+  fast_correlation_s: 0.2         # ... smoothed over this long
   lateral_m: 0.2
-  correlation_s: 0.8
   lateral_correlation_s: 1.1
-  white_longitudinal_m: 0.008
+  white_longitudinal_m: 0.0
   white_lateral_m: 0.0
-  jitter_share: 0.15
-  jitter_longitudinal_m: 0.04
-  jitter_lateral_m: 0.035
-
-# added later, without changing a byte: this version added the wander and the noise without regard to
-# the neighbours, which can make footprints overlap
-keep_footprints_apart: false
+  jitter_share: 0.15              # sparse tracking jitter, across the road only (version 2's): NGSIM's
+  jitter_longitudinal_m: 0.0      # lateral acceleration needs it; along the road it would add power
+  jitter_lateral_m: 0.035         # above 1.5 Hz, where NGSIM has least
 
 output:
   base_time_ms: 1500000000000
