@@ -21,6 +21,8 @@ SCENARIO_PACKAGE_DIR = ("configs", "scenarios")
 V_CLASSES = {"car": ("passenger", 2), "truck": ("truck", 3)}  # ded name -> (SUMO vClass, NGSIM v_Class)
 LANE_AUX, LANE_ONRAMP, LANE_OFFRAMP = 6, 7, 8
 CAR_FOLLOW_MODELS = ("Krauss", "IDM")
+ROUTE_ORDERS = ("departure", "route")
+INSERTION_CHECKS = ("fail", "warn")
 SECTION_EDGES = ("a", "b", "c", "ramp", "off")  # edges whose vehicles are recorded (then cut to 0 <= x <= L)
 
 
@@ -117,6 +119,9 @@ class DemandConfig:
     variation: float = 0.0  # relative amplitude of the demand's slow variation (0: constant)
     variation_period_s: float = 600.0
     variation_slice_s: float = 60.0
+    # each slice inserts the whole vehicles its demand owes, the fraction carried to the next slice;
+    # false: a rate per slice (version 2's), which SUMO rounds up in every slice (+20 % on a 50 vph flow)
+    whole_vehicles: bool = True
 
 
 @dataclass
@@ -127,6 +132,12 @@ class SimulationConfig:
     action_step_s: float = 0.5  # drivers decide every action step (a reaction time); positions move every step
     warmup_s: float = 240.0  # simulated before the recording starts, so that the queue is in place
     teleport_after_s: float = 300.0  # sumo --time-to-teleport (-1: never); a teleport splits the track
+    # the route file's order of flows: departure (sorted by begin) | route (version 2's, with which
+    # SUMO silently dropped most flows; kept only to reproduce version 2)
+    route_order: str = "departure"
+    # a dropped flow, a teleport storm or an inserted count off the demand: fail (a DedError) | warn
+    # (logged; for the versions made before the check, whose recordings it would refuse)
+    insertion_check: str = "fail"
 
 
 @dataclass
@@ -146,6 +157,10 @@ class NoiseConfig:
     jitter_share: float = 0.0
     jitter_longitudinal_m: float = 0.0
     jitter_lateral_m: float = 0.0
+    # a second, fast smoothed error along the road (0: none): NGSIM's acceleration has most of its power
+    # at 0.5-1.5 Hz, which a slow error (correlation_s) cannot give without far too large a CV error
+    fast_longitudinal_m: float = 0.0
+    fast_correlation_s: float = 0.25
 
 
 @dataclass
@@ -185,6 +200,9 @@ class ScenarioConfig:
     simulation: SimulationConfig = field(default_factory=SimulationConfig)
     noise: NoiseConfig = field(default_factory=NoiseConfig)
     lane_keeping: LaneKeepingConfig = field(default_factory=LaneKeepingConfig)
+    # the wander and the noise never make two footprints overlap that SUMO kept apart (ded.sim.positions);
+    # false: added without regard to the neighbours, as versions 1 and 2 did
+    keep_footprints_apart: bool = True
     output: OutputConfig = field(default_factory=OutputConfig)
 
 
@@ -251,11 +269,14 @@ def _validate(s: ScenarioConfig, path: Path) -> None:
     for share in (s.demand.offramp_share_mainline, s.demand.offramp_share_onramp):
         if not 0 <= share <= 1:
             problems.append("off-ramp shares must lie in [0, 1]")
+    if s.simulation.route_order not in ROUTE_ORDERS or s.simulation.insertion_check not in INSERTION_CHECKS:
+        problems.append(f"simulation needs route_order in {ROUTE_ORDERS} and insertion_check in {INSERTION_CHECKS}")
     if s.simulation.warmup_s < 0 or s.simulation.action_step_s < s.simulation.step_length_s:
         problems.append("simulation needs warmup_s >= 0 and action_step_s >= step_length_s")
     if min(s.noise.longitudinal_m, s.noise.lateral_m, s.noise.white_longitudinal_m, s.noise.white_lateral_m) < 0 \
-            or s.noise.correlation_s <= 0 or s.noise.lateral_correlation_s < 0:
-        problems.append("noise needs standard deviations >= 0 and correlation_s > 0")
+            or s.noise.correlation_s <= 0 or s.noise.lateral_correlation_s < 0 \
+            or s.noise.fast_longitudinal_m < 0 or s.noise.fast_correlation_s <= 0:
+        problems.append("noise needs standard deviations >= 0 and correlation_s, fast_correlation_s > 0")
     if s.lane_keeping.wander_m < 0 or s.lane_keeping.wander_correlation_s <= 0:
         problems.append("lane_keeping needs wander_m >= 0 and wander_correlation_s > 0")
     if not 0 <= s.noise.jitter_share <= 1 or min(s.noise.jitter_longitudinal_m, s.noise.jitter_lateral_m) < 0:

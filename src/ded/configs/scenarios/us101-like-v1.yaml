@@ -1,5 +1,5 @@
 # Version 1 of the US-101-like scenario, kept runnable by name (`--scenario us101-like-v1`); it writes
-# exactly the bytes it wrote when it was the default. The default is now version 2 (us101-like.yaml).
+# exactly the bytes it wrote when it was the default. The default is now version 3 (us101-like.yaml).
 # A US-101-like section (Los Angeles, southbound near Cahuenga,
 # as recorded by NGSIM at 7:50-8:05 am). About 640 m, 5 main lanes, an on-ramp (lane 7) joining
 # an auxiliary lane (6) that leaves as an off-ramp (8), cars and trucks with heterogeneous desired
@@ -67,12 +67,19 @@ simulation:
   action_step_s: 0.5
   warmup_s: 240.0
   teleport_after_s: 300.0         # a safety valve against a gridlock; a teleport splits the track
+  # added later, without changing a byte: version 1's demand is above the road's capacity by design
+  # (about 20 % of the vehicles are still waiting to enter when it ends), so its check only warns
+  insertion_check: warn
 
 noise:
   enabled: true
   longitudinal_m: 0.3
   lateral_m: 0.2
   correlation_s: 0.5
+
+# added later, without changing a byte: this version added the wander and the noise without regard to
+# the neighbours, which can make footprints overlap
+keep_footprints_apart: false
 
 output:
   base_time_ms: 1500000000000
