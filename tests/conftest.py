@@ -14,6 +14,19 @@ HEAD_TXT = SHARED_NGSIM / "us101-0750am-0805am-head.txt"
 PARTIAL_CSV = SHARED_NGSIM / "us101-0750am-0805am-partial.csv"
 
 
+@pytest.fixture(scope="session", autouse=True)
+def test_look_log(tmp_path_factory) -> Path:
+    """The tests' looks at test partitions go to a log of their own, not the user's (ded.evaluation.looks)."""
+    path = tmp_path_factory.mktemp("looks") / "test-looks.json"
+    previous = os.environ.get("DED_TEST_LOG")
+    os.environ["DED_TEST_LOG"] = str(path)
+    yield path
+    if previous is None:
+        os.environ.pop("DED_TEST_LOG", None)
+    else:
+        os.environ["DED_TEST_LOG"] = previous
+
+
 @pytest.fixture(scope="session")
 def head_txt() -> Path:
     if not HEAD_TXT.is_file():

@@ -124,17 +124,26 @@ def test_rerun_skips_finished_entries_and_a_changed_input_reruns(quick_bench, ca
 
 def test_paired_columns_and_ranking(quick_bench):
     """Every row carries its per-vehicle errors; the ranking line and the `vs` columns are paired."""
-    from ded.evaluation.paired import VehicleErrors, paired_difference
+    from ded.evaluation.paired import VehicleErrors, VerdictRule, paired_difference
 
     folder, argv, results = quick_bench
     assert main(argv + ["--models", "cv"]) == 0  # the tables of these settings again (an earlier test changed them)
     text = results.read_text()
-    assert "Ranking at 5 s, here (paired bootstrap" in text and "Paired verdicts at 5 s" in text
+    n_vehicles = json.loads((folder / "bench" / "results" / "cv.json").read_text())["result"]["n_vehicles"]
+    assert n_vehicles < 20  # the tiny fixture's test partition: below the default minimum, nothing is ranked
+    assert "Ranking at 5 s, here: none, too few vehicles" in text and "Paired verdicts at 5 s" not in text
+    assert "(too few vehicles) |" in next(line for line in text.splitlines() if line.startswith("| PECNet-style |"))
+    # with the minimum lowered the sign-flip test decides (and with so few vehicles it cannot separate any pair)
+    assert main(argv + ["--models", "cv", "--min-vehicles", "1"]) == 0
+    text = results.read_text()
+    assert "Ranking at 5 s, here (paired sign-flip test over the" in text and "Paired verdicts at 5 s" in text
+    assert "--min-vehicles 1" in text  # the command that made the tables says so
     assert "intervals do not overlap" not in text
     errors = {name: VehicleErrors.from_json(json.loads((folder / "bench" / "results" / f"{name}.json").read_text())
                                             ["result"]["per_vehicle"], name) for name in ("cv", "pecnet")}
-    cell = paired_difference(errors["pecnet"], errors["cv"], n_boot=100).cell()
-    assert next(line for line in text.splitlines() if line.startswith("| PECNet-style |")).split(" | ")[7] == cell
+    cell = paired_difference(errors["pecnet"], errors["cv"], n_boot=100, rule=VerdictRule(min_vehicles=1)).cell()
+    printed = next(line for line in text.splitlines() if line.startswith("| PECNet-style |")).split(" | ")[7]
+    assert printed.split(" p=")[0] == cell.split(" p=")[0] and " p=" in printed  # the interval, and a p over the pairs
 
 
 def test_rows_from_before_are_rescored_and_other_folders_merge(quick_bench, tiny_cache, tmp_path, capsys):

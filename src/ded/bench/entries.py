@@ -12,6 +12,7 @@ from __future__ import annotations
 from dataclasses import dataclass, replace
 from pathlib import Path
 
+from ded.evaluation.paired import DEFAULT_RULE, VerdictRule
 from ded.models.registry import ARCHITECTURES, SAMPLING
 from ded.training.config import TrainBudget
 
@@ -100,6 +101,7 @@ class BenchSettings:
     tune_stride: int = 10  # val anchor stride of DED's calibration tuning
     command: str = ""
     merge: tuple[Path, ...] = ()  # other output folders of the same bench whose finished entries join the tables
+    verdict: VerdictRule = DEFAULT_RULE  # how the tables' paired verdicts are decided (not part of a row's key)
 
     def train_budget(self, seed: int, steps: int) -> TrainBudget:
         """The typed budget of one training run of this bench: ``steps`` optimiser steps (the entry's, or

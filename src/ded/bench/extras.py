@@ -23,7 +23,7 @@ def sampling_comparison(model: TrajectoryModel, cache, settings: BenchSettings) 
     for sampler in ("ddim", "ddpm"):
         with model.sampling(SamplerChange(sampler=sampler)):
             result = evaluate(model, cache, "test", stride=settings.ddpm_stride, batch_size=settings.batch_size,
-                              n_boot=settings.bootstrap, seed=settings.seed)
+                              n_boot=settings.bootstrap, seed=settings.seed, command="bench")
         steps = configured.sample_steps if sampler == "ddim" else configured.diffusion_steps
         rows.append({"sampler": sampler, "steps": steps, "M": configured.num_samples,
                      "anchor_stride": settings.ddpm_stride, "n_targets": result["n_targets"],

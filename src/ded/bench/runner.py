@@ -138,7 +138,7 @@ def run_entry(planned: PlannedJob, settings: BenchSettings, cache, log, parent: 
     torch.manual_seed(job.seed)
     result = evaluate(model, cache, "test", stride=settings.test_stride, batch_size=settings.batch_size,
                       n_boot=settings.bootstrap, seed=job.seed, checkpoint=str(checkpoint) if checkpoint else None,
-                      export=predictions_path(settings, job.name))
+                      export=predictions_path(settings, job.name), command="bench")
     record["result"] = result
     main = job.seed == settings.seed and entry.derived_from is None
     if entry.arch in SAMPLING_MODELS and entry.table == "I" and main:  # the variants' samplers are DED's

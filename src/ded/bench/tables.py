@@ -12,8 +12,9 @@ from ded.bench.entries import (
     Entry,
     entry_named,
 )
+from ded.bench.verdicts import PairedVerdicts
 from ded.evaluation.flops import format_flops
-from ded.evaluation.paired import VehicleErrors, paired_ranks, verdict_matrix
+from ded.evaluation.looks import looks_so_far
 from ded.io import atomic_path
 from ded.models.registry import architecture
 
@@ -30,50 +31,6 @@ def _paper(values) -> str:
 
 def _ranking(rows: list[tuple[str, float]]) -> str:
     return " < ".join(label for label, _ in sorted(rows, key=lambda row: row[1]))
-
-
-def _errors(record: dict) -> VehicleErrors | None:
-    payload = record["result"].get("per_vehicle")
-    return None if payload is None else VehicleErrors.from_json(payload, record["label"])
-
-
-class PairedVerdicts:
-    """The paired verdicts at 5 s between the rows of one table that carry per-vehicle errors (every
-    row scored on the same targets), with the bench's resamples and seed."""
-
-    def __init__(self, records: list[dict], n_boot: int, seed: int = 0) -> None:
-        self.rows = {r["label"]: e for r in records if (e := _errors(r)) is not None}
-        self.verdicts = verdict_matrix(self.rows, n_boot=n_boot, seed=seed)
-        self.ranks = paired_ranks(self.rows, self.verdicts)
-        self.best = min(self.rows, key=lambda name: self.rows[name].rmse[-1]) if self.rows else None
-
-    def against(self, label: str, other: str | None) -> str:
-        """``label - other`` at 5 s with its paired interval; ``-`` for the row itself or without errors."""
-        if other is None or label == other or (label, other) not in self.verdicts:
-            return "-"
-        return self.verdicts[label, other].cell()
-
-    def ranking_line(self) -> str:
-        if len(self.rows) < 2:
-            return ""
-        ordered = sorted(self.rows, key=lambda name: (self.ranks[name], self.rows[name].rmse[-1]))
-        return ("Ranking at 5 s, here (paired bootstrap over the test vehicles: a row ranks below another only "
-                "where the 95 % interval of their difference excludes zero; rank = 1 + the rows clearly below "
-                "it, so rows that share a rank are not separated, and no tie is chained): "
-                + ", ".join(f"{name} ({self.ranks[name]})" for name in ordered) + ".")
-
-    def matrix(self) -> list[str]:
-        """The table of every pair's verdict at 5 s: `<` the row is below the column, `>` above, `=` tied."""
-        if len(self.rows) < 3:
-            return []
-        names = sorted(self.rows, key=lambda name: self.rows[name].rmse[-1])
-        symbol = {-1: "<", 0: "=", 1: ">"}
-        lines = ["Paired verdicts at 5 s (row against column: `<` lower, `>` higher, `=` tied):", "",
-                 "| | " + " | ".join(names) + " |", "| --- |" + " :---: |" * len(names)]
-        for row in names:
-            cells = [" " if row == col else symbol[int(self.verdicts[row, col].verdict[-1])] for col in names]
-            lines.append(f"| {row} | " + " | ".join(cells) + " |")
-        return [*lines, ""]
 
 
 def render_tables(records: dict[str, dict], settings: BenchSettings, meta: dict,
@@ -115,6 +72,8 @@ def render_tables(records: dict[str, dict], settings: BenchSettings, meta: dict,
         f"{settings.bootstrap} bootstrap resamples of the test vehicles. The paper's figures are the paper's "
         "own, on full NGSIM (US-101 and I-80), not reproduced here.",
         "",
+        _looks_line(records, meta),
+        "",
         "#### Table I: RMSE (m) of the most likely prediction"
         + (", pretrained on simulated traffic" if settings.pretrain_data is not None else ""),
         "",
@@ -123,14 +82,16 @@ def render_tables(records: dict[str, dict], settings: BenchSettings, meta: dict,
     ]
     main = {name: r for name, r in records.items() if r.get("seed", settings.seed) == settings.seed}
     table_one = [r for r in main.values() if r["table"] == "I"]
-    paired = PairedVerdicts(table_one, n_boot=settings.bootstrap, seed=settings.seed)
+    paired = PairedVerdicts(table_one, n_boot=settings.bootstrap, seed=settings.seed, rule=settings.verdict)
     cv = next((r["label"] for r in table_one if r["entry"] == "cv" and r["label"] in paired.rows), None)
     for record in table_one:
         lines.append(_table_row(record, paired=paired, cv=cv))
     theirs = [(r["label"], _entry(r).paper[-1]) for r in table_one if _entry(r).paper]
     unpaired = [r["label"] for r in table_one if r["label"] not in paired.rows]
     lines += ["", "Columns `vs best` and `vs CV`: the row's RMSE at 5 s minus the best row's (the lowest at 5 s) "
-              "or CV's, with the paired 95 % interval (the same resamples of the test vehicles for both rows).",
+              "or CV's, with the paired 95 % interval (the same resamples of the test vehicles for both rows: the size "
+              "of the difference) and the p-value of the paired sign-flip test that decides the verdict, adjusted by "
+              "Holm over the table's pairs (docs/verdicts.md).",
               "", paired.ranking_line(),
               f"Not in the paired verdicts (scored before per-vehicle errors were kept): {', '.join(unpaired)}."
               if unpaired else None,
@@ -150,7 +111,7 @@ def render_tables(records: dict[str, dict], settings: BenchSettings, meta: dict,
     if table_three:
         rows = ([records["ded"]] if "ded" in records else []) + table_three
         ablations = PairedVerdicts(rows + [r for r in table_one if r["entry"] == "cv"], n_boot=settings.bootstrap,
-                                    seed=settings.seed)
+                                    seed=settings.seed, rule=settings.verdict)
         ablations.best = min((r["label"] for r in rows if r["label"] in ablations.rows),
                              key=lambda name: ablations.rows[name].rmse[-1], default=None)
         lines += ["#### Table III: ablations (each trained with the same budget)", "", HEADER, RULE]
@@ -159,6 +120,19 @@ def render_tables(records: dict[str, dict], settings: BenchSettings, meta: dict,
                   "(paired, as in Table I).", ""]
     lines += _sampling_table(records)
     return "\n".join(line for line in lines if line is not None).rstrip("\n") + "\n"
+
+
+def _looks_line(records: dict[str, dict], meta: dict) -> str:
+    """How often this data set's test partition had been looked at when each row was scored, and now."""
+    now = looks_so_far(meta["key"])
+    counted = [(r["label"], looks["data_set"]) for r in records.values()
+               if isinstance(looks := r["result"].get("test_looks"), dict)]
+    so_far = "not in this machine's log" if now is None else str(now)
+    line = (f"Test looks at this data set (cache key `{meta['key']}`, every model and command; docs/verdicts.md): "
+            f"{so_far} when these tables were written")
+    if counted:
+        line += "; the count when each row was scored: " + ", ".join(f"{label} {n}" for label, n in counted)
+    return line + "."
 
 
 def _merged_line(records: dict[str, dict], merged: dict[str, Path]) -> str | None:

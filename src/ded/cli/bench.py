@@ -7,7 +7,7 @@ import shlex
 import time
 from pathlib import Path
 
-from ded.cli.common import positive_float, positive_int
+from ded.cli.common import add_verdict_arguments, positive_float, positive_int, verdict_rule
 
 
 def add_parsers(commands) -> None:
@@ -41,6 +41,7 @@ def add_parsers(commands) -> None:
                             "finished entries join the tables (an entry of --models that one of them finished "
                             "is taken from there, not trained again)")
     bench.add_argument("--quick", action="store_true", help="the whole pipeline on a tiny budget (a check, not a result)")
+    add_verdict_arguments(bench)
     bench.set_defaults(run=run_bench_command)
 
 
@@ -60,12 +61,19 @@ def run_bench_command(args: argparse.Namespace) -> int:
         words += ["--extra-seeds", *map(str, args.extra_seeds), "--seed-models", *args.seed_models]
     # the command that makes every table (a --models subset only runs part of it)
     words += ["--seed", str(args.seed), "--test-stride", str(args.test_stride), "--ddpm-stride", str(args.ddpm_stride)]
+    rule = verdict_rule(args)
+    if rule.min_vehicles != 20:
+        words += ["--min-vehicles", str(rule.min_vehicles)]
+    if rule.cluster != "vehicle":
+        words += ["--cluster", rule.cluster]
+    if rule.n_flips != 10_000:
+        words += ["--flips", str(rule.n_flips)]
     settings = BenchSettings(
         data=args.data, out=args.out, name=args.name, steps_per_model=args.steps_per_model,
         max_minutes_per_model=args.max_minutes_per_model, seed=args.seed, extra_seeds=tuple(args.extra_seeds),
         seed_models=tuple(args.seed_models), pretrain_data=args.pretrain_data, pretrain_steps=args.pretrain_steps,
         test_stride=args.test_stride, ddpm_stride=args.ddpm_stride, models=tuple(args.models or ENTRY_NAMES),
-        results=args.results, quick=args.quick, command=shlex.join(words), merge=tuple(args.merge),
+        results=args.results, quick=args.quick, command=shlex.join(words), merge=tuple(args.merge), verdict=rule,
         **(QUICK_SETTINGS if args.quick else {}),
     )
     started = time.perf_counter()

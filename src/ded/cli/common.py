@@ -84,3 +84,22 @@ def sampler_change(samples: int | None, steps: int | None) -> SamplerChange | No
     from ded.models.diffusion import SamplerChange  # here: `ded --help` loads no torch
 
     return SamplerChange(num_samples=samples, sample_steps=steps)
+
+
+def add_verdict_arguments(parser: argparse.ArgumentParser) -> None:
+    """The flags of a paired verdict (``ded compare``, ``ded bench``): see docs/verdicts.md."""
+    parser.add_argument("--min-vehicles", type=positive_int, default=20, metavar="N",
+                        help="below N shared vehicles the verdict is `too few vehicles` (default 20)")
+    parser.add_argument("--cluster", default="vehicle", metavar="UNIT",
+                        help="the unit the test flips and the bootstrap resamples: `vehicle` (default) or `time:S`, "
+                        "the vehicles whose anchors' midpoint falls in one S-second block together (docs/verdicts.md)")
+    parser.add_argument("--flips", type=positive_int, default=10_000, metavar="F",
+                        help="Monte Carlo sign flips (default 10,000); every one of the 2^n flips of n units where "
+                        "2^n <= F (13 units or fewer by default)")
+
+
+def verdict_rule(args: argparse.Namespace):
+    """The ``VerdictRule`` of the verdict flags (a DedError for a bad --cluster)."""
+    from ded.evaluation.paired import VerdictRule
+
+    return VerdictRule(min_vehicles=args.min_vehicles, n_flips=args.flips, cluster=args.cluster)

@@ -84,7 +84,8 @@ def run_demo(args: argparse.Namespace) -> int:
     print(f"[4/4] evaluating on {where}, anchor stride {args.stride} ...", flush=True)
     results = []
     for model, source in [*((build_untrained(name, cache), None) for name in UNTRAINED), (ded, str(checkpoint))]:
-        result = evaluate(model, cache, partition=partition, stride=args.stride, seed=args.seed, checkpoint=source)
+        result = evaluate(model, cache, partition=partition, stride=args.stride, seed=args.seed, checkpoint=source,
+                          command="demo")
         write_result_json(result, out / f"results-{model.name}.json")
         results.append(result)
     first = results[0]

@@ -12,7 +12,13 @@ import sys
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from ded.cli.common import check_output_file, positive_int, sampler_change
+from ded.cli.common import (
+    add_verdict_arguments,
+    check_output_file,
+    positive_int,
+    sampler_change,
+    verdict_rule,
+)
 from ded.models.registry import UNTRAINED
 
 if TYPE_CHECKING:
@@ -75,6 +81,7 @@ def add_parsers(commands) -> None:
     compare.add_argument("--json", type=Path, metavar="FILE", help="write the comparison as JSON here")
     compare.add_argument("--seed", type=int, default=0, help="the bootstrap's seed")
     compare.add_argument("--bootstrap", type=positive_int, default=1000, help="bootstrap resamples")
+    add_verdict_arguments(compare)
     compare.set_defaults(run=run_compare)
 
     replay = commands.add_parser(
@@ -195,7 +202,8 @@ def run_compare(args: argparse.Namespace) -> int:
     cache = _open_cache(args.data) if args.data is not None else None
     sides = [load_side(path, cache, partition=args.split, stride=args.stride, n_boot=args.bootstrap, seed=args.seed)
              for path in (args.first, args.second)]
-    comparison = compare_results(*sides, str(args.first), str(args.second), n_boot=args.bootstrap, seed=args.seed)
+    comparison = compare_results(*sides, str(args.first), str(args.second), n_boot=args.bootstrap, seed=args.seed,
+                                 rule=verdict_rule(args))
     return _report([format_comparison(comparison)], comparison, args.json, "comparison")
 
 

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 import math
 import time
 from pathlib import Path
@@ -11,14 +10,15 @@ from typing import Any
 import numpy as np
 import torch
 
-from ded.data.cache import TEST_LOG, TrajectoryCache
+from ded.data.cache import TrajectoryCache
 from ded.data.scenes import SceneDataset, scene_loader
 from ded.errors import DedError
 from ded.evaluation.bootstrap import rmse_interval
 from ded.evaluation.export import PredictionWriter
+from ded.evaluation.looks import count_test_look, format_looks
 from ded.evaluation.metrics import TrajectoryMetrics, horizon_squared_errors
 from ded.evaluation.paired import VehicleErrors
-from ded.io import atomic_path, release_memory
+from ded.io import release_memory
 from ded.models.base import TrajectoryModel
 from ded.provenance import provenance
 
@@ -36,6 +36,7 @@ def evaluate(
     seed: int = 0,
     checkpoint: str | None = None,
     progress: bool = False,
+    command: str = "evaluate",
 ) -> dict[str, Any]:
     """Score ``model`` on the targets of ``partition`` at every ``stride``-th anchor; returns the result dict.
 
@@ -46,7 +47,8 @@ def evaluate(
     The result holds the keys PROTOCOL section 4 lists (``rmse_m``, ``rmse_ci95_m``, ``ade_m``, ...),
     the model's own sampler (``sampler_description()``: None for a model that does not sample) and
     the provenance fields. With ``export``, the targets' predictions are written as PROTOCOL
-    section 5 rows.
+    section 5 rows. A test partition's scoring is one look at it, counted for the data set
+    (``test_looks``, ``ded.evaluation.looks``) under ``command``.
     """
     dataset = SceneDataset(cache, partition=partition, stride=stride)
     if len(dataset) == 0:
@@ -95,7 +97,7 @@ def evaluate(
         "elapsed_s": round(elapsed, 3),
     }
     if partition == "test":
-        result["test_evaluations"] = count_test_evaluation(cache, model.name, checkpoint)
+        record_test_look(result, cache, model.name, checkpoint, command)
     if export is not None:
         result["export"] = {"path": str(export), "rows": writer.rows}
     return result
@@ -110,7 +112,9 @@ def pooled_result(metrics: TrajectoryMetrics, squared_errors: list[torch.Tensor]
     scores = metrics.compute()
     errors = torch.cat(squared_errors).double().numpy()  # (T, 5)
     keys = torch.cat(vehicle_keys).numpy()  # (T,)
-    per_vehicle = VehicleErrors.from_targets(errors, keys, torch.cat(frames).numpy())
+    anchors = torch.cat(frames).numpy()  # (T,) frame numbers at each recording's own rate
+    seconds = anchors / np.asarray(cache.frame_rates_hz, dtype=np.float64)[keys // VEHICLE_KEY_SHIFT]  # (T,)
+    per_vehicle = VehicleErrors.from_targets(errors, keys, anchors, seconds)
     interval = rmse_interval(per_vehicle.sums, per_vehicle.counts, n_boot=n_boot, seed=seed)
     meta = cache.meta
     result: dict[str, Any] = {
@@ -158,22 +162,13 @@ def score_loader(model: TrajectoryModel, loader, partition: str, noise_seed: int
     return metrics.compute()
 
 
-def count_test_evaluation(cache: TrajectoryCache, model_name: str, checkpoint: str | None) -> int | None:
-    """Record one more test-partition evaluation of this model on this cache; returns the count
-    (None when the cache folder is read-only and the count cannot be kept)."""
-    log = cache.root / TEST_LOG
-    try:
-        counts = json.loads(log.read_text()) if log.is_file() else {}
-    except (OSError, json.JSONDecodeError):
-        counts = {}
-    key = str(Path(checkpoint).resolve()) if checkpoint else model_name
-    counts[key] = int(counts.get(key, 0)) + 1
-    try:
-        with atomic_path(log) as temporary:
-            temporary.write_text(json.dumps(counts, indent=2) + "\n")
-    except OSError:
-        return None
-    return counts[key]
+def record_test_look(result: dict[str, Any], cache: TrajectoryCache, model_name: str, path: str | None,
+                     command: str) -> None:
+    """Count one look at ``cache``'s test partition (by the checkpoint or predictions file at ``path``, else
+    the model's name) and put ``test_looks`` and this model's count, ``test_evaluations``, into ``result``."""
+    looks = count_test_look(cache, str(Path(path).resolve()) if path else model_name, command)
+    result["test_looks"] = looks
+    result["test_evaluations"] = None if looks is None else looks["model"]
 
 
 def _coverage_line(coverage: list | None) -> str:
@@ -203,6 +198,6 @@ def format_result(result: dict) -> str:
         + ("n/a (no Gaussians)" if result["nll"] is None else f"{result['nll']:.3f}"),
         _coverage_line(result.get("coverage95")),
     ]
-    if result.get("test_evaluations") is not None:
-        lines.append(f"test partition evaluations for this model on this cache: {result['test_evaluations']}")
+    if result.get("partition") == "test" and "test_looks" in result:
+        lines.append(format_looks(result["test_looks"]))
     return "\n".join(lines)

@@ -25,8 +25,8 @@ from ded.data.scenes import SceneDataset, scene_loader
 from ded.errors import DedError
 from ded.evaluation.evaluate import (
     anchor_frames_of,
-    count_test_evaluation,
     pooled_result,
+    record_test_look,
     vehicle_keys_of,
 )
 from ded.evaluation.export import EXPORT_SCHEMA
@@ -164,6 +164,7 @@ def score_predictions(
     seed: int = 0,
     batch_size: int = 64,
     count_evaluation: bool = True,
+    command: str = "score",
 ) -> dict[str, Any]:
     """Score the predictions in ``path`` on the ``partition`` targets of ``cache`` at anchor ``stride``.
 
@@ -221,5 +222,5 @@ def score_predictions(
         "elapsed_s": round(time.perf_counter() - started, 3),
     }
     if partition == "test" and count_evaluation:  # scoring a test file is a look at the test partition like any other
-        result["test_evaluations"] = count_test_evaluation(cache, predictions.path.name, str(predictions.path))
+        record_test_look(result, cache, predictions.path.name, str(predictions.path), command)
     return result
