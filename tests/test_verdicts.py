@@ -141,9 +141,10 @@ def test_time_blocks_flip_and_resample_whole_blocks():
     ua, ub, uc = units_by_label(labels, a.sums, b.sums, a.counts)
     np.testing.assert_allclose(d.p_value, sign_flip_pvalues(ua, ub, uc, FlipSettings(10_000, 0)))
     np.testing.assert_allclose(d.difference, a.rmse - b.rmse)
-    # too few blocks for any verdict: 4 blocks give p >= 2/16
-    wide = paired_difference(a, b, rule=VerdictRule(cluster="time:120", min_vehicles=1))
-    assert wide.n_units == 4 and wide.words == ["too few blocks"] * 5
+    # too few blocks for any verdict: 6 blocks give p >= 2/64, above Holm's first step over 5 horizons (0.01)
+    wide = paired_difference(a, b, rule=VerdictRule(cluster="time:80", min_vehicles=1))
+    assert wide.n_units == 6 and wide.words == ["too few blocks"] * 5 and wide.p_value.min() >= 2 / 64
+    assert d.undecided is None  # 16 blocks: 2 / 2^16 could pass
     with pytest.raises(DedError, match="no anchor times"):
         paired_difference(VehicleErrors(keys, x[0], counts[0].astype(np.int64)), b, rule=VerdictRule(cluster="time:30"))
     for text in ("time:0", "blocks", "time:x"):

@@ -222,15 +222,17 @@ class PairedDifference:
     rule: VerdictRule
     flips: int
     exact: bool
+    family: int  # the number of tests the correction adjusts for (Holm's first step is at alpha / family)
 
     @property
     def undecided(self) -> str | None:
-        """Why no verdict can be given whatever the errors ("too few vehicles" / "too few blocks"), or None."""
+        """Why no verdict can be given whatever the errors, or None: "too few vehicles" below the minimum
+        of vehicles, or where the test's smallest possible p-value cannot pass Holm's first step
+        (alpha / family), which with time blocks reads "too few blocks"."""
         if self.n_vehicles < self.rule.min_vehicles:
             return "too few vehicles"
-        settings = FlipSettings(self.rule.n_flips, self.seed)
-        if self.rule.block_s is not None and settings.smallest_p(self.n_units) >= self.rule.alpha:
-            return "too few blocks"
+        if FlipSettings(self.rule.n_flips, self.seed).smallest_p(self.n_units) >= self.rule.alpha / self.family:
+            return "too few vehicles" if self.rule.block_s is None else "too few blocks"
         return None
 
     @property
@@ -269,7 +271,7 @@ class PairedDifference:
                          "n_vehicles": self.n_vehicles, "min_vehicles": self.rule.min_vehicles,
                          "alpha": self.rule.alpha, "exact": self.exact, "flips": self.flips, "seed": self.seed,
                          "p_value": self.p_value.tolist(), "p_adjusted": self.p_adjusted.tolist(),
-                         "correction": self.correction}}
+                         "correction": self.correction, "family": self.family}}
 
 
 def paired_difference(a: VehicleErrors, b: VehicleErrors, name_a: str = "the first row",
@@ -290,7 +292,7 @@ def paired_difference(a: VehicleErrors, b: VehicleErrors, name_a: str = "the fir
     p = sign_flip_pvalues(sums_a, sums_b, counts, settings)
     return PairedDifference(point, interval, n_boot, seed, level, p, holm(p),
                             f"holm over the {len(HORIZONS_S)} horizons", len(a.keys), n_units, rule,
-                            settings.count(n_units), settings.exact(n_units))
+                            settings.count(n_units), settings.exact(n_units), len(HORIZONS_S))
 
 
 def verdict_matrix(rows: dict[str, VehicleErrors], n_boot: int = 1000, seed: int = 0,
@@ -307,7 +309,7 @@ def verdict_matrix(rows: dict[str, VehicleErrors], n_boot: int = 1000, seed: int
     correction = f"holm over the {len(pairs)} pair(s) of the table, at each horizon"
     verdicts: dict[tuple[str, str], PairedDifference] = {}
     for (first, second), d, p in zip(found, found.values(), adjusted, strict=True):
-        d = replace(d, p_adjusted=p, correction=correction)
+        d = replace(d, p_adjusted=p, correction=correction, family=len(pairs))
         verdicts[first, second] = d
         verdicts[second, first] = d.reversed()
     return verdicts
