@@ -143,7 +143,7 @@ def test_paired_columns_and_ranking(quick_bench):
                                             ["result"]["per_vehicle"], name) for name in ("cv", "pecnet")}
     cell = paired_difference(errors["pecnet"], errors["cv"], n_boot=100, rule=VerdictRule(min_vehicles=1)).cell()
     printed = next(line for line in text.splitlines() if line.startswith("| PECNet-style |")).split(" | ")[7]
-    assert printed.split(" p=")[0] == cell.split(" p=")[0] and " p=" in printed  # the interval, and a p over the pairs
+    assert printed.split(" p")[0] == cell.split(" p")[0] and " p" in printed  # the interval, and a p over the pairs
 
 
 def test_rows_from_before_are_rescored_and_other_folders_merge(quick_bench, tiny_cache, tmp_path, capsys):

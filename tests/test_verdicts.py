@@ -218,3 +218,20 @@ def test_compare_refuses_rows_of_different_data(tmp_path, capsys):
     (tmp_path / "bare.json").write_text(json.dumps(bare))
     assert main(["compare", str(tmp_path / "bare.json"), str(tmp_path / "cv-a.json")]) == 2
     assert "bare.json: holds no `cache_key`" in capsys.readouterr().err
+
+
+def test_the_calibration_benchmark_short_form():
+    """benchmarks/verdict_calibration.py in a few replicates: it runs and reports what it says."""
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "benchmarks" / "verdict_calibration.py"
+    spec = importlib.util.spec_from_file_location("verdict_calibration", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    result = module.run(replicates=20, n_boot=100, vehicles=(1, 5))
+    one, five = result["null"]
+    assert one["bootstrap_5s"]["rate"] == 1.0 and one["verdict_now_5s"]["rate"] == 0.0  # zero-width intervals
+    assert five["sign_flip_5s"]["rate"] == 0.0 and five["exact_test"]  # 2 / 32 > 0.05: never "lower"
+    assert {p["row_sigma"] for p in result["power_10_percent"]} == {0.1, 0.2, 0.3}
+    assert result["time_blocked_null"]["blocks"] == 8 and result["settings"]["replicates"] == 20

@@ -41,6 +41,10 @@ def add_parsers(commands) -> None:
                             "finished entries join the tables (an entry of --models that one of them finished "
                             "is taken from there, not trained again)")
     bench.add_argument("--quick", action="store_true", help="the whole pipeline on a tiny budget (a check, not a result)")
+    bench.add_argument("--folds", type=positive_int, metavar="K",
+                       help="cross-fit: cut the vehicles into K folds in id (time) order, run the bench with each fold "
+                       "as the test partition (models trained on the others), and pool the K folds' test rows into "
+                       "one table over every vehicle (OUT/fold-k, OUT/pooled)")
     add_verdict_arguments(bench)
     bench.set_defaults(run=run_bench_command)
 
@@ -61,6 +65,8 @@ def run_bench_command(args: argparse.Namespace) -> int:
         words += ["--extra-seeds", *map(str, args.extra_seeds), "--seed-models", *args.seed_models]
     # the command that makes every table (a --models subset only runs part of it)
     words += ["--seed", str(args.seed), "--test-stride", str(args.test_stride), "--ddpm-stride", str(args.ddpm_stride)]
+    if args.folds is not None:
+        words += ["--folds", str(args.folds)]
     rule = verdict_rule(args)
     if rule.min_vehicles != 20:
         words += ["--min-vehicles", str(rule.min_vehicles)]
@@ -77,6 +83,13 @@ def run_bench_command(args: argparse.Namespace) -> int:
         **(QUICK_SETTINGS if args.quick else {}),
     )
     started = time.perf_counter()
+    if args.folds is not None:
+        from ded.bench.folds import run_folds
+
+        pooled = run_folds(settings, args.folds, log=lambda text: print(text, flush=True))
+        print(f"{len(pooled)} entries pooled over {args.folds} folds in {time.perf_counter() - started:.0f} s; tables "
+              f"in {args.out / 'tables.md'}" + (f" and section bench:{args.name} of {args.results}" if args.results else ""))
+        return 0
     records = run_bench(settings, log=lambda text: print(text, flush=True))
     print(f"{len(records)} entries in {time.perf_counter() - started:.0f} s; tables in {args.out / 'tables.md'}"
           + (f" and section bench:{args.name} of {args.results}" if args.results else ""))

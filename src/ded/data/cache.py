@@ -26,7 +26,7 @@ import numpy as np
 from ded.data.inputs import expand_inputs, read_inputs
 from ded.data.mat_reader import MAT_SPLIT_RULE, is_mat_file, read_cslstm_mat
 from ded.data.readers import BENCHMARK_LOCATIONS, Recording
-from ded.data.splits import SPLIT_RULES
+from ded.data.splits import SPLIT_RULES, is_split_rule
 from ded.data.tracks import ARRAYS, TrackTable, build_arrays
 from ded.errors import DedError
 from ded.io import atomic_directory
@@ -82,7 +82,7 @@ def prepare(
     their own split, so a rule given with them is refused and None records ``MAT_SPLIT_RULE``.
     An existing cache with the same key is kept as it is (``meta["reused"]`` is True).
     """
-    if split_rule is not None and split_rule not in SPLIT_RULES:
+    if split_rule is not None and not is_split_rule(split_rule):
         raise DedError(f"unknown split rule {split_rule!r}; expected one of {', '.join(SPLIT_RULES)}.")
     if not files:
         raise DedError(

@@ -3,10 +3,32 @@
 from __future__ import annotations
 
 import math
+import re
 
 import numpy as np
 
 SPLIT_RULES = ("paper", "cslstm")
+_FOLD_RULE = re.compile(r"folds(\d+)-(\d+)")
+
+
+def fold_rule(folds: int, fold: int) -> str:
+    """The split rule of cross-fitting fold ``fold`` of ``folds`` (``ded bench --folds``): ``foldsK-k``."""
+    if not 2 <= folds or not 0 <= fold < folds:
+        raise ValueError(f"fold {fold} of {folds}: expected 0 <= fold < folds and folds >= 2")
+    return f"folds{folds}-{fold}"
+
+
+def parse_fold_rule(rule: str) -> tuple[int, int] | None:
+    """(folds, fold) of a ``foldsK-k`` rule, None for any other text."""
+    match = _FOLD_RULE.fullmatch(str(rule))
+    if match is None:
+        return None
+    folds, fold = int(match.group(1)), int(match.group(2))
+    return (folds, fold) if folds >= 2 and 0 <= fold < folds else None
+
+
+def is_split_rule(rule: str) -> bool:
+    return rule in SPLIT_RULES or parse_fold_rule(rule) is not None
 
 
 def _round_half_up(value: float) -> int:
@@ -53,4 +75,23 @@ def split_vehicles(vehicle_ids: np.ndarray, rule: str) -> np.ndarray:
         return np.where(
             ids_single <= train_max, 0, np.where(ids_single <= val_max, 1, 2)
         ).astype(np.int8)
+    if (folded := parse_fold_rule(rule)) is not None:
+        return _fold_partition(vehicle_ids, *folded)
     raise ValueError(f"unknown split rule {rule!r}; expected one of {', '.join(SPLIT_RULES)}")
+
+
+def _fold_partition(vehicle_ids: np.ndarray, folds: int, fold: int) -> np.ndarray:
+    """``foldsK-k``: the n unique ids, sorted, cut into K contiguous folds of (nearly) equal size in id
+    (entry, so time) order; fold k is test; of the other vehicles, in id order, the last round(2/9 of
+    them) are val (the paper rule's val share of train + val) and the rest train."""
+    unique = np.unique(vehicle_ids)
+    rank = np.searchsorted(unique, vehicle_ids)
+    n = len(unique)
+    fold_of = (np.arange(n) * folds) // max(n, 1)  # (n,) contiguous folds in id order
+    rest = np.flatnonzero(fold_of != fold)  # ranks outside the test fold, in id order
+    code = np.zeros(n, dtype=np.int8)
+    code[fold_of == fold] = 2
+    n_val = _round_half_up(2 / 9 * len(rest))
+    if n_val:
+        code[rest[len(rest) - n_val:]] = 1
+    return code[rank]

@@ -259,7 +259,8 @@ class PairedDifference:
         size = f"{self.difference[horizon]:+.2f} [{low:+.2f}, {high:+.2f}]"
         if self.undecided is not None:
             return f"{size} ({self.undecided})"
-        return f"{size} p={self.p_adjusted[horizon]:.3f}"
+        p = self.p_adjusted[horizon]
+        return f"{size} p={p:.3f}" if p >= 0.001 else f"{size} p<0.001"
 
     def to_json(self) -> dict[str, Any]:
         return {"difference_m": self.difference.tolist(), "difference_ci95_m": self.interval.tolist(),
