@@ -12,7 +12,7 @@ import sys
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from ded.cli.common import check_output_file, positive_int, sampler_change
+from ded.cli.common import check_output_file, non_negative_int, positive_int, sampler_change
 from ded.models.registry import UNTRAINED
 
 if TYPE_CHECKING:
@@ -35,6 +35,9 @@ def add_parsers(commands) -> None:
     evaluate.add_argument("--batch-size", type=positive_int, default=16, help="scenes per batch")
     evaluate.add_argument("--seed", type=int, default=0)
     evaluate.add_argument("--bootstrap", type=positive_int, default=1000, help="bootstrap resamples")
+    evaluate.add_argument("--scene-every", type=non_negative_int, default=10, metavar="FRAMES",
+                          help="scene consistency at the anchors whose frame is divisible by this, every agent with a "
+                               "full history predicted there (default 10: every second; 0: none; docs/scene-metrics.md)")
     evaluate.set_defaults(run=run_evaluate)
 
     diagnose = commands.add_parser(
@@ -62,6 +65,9 @@ def add_parsers(commands) -> None:
     score.add_argument("--json", type=Path, metavar="FILE", help="write the metrics JSON here")
     score.add_argument("--seed", type=int, default=0, help="the bootstrap's seed")
     score.add_argument("--bootstrap", type=positive_int, default=1000, help="bootstrap resamples")
+    score.add_argument("--scene-every", type=non_negative_int, default=1, metavar="FRAMES",
+                       help="scene consistency at the scored anchors whose frame is divisible by this, with every agent "
+                            "the file predicts (default 1: every anchor; 0: none; docs/scene-metrics.md)")
     score.set_defaults(run=run_score)
 
     compare = commands.add_parser(
@@ -162,7 +168,7 @@ def run_evaluate(args: argparse.Namespace) -> int:
     result = evaluate(
         model, cache, partition=args.split, stride=args.stride, batch_size=args.batch_size,
         export=args.export, n_boot=args.bootstrap, seed=args.seed, progress=sys.stderr.isatty(),
-        checkpoint=str(args.checkpoint) if args.checkpoint else None,
+        checkpoint=str(args.checkpoint) if args.checkpoint else None, scene_every=args.scene_every,
     )
     lines = [format_result(result)]
     if result["model_details"]:
@@ -179,7 +185,7 @@ def run_score(args: argparse.Namespace) -> int:
     check_output_file(args.json, "--json", (".json",))
     cache = _open_cache(args.data)
     result = score_predictions(args.predictions, cache, partition=args.split, stride=args.stride,
-                               n_boot=args.bootstrap, seed=args.seed)
+                               n_boot=args.bootstrap, seed=args.seed, scene_every=args.scene_every)
     info = result["predictions"]
     return _report([
         format_result(result),

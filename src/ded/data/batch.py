@@ -32,6 +32,9 @@ class SceneItem:
     track: np.ndarray  # (N,) int64, index of the track segment in the dataset
     recording: np.int64  # index into the dataset's recordings
     frame: np.int64  # anchor frame (10 Hz frame number of the input file)
+    length_m: np.ndarray | None = None  # (N,) float32 vehicle length, m, NaN unknown (None: all unknown)
+    width_m: np.ndarray | None = None  # (N,) float32 vehicle width, m, NaN unknown
+    vehicle_class: np.ndarray | None = None  # (N,) int64 NGSIM v_Class (1 motorcycle, 2 auto, 3 truck), -1 unknown
 
     @property
     def num_agents(self) -> int:
@@ -61,6 +64,27 @@ class Batch:
     track: Tensor  # (B, N) int64, index of the track segment in the dataset, -1 for padding
     recording: Tensor  # (B,) int64, index into the dataset's recordings
     frame: Tensor  # (B,) int64, anchor frame (10 Hz frame number of the input file)
+    length_m: Tensor | None = None  # (B, N) float32 vehicle length, m, NaN unknown (None: every one unknown)
+    width_m: Tensor | None = None  # (B, N) float32 vehicle width, m, NaN unknown
+    vehicle_class: Tensor | None = None  # (B, N) int64 NGSIM v_Class, -1 unknown
+
+    def lengths(self) -> Tensor:
+        """(B, N) float32 vehicle lengths, m, NaN where unknown (all NaN for a batch without them)."""
+        if self.length_m is None:
+            return torch.full(self.agent_valid.shape, float("nan"), device=self.agent_valid.device)
+        return self.length_m
+
+    def widths(self) -> Tensor:
+        """(B, N) float32 vehicle widths, m, NaN where unknown."""
+        if self.width_m is None:
+            return torch.full(self.agent_valid.shape, float("nan"), device=self.agent_valid.device)
+        return self.width_m
+
+    def classes(self) -> Tensor:
+        """(B, N) int64 vehicle classes, -1 where unknown."""
+        if self.vehicle_class is None:
+            return torch.full(self.agent_valid.shape, -1, dtype=torch.int64, device=self.agent_valid.device)
+        return self.vehicle_class
 
     @property
     def num_scenes(self) -> int:
@@ -93,8 +117,14 @@ class Batch:
     def to(self, device: torch.device | str, non_blocking: bool = False) -> Batch:
         """A copy with every tensor on ``device`` (scene_origin stays float64); ``non_blocking`` as
         torch's (Lightning passes it when it moves a pinned batch to a GPU)."""
-        return Batch(**{f.name: getattr(self, f.name).to(device, non_blocking=non_blocking) for f in fields(self)})
+        return Batch(**{f.name: _move(getattr(self, f.name), lambda t: t.to(device, non_blocking=non_blocking))
+                        for f in fields(self)})
 
     def pin_memory(self) -> Batch:
         """A copy in page-locked memory (the DataLoader calls it with ``pin_memory=True``)."""
-        return Batch(**{f.name: getattr(self, f.name).pin_memory() for f in fields(self)})
+        return Batch(**{f.name: _move(getattr(self, f.name), lambda t: t.pin_memory()) for f in fields(self)})
+
+
+def _move(value: Tensor | None, how) -> Tensor | None:
+    """``how(value)`` for a tensor, None (an optional field left out) as it is."""
+    return None if value is None else how(value)

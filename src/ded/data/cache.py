@@ -27,7 +27,7 @@ from ded.data.inputs import expand_inputs, read_inputs
 from ded.data.mat_reader import MAT_SPLIT_RULE, is_mat_file, read_cslstm_mat
 from ded.data.readers import BENCHMARK_LOCATIONS, Recording
 from ded.data.splits import SPLIT_RULES
-from ded.data.tracks import ARRAYS, TrackTable, build_arrays
+from ded.data.tracks import ARRAYS, DIMENSION_ARRAYS, TrackTable, build_arrays, unknown_dimensions
 from ded.errors import DedError
 from ded.io import atomic_directory
 from ded.provenance import provenance
@@ -113,7 +113,8 @@ def prepare(
             existing = json.loads((out / "meta.json").read_text())
         except (OSError, json.JSONDecodeError):
             existing = {}
-        if existing.get("key") == key:
+        has_dimensions = all(name in (existing.get("manifest") or {}) for name in DIMENSION_ARRAYS)
+        if existing.get("key") == key and has_dimensions:  # one written before the vehicles' sizes is rebuilt
             existing["reused"] = True
             return existing
 
@@ -162,9 +163,9 @@ def prepare(
         log = out / TEST_LOG
         if log.is_file():  # the count of test evaluations survives a rebuild (PROTOCOL section 3)
             shutil.copy2(log, temporary / TEST_LOG)
-        for name in ARRAYS:
+        for name in ARRAYS + DIMENSION_ARRAYS:
             np.save(temporary / f"{name}.npy", arrays[name], allow_pickle=False)
-        meta["manifest"] = {name: _file_record(temporary / f"{name}.npy") for name in ARRAYS}
+        meta["manifest"] = {name: _file_record(temporary / f"{name}.npy") for name in ARRAYS + DIMENSION_ARRAYS}
         (temporary / "meta.json").write_text(json.dumps(meta, indent=2) + "\n")
     meta["reused"] = False
     return meta
@@ -249,6 +250,13 @@ class TrajectoryCache:
                 arrays[name] = np.load(path, mmap_mode="r", allow_pickle=False)
             except (ValueError, OSError, EOFError) as error:
                 raise DedError(f"{path}: unreadable ({error}); the cache is damaged, re-run `ded prepare`.") from None
+        dimensions = unknown_dimensions(len(arrays["track_row_start"]))  # a cache written before them: unknown
+        for name in DIMENSION_ARRAYS:
+            path = root / f"{name}.npy"
+            if path.is_file() and manifest is not None and name in manifest:
+                _verify(path, manifest[name], root)
+                dimensions[name] = np.load(path, mmap_mode="r", allow_pickle=False)
+        arrays.update(dimensions)
         return cls(root=root, meta=meta, arrays=arrays)
 
     @property

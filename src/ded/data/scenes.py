@@ -67,6 +67,9 @@ class SceneDataset(Dataset):
         self.length = np.asarray(arrays["track_length"])
         self.vehicle = np.asarray(arrays["track_vehicle_id"])
         self.track_partition = np.asarray(arrays["track_partition"])
+        self.track_length_m = np.asarray(arrays["track_length_m"])
+        self.track_width_m = np.asarray(arrays["track_width_m"])
+        self.track_class = np.asarray(arrays["track_class"])
         self.frame_offsets = np.asarray(arrays["frame_offsets"])
         self.frame_tracks = arrays["frame_tracks"]
         key_rec = np.asarray(arrays["frame_key_recording"])
@@ -113,6 +116,9 @@ class SceneDataset(Dataset):
             track=tracks.astype(np.int64),
             recording=np.int64(recording),
             frame=np.int64(frame),
+            length_m=self.track_length_m[tracks].astype(np.float32),
+            width_m=self.track_width_m[tracks].astype(np.float32),
+            vehicle_class=self.track_class[tracks].astype(np.int64),
         )
 
 
@@ -121,12 +127,13 @@ def collate_scenes(scenes: Sequence[SceneItem]) -> Batch:
     n_max = max(s.num_agents for s in scenes)
     b = len(scenes)
 
-    def padded(name: str, fill, dtype) -> np.ndarray:  # (B, N_max, ...) of the field ``name``
-        first = getattr(scenes[0], name)
+    def padded(name: str, fill, dtype) -> np.ndarray:  # (B, N_max, ...) of the field ``name`` (None: ``fill``)
+        first = next((getattr(s, name) for s in scenes if getattr(s, name) is not None), np.zeros(0))
         out = np.full((b, n_max, *first.shape[1:]), fill, dtype=dtype)
         for i, scene in enumerate(scenes):
             values = getattr(scene, name)
-            out[i, : len(values)] = values
+            if values is not None:
+                out[i, : len(values)] = values
         return out
 
     anchor = padded("anchor_position", 0.0, np.float64)  # (B, N, 2) recording frame, m
@@ -151,6 +158,9 @@ def collate_scenes(scenes: Sequence[SceneItem]) -> Batch:
         track=torch.from_numpy(padded("track", -1, np.int64)),
         recording=torch.tensor([int(s.recording) for s in scenes], dtype=torch.int64),
         frame=torch.tensor([int(s.frame) for s in scenes], dtype=torch.int64),
+        length_m=torch.from_numpy(padded("length_m", np.nan, np.float32)),
+        width_m=torch.from_numpy(padded("width_m", np.nan, np.float32)),
+        vehicle_class=torch.from_numpy(padded("vehicle_class", -1, np.int64)),
     )
 
 

@@ -36,6 +36,19 @@ ARRAYS = (
     "frame_offsets",  # (F + 1,) int64, CSR offsets into frame_tracks
     "frame_tracks",  # (R,) int64, tracks present at each (recording, frame)
 )
+# the vehicle's footprint and class, per track (its first row's values: NGSIM's are constant per vehicle);
+# optional in a cache (caches written before them read as unknown, ``unknown_dimensions``)
+DIMENSION_ARRAYS = (
+    "track_length_m",  # (T,) float32 vehicle length, m, NaN unknown
+    "track_width_m",  # (T,) float32 vehicle width, m, NaN unknown
+    "track_class",  # (T,) int8 NGSIM v_Class (1 motorcycle, 2 auto, 3 truck), -1 unknown
+)
+
+
+def unknown_dimensions(n_tracks: int) -> dict[str, np.ndarray]:
+    """``DIMENSION_ARRAYS`` for ``n_tracks`` tracks of unknown size and class."""
+    return {"track_length_m": np.full(n_tracks, np.nan, np.float32), "track_width_m": np.full(n_tracks, np.nan, np.float32),
+            "track_class": np.full(n_tracks, -1, np.int8)}
 
 
 def stray_recordings(recordings: list[Recording]) -> dict:
@@ -58,6 +71,11 @@ def suspect_jump_m(frame_rate_hz: int, frame_step: int) -> float:
     return SUSPECT_SPEED_M_S * frame_step / frame_rate_hz
 
 
+def _positive(values: np.ndarray) -> np.ndarray:
+    """float32 sizes with the impossible ones (zero, negative) made unknown (NaN)."""
+    return np.where(values > 0, values, np.nan).astype(np.float32)
+
+
 def build_arrays(recordings: list[Recording], split_rule: str) -> tuple[dict[str, np.ndarray], dict]:
     """Concatenate recordings, cut tracks at frame gaps, split vehicles, index frames; and count.
     ``recordings`` is emptied (each recording is released once its rows are copied).
@@ -74,6 +92,9 @@ def build_arrays(recordings: list[Recording], split_rule: str) -> tuple[dict[str
     positions = np.empty((n_rows, 2), dtype=np.float32)
     lane = np.empty(n_rows, dtype=np.int16)
     partition_of_row = np.empty(n_rows, dtype=np.int8)
+    length_of_row = np.full(n_rows, np.nan, dtype=np.float32)  # m
+    width_of_row = np.full(n_rows, np.nan, dtype=np.float32)  # m
+    class_of_row = np.full(n_rows, np.nan, dtype=np.float32)
     rates = np.array([r.frame_rate_hz for r in recordings], dtype=np.int64)  # (N_rec,) Hz
     steps = np.array([r.frame_step for r in recordings], dtype=np.int64)  # (N_rec,) frames between rows
     limit_m = np.array([suspect_jump_m(int(f), int(k)) for f, k in zip(rates, steps, strict=True)])
@@ -84,6 +105,9 @@ def build_arrays(recordings: list[Recording], split_rule: str) -> tuple[dict[str
         rec_index[rows], vehicle[rows], frame[rows], lane[rows] = i, r.vehicle_id, r.frame, r.lane_id
         positions[rows, 0], positions[rows, 1] = r.x_m, r.y_m
         partition_of_row[rows] = split_vehicles(r.vehicle_id, split_rule) if r.partition is None else r.partition
+        for values, column in ((r.length_m, length_of_row), (r.width_m, width_of_row), (r.vehicle_class, class_of_row)):
+            if values is not None:
+                column[rows] = values
         at += r.num_rows
     r = None  # the last recording too
 
@@ -122,6 +146,10 @@ def build_arrays(recordings: list[Recording], split_rule: str) -> tuple[dict[str
         "frame_key_frame": key_frame[starts],
         "frame_offsets": np.append(starts, len(order)).astype(np.int64),
         "frame_tracks": track_of_row[order].astype(np.int64),
+        "track_length_m": _positive(length_of_row[track_row_start]),
+        "track_width_m": _positive(width_of_row[track_row_start]),
+        "track_class": np.where(np.isfinite(class_of_row[track_row_start]), class_of_row[track_row_start], -1
+                                ).astype(np.int8),
     }
     vehicle_key = rec_index.astype(np.int64) * (1 << 40) + vehicle
     n_vehicles = len(np.unique(vehicle_key))  # one sort of every row, done once

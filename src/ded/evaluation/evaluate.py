@@ -18,10 +18,12 @@ from ded.evaluation.bootstrap import rmse_interval
 from ded.evaluation.export import PredictionWriter
 from ded.evaluation.metrics import TrajectoryMetrics, horizon_squared_errors
 from ded.evaluation.paired import VehicleErrors
+from ded.evaluation.scene import SceneConsistency, format_scene, front_bumper_recordings
 from ded.io import atomic_path, release_memory
 from ded.models.base import TrajectoryModel
 from ded.provenance import provenance
 
+SCENE_EVERY = 10  # scene metrics at the anchors whose frame is divisible by this (10 frames: every second)
 VEHICLE_KEY_SHIFT = 1 << 40  # vehicle key = recording * 2^40 + Vehicle_ID (ids are per recording)
 
 
@@ -36,6 +38,7 @@ def evaluate(
     seed: int = 0,
     checkpoint: str | None = None,
     progress: bool = False,
+    scene_every: int = SCENE_EVERY,
 ) -> dict[str, Any]:
     """Score ``model`` on the targets of ``partition`` at every ``stride``-th anchor; returns the result dict.
 
@@ -47,6 +50,11 @@ def evaluate(
     the model's own sampler (``sampler_description()``: None for a model that does not sample) and
     the provenance fields. With ``export``, the targets' predictions are written as PROTOCOL
     section 5 rows.
+
+    Scene consistency (``result["scene"]``, ``ded.evaluation.scene``): at the anchors whose frame is
+    divisible by ``scene_every`` (every second by default; 0: none), every agent with a full history is
+    predicted too (the targets' predictions are unchanged: noise is keyed per prediction), and the
+    targets' futures are checked against theirs.
     """
     dataset = SceneDataset(cache, partition=partition, stride=stride)
     if len(dataset) == 0:
@@ -55,6 +63,7 @@ def evaluate(
         )
     torch.manual_seed(seed)
     metrics = TrajectoryMetrics()
+    scene = SceneConsistency(front_bumper_recordings(cache.meta["recordings"]))
     squared_errors, vehicle_keys, frames = [], [], []
     writer = PredictionWriter(export, cache.recording_names) if export is not None else None
     started = time.perf_counter()
@@ -68,7 +77,11 @@ def evaluate(
             if index % 10 == 9:
                 release_memory()  # resident memory stays bounded however long the partition
             mask = batch.target_mask(partition)  # (B, N)
-            prediction = model.predict(batch, mask, noise_seed=seed)
+            in_scene = scene_anchors(batch, scene_every)[:, None] & batch.agent_valid & batch.history_valid.all(dim=-1)
+            predicted = mask | in_scene  # (B, N)
+            prediction = model.predict(batch, predicted, noise_seed=seed)
+            if in_scene.any():
+                scene.update(batch, prediction.trajectories, prediction.probs, in_scene, mask & in_scene)
             scored = prediction.select(mask)
             future = batch.future[mask]  # (T, 25, 2)
             metrics.update(scored.trajectories, scored.probs, future, scored.sigma, scored.rho)
@@ -92,6 +105,7 @@ def evaluate(
         **pooled_result(metrics, squared_errors, vehicle_keys, cache, dataset, n_boot, seed, frames),
         "sampler": model.sampler_description(),
         "model_details": model.describe(),
+        "scene": {**scene.compute(), "anchors_every": scene_every} if scene_every > 0 else None,
         "elapsed_s": round(elapsed, 3),
     }
     if partition == "test":
@@ -99,6 +113,13 @@ def evaluate(
     if export is not None:
         result["export"] = {"path": str(export), "rows": writer.rows}
     return result
+
+
+def scene_anchors(batch, scene_every: int) -> torch.Tensor:
+    """(B,) bool: the scenes of ``batch`` whose scene consistency is measured (frame divisible by ``scene_every``; none for 0)."""
+    if scene_every <= 0:
+        return torch.zeros(batch.num_scenes, dtype=torch.bool)
+    return batch.frame % scene_every == 0
 
 
 def pooled_result(metrics: TrajectoryMetrics, squared_errors: list[torch.Tensor], vehicle_keys: list[torch.Tensor],
@@ -202,6 +223,7 @@ def format_result(result: dict) -> str:
         f"MR@2m {result['mr_2m']:.3f} | NLL "
         + ("n/a (no Gaussians)" if result["nll"] is None else f"{result['nll']:.3f}"),
         _coverage_line(result.get("coverage95")),
+        *format_scene(result.get("scene")),
     ]
     if result.get("test_evaluations") is not None:
         lines.append(f"test partition evaluations for this model on this cache: {result['test_evaluations']}")

@@ -31,6 +31,7 @@ from ded.evaluation.evaluate import (
 )
 from ded.evaluation.export import EXPORT_SCHEMA
 from ded.evaluation.metrics import TrajectoryMetrics, horizon_squared_errors
+from ded.evaluation.scene import SceneConsistency, front_bumper_recordings
 from ded.units import FEET_TO_METRES, FUTURE_POINTS
 
 KEY_COLUMNS = ("recording", "vehicle_id", "frame_id")
@@ -155,6 +156,28 @@ def _check_columns(table: pa.Table, path: Path) -> None:
             raise DedError(f"{path}: column {name} holds {kind}; expected numbers.")
 
 
+def _scene_update(scene: SceneConsistency, predictions: ScoredFile, batch, mask: torch.Tensor, scene_every: int) -> None:
+    """Add the scenes of ``batch`` whose frame is divisible by ``scene_every``, with every agent the file predicts."""
+    chosen = (batch.frame % scene_every == 0)[:, None] & batch.agent_valid  # (B, N)
+    if not (chosen & mask).any():
+        return
+    scene_index, agent = torch.nonzero(chosen, as_tuple=True)
+    keys = target_key(batch.recording[scene_index].numpy(), batch.vehicle_id[scene_index, agent].numpy(),
+                      batch.frame[scene_index].numpy())
+    rows = predictions.lookup(keys)
+    found = torch.from_numpy(rows >= 0)
+    predicted = torch.zeros_like(chosen)
+    predicted[scene_index[found], agent[found]] = True
+    k = predictions.num_modes
+    trajectories = torch.zeros(*chosen.shape, k, FUTURE_POINTS, 2, dtype=torch.float64)
+    probs = torch.full((*chosen.shape, k), 1.0 / k)
+    origin = (batch.scene_origin[scene_index[found]] + batch.position[scene_index[found], agent[found]].double())
+    trajectories[scene_index[found], agent[found]] = (torch.from_numpy(predictions.points_m[rows[rows >= 0]])
+                                                      - origin[:, None, None, :])
+    probs[scene_index[found], agent[found]] = torch.from_numpy(predictions.probs[rows[rows >= 0]])
+    scene.update(batch, trajectories, probs, predicted, mask & predicted)
+
+
 def score_predictions(
     path: str | Path,
     cache: TrajectoryCache,
@@ -164,8 +187,13 @@ def score_predictions(
     seed: int = 0,
     batch_size: int = 64,
     count_evaluation: bool = True,
+    scene_every: int = 1,
 ) -> dict[str, Any]:
     """Score the predictions in ``path`` on the ``partition`` targets of ``cache`` at anchor ``stride``.
+
+    Scene consistency (``result["scene"]``, ``ded.evaluation.scene``) at the scored anchors whose frame is
+    divisible by ``scene_every`` (default every one; 0: none), with every agent of the scene that the file
+    predicts (a ``ded predict`` file holds every agent with a full history; an ``--export`` only the targets).
 
     ``count_evaluation=False`` leaves the cache's count of test evaluations as it is (re-reading the
     errors of a row already counted). Returns the result dict of ``evaluate`` (same keys; ``model`` is the file's name, NLL and coverage
@@ -177,6 +205,7 @@ def score_predictions(
     if len(dataset) == 0:
         raise DedError(f"{cache.root}: the {partition} partition has no targets at anchor stride {stride}.")
     metrics = TrajectoryMetrics()
+    consistency = SceneConsistency(front_bumper_recordings(cache.meta["recordings"]))
     squared_errors, vehicle_keys, frames = [], [], []
     used = np.zeros(len(predictions.keys), dtype=bool)
     missing, first_missing = 0, None
@@ -201,6 +230,8 @@ def score_predictions(
         squared_errors.append(horizon_squared_errors(trajectories, probs, future))
         vehicle_keys.append(vehicle_keys_of(batch, mask))
         frames.append(anchor_frames_of(batch, mask))
+        if scene_every > 0:
+            _scene_update(consistency, predictions, batch, mask, scene_every)
     if missing:
         raise DedError(
             f"{predictions.path}: has no prediction for {missing:,} of the {partition} targets at anchor stride "
@@ -218,6 +249,7 @@ def score_predictions(
             "targets_in_file": len(predictions.keys),
             "targets_not_scored": int((~used).sum()),
         },
+        "scene": {**consistency.compute(), "anchors_every": scene_every} if scene_every > 0 else None,
         "elapsed_s": round(time.perf_counter() - started, 3),
     }
     if partition == "test" and count_evaluation:  # scoring a test file is a look at the test partition like any other

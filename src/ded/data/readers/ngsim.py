@@ -24,8 +24,9 @@ CLASSIC_COLUMNS = (
     "v_Width v_Class v_Vel v_Acc Lane_ID Preceding Following Space_Headway Time_Headway"
 ).split()
 REQUIRED = ("Vehicle_ID", "Frame_ID", "Local_X", "Local_Y")
-OPTIONAL = ("Global_Time", "Lane_ID", "Location")
-NUMERIC = ("Vehicle_ID", "Frame_ID", "Local_X", "Local_Y", "Global_Time", "Lane_ID")
+DIMENSIONS = ("v_Length", "v_Width", "v_Class")  # optional: the vehicle's footprint (feet) and class (1 motorcycle, 2 auto, 3 truck)
+OPTIONAL = ("Global_Time", "Lane_ID", "Location", *DIMENSIONS)
+NUMERIC = ("Vehicle_ID", "Frame_ID", "Local_X", "Local_Y", "Global_Time", "Lane_ID", *DIMENSIONS)
 BENCHMARK_LOCATIONS = ("us-101", "i-80")
 
 
@@ -93,7 +94,7 @@ def _sniff(path: Path) -> tuple[str, bool]:
 def _read_classic(path: Path, first_line: str) -> pd.DataFrame:
     """The classic layout: columns by position, feet."""
     n_fields = len(first_line.split())
-    needed = {name: CLASSIC_COLUMNS.index(name) for name in REQUIRED + ("Global_Time", "Lane_ID")}
+    needed = {name: CLASSIC_COLUMNS.index(name) for name in REQUIRED + ("Global_Time", "Lane_ID", *DIMENSIONS)}
     for name in REQUIRED:
         if needed[name] >= n_fields:
             raise InputFileError(
@@ -139,7 +140,7 @@ def _read_modern(path: Path, first_line: str, locations: tuple[str, ...] | None 
     wanted = {name: by_lower[name.lower()] for name in REQUIRED + OPTIONAL if name.lower() in by_lower}
     if separator == ",":
         check_field_counts(path, len(names), separator=",")
-    dtypes = {wanted[name]: np.float64 for name in NUMERIC if name in wanted}
+    dtypes = {wanted[name]: (np.float32 if name in DIMENSIONS else np.float64) for name in NUMERIC if name in wanted}
     if "Location" in wanted:
         dtypes[wanted["Location"]] = "category"  # a handful of values over millions of rows
     location = wanted.get("Location")
@@ -289,6 +290,11 @@ def _split_recordings(path: Path, frame: pd.DataFrame, line_offset: int) -> list
 
     lane = frame["Lane_ID"].to_numpy() if "Lane_ID" in frame else np.full(n, np.nan)
     x_ft, y_ft = frame["Local_X"].to_numpy(), frame["Local_Y"].to_numpy()  # converted per recording below
+    dimension = {name: frame[name].to_numpy() if name in frame else None for name in DIMENSIONS}  # feet; class as is
+
+    def dimension_rows(name: str, order: np.ndarray, scale: float) -> np.ndarray | None:
+        values = dimension[name]
+        return None if values is None else values[order].astype(np.float64) * scale
     recordings = []
     for name, rec_offset, rows in groups:
         v, f = vehicle[rows], frame_id[rows]
@@ -320,6 +326,9 @@ def _split_recordings(path: Path, frame: pd.DataFrame, line_offset: int) -> list
                 y_m=y_ft[order] * FEET_TO_METRES,
                 lane_id=np.where(np.isfinite(lanes), lanes, -1).astype(np.int64),
                 has_location_column=has_location,
+                length_m=dimension_rows("v_Length", order, FEET_TO_METRES),
+                width_m=dimension_rows("v_Width", order, FEET_TO_METRES),
+                vehicle_class=dimension_rows("v_Class", order, 1.0),
             )
         )
     if len(recordings) > 1:

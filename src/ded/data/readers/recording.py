@@ -31,6 +31,7 @@ class Recording:
     frame_step: int = 1  # rows are kept at frames divisible by this (ded.units.stored_frame_step)
     length_m: np.ndarray | None = None  # (R,) float64 vehicle length where the file has one
     width_m: np.ndarray | None = None  # (R,) float64 vehicle width
+    vehicle_class: np.ndarray | None = None  # (R,) float64 NGSIM v_Class (1 motorcycle, 2 auto, 3 truck), NaN unknown
     layout: str = "ngsim"  # "ngsim", "mat", "highd", "tracks": how the rows were read
     details: dict = field(default_factory=dict)  # layout facts kept in the cache's meta (highD: direction, markings)
 
