@@ -23,7 +23,7 @@ def test_model_contract(tiny_cache, name):
     first = model.predict(batch)
     b, n = batch.agent_valid.shape
     k = first.num_modes
-    expected_k = {"cv": 1, "cv-kalman": 1, "gbt": 1, "vlstm": 1, "cslstm": 1, "cslstm-m": 6, "cslstm-ahead": 1, "mid": 1,
+    expected_k = {"cv": 1, "cv-kalman": 1, "gbt": 1, "idm": 1, "vlstm": 1, "cslstm": 1, "cslstm-m": 6, "cslstm-ahead": 1, "mid": 1,
                   "ded:variant3": 1}.get(name, 3)
     assert k == expected_k
     assert first.trajectories.shape == (b, n, k, 25, 2)

@@ -56,9 +56,10 @@ def run_train(args: argparse.Namespace) -> int:
     summary = train(plan, progress=not args.no_progress and sys.stderr.isatty(), hardware=hardware)
     if "best_checkpoint" not in summary:  # a process of rank > 0: rank 0 reports
         return 0
-    if summary.get("fitted"):  # trees: no parameters, epochs or steps to count
-        trees = sum(summary["fit"]["trees"].values())
-        print(f"fitted {plan.architecture} ({trees:,} trees) in {summary['train_seconds']:.0f} s; val RMSE at 5 s "
+    if summary.get("fitted"):  # trees, a fitted rollout: no parameters, epochs or steps to count
+        trees = summary["fit"].get("trees")
+        what = f" ({sum(trees.values()):,} trees)" if trees else ""
+        print(f"fitted {plan.architecture}{what} in {summary['train_seconds']:.0f} s; val RMSE at 5 s "
               f"{summary['best_val_rmse_5s_m']:.2f} m -> {summary['best_checkpoint']}")
         return 0
     print(

@@ -14,6 +14,7 @@ from ded.models.baselines.cslstm import ConvSocialLSTM, CSLSTMConfig
 from ded.models.baselines.cv import ConstantVelocity
 from ded.models.baselines.cv_kalman import CVKalman
 from ded.models.baselines.gbt import GBTConfig, GradientBoostedTrees
+from ded.models.baselines.idm import IDMConfig, IDMRollout
 from ded.models.baselines.mid import MIDConfig, MIDStyle
 from ded.models.baselines.pecnet import PECNetConfig, PECNetStyle
 from ded.models.baselines.vlstm import VanillaLSTM, VLSTMConfig
@@ -93,6 +94,9 @@ ARCHITECTURES: dict[str, Architecture] = {a.name: a for a in (
     Architecture("gbt", "GBT (trees, ours)", GradientBoostedTrees, GBTConfig, "gbt-cpu",
                  tiny=TinyModel({"num_iterations": 20, "min_data_in_leaf": 5, "num_leaves": 7,
                                  "early_stopping_rounds": 5})),
+    Architecture("idm", "IDM rollout (fitted, ours)", IDMRollout, IDMConfig, "idm-cpu",
+                 tiny=TinyModel({"max_fit_rows": 5_000, "min_class_rows": 500, "front_rules": ["hold", "free"],
+                                 "speed_windows": [2], "shrinks": [0.0, 1.0]})),
     Architecture("ded", "DED (ours)", DED, DEDConfig, "ded-cpu", tiny=TinyModel(_DED_TINY)),
     Architecture("ded-ahead", "DED + road ahead (ours)", DED, DEDConfig, "ded-ahead-cpu",
                  tiny=TinyModel({**_DED_TINY, "road_context": True})),

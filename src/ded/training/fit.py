@@ -1,4 +1,4 @@
-"""`ded train` for a fitted model (``TrajectoryModel.fitted``: the trees of ``gbt``): one pass, no optimiser steps.
+"""`ded train` for a fitted model (``TrajectoryModel.fitted``: the trees of ``gbt``, the IDM of ``idm``): one pass, no optimiser steps.
 
 The run leaves what a Lightning run leaves for everything downstream (`ded evaluate`, `ded bench`):
 ``OUT/best.pt`` in our checkpoint format, ``OUT/run.json`` and ``OUT/train-summary.json`` with the
@@ -46,7 +46,7 @@ def fit_run(plan: RunPlan, model: TrajectoryModel, train_set: SceneDataset, val_
     val_seconds = time.perf_counter() - started - fit_seconds
     val_rmse = [float(v) for v in scores["rmse_m"]]
     val = {key: value for key, value in scores.items() if key != "rmse_m"}
-    say(f"gbt: val RMSE {' / '.join(f'{v:.2f}' for v in val_rmse)} m, NLL {scores['nll']:.2f} "
+    say(f"{model.name}: val RMSE {' / '.join(f'{v:.2f}' for v in val_rmse)} m, NLL {scores['nll']:.2f} "
         f"(CV: {' / '.join(f'{v:.2f}' for v in extra['cv_val_rmse_m'])} m)", flush=True)
     train = {**extra, "epoch": 0, "optimiser_steps": 0, "val_rmse_m": val_rmse, "val": val, "fit": report,
              "train_seconds_so_far": round(fit_seconds, 1)}

@@ -1,0 +1,13 @@
+# IDM (the whole scene rolled forward by the Intelligent Driver Model, ded.models.baselines.idm): its
+# parameters fitted by least squares on the train targets' accelerations (per vehicle class), the rule of
+# an agent with nobody ahead, the speed window and the desired-speed shrinkage chosen on val, the spread
+# from the val residuals. Fitted in one pass, not by optimiser steps: of the train block it reads seed,
+# train_stride, max_train_scenes, val_stride, val_max_scenes and batch_size. Unknown keys are errors.
+model:
+  fit_horizon_s: 1.0
+  max_fit_rows: 200000
+  min_class_rows: 2000
+  front_rules: [hold, free, adjacent]
+  speed_windows: [2, 5]
+  shrinks: [0.0, 0.5, 1.0]
+  dt_s: 0.1
