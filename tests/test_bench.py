@@ -41,6 +41,7 @@ def test_quick_bench_writes_every_table(quick_bench):
     assert "paper rel. FLOPs" in text and "`--quick`" in text
     assert "ded bench --data" in text
     assert "GBT (trees, ours): its size is its" in text  # trees, not parameters, said beside Table II
+    assert "| IDM rollout (fitted, ours) |" in text and "#### Scene consistency" in text
     gbt = json.loads((folder / "bench" / "results" / "gbt.json").read_text())
     assert gbt["result"]["nll"] is not None and gbt["train"]["optimiser_steps"] == 0
     for name in ENTRY_NAMES:

@@ -288,7 +288,8 @@ def rescored_per_vehicle(record: dict, predictions: Path, settings: BenchSetting
     """The per-vehicle errors of a row kept from before they were recorded, from its predictions file
     (scored on the same test targets; checked against the row's own RMSE)."""
     scored = score_predictions(predictions, cache, partition="test", stride=settings.test_stride,
-                               n_boot=1, seed=settings.seed, count_evaluation=False)  # the errors, not an interval
+                               n_boot=1, seed=settings.seed, count_evaluation=False,
+                               scene_every=0)  # the errors, not an interval nor the scene metrics
     drift = max(abs(a - b) for a, b in zip(scored["rmse_m"], record["result"]["rmse_m"], strict=True))
     if drift > 1e-3:
         raise DedError(f"{predictions}: scores {scored['rmse_m'][-1]:.4f} m at 5 s, but its row says "

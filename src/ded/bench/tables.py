@@ -142,6 +142,7 @@ def render_tables(records: dict[str, dict], settings: BenchSettings, meta: dict,
                   f"stride {t['stride']}) from a grid of temperatures and EP-logit weights: temperature "
                   f"{t['best']['temperature']:g}, logit weight {t['best']['logit_weight']:g} (val RMSE at 5 s "
                   f"{t['best']['val_rmse_5s_m']:.2f} m; the paper's rule {t['paper_rule_val_rmse_5s_m']:.2f} m).", ""]
+    lines += scene_table(table_one)
     lines += _seeds_table(records, settings)
     lines += ["How each model picks its most likely prediction: "
               + "; ".join(f"{r['label']}: {r['most_likely']}" for r in table_one) + ".", ""]
@@ -209,6 +210,38 @@ def _table_row(record: dict, label: str | None = None, paired: PairedVerdicts | 
              _number(train.get("train_seconds"), ".0f"),
              _paper(_entry(record).paper)]
     return "| " + " | ".join(cells) + " |"
+
+
+def _share(value) -> str:
+    return f"{100 * value:.2f} %" if isinstance(value, (int, float)) else "-"
+
+
+def scene_table(records: list[dict]) -> list[str]:
+    """Scene consistency of the rows that have it (``result["scene"]``, docs/scene-metrics.md)."""
+    rows = [r for r in records if (r["result"].get("scene") or {}).get("agents")]
+    if not rows:
+        return []
+    first = rows[0]["result"]["scene"]
+    lines = [f"#### Scene consistency: futures that fit together (test anchors every {first['anchors_every'] / 10:g} s, "
+             "every agent with a full history predicted there)", "",
+             "Each agent drawn as its footprint (the file's length x width, axis-aligned along the road; NGSIM's "
+             "position is the front bumper) at every step of its most likely future; an agent overlaps when its box "
+             "meets another predicted agent's at the same step within 5 s. Recorded: the same agents' recorded "
+             "futures. Scene samples: mode k of every agent is one scene future (a model with K > 1); joint min: per "
+             "scene the best single scene sample, against the per-agent best of K on the same agents.", "",
+             "| model | agents | overlap: agents | agent-steps | recorded: agents | agent-steps | scene samples with "
+             "an overlap | joint minADE / per agent (m) | joint minFDE / per agent (m) |",
+             "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |"]
+    for record in rows:
+        scene = record["result"]["scene"]
+        joint = scene.get("joint_min_ade_m") is not None
+        lines.append("| " + " | ".join([
+            record["label"], f"{scene['agents']:,}", _share(scene["overlap_agents"]),
+            _share(scene["overlap_agent_steps"]), _share(scene["recorded_overlap_agents"]),
+            _share(scene["recorded_overlap_agent_steps"]), _share(scene.get("sampled_scene_overlap")),
+            f"{scene['joint_min_ade_m']:.2f} / {scene['marginal_min_ade_m']:.2f}" if joint else "-",
+            f"{scene['joint_min_fde_m']:.2f} / {scene['marginal_min_fde_m']:.2f}" if joint else "-"]) + " |")
+    return [*lines, ""]
 
 
 def _seeds_table(records: dict[str, dict], settings: BenchSettings) -> list[str]:

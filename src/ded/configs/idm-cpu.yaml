@@ -8,6 +8,6 @@ model:
   max_fit_rows: 200000
   min_class_rows: 2000
   front_rules: [hold, free, adjacent]
-  speed_windows: [2, 5]
+  speed_windows: [1, 2, 5]
   shrinks: [0.0, 0.5, 1.0]
   dt_s: 0.1

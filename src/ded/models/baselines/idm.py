@@ -51,7 +51,7 @@ class IDMConfig:
     max_fit_rows: int = 200_000  # train targets used at most by the least squares (evenly spaced)
     min_class_rows: int = 2_000  # a class with fewer train rows takes the population's parameters
     front_rules: list[str] = field(default_factory=lambda: list(FRONT_RULES))  # tried on val
-    speed_windows: list[int] = field(default_factory=lambda: [2, 5])  # history steps (0.2 s each) tried on val
+    speed_windows: list[int] = field(default_factory=lambda: [1, 2, 5])  # history steps (0.2 s each) tried on val
     shrinks: list[float] = field(default_factory=lambda: [0.0, 0.5, 1.0])  # weight of the own history, on val
     dt_s: float = 0.1  # integration step
     min_sigma_m: float = 0.01
