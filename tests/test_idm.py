@@ -20,7 +20,7 @@ from ded.models.checkpoint import load_model, save_checkpoint
 PARAMS = IDMParams(desired_speed=np.array(25.0), time_headway=np.array(1.0), jam_gap=np.array(2.0),
                    max_accel=np.array(1.0), comfort_decel=np.array(1.5))
 TINY = IDMConfig(max_fit_rows=5_000, min_class_rows=500, front_rules=["hold", "free"], speed_windows=[2],
-                 shrinks=[0.0, 1.0])
+                 shrinks=[0.0, 1.0], rollout_fit_scenes=20)
 
 
 def _params(n: int) -> IDMParams:
@@ -88,12 +88,18 @@ def test_least_squares_recovers_the_parameters_that_made_the_accelerations():
 @pytest.fixture(scope="module")
 def tiny_idm(tiny_cache):
     model = IDMRollout(TINY)
-    model.fit(scene_loader(SceneDataset(tiny_cache, "train", stride=5), batch_size=8),
-              scene_loader(SceneDataset(tiny_cache, "val", stride=5), batch_size=8), threads=1, seed=0)
+    model.fit_report = model.fit(scene_loader(SceneDataset(tiny_cache, "train", stride=5), batch_size=8),
+                                 scene_loader(SceneDataset(tiny_cache, "val", stride=5), batch_size=8), threads=1, seed=0)
     return model
 
 
 def test_fit_chooses_on_val_and_the_checkpoint_round_trip_gives_identical_predictions(tiny_cache, tiny_idm, tmp_path):
+    report = tiny_idm.fit_report
+    calibration = report["rollout_calibration"]
+    assert set(calibration["factors"]) == {"desired_speed", "time_headway", "jam_gap", "max_accel", "comfort_decel"}
+    # the calibrated table is kept only where it wins on val
+    assert calibration["kept"] == (calibration["val_rmse_5s_m"] < calibration["least_squares_val_rmse_5s_m"])
+    assert min(report["val_rmse_5s_m"].values()) == pytest.approx(calibration["least_squares_val_rmse_5s_m"])
     described = tiny_idm.describe()
     assert described["front_rule"] in ("hold", "free") and described["shrink"] in (0.0, 1.0)
     assert (tiny_idm.class_params[0] > 0).all() and (tiny_idm.sigma > 0).all()
@@ -115,7 +121,7 @@ def test_bad_input_gets_clear_errors(tiny_cache):
     with pytest.raises(DedError, match="not fitted"):
         IDMRollout(TINY).predict(batch)
     for bad in ({"front_rules": ["brake"]}, {"front_rules": []}, {"speed_windows": [0]}, {"shrinks": [1.5]},
-                {"dt_s": 0.15}, {"fit_horizon_s": 0.0}):
+                {"dt_s": 0.15}, {"fit_horizon_s": 0.0}, {"rollout_fit_scenes": -1}):
         with pytest.raises(DedError, match="IDMConfig"):
             load_config(IDMConfig, bad)
     with pytest.raises(DedError, match="needs val targets"):
@@ -127,7 +133,8 @@ def test_bad_input_gets_clear_errors(tiny_cache):
 def test_ded_train_fits_idm_and_evaluate_reads_it(tiny_cache, tmp_path, capsys):
     run = tmp_path / "run"
     argv = ["train", "--data", str(tiny_cache.root), "--model", "idm", "--out", str(run), "--no-progress",
-            "--set", "model.min_class_rows=500", "--set", "train.train_stride=5", "--set", "train.val_stride=5"]
+            "--set", "model.min_class_rows=500", "--set", "model.rollout_fit_scenes=20", "--set", "train.train_stride=5",
+            "--set", "train.val_stride=5"]
     assert main(argv) == 0
     out = capsys.readouterr().out
     assert "idm: val RMSE" in out and "fitted idm in" in out

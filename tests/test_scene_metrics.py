@@ -8,7 +8,12 @@ import torch
 
 from ded.data.batch import SceneItem
 from ded.data.scenes import SceneDataset, collate_scenes, scene_loader
-from ded.evaluation.scene import SceneConsistency, format_scene, front_bumper_recordings, overlapping
+from ded.evaluation.scene import (
+    SceneConsistency,
+    format_scene,
+    front_bumper_recordings,
+    overlapping,
+)
 
 LENGTH_M, WIDTH_M = 4.5, 1.8
 STEPS = np.arange(1, 26) * 0.2  # s

@@ -11,3 +11,4 @@ model:
   speed_windows: [1, 2, 5]
   shrinks: [0.0, 0.5, 1.0]
   dt_s: 0.1
+  rollout_fit_scenes: 300

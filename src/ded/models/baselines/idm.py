@@ -18,6 +18,10 @@ of the other agents in view. One mode (probability 1) with a Gaussian per future
 - Chosen on val (the RMSE at 5 s of the val targets): the rule of an agent with nobody ahead
   (``front_rules``: hold its speed, IDM free road, the speed of the lanes beside it ahead), the speed
   window and the shrinkage weight w; each choice is in the checkpoint's buffers.
+- Then a rollout calibration on train (``rollout_fit_scenes`` train scenes, 0: none): one factor per
+  parameter, every class alike, fitted by least squares of the rollouts' longitudinal position errors
+  at 1..5 s of the train targets (``idm_fit.calibrate``); the scaled table is kept only where it scores
+  lower on val than the least squares' (the fit's report says which, with both figures).
 - Spread: ``sigma`` (25, 2) and ``rho`` (25,) from the val residuals, as ``gbt``'s.
 """
 
@@ -35,7 +39,14 @@ from ded.data.batch import Batch
 from ded.data.road import agent_lanes
 from ded.errors import DedError
 from ded.models.base import Prediction, TrajectoryModel, scatter_modes
-from ded.models.baselines.idm_fit import PARAMETER_NAMES, fit_population, fit_rows, window_speed
+from ded.models.baselines.idm_fit import (
+    PARAMETER_NAMES,
+    calibrate,
+    fit_population,
+    fit_rows,
+    scale_table,
+    window_speed,
+)
 from ded.models.baselines.idm_rollout import FRONT_RULES, IDMParams, idm_rollout
 from ded.units import FUTURE_POINTS, HISTORY_POINTS, STEP_DT_S
 
@@ -54,6 +65,7 @@ class IDMConfig:
     speed_windows: list[int] = field(default_factory=lambda: [1, 2, 5])  # history steps (0.2 s each) tried on val
     shrinks: list[float] = field(default_factory=lambda: [0.0, 0.5, 1.0])  # weight of the own history, on val
     dt_s: float = 0.1  # integration step
+    rollout_fit_scenes: int = 300  # train scenes of the rollout calibration (0: none; kept only where it wins on val)
     min_sigma_m: float = 0.01
     max_abs_rho: float = 0.95
 
@@ -69,6 +81,8 @@ class IDMConfig:
             raise ValueError(f"dt_s must divide the {STEP_DT_S} s between future points, got {self.dt_s}")
         if not 0.2 <= self.fit_horizon_s <= FUTURE_POINTS * STEP_DT_S or self.max_fit_rows < 100:
             raise ValueError("fit_horizon_s must be in [0.2, 5] s and max_fit_rows >= 100")
+        if self.rollout_fit_scenes < 0:
+            raise ValueError(f"rollout_fit_scenes must be >= 0, got {self.rollout_fit_scenes}")
         if self.min_class_rows < 1 or self.min_sigma_m <= 0 or not 0 <= self.max_abs_rho < 1:
             raise ValueError("min_class_rows >= 1, min_sigma_m > 0 and 0 <= max_abs_rho < 1 are required")
 
@@ -191,14 +205,47 @@ class IDMRollout(TrajectoryModel):
             log(f"idm: val RMSE at 5 s {scores[(front, window, shrink)]:.3f} m with front {front}, speed over "
                 f"{window * STEP_DT_S:.1f} s, shrink {shrink:g}")
         front, window, shrink = min(scores, key=scores.get)
+        calibration = self._calibrate(train_batches, val, front, window, shrink, scores[(front, window, shrink)], log)
         self.front_rule = torch.tensor(FRONT_RULES.index(front))
         self.speed_window = torch.tensor(window)
         self.shrink = torch.tensor(shrink, dtype=torch.float64)
         self._fit_spread(self._val_errors(val, front, window, shrink))
         return {**report, "front_rule": front, "speed_window_s": window * STEP_DT_S, "shrink": shrink,
                 "val_rmse_5s_m": {f"{f}/{w * STEP_DT_S:.1f}s/{s:g}": v for (f, w, s), v in scores.items()},
+                "rollout_calibration": calibration, "final_table": self.class_params.tolist(),
                 "lane_changes": "none (MOBIL not tried)", "val_sigma_m": self.sigma.tolist(),
                 "val_rho": self.rho.tolist(), "seed": seed}
+
+    def _calibrate(self, train_batches, val: list, front: str, window: int, shrink: float, val_rmse: float,
+                   log: Callable[[str], None]) -> dict | None:
+        """Scale the fitted parameters (one factor per parameter, every class alike) to the 5 s rollouts of
+        ``rollout_fit_scenes`` train scenes; kept where the val RMSE at 5 s is lower (``idm_fit.calibrate``)."""
+        if self.config.rollout_fit_scenes == 0:
+            return None
+        batches = list(train_batches) if not hasattr(train_batches, "__len__") else train_batches
+        scenes_per_batch = max(1, next(iter(batches)).num_scenes) if len(batches) else 1
+        keep = max(1, round(len(batches) * scenes_per_batch / self.config.rollout_fit_scenes))
+        train = [(SceneState.of(b, [window]), b.future[b.agent_valid].double().numpy(),
+                  b.target_mask("train")[b.agent_valid].numpy()) for i, b in enumerate(batches) if i % keep == 0]
+        table = self.class_params.numpy().copy()
+
+        def errors(factors: np.ndarray, scenes: list) -> np.ndarray:
+            self.class_params = torch.from_numpy(scale_table(table, factors))
+            return np.concatenate([(self.rollout(state, front, window, shrink) - future)[targets][:, 4::5, 1]
+                                   for state, future, targets in scenes]).ravel()
+
+        factors = calibrate(lambda f: errors(f, train), len(PARAMETER_NAMES))
+        self.class_params = torch.from_numpy(scale_table(table, factors))
+        error = self._val_errors(val, front, window, shrink)
+        calibrated = float(np.sqrt(np.mean(np.sum(error[:, -1] ** 2, axis=-1))))
+        kept = calibrated < val_rmse
+        log(f"idm: rollout calibration on {sum(int(t.sum()) for _, _, t in train):,} train targets, factors "
+            + ", ".join(f"{name} x{f:.2f}" for name, f in zip(PARAMETER_NAMES, factors, strict=True))
+            + f": val RMSE at 5 s {calibrated:.3f} m against {val_rmse:.3f} m ({'kept' if kept else 'not kept'})")
+        if not kept:
+            self.class_params = torch.from_numpy(table)
+        return {"factors": dict(zip(PARAMETER_NAMES, factors.tolist(), strict=True)), "val_rmse_5s_m": calibrated,
+                "least_squares_val_rmse_5s_m": val_rmse, "kept": bool(kept)}
 
     def _val_errors(self, val: list, front: str, window: int, shrink: float) -> np.ndarray:
         """(T, 25, 2) predicted minus recorded futures of the val targets, m."""

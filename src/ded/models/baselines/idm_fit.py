@@ -130,4 +130,19 @@ def fit_population(rows: FitRows, min_class_rows: int, classes: int, seed: int =
     return table, report
 
 
-__all__ = ["FitRows", "PARAMETER_NAMES", "fit_population", "fit_rows", "window_speed"]
+def scale_table(table: np.ndarray, factors: np.ndarray) -> np.ndarray:
+    """(classes, 5) parameters times one factor per parameter, held inside the fit's bounds."""
+    return np.clip(table * factors[None, :], LOWER, UPPER)
+
+
+def calibrate(residuals, n_parameters: int) -> np.ndarray:
+    """(n_parameters,) factors in [0.1, 5] minimising ``residuals(factors)`` (the rollouts' position errors, m)
+    by least squares from 1 (scipy's ``least_squares``, soft L1 at 2 m, a few iterations: each is rollouts)."""
+    from scipy.optimize import least_squares
+
+    found = least_squares(residuals, np.ones(n_parameters), bounds=(0.1, 5.0), loss="soft_l1", f_scale=2.0,
+                          diff_step=0.05, max_nfev=40)
+    return found.x
+
+
+__all__ = ["FitRows", "PARAMETER_NAMES", "calibrate", "fit_population", "fit_rows", "scale_table", "window_speed"]
