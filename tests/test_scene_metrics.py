@@ -155,3 +155,20 @@ def test_evaluate_and_score_agree_on_the_scene_metrics(tiny_cache, tmp_path):
         assert evaluated["scene"][key] == pytest.approx(scored["scene"][key]), key
     assert evaluated["scene"]["agents"] > 0 and evaluated["scene"]["anchors_every"] == 10
     assert evaluate(model, tiny_cache, "all", stride=5, n_boot=10, scene_every=0)["scene"] is None
+
+
+def test_predicting_the_whole_scene_leaves_a_sampling_models_scores_unchanged(tiny_cache):
+    """The extra agents ``ded evaluate`` predicts at its scene anchors do not move the targets' predictions
+    (a sampling model's noise is keyed per prediction), so every other metric is what it was."""
+    from helpers import build
+
+    from ded.evaluation.evaluate import evaluate
+
+    batches = list(scene_loader(SceneDataset(tiny_cache, "train", stride=20), batch_size=4))
+    model = build("ded:full", batches)
+    without = evaluate(model, tiny_cache, "val", stride=10, n_boot=10, scene_every=0)
+    with_scene = evaluate(model, tiny_cache, "val", stride=10, n_boot=10, scene_every=10)
+    assert with_scene["rmse_m"] == without["rmse_m"] and with_scene["min_ade_m"] == without["min_ade_m"]
+    scene = with_scene["scene"]
+    assert scene["k"] == model.config.num_modes > 1 and scene["sampled_scene_overlap"] is not None
+    assert scene["joint_min_ade_m"] >= scene["marginal_min_ade_m"]
