@@ -133,17 +133,17 @@ def test_paired_columns_and_ranking(quick_bench):
     assert n_vehicles < 20  # the tiny fixture's test partition: below the default minimum, nothing is ranked
     assert "Ranking at 5 s, here: none, too few vehicles" in text and "Paired verdicts at 5 s" not in text
     assert "(too few vehicles) |" in next(line for line in text.splitlines() if line.startswith("| PECNet-style |"))
-    # with the minimum lowered the sign-flip test decides (and with so few vehicles it cannot separate any pair)
+    # with the minimum lowered, so few vehicles still cannot give a p-value that passes Holm over the table's pairs
     assert main(argv + ["--models", "cv", "--min-vehicles", "1"]) == 0
     text = results.read_text()
-    assert "Ranking at 5 s, here (paired sign-flip test over the" in text and "Paired verdicts at 5 s" in text
     assert "--min-vehicles 1" in text  # the command that made the tables says so
+    assert f"Ranking at 5 s, here: none, too few vehicles ({n_vehicles} test vehicles" in text
     assert "intervals do not overlap" not in text
     errors = {name: VehicleErrors.from_json(json.loads((folder / "bench" / "results" / f"{name}.json").read_text())
                                             ["result"]["per_vehicle"], name) for name in ("cv", "pecnet")}
     cell = paired_difference(errors["pecnet"], errors["cv"], n_boot=100, rule=VerdictRule(min_vehicles=1)).cell()
     printed = next(line for line in text.splitlines() if line.startswith("| PECNet-style |")).split(" | ")[7]
-    assert printed.split(" p")[0] == cell.split(" p")[0] and " p" in printed  # the interval, and a p over the pairs
+    assert printed.split(" (")[0] == cell.split(" (")[0]  # the same paired interval
 
 
 def test_rows_from_before_are_rescored_and_other_folders_merge(quick_bench, tiny_cache, tmp_path, capsys):

@@ -58,13 +58,17 @@ def run_folds(settings: BenchSettings, folds: int, log=print) -> dict[str, dict]
     pooled records by entry name."""
     if folds < 2:
         raise DedError(f"--folds {folds}: cross-fitting needs at least 2 folds.")
+    if settings.merge:
+        raise DedError("--folds with --merge: a merged folder is another bench's, not a fold's; run the folds into one "
+                       "--out (each fold resumes there).")
     base = TrajectoryCache.open(settings.data)
     per_fold = []
     for fold, cache in enumerate(fold_caches(settings, folds, log)):
         log(f"[fold {fold + 1}/{folds}] bench")
         per_fold.append(run_bench(replace(settings, data=cache, out=settings.out / f"fold-{fold}",
                                           name=f"{settings.name}-fold{fold}", results=None), log=log))
-    names = [name for name in per_fold[0] if all(name in records for records in per_fold)]
+    names = [name for name, record in per_fold[0].items()  # the main seed's rows (extra seeds stay per fold)
+             if record.get("seed", settings.seed) == settings.seed and all(name in records for records in per_fold)]
     pooled = {name: pooled_record([records[name] for records in per_fold], base.meta, folds, settings)
               for name in names}
     for name, record in pooled.items():

@@ -79,7 +79,7 @@ def add_parsers(commands) -> None:
                          help="the partition a predictions file is scored on (default test)")
     compare.add_argument("--stride", type=positive_int, default=1, help="anchor stride of a predictions file")
     compare.add_argument("--json", type=Path, metavar="FILE", help="write the comparison as JSON here")
-    compare.add_argument("--seed", type=int, default=0, help="the bootstrap's seed")
+    compare.add_argument("--seed", type=int, default=0, help="the seed of the bootstrap and of the sign-flip test's flips")
     compare.add_argument("--bootstrap", type=positive_int, default=1000, help="bootstrap resamples")
     add_verdict_arguments(compare)
     compare.set_defaults(run=run_compare)
