@@ -250,8 +250,8 @@ def run_replay(args: argparse.Namespace) -> int:
         raise DedError(f"{args.file}: no recording {args.recording!r}; it holds {', '.join(names)}.")
     recording = recordings[0 if args.recording is None else names.index(args.recording)]
     # the streaming Predictor loads its model itself (the shipped one by default), with the same sampler change
-    predictor = Predictor.from_checkpoint(args.checkpoint, units="m", seed=args.seed,
-                                          sampler=sampler_change(args.samples, args.steps))
+    predictor = Predictor.from_checkpoint(args.checkpoint, units="m", frame_rate_hz=recording.frame_rate_hz,
+                                          seed=args.seed, sampler=sampler_change(args.samples, args.steps))
     summary = replay_recording(predictor, recording, start=args.start, seconds=args.seconds, every=args.every)
     summary.update({"checkpoint": str(args.checkpoint or "shipped"), "model": predictor.model.name,
                     "sampler": predictor.model.sampler_description(), "threads": torch.get_num_threads()})

@@ -96,24 +96,38 @@ class SceneDataset(Dataset):
         valid = (since_first >= 0) & (local < length[:, None])
         rows = self.row_start[tracks][:, None] + np.clip(local, 0, length[:, None] - 1)
         points = np.asarray(self.positions[rows.ravel()], dtype=np.float32).reshape(*rows.shape, 2)
-        n_history = HISTORY_POINTS
-        anchor = points[:, n_history - 1]  # (N, 2) position at f, m
-        relative = np.where(valid[..., None], points - anchor[:, None], 0.0).astype(np.float32)
         anchor_rows = self.row_start[tracks] + (frame - first) // step
-        return SceneItem(
-            history=relative[:, :n_history],
-            history_valid=valid[:, :n_history],
-            future=relative[:, n_history:],
-            future_valid=valid[:, n_history:],
-            anchor_position=anchor.astype(np.float64),
-            is_target=valid.all(axis=1),
-            partition=self.track_partition[tracks].astype(np.int64),
-            lane_id=np.asarray(self.lane[anchor_rows]).astype(np.int64),
-            vehicle_id=self.vehicle[tracks].astype(np.int64),
-            track=tracks.astype(np.int64),
-            recording=np.int64(recording),
-            frame=np.int64(frame),
-        )
+        return build_scene(points, valid, lane_id=np.asarray(self.lane[anchor_rows]),
+                           partition=self.track_partition[tracks], vehicle_id=self.vehicle[tracks], track=tracks,
+                           recording=recording, frame=frame)
+
+
+def build_scene(points: np.ndarray, valid: np.ndarray, lane_id: np.ndarray, partition: np.ndarray,
+                vehicle_id: np.ndarray, track: np.ndarray, recording: int, frame: int) -> SceneItem:
+    """The one scene builder of every path (the cache's ``SceneDataset``, the streaming ``Predictor``).
+
+    ``points`` (N, 41, 2) float32 m in the recording's frame at the 16 history and 25 future points of
+    ``frame`` (the anchor is point 15), ``valid`` (N, 41) bool; ``lane_id`` (N,) each agent's lane at the
+    anchor (-1 unknown: ``ded.data.road`` derives it from the position, the same way on every path);
+    ``partition`` (N,) codes (-1 none); ``vehicle_id`` and ``track`` (N,).
+    """
+    n_history = HISTORY_POINTS
+    anchor = points[:, n_history - 1]  # (N, 2) position at f, m
+    relative = np.where(valid[..., None], points - anchor[:, None], 0.0).astype(np.float32)
+    return SceneItem(
+        history=relative[:, :n_history],
+        history_valid=valid[:, :n_history],
+        future=relative[:, n_history:],
+        future_valid=valid[:, n_history:],
+        anchor_position=anchor.astype(np.float64),
+        is_target=valid.all(axis=1),
+        partition=np.asarray(partition).astype(np.int64),
+        lane_id=np.asarray(lane_id).astype(np.int64),
+        vehicle_id=np.asarray(vehicle_id).astype(np.int64),
+        track=np.asarray(track).astype(np.int64),
+        recording=np.int64(recording),
+        frame=np.int64(frame),
+    )
 
 
 def collate_scenes(scenes: Sequence[SceneItem]) -> Batch:

@@ -1,18 +1,37 @@
 """A streaming predictor for live traffic: frames of positions in, every agent's K modes out.
 
-``Predictor.update(frame, rows)`` takes one 10 Hz frame of ``(vehicle_id, x, y)`` rows in the
-caller's units (NGSIM's axes: x across the road, y along it); ``predict()`` returns, for every
-agent on the road in the latest frame, K modes with probabilities in the caller's frame and units.
-Agents enter and leave at will: a vehicle absent for more than ``forget_after_frames`` frames is
-forgotten. An agent with less than 3 s of history is predicted from what there is and flagged
-(``full_history`` False). A frame older than the latest is late and dropped, a second copy of the
-latest is a duplicate and dropped, a jump in frame numbers leaves holes in every history; a vehicle
-that skips frames has holes in its own; each is counted in ``counts``. Memory is bounded: each
-vehicle keeps only the last 3 s of positions, and forgotten vehicles keep nothing.
+``Predictor(model, units=..., frame_rate_hz=...)`` states the feed's length unit (``"ft"``, NGSIM's, or
+``"m"``) and frame rate (10 Hz NGSIM's, 25 Hz highD's, any whole multiple of 5 Hz up to 1000 Hz).
+``update(frame, rows, time_s=None)`` takes one frame of ``(vehicle_id, x, y)`` or ``(vehicle_id, x,
+y, lane)`` rows (NGSIM's axes: x across the road, increasing to the right of travel, y along it;
+lane 1 the leftmost); ``predict()`` returns, for every agent on the road in the latest frame, K
+modes with probabilities in the caller's frame and units, 0.2 .. 5 s ahead.
 
-For an agent with a full history the prediction is the batch path's (``ded predict`` on the same
-frames, one scene per batch) to float rounding: the scene is built the same way and the sampling
-noise is keyed by (recording, vehicle, frame, seed) in both.
+- Rates: frames are numbered at the stated rate. As the readers do, a feed faster than 10 Hz is
+  thinned to the cache's grid (``ded.units.stored_frame_step``: every 5th frame of 25 Hz, counted
+  ``thinned``), and the protocol's windows are taken at that rate. Where the caller gives a frame's
+  ``time_s``, frames whose spacing disagrees with the stated rate are refused with a message.
+- Lanes: a row's lane is used as the batch path uses a file's ``Lane_ID``; a row without one gets the
+  lane the batch path derives for a file without ``Lane_ID`` (``ded.data.road``).
+- Checks (``ded.deploy.stream_inputs``): frame numbers whole, 0 .. 2^31 - 1; vehicle ids whole;
+  positions finite and within +-8192 m (kept to 1 mm as float32), else a ``DedError`` naming the
+  frame and vehicle. A vehicle whose position jumps further than it can move in the frames since it
+  was last seen (100 m/s: the readers' cut, ``ded.data.tracks.suspect_jump_m``) starts its history
+  afresh (counted ``jumps``), as the cache cuts its track there.
+- Agents enter and leave at will: a vehicle absent for more than ``forget_after_frames`` frames (1 s
+  by default) is forgotten. An agent with less than 3 s of history is predicted from what there is
+  and flagged (``full_history`` False). A frame older than the latest is late and dropped, a second
+  copy of the latest is a duplicate and dropped, a jump in frame numbers leaves holes in every
+  history; a vehicle that skips frames has holes in its own; each is counted in ``counts``. Memory is
+  bounded: each vehicle keeps only the last 3 s of positions, and forgotten vehicles keep nothing.
+
+Every scene is built by ``ded.data.scenes.build_scene``, the batch path's builder, so for an agent
+with a full history the prediction is the batch path's (``ded predict`` on a file of the same rows,
+one scene per batch) to float rounding, for every model, with the rows' lanes (the file's
+``Lane_ID``) or without (the file without ``Lane_ID``): the scene, its lanes and the sampling noise,
+keyed by (recording, vehicle, frame, seed), are the same (``tests/test_streaming.py``, every model of
+the registry and both shipped models). A vehicle that skips frames is the exception: the cache cuts
+its track at the gap, the Predictor keeps one history with holes.
 """
 
 from __future__ import annotations
@@ -25,15 +44,25 @@ from pathlib import Path
 import numpy as np
 
 from ded.data.batch import SceneItem
-from ded.data.scenes import HISTORY_OFFSETS, collate_scenes
+from ded.data.scenes import build_scene, collate_scenes, window_offsets
+from ded.data.tracks import SUSPECT_SPEED_M_S
+from ded.deploy.stream_inputs import (
+    UNITS,
+    check_frame,
+    check_rate,
+    check_spacing,
+    check_time,
+    check_units,
+    parse_rows,
+)
 from ded.errors import DedError
 from ded.io import release_memory
 from ded.models.base import TrajectoryModel
 from ded.models.diffusion import SamplerChange
 from ded.timing import summary_ms
-from ded.units import FEET_TO_METRES, FUTURE_POINTS, HISTORY_FRAMES, HISTORY_POINTS, STEP_DT_S
+from ded.units import FUTURE_POINTS, HISTORY_POINTS, STEP_DT_S, stored_frame_step
 
-UNITS = {"ft": FEET_TO_METRES, "m": 1.0}
+__all__ = ["UNITS", "Predictor", "StreamPrediction", "replay_recording", "stream_frames"]
 
 
 @dataclass
@@ -64,28 +93,35 @@ class Predictor:
     Args:
         model: a trained model (``from_checkpoint`` loads one).
         units: the caller's length unit, ``"ft"`` (NGSIM) or ``"m"``.
+        frame_rate_hz: the feed's frame rate (frame numbers count frames of this rate; 10: NGSIM).
         recording: the recording index in the noise keys (0, as for a file predicted alone).
         seed: the sampling noise's seed (as ``ded predict --seed``).
-        forget_after_frames: a vehicle absent this many frames in a row is forgotten (default 10: 1 s).
+        forget_after_frames: a vehicle absent this many frames in a row is forgotten (None: 1 s of frames).
     """
 
-    def __init__(self, model: TrajectoryModel, units: str = "ft", recording: int = 0, seed: int = 0,
-                 forget_after_frames: int = 10) -> None:
-        if units not in UNITS:
-            raise DedError(f"units {units!r}: expected one of {', '.join(UNITS)}.")
-        if forget_after_frames < 1:
-            raise DedError(f"forget_after_frames must be at least 1, got {forget_after_frames}.")
+    def __init__(self, model: TrajectoryModel, units: str = "ft", frame_rate_hz: int = 10, recording: int = 0,
+                 seed: int = 0, forget_after_frames: int | None = None) -> None:
+        self.scale = check_units(units)
+        self.frame_rate_hz = check_rate(frame_rate_hz)
+        forget = self.frame_rate_hz if forget_after_frames is None else forget_after_frames
+        if isinstance(forget, bool) or not isinstance(forget, int) or forget < 1:
+            raise DedError(f"forget_after_frames must be a whole number of at least 1, got {forget_after_frames!r}.")
         self.model = model.eval()
         self.units = units
-        self.scale = UNITS[units]
         self.recording = recording
         self.seed = seed
-        self.forget_after = forget_after_frames
+        self.forget_after = forget
+        self.step = stored_frame_step(self.frame_rate_hz)  # frames between kept frames (5 at 25 Hz)
+        history_offsets, _ = window_offsets(self.frame_rate_hz)
+        self.history_offsets = history_offsets  # (16,) frames before the anchor, at the feed's rate
+        self.history_span = int(-history_offsets[0])  # 30 frames at 10 Hz, 75 at 25 Hz
+        self.max_step_m = SUSPECT_SPEED_M_S / self.frame_rate_hz  # a vehicle moves at most this far per frame
         self.latest: int | None = None
-        self._tracks: dict[int, deque] = {}  # vehicle -> deque of (frame, x_m float32, y_m float32)
+        self._received: tuple[int, float | None] | None = None  # the last frame received (kept or thinned), its time
+        self._tracks: dict[int, deque] = {}  # vehicle -> deque of (frame, x_m float32, y_m float32, lane)
         self._last_seen: dict[int, int] = {}
-        self.counts = {"frames": 0, "late": 0, "duplicate": 0, "missing_frames": 0, "vehicle_gaps": 0,
-                       "entered": 0, "left": 0, "predictions": 0, "short_history_predictions": 0}
+        self.counts = {"frames": 0, "late": 0, "duplicate": 0, "thinned": 0, "missing_frames": 0, "vehicle_gaps": 0,
+                       "jumps": 0, "entered": 0, "left": 0, "predictions": 0, "short_history_predictions": 0}
 
     @classmethod
     def from_checkpoint(cls, path: str | Path | None = None, sampler: SamplerChange | None = None,
@@ -100,66 +136,54 @@ class Predictor:
         return cls(model, **kwargs)
 
     # ------------------------------------------------------------------ input
-    def update(self, frame: int, rows) -> bool:
-        """Add one frame: ``rows`` of (vehicle_id, x, y) as an (n, 3) array, a sequence of triples, or a
-        DataFrame with columns vehicle_id, x, y. Returns False when the frame was dropped (late or duplicate)."""
-        frame = int(frame)
-        if self.latest is not None and frame < self.latest:
-            self.counts["late"] += 1
+    def update(self, frame: int, rows, time_s: float | None = None) -> bool:
+        """Add one frame: ``rows`` of (vehicle_id, x, y) or (vehicle_id, x, y, lane) as an (n, 3 or 4) array,
+        a sequence of them, or a DataFrame with columns vehicle_id, x, y (and lane); ``time_s`` the frame's
+        time stamp, checked against the stated rate where given. Returns False when the frame was dropped
+        (late, duplicate, or thinned to the protocol's grid)."""
+        frame = check_frame(frame)
+        time_s = check_time(time_s, frame)
+        ids, points, lanes = parse_rows(rows, frame, self.scale)
+        if self._received is not None:
+            last_frame, last_time = self._received
+            if frame < last_frame:
+                self.counts["late"] += 1
+                return False
+            if frame == last_frame:
+                self.counts["duplicate"] += 1
+                return False
+            if time_s is not None and last_time is not None:
+                check_spacing(frame, time_s, last_frame, last_time, self.frame_rate_hz)
+        self._received = (frame, time_s)
+        if frame % self.step:
+            self.counts["thinned"] += 1
             return False
-        if self.latest is not None and frame == self.latest:
-            self.counts["duplicate"] += 1
-            return False
-        ids, xy = self._parse(rows, frame)
-        if self.latest is not None and frame > self.latest + 1:
-            self.counts["missing_frames"] += frame - self.latest - 1
+        if self.latest is not None and frame > self.latest + self.step:
+            self.counts["missing_frames"] += (frame - self.latest) // self.step - 1
         self.latest = frame
         self.counts["frames"] += 1
-        points = (xy * self.scale).astype(np.float32)  # metres, stored as the cache stores them
-        for vehicle, (x, y) in zip(ids.tolist(), points, strict=True):
+        for vehicle, (x, y), lane in zip(ids.tolist(), points, lanes.tolist(), strict=True):
             track = self._tracks.get(vehicle)
             if track is None:
                 track = self._tracks[vehicle] = deque()
                 self.counts["entered"] += 1
-            elif frame - self._last_seen[vehicle] > 1:
-                self.counts["vehicle_gaps"] += 1
-            track.append((frame, x, y))
-            while track and track[0][0] < frame - HISTORY_FRAMES:
+            else:
+                last_frame, last_x, last_y, _ = track[-1]
+                if np.hypot(float(x) - float(last_x), float(y) - float(last_y)) > self.max_step_m * (frame - last_frame):
+                    track.clear()  # an impossible jump: a new history, as the cache cuts a new track
+                    self.counts["jumps"] += 1
+                elif frame - self._last_seen[vehicle] > self.step:
+                    self.counts["vehicle_gaps"] += 1
+            track.append((frame, x, y, lane))
+            while track and track[0][0] < frame - self.history_span:
                 track.popleft()
             self._last_seen[vehicle] = frame
         for vehicle in [v for v, seen in self._last_seen.items() if frame - seen >= self.forget_after]:
             del self._tracks[vehicle], self._last_seen[vehicle]
             self.counts["left"] += 1
         if self.counts["frames"] % 600 == 0:
-            release_memory()  # once a minute of frames: resident memory stays bounded however long the feed
+            release_memory()  # every 600 kept frames: resident memory stays bounded however long the feed
         return True
-
-    def _parse(self, rows, frame: int) -> tuple[np.ndarray, np.ndarray]:
-        if hasattr(rows, "columns"):  # a DataFrame
-            missing = [c for c in ("vehicle_id", "x", "y") if c not in rows.columns]
-            if missing:
-                raise DedError(f"frame {frame}: missing column(s) {', '.join(missing)}; expected vehicle_id, x, y.")
-            rows = rows[["vehicle_id", "x", "y"]].to_numpy()
-        try:
-            array = np.asarray(rows, dtype=np.float64)
-        except (TypeError, ValueError):
-            raise DedError(f"frame {frame}: rows must be numbers (vehicle_id, x, y).") from None
-        if array.size == 0:
-            return np.zeros(0, np.int64), np.zeros((0, 2))
-        if array.ndim != 2 or array.shape[1] != 3:
-            raise DedError(f"frame {frame}: rows must be (vehicle_id, x, y) triples, got shape {array.shape}.")
-        if not np.isfinite(array).all():
-            bad = int(np.argmax(~np.isfinite(array).all(axis=1)))
-            raise DedError(f"frame {frame}: row {bad + 1} is not finite ({array[bad].tolist()}).")
-        ids = array[:, 0]
-        if (ids != np.round(ids)).any() or (ids < 0).any():
-            raise DedError(f"frame {frame}: vehicle ids must be non-negative integers.")
-        ids = ids.astype(np.int64)
-        unique, first = np.unique(ids, return_index=True)
-        if len(unique) != len(ids):
-            dup = int(ids[np.setdiff1d(np.arange(len(ids)), first)[0]])
-            raise DedError(f"frame {frame}: vehicle {dup} appears twice in one frame.")
-        return ids, array[:, 1:]
 
     # ------------------------------------------------------------------ output
     @property
@@ -168,30 +192,24 @@ class Predictor:
         return sorted(v for v, seen in self._last_seen.items() if seen == self.latest)
 
     def scene(self) -> SceneItem:
-        """The latest frame as the scene the batch path builds (agents by vehicle id)."""
+        """The latest frame as the scene the batch path builds (agents by vehicle id; ``build_scene``)."""
         if self.latest is None:
             raise DedError("no frame yet: call update(frame, rows) first.")
         frame = self.latest
         ids = self.agents
         n = len(ids)
-        history = np.zeros((n, HISTORY_POINTS, 2), np.float32)
-        valid = np.zeros((n, HISTORY_POINTS), bool)
-        anchor = np.zeros((n, 2), np.float64)
+        points = np.zeros((n, HISTORY_POINTS + FUTURE_POINTS, 2), np.float32)  # (N, 41, 2) m; no future
+        valid = np.zeros((n, HISTORY_POINTS + FUTURE_POINTS), bool)
+        lanes = np.full(n, -1, np.int64)
         for i, vehicle in enumerate(ids):
-            points = {f: (x, y) for f, x, y in self._tracks[vehicle]}
-            here = np.asarray(points[frame], np.float32)
-            anchor[i] = here.astype(np.float64)
-            for j, offset in enumerate(HISTORY_OFFSETS):
-                if (p := points.get(frame + int(offset))) is not None:
-                    history[i, j] = np.asarray(p, np.float32) - here
+            track = {f: (x, y, lane) for f, x, y, lane in self._tracks[vehicle]}
+            lanes[i] = track[frame][2]
+            for j, offset in enumerate(self.history_offsets):
+                if (p := track.get(frame + int(offset))) is not None:
+                    points[i, j] = p[:2]
                     valid[i, j] = True
-        return SceneItem(
-            history=history, history_valid=valid,
-            future=np.zeros((n, FUTURE_POINTS, 2), np.float32), future_valid=np.zeros((n, FUTURE_POINTS), bool),
-            anchor_position=anchor, is_target=np.zeros(n, bool), partition=np.full(n, -1, np.int64),
-            lane_id=np.full(n, -1, np.int64), vehicle_id=np.asarray(ids, np.int64), track=np.arange(n, dtype=np.int64),
-            recording=np.int64(self.recording), frame=np.int64(frame),
-        )
+        return build_scene(points, valid, lane_id=lanes, partition=np.full(n, -1), vehicle_id=np.asarray(ids, np.int64),
+                           track=np.arange(n), recording=self.recording, frame=frame)
 
     def predict(self) -> StreamPrediction:
         """K modes for every agent on the road in the latest frame (module docstring)."""
@@ -218,12 +236,14 @@ class Predictor:
         return sum(len(track) for track in self._tracks.values())
 
 
-def stream_frames(table, frame_column: str = "frame_id"):
-    """(frame, rows) of a long table of (frame_id, vehicle_id, x, y), in frame order (for replays and tests)."""
+def stream_frames(table, frame_column: str = "frame_id", lanes: bool = False):
+    """(frame, rows) of a long table of (frame_id, vehicle_id, x, y[, lane]), in frame order (for replays and
+    tests); the rows carry the lane column where ``lanes``."""
     order = np.argsort(table[frame_column].to_numpy(), kind="stable")
     table = table.iloc[order]
+    columns = ["vehicle_id", "x", "y", *(["lane"] if lanes else [])]
     for frame, rows in table.groupby(frame_column, sort=True):
-        yield int(frame), rows[["vehicle_id", "x", "y"]].to_numpy()
+        yield int(frame), rows[columns].to_numpy()
 
 
 def replay_recording(predictor: Predictor, recording, start: int | None = None, seconds: float | None = None,
@@ -234,26 +254,25 @@ def replay_recording(predictor: Predictor, recording, start: int | None = None, 
     predictor's counts. ``on_prediction(StreamPrediction)`` is called with each prediction."""
     if predictor.units != "m":
         raise DedError("replay_recording feeds metres (a Recording's unit): build the Predictor with units='m'.")
-    rate = getattr(recording, "frame_rate_hz", 10)
-    if (rate, getattr(recording, "frame_step", 1)) != (10, 1):  # the predictor's frames are NGSIM's 0.1 s
-        raise DedError(f"{recording.name}: a {rate} Hz recording; the streaming predictor takes 10 Hz frames (NGSIM's), "
-                       "every frame.")
+    rate = int(getattr(recording, "frame_rate_hz", 10))
+    if rate != predictor.frame_rate_hz:
+        raise DedError(f"{recording.name}: a {rate} Hz recording; build the Predictor with frame_rate_hz={rate}.")
     order = np.lexsort((recording.vehicle_id, recording.frame))
     frame, vehicle = recording.frame[order], recording.vehicle_id[order]
-    xy = np.column_stack([recording.x_m, recording.y_m])[order]
+    rows = np.column_stack([recording.x_m, recording.y_m, recording.lane_id])[order]  # the file's lanes, -1 unknown
     first = int(frame[0]) if start is None else int(start)
-    last = int(frame[-1]) if seconds is None else first + int(round(seconds * 10)) - 1
+    last = int(frame[-1]) if seconds is None else first + int(round(seconds * rate)) - 1
     keep = (frame >= first) & (frame <= last)
     if not keep.any():
         raise DedError(f"{recording.name}: no rows between frames {first} and {last}; its frames run from "
                        f"{int(frame[0])} to {int(frame[-1])}.")
-    frame, vehicle, xy = frame[keep], vehicle[keep], xy[keep]
+    frame, vehicle, rows = frame[keep], vehicle[keep], rows[keep]
     bounds = np.flatnonzero(np.diff(frame)) + 1
     starts, ends = np.concatenate([[0], bounds]), np.concatenate([bounds, [len(frame)]])
     latencies, agents = [], []
     for i, (lo, hi) in enumerate(zip(starts, ends, strict=True)):
         began = time.perf_counter()
-        predictor.update(int(frame[lo]), np.column_stack([vehicle[lo:hi], xy[lo:hi]]))
+        predictor.update(int(frame[lo]), np.column_stack([vehicle[lo:hi], rows[lo:hi]]))
         if i % every == every - 1:
             out = predictor.predict()
             latencies.append((time.perf_counter() - began) * 1000.0)  # update + predict: one lap over both

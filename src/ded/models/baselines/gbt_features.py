@@ -12,7 +12,7 @@ leader, a history too short for a difference.
 
 Lanes, speeds and the sorted order that finds neighbours and bins are the data layer's road
 context (``ded.data.road``: Lane_ID where known, else derived from the lateral position; the
-streaming ``Predictor`` carries no Lane_ID, so there every lane is derived).
+streaming ``Predictor`` uses the lanes of its rows the same way).
 
 The features, in the order of ``FEATURE_NAMES`` (v is the last-step velocity
 ``(p(f) - p(f - 0.2 s)) / 0.2 s``, the CV rule; "ahead" is along the road, +y):
