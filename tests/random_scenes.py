@@ -5,8 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from ded.data.batch import SceneItem
-from ded.data.road import LANE_WIDTH_M
-from ded.units import FUTURE_POINTS, HISTORY_POINTS, STEP_DT_S
+from ded.units import FUTURE_POINTS, HISTORY_POINTS, LANE_WIDTH_M, STEP_DT_S
 
 
 def random_scene(n: int, seed: int) -> SceneItem:
@@ -32,3 +31,12 @@ def random_scene(n: int, seed: int) -> SceneItem:
         lane_id=lane_id.astype(np.int64), vehicle_id=np.arange(n, dtype=np.int64), track=np.arange(n, dtype=np.int64),
         recording=np.int64(0), frame=np.int64(100),
     )
+
+
+def derived_lane(scene: SceneItem, x_m: float) -> float:
+    """The lane a scene's lane model gives a lateral position (the recording's, else its known lanes'), one
+    agent at a time: the reference of ``ded.data.road.agent_lanes``."""
+    from ded.data.scenes import scene_lanes
+
+    edges, numbers = scene_lanes(scene)
+    return float(numbers[sum(1 for edge in edges if x_m >= edge)])

@@ -8,12 +8,11 @@ import math
 import numpy as np
 import pytest
 import torch
-from random_scenes import random_scene
+from random_scenes import derived_lane, random_scene
 
 from ded.cli import main
 from ded.config import load_config
 from ded.data.batch import PARTITION_CODES, SceneItem
-from ded.data.road import LANE_WIDTH_M
 from ded.data.scenes import SceneDataset, collate_scenes, scene_loader
 from ded.errors import DedError
 from ded.models.baselines.gbt import GBTConfig, GradientBoostedTrees, spline_matrix
@@ -41,7 +40,7 @@ def reference_features(scene: SceneItem, origin_x: float, position: np.ndarray) 
         return tuple((h[i, k] - h[i, k - 1]) / STEP_DT_S)
 
     lanes = [float(scene.lane_id[i]) if scene.lane_id[i] >= 0
-             else math.floor((position[i, 0] + origin_x) / LANE_WIDTH_M) + 1.0 for i in range(n)]
+             else derived_lane(scene, position[i, 0] + origin_x) for i in range(n)]
     speeds = [step_v(i, 15)[1] for i in range(n)]
     rows = []
     for i in range(n):

@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 import torch
-from random_scenes import random_scene
+from random_scenes import derived_lane, random_scene
 
 from ded.data.batch import SceneItem
 from ded.data.road import (
@@ -15,7 +15,6 @@ from ded.data.road import (
     CONTEXT_LANES,
     DENSITY_SCALE_PER_KM,
     GAP_SCALE_M,
-    LANE_WIDTH_M,
     ROAD_CONTEXT_DIM,
     ROAD_CONTEXT_NAMES,
     SELF_BIN,
@@ -23,7 +22,7 @@ from ded.data.road import (
     road_context,
 )
 from ded.data.scenes import collate_scenes
-from ded.units import FUTURE_POINTS, STEP_DT_S
+from ded.units import FUTURE_POINTS, LANE_WIDTH_M, STEP_DT_S
 
 
 def reference_context(scene, origin_x: float, position: np.ndarray) -> np.ndarray:
@@ -32,7 +31,7 @@ def reference_context(scene, origin_x: float, position: np.ndarray) -> np.ndarra
     h, valid = scene.history.astype(np.float64), scene.history_valid
     speeds = [(h[i, 15, 1] - h[i, 14, 1]) / STEP_DT_S if valid[i, 15] and valid[i, 14] else math.nan for i in range(n)]
     lanes = [float(scene.lane_id[i]) if scene.lane_id[i] >= 0
-             else math.floor((position[i, 0] + origin_x) / LANE_WIDTH_M) + 1.0 for i in range(n)]
+             else derived_lane(scene, position[i, 0] + origin_x) for i in range(n)]
     bins = [(CONTEXT_EDGES_M[k], CONTEXT_EDGES_M[k + 1]) for k in range(len(CONTEXT_EDGES_M) - 1) if k != SELF_BIN]
     rows = []
     for i in range(n):

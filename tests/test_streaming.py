@@ -68,7 +68,7 @@ def test_streamed_predictions_equal_the_batch_path(tiny_cache, lane_free_cache, 
     changing = sorted(set(changing.tolist()) & anchors)
     frames = sorted(set(changing[:: max(1, len(changing) // 8)]) | set(sorted(anchors)[40:42]))
     by_frame = {int(f): i for i, f in enumerate(dataset.anchor_frame)}
-    predictor = Predictor(model, units="ft", seed=5)
+    predictor = Predictor(model, units="ft", seed=5, lanes=cache.lane_models[0])  # the batch path's lanes
     compared = disagreeing = 0
     for frame, frame_rows in stream_frames(rows[rows.frame_id <= frames[-1]], lanes=lanes):
         predictor.update(frame, frame_rows)

@@ -32,6 +32,9 @@ class SceneItem:
     track: np.ndarray  # (N,) int64, index of the track segment in the dataset
     recording: np.int64  # index into the dataset's recordings
     frame: np.int64  # anchor frame (10 Hz frame number of the input file)
+    lane_edges: np.ndarray | None = None  # (E,) float64, the recording's lane edges across the road, m
+    lane_numbers: np.ndarray | None = None  # (E + 1,) float64, the lane between consecutive edges (ded.data.lanes);
+    # None: the lanes of the scene's own known lane ids (collate_scenes), for scenes made by hand
 
     @property
     def num_agents(self) -> int:
@@ -61,6 +64,9 @@ class Batch:
     track: Tensor  # (B, N) int64, index of the track segment in the dataset, -1 for padding
     recording: Tensor  # (B,) int64, index into the dataset's recordings
     frame: Tensor  # (B,) int64, anchor frame (10 Hz frame number of the input file)
+    lane_edges: Tensor | None = None  # (B, E) float64 each scene's lane edges across the road, recording frame, m;
+    # +inf padding. A lane unknown in lane_id is lane_numbers[searchsorted(lane_edges, x)] (ded.data.road)
+    lane_numbers: Tensor | None = None  # (B, E + 1) float64, the last number repeated over the padding
 
     @property
     def num_scenes(self) -> int:
@@ -93,8 +99,13 @@ class Batch:
     def to(self, device: torch.device | str, non_blocking: bool = False) -> Batch:
         """A copy with every tensor on ``device`` (scene_origin stays float64); ``non_blocking`` as
         torch's (Lightning passes it when it moves a pinned batch to a GPU)."""
-        return Batch(**{f.name: getattr(self, f.name).to(device, non_blocking=non_blocking) for f in fields(self)})
+        return Batch(**{f.name: _maybe(getattr(self, f.name), lambda t: t.to(device, non_blocking=non_blocking))
+                        for f in fields(self)})
 
     def pin_memory(self) -> Batch:
         """A copy in page-locked memory (the DataLoader calls it with ``pin_memory=True``)."""
-        return Batch(**{f.name: getattr(self, f.name).pin_memory() for f in fields(self)})
+        return Batch(**{f.name: _maybe(getattr(self, f.name), lambda t: t.pin_memory()) for f in fields(self)})
+
+
+def _maybe(value: Tensor | None, apply) -> Tensor | None:
+    return None if value is None else apply(value)

@@ -18,12 +18,13 @@ import json
 import shutil
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from ded.data.inputs import expand_inputs, read_inputs
+from ded.data.lanes import LaneModel, lane_model_of, markings_in_recording_frame
 from ded.data.mat_reader import MAT_SPLIT_RULE, is_mat_file, read_cslstm_mat
 from ded.data.readers import BENCHMARK_LOCATIONS, Recording
 from ded.data.splits import SPLIT_RULES
@@ -138,6 +139,8 @@ def prepare(
     read_done = time.perf_counter()
     phase("build")
     arrays, counts = build_arrays(recordings, split_rule)
+    for summary, lanes in zip(summaries, recording_lane_models(arrays, summaries), strict=True):
+        summary["lane_model"] = lanes.to_dict()
     built = time.perf_counter()
     phase("write")
     at_ngsim_rate = all(r["frame_rate_hz"] == 10 and r["frame_step"] == 1 for r in summaries)
@@ -168,6 +171,23 @@ def prepare(
         (temporary / "meta.json").write_text(json.dumps(meta, indent=2) + "\n")
     meta["reused"] = False
     return meta
+
+
+def recording_lane_models(arrays: dict, summaries: list[dict]) -> list[LaneModel]:
+    """Each recording's lane model from its rows (``ded.data.lanes``): its lane ids, highD's markings, or the
+    density of its lateral positions. A cache written before lane models is given them this way on load."""
+    recording_of_row = np.repeat(np.asarray(arrays["track_recording"]), np.asarray(arrays["track_length"]))
+    positions, lane = arrays["positions"], arrays["lane_id"]
+    bounds = np.searchsorted(recording_of_row, np.arange(len(summaries) + 1))  # rows are sorted by recording
+    models = []
+    for i, summary in enumerate(summaries):
+        rows = slice(int(bounds[i]), int(bounds[i + 1]))
+        x = np.asarray(positions[rows, 0], np.float64)
+        if len(x) == 0:  # no rows kept, so no scene: one lane
+            models.append(LaneModel((1,), (0.0,), (0.0,), (), "none"))
+            continue
+        models.append(lane_model_of(x, np.asarray(lane[rows]), markings_in_recording_frame(summary)))
+    return models
 
 
 def _file_record(path: Path) -> dict:
@@ -218,6 +238,7 @@ class TrajectoryCache:
     root: Path
     meta: dict
     arrays: dict[str, np.ndarray]
+    _lane_models: list[LaneModel] | None = field(default=None, repr=False)
 
     @classmethod
     def open(cls, root: str | Path) -> TrajectoryCache:
@@ -264,6 +285,17 @@ class TrajectoryCache:
     def frame_steps(self) -> list[int]:
         """Each recording's kept-frame step (1: every frame)."""
         return [int(r.get("frame_step", 1)) for r in self.meta["recordings"]]
+
+    @property
+    def lane_models(self) -> list[LaneModel]:
+        """Each recording's lanes (``ded.data.lanes``): as ``prepare`` wrote them in meta, or measured from the
+        rows on first use in a cache written before lane models (its key unchanged: the same rows give the
+        same model)."""
+        if self._lane_models is None:
+            written = [r.get("lane_model") for r in self.meta["recordings"]]
+            self._lane_models = ([LaneModel.from_dict(w) for w in written] if all(written)
+                                 else recording_lane_models(self.arrays, self.meta["recordings"]))
+        return self._lane_models
 
     @property
     def tracks(self) -> TrackTable:

@@ -6,15 +6,14 @@ scenes are sorted once by (scene, lane, position along the road); an agent's lea
 distance bins are binary searches in that order, with prefix sums for counts and speeds
 (O(N log N) per scene instead of the N x N pairs; the pairwise definition is the tests' reference).
 
-Lanes. The Batch carries each agent's ``Lane_ID`` at ``f`` (-1 where the file has none). Where it is
-unknown the lane is derived from the lateral position in the recording's frame,
-``floor(x / 3.66 m) + 1`` (NGSIM's 12 ft lanes numbered from the left edge, as ``Lane_ID``), so that
-a file without lanes still gets lane-wise context. On the shared partial US-101 csv, where 69 % of
-the rows have no Lane_ID, the derived lane equals Lane_ID on 98.6 % of the rows that have one (99 %+
-on lanes 1-5, 86 % on the auxiliary lane 6; the ramps, 7 and 8, are never derived). "Lane - 1" is
-the lane of the next lower number: to the left in NGSIM's numbering (and in highD's, turned to it).
-Mirroring a scene (training augmentation) mirrors lanes with positions, so lane + 1 stays the lane
-towards larger x.
+Lanes. The Batch carries each agent's ``Lane_ID`` at ``f`` (-1 where the file has none) and each
+scene's lane model (``lane_edges``, ``lane_numbers``: its recording's lanes, ``ded.data.lanes``, measured
+from the recording itself: its lane ids' lateral centres, highD's lane markings, or the troughs of the
+density of its lateral positions). Where Lane_ID is unknown the lane is the model's lane at the agent's
+lateral position, so that a file without lanes still gets lane-wise context, whatever its lateral
+origin or lane width (no constant of NGSIM's road is assumed). "Lane - 1" is the lane of the next
+lower number: to the left in NGSIM's numbering (and in highD's, turned to it). Mirroring a scene
+(training augmentation) mirrors lanes with positions, so lane + 1 stays the lane towards larger x.
 
 Speeds are last-step velocities, ``v = (p(f) - p(f - 0.2 s)) / 0.2 s`` (the CV rule); an agent with a
 single history point has none and counts in densities and gaps but not in mean speeds.
@@ -47,7 +46,7 @@ import torch
 from torch import Tensor
 
 from ded.data.batch import Batch
-from ded.units import HISTORY_POINTS, LANE_WIDTH_M, STEP_DT_S
+from ded.units import HISTORY_POINTS, STEP_DT_S
 
 # edges along the road, (low, high]; the bin (-BEHIND_GAP_M, 0] that holds the agent itself is skipped
 BEHIND_GAP_M = 1e-3
@@ -89,11 +88,15 @@ def step_velocity(history: Tensor, valid: Tensor, index: int) -> Tensor:
 
 
 def agent_lanes(batch: Batch, position: Tensor | None = None) -> Tensor:
-    """(B, N) float: Lane_ID where known, else the lane derived from the lateral position (module
-    docstring): ``position`` (B, N, 2) relative to the scene origin, default the anchor's."""
+    """(B, N) float: Lane_ID where known, else the scene's lane model's lane at the lateral position
+    (module docstring): ``position`` (B, N, 2) relative to the scene origin, default the anchor's."""
+    if batch.lane_edges is None or batch.lane_numbers is None:
+        raise ValueError("a Batch without a lane model: build batches with ded.data.scenes.collate_scenes")
     position = batch.position if position is None else position
     x_m = position[..., 0].double() + batch.scene_origin[:, None, 0]  # (B, N) recording frame, m
-    derived = torch.floor(x_m / LANE_WIDTH_M) + 1.0
+    edges = batch.lane_edges.to(x_m)  # (B, E)
+    index = torch.searchsorted(edges.contiguous(), x_m.contiguous(), right=True)  # (B, N) in 0 .. E
+    derived = batch.lane_numbers.to(x_m).gather(1, index)
     return torch.where(batch.lane_id >= 0, batch.lane_id.double(), derived).to(batch.position.dtype)
 
 
@@ -221,5 +224,5 @@ def _context_at(batch: Batch, index: int) -> Tensor:
     return torch.where(present[..., None], context, 0.0).float()
 
 
-__all__ = ["LANE_WIDTH_M", "LAST_SECOND_S", "ROAD_CONTEXT_DIM", "ROAD_CONTEXT_NAMES", "LaneOrder", "agent_lanes",
+__all__ = ["LAST_SECOND_S", "ROAD_CONTEXT_DIM", "ROAD_CONTEXT_NAMES", "LaneOrder", "agent_lanes",
            "check_road_context_switches", "road_context", "road_context_dim", "step_velocity"]

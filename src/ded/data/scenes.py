@@ -10,6 +10,7 @@ from torch.utils.data import DataLoader, Dataset
 
 from ded.data.batch import PARTITION_CODES, Batch, SceneItem
 from ded.data.cache import TrajectoryCache
+from ded.data.lanes import LaneModel, from_density, from_lane_ids
 from ded.errors import DedError
 from ded.units import FRAME_RATE_HZ, FUTURE_POINTS, HISTORY_POINTS, frames_per_step
 
@@ -75,6 +76,7 @@ class SceneDataset(Dataset):
         tracks = cache.tracks
         self.frame_step = tracks.step  # (N_rec,) frames between a track's rows
         self.offsets = [np.concatenate(window_offsets(int(rate))) for rate in tracks.rate]  # per recording (41,)
+        self.lane_models = cache.lane_models  # per recording (ded.data.lanes)
         self.anchor_recording, self.anchor_frame = cache.tracks.anchors(
             partition_codes(partition), stride, require_future=require_future
         )
@@ -99,18 +101,20 @@ class SceneDataset(Dataset):
         anchor_rows = self.row_start[tracks] + (frame - first) // step
         return build_scene(points, valid, lane_id=np.asarray(self.lane[anchor_rows]),
                            partition=self.track_partition[tracks], vehicle_id=self.vehicle[tracks], track=tracks,
-                           recording=recording, frame=frame)
+                           recording=recording, frame=frame, lane_model=self.lane_models[recording])
 
 
 def build_scene(points: np.ndarray, valid: np.ndarray, lane_id: np.ndarray, partition: np.ndarray,
-                vehicle_id: np.ndarray, track: np.ndarray, recording: int, frame: int) -> SceneItem:
+                vehicle_id: np.ndarray, track: np.ndarray, recording: int, frame: int,
+                lane_model: LaneModel | None) -> SceneItem:
     """The one scene builder of every path (the cache's ``SceneDataset``, the streaming ``Predictor``).
 
     ``points`` (N, 41, 2) float32 m in the recording's frame at the 16 history and 25 future points of
     ``frame`` (the anchor is point 15), ``valid`` (N, 41) bool; ``lane_id`` (N,) each agent's lane at the
-    anchor (-1 unknown: ``ded.data.road`` derives it from the position, the same way on every path);
-    ``partition`` (N,) codes (-1 none); ``vehicle_id`` and ``track`` (N,).
+    anchor (-1 unknown: ``ded.data.road`` derives it from the position with ``lane_model``, the recording's
+    lanes, the same way on every path); ``partition`` (N,) codes (-1 none); ``vehicle_id`` and ``track`` (N,).
     """
+    edges, numbers = lane_model.arrays() if lane_model is not None else (None, None)
     n_history = HISTORY_POINTS
     anchor = points[:, n_history - 1]  # (N, 2) position at f, m
     relative = np.where(valid[..., None], points - anchor[:, None], 0.0).astype(np.float32)
@@ -127,7 +131,21 @@ def build_scene(points: np.ndarray, valid: np.ndarray, lane_id: np.ndarray, part
         track=np.asarray(track).astype(np.int64),
         recording=np.int64(recording),
         frame=np.int64(frame),
+        lane_edges=edges,
+        lane_numbers=numbers,
     )
+
+
+def scene_lanes(scene: SceneItem) -> tuple[np.ndarray, np.ndarray]:
+    """A scene's lane model as (edges (E,), numbers (E + 1,)): its recording's, or for a scene made by hand
+    without one, the lanes of its agents' known lane ids (their lateral positions' density where none is known)."""
+    if scene.lane_edges is not None:
+        return scene.lane_edges, scene.lane_numbers
+    x = scene.anchor_position[:, 0]
+    model = from_lane_ids(x, scene.lane_id, min_rows=1) if len(x) else None
+    if model is None:
+        model = from_density(x) if len(x) else LaneModel((1,), (0.0,), (3.5,), (), "density")
+    return model.arrays()
 
 
 def collate_scenes(scenes: Sequence[SceneItem]) -> Batch:
@@ -150,6 +168,13 @@ def collate_scenes(scenes: Sequence[SceneItem]) -> Batch:
     count = agent_valid.sum(axis=1, keepdims=True)  # (B, 1)
     origin = (anchor * agent_valid[..., None]).sum(axis=1) / count  # (B, 2) mean agent position
     position = np.where(agent_valid[..., None], anchor - origin[:, None], 0.0)
+    lanes = [scene_lanes(scene) for scene in scenes]
+    e_max = max(len(edges) for edges, _ in lanes)
+    lane_edges = np.full((b, e_max), np.inf)  # (B, E) m, +inf padding
+    lane_numbers = np.zeros((b, e_max + 1))  # (B, E + 1)
+    for i, (edges, numbers) in enumerate(lanes):
+        lane_edges[i, : len(edges)] = edges
+        lane_numbers[i] = np.concatenate([numbers, np.full(e_max + 1 - len(numbers), numbers[-1])])
     return Batch(
         history=torch.from_numpy(padded("history", 0.0, np.float32)),
         history_valid=torch.from_numpy(padded("history_valid", False, bool)),
@@ -165,6 +190,8 @@ def collate_scenes(scenes: Sequence[SceneItem]) -> Batch:
         track=torch.from_numpy(padded("track", -1, np.int64)),
         recording=torch.tensor([int(s.recording) for s in scenes], dtype=torch.int64),
         frame=torch.tensor([int(s.frame) for s in scenes], dtype=torch.int64),
+        lane_edges=torch.from_numpy(lane_edges),
+        lane_numbers=torch.from_numpy(lane_numbers),
     )
 
 

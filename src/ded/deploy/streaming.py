@@ -12,7 +12,12 @@ modes with probabilities in the caller's frame and units, 0.2 .. 5 s ahead.
   ``thinned``), and the protocol's windows are taken at that rate. Where the caller gives a frame's
   ``time_s``, frames whose spacing disagrees with the stated rate are refused with a message.
 - Lanes: a row's lane is used as the batch path uses a file's ``Lane_ID``; a row without one gets the
-  lane the batch path derives for a file without ``Lane_ID`` (``ded.data.road``).
+  lane of the road's lane model (``ded.data.lanes``), as the batch path derives it for a file without
+  ``Lane_ID``. Give the model with ``lanes=``: a cache's (``cache.lane_models[i]``, what the batch path
+  uses for that recording), one from highD's markings (``ded.data.lanes.from_markings``), or one of
+  your road's; without it the Predictor estimates one from its own first minute of rows (the rows'
+  lane ids where they carry them, else the density of their lateral positions: ``lane_model_of``),
+  re-estimated at each prediction during that minute and fixed after it (``lane_model``).
 - Checks (``ded.deploy.stream_inputs``): frame numbers whole, 0 .. 2^31 - 1; vehicle ids whole;
   positions finite and within +-8192 m (kept to 1 mm as float32), else a ``DedError`` naming the
   frame and vehicle. A vehicle whose position jumps further than it can move in the frames since it
@@ -44,6 +49,7 @@ from pathlib import Path
 import numpy as np
 
 from ded.data.batch import SceneItem
+from ded.data.lanes import LaneModel, lane_model_of
 from ded.data.scenes import build_scene, collate_scenes, window_offsets
 from ded.data.tracks import SUSPECT_SPEED_M_S
 from ded.deploy.stream_inputs import (
@@ -97,10 +103,15 @@ class Predictor:
         recording: the recording index in the noise keys (0, as for a file predicted alone).
         seed: the sampling noise's seed (as ``ded predict --seed``).
         forget_after_frames: a vehicle absent this many frames in a row is forgotten (None: 1 s of frames).
+        lanes: the road's lane model (metres, whatever ``units``; the feed's lateral axis) (None: estimated from the first minute of rows).
     """
 
+    LANE_ESTIMATE_S = 60.0  # without ``lanes``, the lane model comes from this first stretch of the feed
+
     def __init__(self, model: TrajectoryModel, units: str = "ft", frame_rate_hz: int = 10, recording: int = 0,
-                 seed: int = 0, forget_after_frames: int | None = None) -> None:
+                 seed: int = 0, forget_after_frames: int | None = None, lanes: LaneModel | None = None) -> None:
+        if lanes is not None and not isinstance(lanes, LaneModel):
+            raise DedError(f"lanes must be a ded.data.lanes.LaneModel (or None), got {type(lanes).__name__}.")
         self.scale = check_units(units)
         self.frame_rate_hz = check_rate(frame_rate_hz)
         forget = self.frame_rate_hz if forget_after_frames is None else forget_after_frames
@@ -116,6 +127,10 @@ class Predictor:
         self.history_offsets = history_offsets  # (16,) frames before the anchor, at the feed's rate
         self.history_span = int(-history_offsets[0])  # 30 frames at 10 Hz, 75 at 25 Hz
         self.max_step_m = SUSPECT_SPEED_M_S / self.frame_rate_hz  # a vehicle moves at most this far per frame
+        self._lanes = lanes
+        self._lane_rows: list[tuple[np.ndarray, np.ndarray]] = []  # the first minute's (x m, lane) when estimating
+        self._lane_first: int | None = None
+        self._estimate: LaneModel | None = None
         self.latest: int | None = None
         self._received: tuple[int, float | None] | None = None  # the last frame received (kept or thinned), its time
         self._tracks: dict[int, deque] = {}  # vehicle -> deque of (frame, x_m float32, y_m float32, lane)
@@ -162,6 +177,7 @@ class Predictor:
             self.counts["missing_frames"] += (frame - self.latest) // self.step - 1
         self.latest = frame
         self.counts["frames"] += 1
+        self._keep_for_lanes(frame, points, lanes)
         for vehicle, (x, y), lane in zip(ids.tolist(), points, lanes.tolist(), strict=True):
             track = self._tracks.get(vehicle)
             if track is None:
@@ -184,6 +200,28 @@ class Predictor:
         if self.counts["frames"] % 600 == 0:
             release_memory()  # every 600 kept frames: resident memory stays bounded however long the feed
         return True
+
+    def _keep_for_lanes(self, frame: int, points: np.ndarray, lanes: np.ndarray) -> None:
+        """The first minute's lateral positions and lanes, kept to estimate the lane model where none was given."""
+        if self._lanes is not None:
+            return
+        self._lane_first = frame if self._lane_first is None else self._lane_first
+        if frame - self._lane_first < self.LANE_ESTIMATE_S * self.frame_rate_hz and len(points):
+            self._lane_rows.append((points[:, 0].astype(np.float64), lanes))
+            self._estimate = None
+
+    @property
+    def lane_model(self) -> LaneModel | None:
+        """The lanes rows without a lane are given: ``lanes`` as given, else the first minute's estimate
+        (None before any row)."""
+        if self._lanes is not None:
+            return self._lanes
+        if not self._lane_rows:
+            return None
+        if self._estimate is None:
+            x = np.concatenate([x for x, _ in self._lane_rows])
+            self._estimate = lane_model_of(x, np.concatenate([lane for _, lane in self._lane_rows]))
+        return self._estimate
 
     # ------------------------------------------------------------------ output
     @property
@@ -209,7 +247,7 @@ class Predictor:
                     points[i, j] = p[:2]
                     valid[i, j] = True
         return build_scene(points, valid, lane_id=lanes, partition=np.full(n, -1), vehicle_id=np.asarray(ids, np.int64),
-                           track=np.arange(n), recording=self.recording, frame=frame)
+                           track=np.arange(n), recording=self.recording, frame=frame, lane_model=self.lane_model)
 
     def predict(self) -> StreamPrediction:
         """K modes for every agent on the road in the latest frame (module docstring)."""

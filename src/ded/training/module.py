@@ -10,7 +10,6 @@ import lightning as L
 import torch
 
 from ded.data.batch import Batch
-from ded.data.road import LANE_WIDTH_M
 from ded.errors import DedError
 from ded.evaluation.metrics import TrajectoryMetrics
 from ded.models.base import TrajectoryModel
@@ -27,8 +26,9 @@ def mirror_lateral(batch: Batch) -> Batch:
     lane difference inside a scene changes sign, the ids stay within the lanes of the scene (so they
     remain valid, non-negative ids), and mirroring twice gives the scene back. Unknown lanes (-1, and
     padding) stay unknown; where they are, CS-LSTM falls back to columns by lateral offset, which the
-    flipped x already mirrors. The scene's origin is reflected about the same axis as its known lanes
-    (below), so that lanes derived from positions agree with the mirrored known ones.
+    flipped x already mirrors. The scene's lane model (``lane_edges``, ``lane_numbers``) is mirrored with
+    the positions (edges x -> -x, read right to left, numbers reflected as the known lanes), so that lanes
+    derived from positions are the reflection of the derived lanes before, as the known ones are.
     """
     flip = torch.tensor([-1.0, 1.0], dtype=batch.history.dtype, device=batch.history.device)
     lane = batch.lane_id  # (B, N), -1 unknown
@@ -37,16 +37,29 @@ def mirror_lateral(batch: Batch) -> Batch:
     lane_min = torch.where(known, lane, torch.full_like(lane, big)).amin(dim=1, keepdim=True)  # (B, 1)
     lane_max = torch.where(known, lane, torch.full_like(lane, -1)).amax(dim=1, keepdim=True)  # (B, 1)
     mirrored_lane = torch.where(known, lane_min + lane_max - lane, lane)  # (B, N); a scene without known lanes keeps -1
-    # the mirror's axis: x = (L_min + L_max - 1) w / 2 in the recording's frame (w the 12 ft lane), so that a
-    # lane derived from the lateral position, floor(x / w) + 1 (ded.data.road), is reflected as the known lanes
-    # are; a scene without known lanes is mirrored about x = 0
-    axis_m = torch.where(known.any(dim=1), (lane_min + lane_max - 1).squeeze(1).double() * LANE_WIDTH_M / 2, 0.0)
-    origin = batch.scene_origin * flip.double()
-    origin[:, 0] = origin[:, 0] + 2 * axis_m
+    edges, numbers = _mirrored_lane_model(batch.lane_edges, batch.lane_numbers, known, lane_min + lane_max)
     return replace(
         batch, history=batch.history * flip, future=batch.future * flip, position=batch.position * flip,
-        scene_origin=origin, lane_id=mirrored_lane,
+        scene_origin=batch.scene_origin * flip.double(), lane_id=mirrored_lane,
+        lane_edges=edges, lane_numbers=numbers,
     )
+
+
+def _mirrored_lane_model(edges, numbers, known, known_range):
+    """A scene's lane model seen in the mirror x -> -x: edges (B, E) negated and read right to left, numbers
+    (B, E + 1) reflected as the known lanes (``known_range`` (B, 1) = L_min + L_max; a scene without a known
+    lane about its model's own first and last numbers). None (a batch made by hand) stays None."""
+    if edges is None or numbers is None:
+        return edges, numbers
+    count = torch.isfinite(edges).sum(dim=1, keepdim=True)  # (B, 1) real edges
+    slots = torch.arange(edges.shape[1] + 1, device=edges.device)[None, :]  # (1, E + 1)
+    read = (count - slots).clamp(min=0)  # slot k of the mirror reads slot count - k (the padding the last lane)
+    reflect = torch.where(known.any(dim=1, keepdim=True), known_range.double(),
+                          numbers[:, :1] + numbers.gather(1, count))  # (B, 1)
+    mirrored_numbers = reflect - numbers.gather(1, read)
+    mirrored_edges = torch.where(slots[:, :-1] < count, -edges.gather(1, (count - 1 - slots[:, :-1]).clamp(min=0)),
+                                 torch.full_like(edges, float("inf")))
+    return mirrored_edges, mirrored_numbers
 
 
 class NonFiniteLoss(DedError):
