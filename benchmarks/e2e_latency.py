@@ -250,13 +250,11 @@ def sampler_label(model: TrajectoryModel, sampler: Sampler) -> str:
 
 def preset_model(name: str) -> TrajectoryModel:
     """The registry entry ``name`` at its CPU preset, weights freshly initialised (seeded)."""
-    from omegaconf import OmegaConf
-
-    from ded.config import load_config, resolve_config_path
+    from ded.config import load_config, load_preset
     from ded.models.registry import architecture, build
 
     arch = architecture(name)
-    block = OmegaConf.to_container(OmegaConf.load(resolve_config_path(arch.preset)))["model"]
+    block = load_preset(arch.preset)["model"]
     torch.manual_seed(SEED)
     return build(name, load_config(arch.config, block)).eval()
 

@@ -2,7 +2,17 @@
 
 Usage:
   python benchmarks/ship_model.py --checkpoint BENCH/checkpoints/ded.pt --real CACHE --sim CACHE \
-      --made-by "the command that trained it" [--pretrained-on SIMCACHE] [--name ded-ahead-us101] [--note TEXT]
+      --made-by "the command that trained it" --preset NAME [--pretrained-on SIMCACHE --pretrain-steps N] \
+      [--name ded-ahead-us101] [--note TEXT]
+  python benchmarks/ship_model.py --remake ded-ahead-us101      # the commands that re-make it from its card
+  python benchmarks/ship_model.py --refresh-card NAME --preset P [--pretrain-steps N]  # recipe only, no scores
+
+The recipe: the card records the exact run config of the checkpoint (``config``: typed, every default
+filled in), the committed preset that resolves to that same config (``preset``, in ``ded/configs``;
+refused when it does not), and the steps (``recipe``: pretraining on the listed simulated recordings
+with the sim train block, then fine-tuning on the real files with the real one), so that ``--remake``
+prints the commands that make the model again (the same code at ``trained_at_commit`` gives the same
+weights on the same machine; another machine's float rounding may not).
 
 The card (``src/ded/weights/NAME.json``) holds the checkpoint's training record (commit, data, steps,
 the kept step), the simulated recordings it was pretrained on (``pretraining``: scenario, version,
@@ -31,14 +41,16 @@ from pathlib import Path
 
 import numpy as np
 
+from ded.config import load_config, to_dict
 from ded.data.cache import TrajectoryCache
 from ded.data.seeds import EVALUATION_SEED_START, is_evaluation_seed, parse_simulated_name
 from ded.evaluation.evaluate import evaluate
 from ded.evaluation.untrained import build_untrained
 from ded.io import atomic_path
 from ded.models.checkpoint import load_checkpoint, load_model, save_checkpoint
-from ded.models.shipped import SHIPPED_NAME, path_like_strings
+from ded.models.shipped import SHIPPED_NAME, path_like_strings, shipped_card, shipped_checkpoint
 from ded.provenance import provenance
+from ded.training.config import resolve_run_config, run_config_schema
 from ded.units import FRAME_RATE_HZ
 
 MAX_BYTES = 5 * 1024 * 1024
@@ -132,17 +144,104 @@ def portable_checkpoint(source: Path, target: Path) -> dict:
     return load_checkpoint(target)
 
 
+def exact_config(architecture: str, config: dict) -> dict:
+    """A checkpoint's run config typed and complete (every default a newer schema added filled in)."""
+    return to_dict(load_config(run_config_schema(architecture), [config]))
+
+
+def recipe_record(architecture: str, config: dict, preset: str, pretrain_steps: int | None,
+                  pretraining: dict | None, trained: dict | None) -> dict:
+    """The card's ``config``, ``preset`` and ``recipe``; refuses a preset that does not resolve to the
+    checkpoint's exact config (naming the fields that differ)."""
+    exact = exact_config(architecture, config)
+    named = to_dict(resolve_run_config(architecture, preset=preset, train_block="real"))
+    differ = [f"{section}.{key}: checkpoint {exact[section][key]!r}, preset {named[section].get(key)!r}"
+              for section in exact for key in exact[section] if exact[section][key] != named[section].get(key)]
+    if differ:
+        raise SystemExit(f"--preset {preset} does not resolve to the checkpoint's config: {'; '.join(differ[:5])}")
+    seed = exact["train"]["seed"]
+    steps = {"finetune": {"data": [f["name"] for f in (trained or {}).get("data_files") or []],
+                          "train_block": "real", "init_from": "pretrain" if pretraining else None,
+                          "max_steps": exact["train"]["max_steps"], "seed": seed}}
+    if pretraining:
+        if pretrain_steps is None:
+            raise SystemExit("--pretrain-steps: the pretraining's optimiser steps are part of the recipe")
+        steps = {"pretrain": {"data": "pretraining", "train_block": "sim", "max_steps": pretrain_steps, "seed": seed},
+                 **steps}
+    return {"config": exact, "preset": preset, "recipe": steps}
+
+
+def remake_commands(name: str, card: dict) -> list[str]:
+    """The commands that re-make the shipped model ``name`` from its card (paths as placeholders)."""
+    recipe, preset, arch = card.get("recipe"), card.get("preset"), card["architecture"]
+    if not recipe or not preset:
+        raise SystemExit(f"{name}: its card has no recipe; ship it with --preset (or --refresh-card)")
+    commands = [f"# trained at commit {card['trained_at_commit']}; with this commit's code (its preset {preset}) the "
+                "weights and scores may differ where the code changed since (docs/streaming.md, 'Lanes')"]
+    init = ""
+    if "pretrain" in recipe:
+        runs = card["pretraining"]["recordings"]
+        scenarios = sorted({(r["scenario"], r["demand"], r["minutes"]) for r in runs})
+        for scenario, demand, minutes in scenarios:
+            seeds = sorted({r["seed"] for r in runs if (r["scenario"], r["demand"], r["minutes"]) == (scenario, demand, minutes)})
+            count = max(r["recording"] for r in runs) + 1
+            commands.append(f"ded simulate --out SIM --scenario {scenario} --recordings {count} --minutes {minutes:g} "
+                            f"--seed {','.join(map(str, seeds))} --demand {demand:g}")
+        commands.append("ded prepare SIM --out SIMCACHE  # check the sha256 of each recording against the card")
+        step = recipe["pretrain"]
+        commands.append(f"ded train --data SIMCACHE --model {arch} --config {preset} --train-block sim "
+                        f"--max-steps {step['max_steps']} --set train.seed={step['seed']} --out PRETRAIN")
+        init = " --init-from PRETRAIN/best.pt"
+    files = " ".join(recipe["finetune"]["data"]) or "FILES"
+    commands += [f"ded prepare {files} --out CACHE  # the files named on the card (check their sha256)",
+                 f"ded train --data CACHE --model {arch} --config {preset}{init} --out RUN",
+                 f"python benchmarks/ship_model.py --checkpoint RUN/best.pt --real CACHE --sim SIMTEST "
+                 f"{'--pretrained-on SIMCACHE ' if init else ''}--preset {preset} "
+                 f"{'--pretrain-steps ' + str(recipe['pretrain']['max_steps']) + ' ' if init else ''}--name {name} "
+                 "--made-by '...'"]
+    return commands
+
+
+def refresh_card(name: str, preset: str, pretrain_steps: int | None) -> dict:
+    """The shipped card ``name`` with its recipe (config, preset, steps) written from its checkpoint; nothing
+    retrained or rescored."""
+    card = shipped_card(name)
+    payload = load_checkpoint(shipped_checkpoint(name))
+    card.update(recipe_record(payload["architecture"], payload["config"], preset, pretrain_steps, card.get("pretraining"),
+                              card.get("trained")))
+    with atomic_path(WEIGHTS / f"{name}.json") as temporary:
+        temporary.write_text(json.dumps(card, indent=2) + "\n")
+    return card
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--checkpoint", required=True, type=Path)
-    parser.add_argument("--real", required=True, type=Path, help="the real cache it was trained on")
-    parser.add_argument("--sim", required=True, type=Path, help="a simulated cache (its test partition is scored)")
+    parser.add_argument("--remake", metavar="NAME", help="print the commands that re-make a shipped model from its card")
+    parser.add_argument("--refresh-card", metavar="NAME", help="write a shipped card's recipe from its checkpoint")
+    parser.add_argument("--preset", help="the committed preset that resolves to the checkpoint's config")
+    parser.add_argument("--pretrain-steps", type=int, help="the pretraining's optimiser steps (with --pretrained-on)")
+    parser.add_argument("--checkpoint", type=Path)
+    parser.add_argument("--real", type=Path, help="the real cache it was trained on")
+    parser.add_argument("--sim", type=Path, help="a simulated cache (its test partition is scored)")
     parser.add_argument("--pretrained-on", type=Path, metavar="SIMCACHE",
                         help="the simulated cache it was pretrained on (its recordings are listed in the card)")
-    parser.add_argument("--made-by", required=True, help="the command that trained it (data as CACHE, SIMCACHE: no paths)")
+    parser.add_argument("--made-by", help="the command that trained it (data as CACHE, SIMCACHE: no paths)")
     parser.add_argument("--name", default=SHIPPED_NAME, help=f"the weights file name (default {SHIPPED_NAME})")
     parser.add_argument("--note", default="")
     args = parser.parse_args()
+    if args.remake:
+        print("\n".join(remake_commands(args.remake, shipped_card(args.remake))))
+        return
+    if args.refresh_card:
+        if not args.preset:
+            parser.error("--refresh-card needs --preset")
+        refresh_card(args.refresh_card, args.preset, args.pretrain_steps)
+        print(f"{args.refresh_card}: its card records config, preset {args.preset} and recipe")
+        return
+    missing = [flag for flag, value in (("--checkpoint", args.checkpoint), ("--real", args.real), ("--sim", args.sim),
+                                        ("--made-by", args.made_by), ("--preset", args.preset)) if value is None]
+    if missing:
+        parser.error(f"shipping a model needs {', '.join(missing)}")
     if args.checkpoint.stat().st_size > MAX_BYTES:
         raise SystemExit(f"{args.checkpoint}: {args.checkpoint.stat().st_size:,} bytes; the shipped model is at most 5 MB")
     model, _ = load_model(args.checkpoint)
@@ -150,6 +249,7 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as folder:
         written = Path(folder) / f"{args.name}.pt"
         payload = portable_checkpoint(args.checkpoint, written)
+        pretraining = pretraining_record(TrajectoryCache.open(args.pretrained_on)) if args.pretrained_on else None
         card = {
             "name": args.name,
             "architecture": payload["architecture"],
@@ -159,8 +259,10 @@ def main() -> None:
             "trained_at_commit": payload.get("git_commit"),
             "trained_on": TRAINED_ON,
             "trained": payload.get("train"),
-            "pretraining": pretraining_record(TrajectoryCache.open(args.pretrained_on)) if args.pretrained_on else None,
+            "pretraining": pretraining,
             "model_details": model.describe(),
+            **recipe_record(payload["architecture"], payload["config"], args.preset, args.pretrain_steps,
+                            pretraining, payload.get("train")),
             "note": args.note,
             "scores": {
                 "real_val": _scores(model, real, "val", 1),

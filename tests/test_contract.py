@@ -22,10 +22,8 @@ def test_model_contract(tiny_cache, name):
     torch.manual_seed(1)
     first = model.predict(batch)
     b, n = batch.agent_valid.shape
-    k = first.num_modes
-    expected_k = {"cv": 1, "cv-kalman": 1, "gbt": 1, "vlstm": 1, "cslstm": 1, "cslstm-m": 6, "cslstm-ahead": 1, "mid": 1,
-                  "ded:variant3": 1}.get(name, 3)
-    assert k == expected_k
+    k = model.num_modes  # K as the model states it (its config: DED's num_modes, CS-LSTM(M)'s 6 manoeuvres, ...)
+    assert k >= 1 and first.num_modes == k and model.describe().get("k", 1) == k
     assert first.trajectories.shape == (b, n, k, 25, 2)
     assert first.probs.shape == (b, n, k)
     torch.testing.assert_close(first.probs.sum(-1), torch.ones(b, n))

@@ -206,3 +206,51 @@ def test_the_default_is_the_road_context_model_and_onnx_export_takes_the_other(t
         export_onnx(default, tmp_path / "refused.onnx")
     assert main(["export-model", "--out", str(tmp_path / "ded.onnx")]) == 0
     assert (tmp_path / "ded.onnx").is_file()
+
+
+@pytest.mark.parametrize("name", SHIPPED_NAMES)
+def test_the_card_records_the_exact_config_and_a_committed_preset_equal_to_it(name):
+    """The card's ``config`` is the checkpoint's run config, complete; its ``preset`` (committed in ded/configs)
+    resolves to that same config; ``ship_model.py --remake`` re-makes it with that preset and the card's steps."""
+    from ded.config import load_config, to_dict
+    from ded.training.config import resolve_run_config, run_config_schema
+
+    payload = load_checkpoint(shipped_checkpoint(name))
+    card = shipped_card(name)
+    exact = to_dict(load_config(run_config_schema(payload["architecture"]), [payload["config"]]))
+    assert card["config"] == exact
+    assert to_dict(resolve_run_config(payload["architecture"], preset=card["preset"], train_block="real")) == exact
+    assert card["preset"] == name and card["recipe"]["finetune"]["max_steps"] == exact["train"]["max_steps"]
+    commands = ship_model().remake_commands(name, card)
+    assert sum(f"--config {name}" in c for c in commands) == 2  # pretraining and fine-tuning, with the recipe's preset
+    assert any(f"--max-steps {card['recipe']['pretrain']['max_steps']}" in c for c in commands)
+    assert any(c.startswith("ded prepare us101-0750am-0805am-partial.csv") for c in commands)
+
+
+def test_a_preset_that_is_not_the_checkpoints_config_is_refused():
+    payload = load_checkpoint(shipped_checkpoint(SHIPPED_NAME))
+    with pytest.raises(SystemExit, match="road_context_last_second: checkpoint False, preset True"):
+        ship_model().recipe_record(payload["architecture"], payload["config"], "ded-ahead-cpu", 3000, None, None)
+
+
+def test_the_ahead_presets_inherit_from_their_parents():
+    """The -ahead presets are their parents with the context on: nothing copied that could drift."""
+    from ded.config import load_preset, resolve_config_path
+
+    for child, parent in (("ded-ahead-cpu", "ded-cpu"), ("cslstm-ahead-cpu", "cslstm-cpu")):
+        assert f"inherits: {parent}" in resolve_config_path(child).read_text()
+        merged, base = load_preset(child)["model"], load_preset(parent)["model"]
+        assert {k: v for k, v in merged.items() if not k.startswith("road_context")} == base
+        assert merged["road_context"] is True
+
+
+def test_a_preset_that_inherits_in_a_circle_is_a_clear_error(tmp_path):
+    from ded.config import load_preset
+    from ded.errors import DedError
+
+    (tmp_path / "a.yaml").write_text(f"inherits: {tmp_path / 'b.yaml'}\nmodel: {{num_modes: 3}}\n")
+    (tmp_path / "b.yaml").write_text(f"inherits: {tmp_path / 'a.yaml'}\n")
+    with pytest.raises(DedError, match="inherits from itself"):
+        load_preset(tmp_path / "a.yaml")
+    (tmp_path / "c.yaml").write_text("inherits: ded-cpu\nmodel: {num_modes: 3}\n")
+    assert load_preset(tmp_path / "c.yaml")["model"]["num_modes"] == 3

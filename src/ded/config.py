@@ -27,6 +27,30 @@ def resolve_config_path(name_or_path: str | Path) -> Path:
     raise DedError(f"{name_or_path}: no such config file or preset (presets: {', '.join(shipped)}).")
 
 
+INHERITS = "inherits"  # a preset's key naming the preset it extends (its own keys merged over the parent's)
+
+
+def load_preset(name_or_path: str | Path, _seen: tuple[Path, ...] = ()) -> dict:
+    """A preset (or YAML file) as plain dicts, with ``inherits: PARENT`` resolved: the parent's keys (itself
+    resolved the same way), then this file's merged over them. A cycle is an error naming the files."""
+    path = resolve_config_path(name_or_path)
+    if path in _seen:
+        raise DedError(f"{path}: inherits from itself ({' -> '.join(str(p.name) for p in (*_seen, path))}).")
+    try:
+        own = OmegaConf.to_container(OmegaConf.load(path)) or {}
+    except OmegaConfBaseException as error:
+        raise DedError(f"{path}: {str(error).splitlines()[0]}") from None
+    if not isinstance(own, dict):
+        raise DedError(f"{path}: a preset is a mapping of sections, got {type(own).__name__}.")
+    parent = own.pop(INHERITS, None)
+    if parent is None:
+        return own
+    if not isinstance(parent, str):
+        raise DedError(f"{path}: {INHERITS} must name one preset, got {parent!r}.")
+    merged = OmegaConf.merge(OmegaConf.create(load_preset(parent, (*_seen, path))), OmegaConf.create(own))
+    return OmegaConf.to_container(merged)
+
+
 Source = str | Path | dict
 
 
@@ -44,7 +68,7 @@ def load_config(schema: type[T], source: Source | list[Source] | None = None,
                 loaded, origin = OmegaConf.create(item), "the config"
             else:
                 path = resolve_config_path(item)
-                loaded, origin = OmegaConf.load(path), str(path)
+                loaded, origin = OmegaConf.create(load_preset(path)), str(path)
             base = OmegaConf.merge(base, loaded)
         if overrides:
             origin = "the overrides"

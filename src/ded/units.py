@@ -7,7 +7,7 @@ NGSIM's, used where the rate is NGSIM's by definition (the simulator, the stream
 """
 
 FEET_TO_METRES = 0.3048  # NGSIM files are in feet; everything inside ded is in metres
-LANE_WIDTH_M = 12 * FEET_TO_METRES  # NGSIM's nominal 12 ft lane, where a lane comes from a lateral position
+LANE_WIDTH_M = 12 * FEET_TO_METRES  # NGSIM's nominal 12 ft lane (simulated roads, writers); derived lanes use ded.data.lanes
 FRAME_RATE_HZ = 10  # NGSIM frames
 FRAME_DT_S = 1.0 / FRAME_RATE_HZ
 PROTOCOL_RATE_HZ = 5  # the model points' rate

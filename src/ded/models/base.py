@@ -132,6 +132,11 @@ class TrajectoryModel(nn.Module):
         return {}
 
     @property
+    def num_modes(self) -> int:
+        """K, the modes of every prediction: ``describe()["k"]`` (1 for a model that says nothing, as CV)."""
+        return int(self.describe().get("k", 1))
+
+    @property
     def steps(self) -> int:
         """Optimiser steps these weights have had."""
         return int(self.trained_steps)

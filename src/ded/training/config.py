@@ -22,7 +22,7 @@ from typing import Any
 
 from omegaconf import OmegaConf
 
-from ded.config import PACKAGE_CONFIGS, load_config, resolve_config_path
+from ded.config import PACKAGE_CONFIGS, load_config, load_preset
 from ded.data.seeds import is_simulated
 from ded.errors import DedError
 from ded.models.registry import architecture
@@ -182,8 +182,7 @@ def resolve_run_config(
     sources: list[dict | str] = []
     preset_config: dict = {}
     if preset is not None or base is None:
-        path = resolve_config_path(preset or architecture(architecture_name).preset)
-        preset_config = OmegaConf.to_container(OmegaConf.load(path)) or {}
+        preset_config = load_preset(preset or architecture(architecture_name).preset)  # ``inherits`` resolved
         named_block = preset_config.pop("train_block", None)
         train_block = train_block or named_block
     if base is None or "train" not in base:
