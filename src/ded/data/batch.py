@@ -35,6 +35,8 @@ class SceneItem:
     lane_edges: np.ndarray | None = None  # (E,) float64, the recording's lane edges across the road, m
     lane_numbers: np.ndarray | None = None  # (E + 1,) float64, the lane between consecutive edges (ded.data.lanes);
     # None: the lanes of the scene's own known lane ids (collate_scenes), for scenes made by hand
+    time_key: np.int64 | None = None  # the anchor's time in 0.1 s of the recording's clock (frame x 10 / rate):
+    # the sampling noise's key (ded.models.noise), the same for the same traffic at any frame rate; None: frame
 
     @property
     def num_agents(self) -> int:
@@ -67,6 +69,7 @@ class Batch:
     lane_edges: Tensor | None = None  # (B, E) float64 each scene's lane edges across the road, recording frame, m;
     # +inf padding. A lane unknown in lane_id is lane_numbers[searchsorted(lane_edges, x)] (ded.data.road)
     lane_numbers: Tensor | None = None  # (B, E + 1) float64, the last number repeated over the padding
+    time_key: Tensor | None = None  # (B,) int64 the anchor's time in 0.1 s (SceneItem.time_key); None: frame
 
     @property
     def num_scenes(self) -> int:

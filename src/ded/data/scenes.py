@@ -77,6 +77,7 @@ class SceneDataset(Dataset):
         self.frame_step = tracks.step  # (N_rec,) frames between a track's rows
         self.offsets = [np.concatenate(window_offsets(int(rate))) for rate in tracks.rate]  # per recording (41,)
         self.lane_models = cache.lane_models  # per recording (ded.data.lanes)
+        self.rates = [int(rate) for rate in tracks.rate]  # per recording, Hz
         self.anchor_recording, self.anchor_frame = cache.tracks.anchors(
             partition_codes(partition), stride, require_future=require_future
         )
@@ -101,18 +102,20 @@ class SceneDataset(Dataset):
         anchor_rows = self.row_start[tracks] + (frame - first) // step
         return build_scene(points, valid, lane_id=np.asarray(self.lane[anchor_rows]),
                            partition=self.track_partition[tracks], vehicle_id=self.vehicle[tracks], track=tracks,
-                           recording=recording, frame=frame, lane_model=self.lane_models[recording])
+                           recording=recording, frame=frame, lane_model=self.lane_models[recording],
+                           frame_rate_hz=self.rates[recording])
 
 
 def build_scene(points: np.ndarray, valid: np.ndarray, lane_id: np.ndarray, partition: np.ndarray,
                 vehicle_id: np.ndarray, track: np.ndarray, recording: int, frame: int,
-                lane_model: LaneModel | None) -> SceneItem:
+                lane_model: LaneModel | None, frame_rate_hz: int = FRAME_RATE_HZ) -> SceneItem:
     """The one scene builder of every path (the cache's ``SceneDataset``, the streaming ``Predictor``).
 
     ``points`` (N, 41, 2) float32 m in the recording's frame at the 16 history and 25 future points of
     ``frame`` (the anchor is point 15), ``valid`` (N, 41) bool; ``lane_id`` (N,) each agent's lane at the
     anchor (-1 unknown: ``ded.data.road`` derives it from the position with ``lane_model``, the recording's
-    lanes, the same way on every path); ``partition`` (N,) codes (-1 none); ``vehicle_id`` and ``track`` (N,).
+    lanes, the same way on every path); ``partition`` (N,) codes (-1 none); ``vehicle_id`` and ``track`` (N,);
+    ``frame_rate_hz`` the rate ``frame`` counts in (the noise is keyed by the anchor's time, not its frame number).
     """
     edges, numbers = lane_model.arrays() if lane_model is not None else (None, None)
     n_history = HISTORY_POINTS
@@ -133,7 +136,17 @@ def build_scene(points: np.ndarray, valid: np.ndarray, lane_id: np.ndarray, part
         frame=np.int64(frame),
         lane_edges=edges,
         lane_numbers=numbers,
+        time_key=np.int64(anchor_time_key(frame, frame_rate_hz)),
     )
+
+
+def anchor_time_key(frame: int, frame_rate_hz: int) -> int:
+    """An anchor's time in 0.1 s (``STRIDE_UNIT_S``) of its recording's clock: ``frame`` at 10 Hz, ``frame / 2.5``
+    at 25 Hz (anchors lie on the kept 0.1 s or 0.2 s grid, so the time is a whole number of tenths)."""
+    tenths = int(frame) * FRAME_RATE_HZ
+    if tenths % frame_rate_hz:
+        raise DedError(f"frame {frame} at {frame_rate_hz} Hz is not on the 0.1 s grid of anchors.")
+    return tenths // frame_rate_hz
 
 
 def scene_lanes(scene: SceneItem) -> tuple[np.ndarray, np.ndarray]:
@@ -192,6 +205,8 @@ def collate_scenes(scenes: Sequence[SceneItem]) -> Batch:
         frame=torch.tensor([int(s.frame) for s in scenes], dtype=torch.int64),
         lane_edges=torch.from_numpy(lane_edges),
         lane_numbers=torch.from_numpy(lane_numbers),
+        time_key=(torch.tensor([int(s.time_key) for s in scenes], dtype=torch.int64)
+                  if all(s.time_key is not None for s in scenes) else None),
     )
 
 

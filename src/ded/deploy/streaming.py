@@ -34,7 +34,7 @@ Every scene is built by ``ded.data.scenes.build_scene``, the batch path's builde
 with a full history the prediction is the batch path's (``ded predict`` on a file of the same rows,
 one scene per batch) to float rounding, for every model, with the rows' lanes (the file's
 ``Lane_ID``) or without (the file without ``Lane_ID``): the scene, its lanes and the sampling noise,
-keyed by (recording, vehicle, frame, seed), are the same (``tests/test_streaming.py``, every model of
+keyed by (recording, vehicle, anchor time, seed), are the same (``tests/test_streaming.py``, every model of
 the registry and both shipped models). A vehicle that skips frames is the exception: the cache cuts
 its track at the gap, the Predictor keeps one history with holes.
 """
@@ -247,7 +247,8 @@ class Predictor:
                     points[i, j] = p[:2]
                     valid[i, j] = True
         return build_scene(points, valid, lane_id=lanes, partition=np.full(n, -1), vehicle_id=np.asarray(ids, np.int64),
-                           track=np.arange(n), recording=self.recording, frame=frame, lane_model=self.lane_model)
+                           track=np.arange(n), recording=self.recording, frame=frame, lane_model=self.lane_model,
+                           frame_rate_hz=self.frame_rate_hz)
 
     def predict(self) -> StreamPrediction:
         """K modes for every agent on the road in the latest frame (module docstring)."""

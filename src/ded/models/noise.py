@@ -1,4 +1,4 @@
-"""Sampling noise keyed per prediction: (recording, vehicle, anchor frame, seed) -> the same numbers, always.
+"""Sampling noise keyed per prediction: (recording, vehicle, anchor time, seed) -> the same numbers, always.
 
 At inference, a sampling model's noise for one agent at one anchor is a pure function of that key and
 of the position of each number in the sampler's draws; so no prediction depends on the batch size,
@@ -41,8 +41,10 @@ def prediction_keys(recording: Tensor, vehicle_id: Tensor, frame: Tensor, seed: 
 
 
 def batch_keys(batch, seed: int) -> Tensor:
-    """(B, N) keys of every agent of a batch at its scene's anchor frame."""
-    return prediction_keys(batch.recording[:, None], batch.vehicle_id, batch.frame[:, None], seed)
+    """(B, N) keys of every agent of a batch at its scene's anchor: its time in 0.1 s (``Batch.time_key``, the
+    frame number at 10 Hz; so the same traffic recorded at 25 Hz draws the same noise), else its frame."""
+    when = batch.frame if getattr(batch, "time_key", None) is None else batch.time_key
+    return prediction_keys(batch.recording[:, None], batch.vehicle_id, when[:, None], seed)
 
 
 class KeyedNoise:
