@@ -154,3 +154,23 @@ def test_the_predictor_estimates_lanes_from_its_first_minute(laid_out):
     assert estimated == from_density(positions[first_minute, 0].astype(np.float32).astype(np.float64))
     with pytest.raises(DedError, match="LaneModel"):
         Predictor(ConstantVelocity(), lanes={"edges": [1.0]})
+
+
+def test_a_highd_recording_without_lane_ids_takes_its_lanes_from_the_markings(tiny_cache, tmp_path):
+    """highD's lane lines, turned into the recording's frame, are the lane model where laneId is absent: a row
+    away from a lane change gets the lane between the source road's 12 ft lines it drives between."""
+    from ded.cli import main
+
+    assert main(["convert", tiny_cache.meta["files"][0], "--to", "highd", "--out", str(tmp_path / "hd")]) == 0
+    tracks = pd.read_csv(tmp_path / "hd" / "01_tracks.csv")
+    tracks.drop(columns=["laneId"]).to_csv(tmp_path / "hd" / "01_tracks.csv", index=False)
+    prepare([tmp_path / "hd"], tmp_path / "cache")
+    cache = TrajectoryCache.open(tmp_path / "cache")
+    model = cache.lane_models[0]
+    assert model.source == "markings" and (np.asarray(cache.arrays["lane_id"]) == -1).all()
+    derived = model.lane_of(np.asarray(cache.arrays["positions"][:, 0], np.float64))
+    source = np.asarray(tiny_cache.arrays["lane_id"])
+    assert len(derived) == len(source)
+    x_source = np.asarray(tiny_cache.arrays["positions"][:, 0], np.float64)
+    centred = np.abs(x_source - (np.floor(x_source / LANE_WIDTH_M) + 0.5) * LANE_WIDTH_M) < 1.0  # not mid-change
+    assert (derived[centred] == np.floor(x_source[centred] / LANE_WIDTH_M) + 1).mean() > 0.99

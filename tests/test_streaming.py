@@ -281,3 +281,14 @@ def test_bad_coordinates_ids_and_lanes_are_refused_naming_the_vehicle(bad, messa
     with pytest.raises(DedError, match=message):
         predictor.update(1, bad)
     assert predictor.latest is None  # nothing of the refused frame was kept
+
+
+def test_a_replay_uses_the_recordings_own_lanes(lane_free_cache):
+    """``replay_recording`` gives a Predictor without lanes the recording's lane model, the one its cache holds."""
+    from ded.data.readers.tracks import read_tracks_csv
+    from ded.deploy.streaming import replay_recording
+
+    recording = read_tracks_csv(lane_free_cache.meta["files"][0], 10)[0]
+    predictor = Predictor(ConstantVelocity(), units="m")
+    summary = replay_recording(predictor, recording, seconds=4.0, every=20)
+    assert summary["predicted_frames"] == 2 and predictor.lane_model == lane_free_cache.lane_models[0]

@@ -49,7 +49,7 @@ from pathlib import Path
 import numpy as np
 
 from ded.data.batch import SceneItem
-from ded.data.lanes import LaneModel, lane_model_of
+from ded.data.lanes import LaneModel, lane_model_of, markings_in_recording_frame
 from ded.data.scenes import build_scene, collate_scenes, window_offsets
 from ded.data.tracks import SUSPECT_SPEED_M_S
 from ded.deploy.stream_inputs import (
@@ -290,12 +290,17 @@ def replay_recording(predictor: Predictor, recording, start: int | None = None, 
     """Stream ``recording`` (a ``ded.data.readers.Recording``, metres) through ``predictor`` frame by frame
     from ``start`` for ``seconds`` (all of it when None), predicting every ``every`` frames; returns the
     latency per predicted frame (update plus predict, ms: median, p90, p95, max), the agents per frame and the
-    predictor's counts. ``on_prediction(StreamPrediction)`` is called with each prediction."""
+    predictor's counts. ``on_prediction(StreamPrediction)`` is called with each prediction. The rows carry the
+    file's lanes; a Predictor built without ``lanes`` gets the recording's own lane model, measured from all its
+    rows as a cache measures it (``ded.data.lanes.lane_model_of``), for the rows without one."""
     if predictor.units != "m":
         raise DedError("replay_recording feeds metres (a Recording's unit): build the Predictor with units='m'.")
     rate = int(getattr(recording, "frame_rate_hz", 10))
     if rate != predictor.frame_rate_hz:
         raise DedError(f"{recording.name}: a {rate} Hz recording; build the Predictor with frame_rate_hz={rate}.")
+    if predictor._lanes is None and predictor.latest is None:
+        x_m = np.asarray(recording.x_m, np.float32).astype(np.float64)  # as the cache stores them
+        predictor._lanes = lane_model_of(x_m, recording.lane_id, markings_in_recording_frame(recording.details))
     order = np.lexsort((recording.vehicle_id, recording.frame))
     frame, vehicle = recording.frame[order], recording.vehicle_id[order]
     rows = np.column_stack([recording.x_m, recording.y_m, recording.lane_id])[order]  # the file's lanes, -1 unknown

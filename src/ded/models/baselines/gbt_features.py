@@ -11,7 +11,7 @@ Missing values are NaN (LightGBM treats NaN as missing natively): an empty dista
 leader, a history too short for a difference.
 
 Lanes, speeds and the sorted order that finds neighbours and bins are the data layer's road
-context (``ded.data.road``: Lane_ID where known, else derived from the lateral position; the
+context (``ded.data.road``: Lane_ID where known, else the recording's lane model's lane at the lateral position; the
 streaming ``Predictor`` uses the lanes of its rows the same way).
 
 The features, in the order of ``FEATURE_NAMES`` (v is the last-step velocity
