@@ -10,6 +10,7 @@ from torch.utils.data import DataLoader, Dataset
 
 from ded.data.batch import PARTITION_CODES, Batch, SceneItem
 from ded.data.cache import TrajectoryCache
+from ded.data.lanes import LaneModel, from_density, from_lane_ids
 from ded.errors import DedError
 from ded.units import FRAME_RATE_HZ, FUTURE_POINTS, HISTORY_POINTS, frames_per_step
 
@@ -78,6 +79,8 @@ class SceneDataset(Dataset):
         tracks = cache.tracks
         self.frame_step = tracks.step  # (N_rec,) frames between a track's rows
         self.offsets = [np.concatenate(window_offsets(int(rate))) for rate in tracks.rate]  # per recording (41,)
+        self.lane_models = cache.lane_models  # per recording (ded.data.lanes)
+        self.rates = [int(rate) for rate in tracks.rate]  # per recording, Hz
         self.anchor_recording, self.anchor_frame = cache.tracks.anchors(
             partition_codes(partition), stride, require_future=require_future
         )
@@ -99,27 +102,74 @@ class SceneDataset(Dataset):
         valid = (since_first >= 0) & (local < length[:, None])
         rows = self.row_start[tracks][:, None] + np.clip(local, 0, length[:, None] - 1)
         points = np.asarray(self.positions[rows.ravel()], dtype=np.float32).reshape(*rows.shape, 2)
-        n_history = HISTORY_POINTS
-        anchor = points[:, n_history - 1]  # (N, 2) position at f, m
-        relative = np.where(valid[..., None], points - anchor[:, None], 0.0).astype(np.float32)
         anchor_rows = self.row_start[tracks] + (frame - first) // step
-        return SceneItem(
-            history=relative[:, :n_history],
-            history_valid=valid[:, :n_history],
-            future=relative[:, n_history:],
-            future_valid=valid[:, n_history:],
-            anchor_position=anchor.astype(np.float64),
-            is_target=valid.all(axis=1),
-            partition=self.track_partition[tracks].astype(np.int64),
-            lane_id=np.asarray(self.lane[anchor_rows]).astype(np.int64),
-            vehicle_id=self.vehicle[tracks].astype(np.int64),
-            track=tracks.astype(np.int64),
-            recording=np.int64(recording),
-            frame=np.int64(frame),
-            length_m=self.track_length_m[tracks].astype(np.float32),
-            width_m=self.track_width_m[tracks].astype(np.float32),
-            vehicle_class=self.track_class[tracks].astype(np.int64),
-        )
+        return build_scene(points, valid, lane_id=np.asarray(self.lane[anchor_rows]),
+                           partition=self.track_partition[tracks], vehicle_id=self.vehicle[tracks], track=tracks,
+                           recording=recording, frame=frame, lane_model=self.lane_models[recording],
+                           frame_rate_hz=self.rates[recording],
+                           length_m=self.track_length_m[tracks], width_m=self.track_width_m[tracks],
+                           vehicle_class=self.track_class[tracks])
+
+
+def build_scene(points: np.ndarray, valid: np.ndarray, lane_id: np.ndarray, partition: np.ndarray,
+                vehicle_id: np.ndarray, track: np.ndarray, recording: int, frame: int,
+                lane_model: LaneModel | None, frame_rate_hz: int = FRAME_RATE_HZ,
+                length_m: np.ndarray | None = None, width_m: np.ndarray | None = None,
+                vehicle_class: np.ndarray | None = None) -> SceneItem:
+    """The one scene builder of every path (the cache's ``SceneDataset``, the streaming ``Predictor``).
+
+    ``points`` (N, 41, 2) float32 m in the recording's frame at the 16 history and 25 future points of
+    ``frame`` (the anchor is point 15), ``valid`` (N, 41) bool; ``lane_id`` (N,) each agent's lane at the
+    anchor (-1 unknown: ``ded.data.road`` derives it from the position with ``lane_model``, the recording's
+    lanes, the same way on every path); ``partition`` (N,) codes (-1 none); ``vehicle_id`` and ``track`` (N,);
+    ``frame_rate_hz`` the rate ``frame`` counts in (the noise is keyed by the anchor's time, not its frame number);
+    ``length_m``, ``width_m`` (N,) m, NaN unknown, and ``vehicle_class`` (N,), -1 unknown (None: all unknown).
+    """
+    edges, numbers = lane_model.arrays() if lane_model is not None else (None, None)
+    n_history = HISTORY_POINTS
+    anchor = points[:, n_history - 1]  # (N, 2) position at f, m
+    relative = np.where(valid[..., None], points - anchor[:, None], 0.0).astype(np.float32)
+    return SceneItem(
+        history=relative[:, :n_history],
+        history_valid=valid[:, :n_history],
+        future=relative[:, n_history:],
+        future_valid=valid[:, n_history:],
+        anchor_position=anchor.astype(np.float64),
+        is_target=valid.all(axis=1),
+        partition=np.asarray(partition).astype(np.int64),
+        lane_id=np.asarray(lane_id).astype(np.int64),
+        vehicle_id=np.asarray(vehicle_id).astype(np.int64),
+        track=np.asarray(track).astype(np.int64),
+        recording=np.int64(recording),
+        frame=np.int64(frame),
+        lane_edges=edges,
+        lane_numbers=numbers,
+        time_key=np.int64(anchor_time_key(frame, frame_rate_hz)),
+        length_m=None if length_m is None else np.asarray(length_m).astype(np.float32),
+        width_m=None if width_m is None else np.asarray(width_m).astype(np.float32),
+        vehicle_class=None if vehicle_class is None else np.asarray(vehicle_class).astype(np.int64),
+    )
+
+
+def anchor_time_key(frame: int, frame_rate_hz: int) -> int:
+    """An anchor's time in 0.1 s (``STRIDE_UNIT_S``) of its recording's clock: ``frame`` at 10 Hz, ``frame / 2.5``
+    at 25 Hz (anchors lie on the kept 0.1 s or 0.2 s grid, so the time is a whole number of tenths)."""
+    tenths = int(frame) * FRAME_RATE_HZ
+    if tenths % frame_rate_hz:
+        raise DedError(f"frame {frame} at {frame_rate_hz} Hz is not on the 0.1 s grid of anchors.")
+    return tenths // frame_rate_hz
+
+
+def scene_lanes(scene: SceneItem) -> tuple[np.ndarray, np.ndarray]:
+    """A scene's lane model as (edges (E,), numbers (E + 1,)): its recording's, or for a scene made by hand
+    without one, the lanes of its agents' known lane ids (their lateral positions' density where none is known)."""
+    if scene.lane_edges is not None:
+        return scene.lane_edges, scene.lane_numbers
+    x = scene.anchor_position[:, 0]
+    model = from_lane_ids(x, scene.lane_id, min_rows=1) if len(x) else None
+    if model is None:
+        model = from_density(x) if len(x) else LaneModel((1,), (0.0,), (3.5,), (), "density")
+    return model.arrays()
 
 
 def collate_scenes(scenes: Sequence[SceneItem]) -> Batch:
@@ -143,6 +193,13 @@ def collate_scenes(scenes: Sequence[SceneItem]) -> Batch:
     count = agent_valid.sum(axis=1, keepdims=True)  # (B, 1)
     origin = (anchor * agent_valid[..., None]).sum(axis=1) / count  # (B, 2) mean agent position
     position = np.where(agent_valid[..., None], anchor - origin[:, None], 0.0)
+    lanes = [scene_lanes(scene) for scene in scenes]
+    e_max = max(len(edges) for edges, _ in lanes)
+    lane_edges = np.full((b, e_max), np.inf)  # (B, E) m, +inf padding
+    lane_numbers = np.zeros((b, e_max + 1))  # (B, E + 1)
+    for i, (edges, numbers) in enumerate(lanes):
+        lane_edges[i, : len(edges)] = edges
+        lane_numbers[i] = np.concatenate([numbers, np.full(e_max + 1 - len(numbers), numbers[-1])])
     return Batch(
         history=torch.from_numpy(padded("history", 0.0, np.float32)),
         history_valid=torch.from_numpy(padded("history_valid", False, bool)),
@@ -161,6 +218,10 @@ def collate_scenes(scenes: Sequence[SceneItem]) -> Batch:
         length_m=torch.from_numpy(padded("length_m", np.nan, np.float32)),
         width_m=torch.from_numpy(padded("width_m", np.nan, np.float32)),
         vehicle_class=torch.from_numpy(padded("vehicle_class", -1, np.int64)),
+        lane_edges=torch.from_numpy(lane_edges),
+        lane_numbers=torch.from_numpy(lane_numbers),
+        time_key=(torch.tensor([int(s.time_key) for s in scenes], dtype=torch.int64)
+                  if all(s.time_key is not None for s in scenes) else None),
     )
 
 
