@@ -111,7 +111,7 @@ def test_a_demand_the_road_cannot_take_fails_the_run(tmp_path):
     config.demand.mainline_vph = 20000.0  # far above five lanes' capacity: vehicles queue outside the network
     path = tmp_path / "jam.yaml"
     OmegaConf.save(config, path)
-    with pytest.raises(DedError, match=r"SUMO inserted [\d,]+ vehicles for a demand of"):
+    with pytest.raises(DedError, match=r"SUMO inserted [\d,]+ vehicles for a demand of .* lower --demand"):
         simulate(tmp_path / "out", scenario=str(path), minutes=0.2)
 
 

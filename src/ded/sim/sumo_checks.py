@@ -89,9 +89,12 @@ def insertion_problems(report: SumoReport, flows: list[Flow]) -> list[str]:
     if inserted is None:
         problems.append("SUMO wrote no vehicle counts (its statistic output is missing)")
     elif expected > 0 and abs(inserted - expected) > DEMAND_TOLERANCE * expected:
+        backlog = report.waiting or 0
+        hint = ("; the road does not let that demand in: lower --demand, or run a copy of the scenario "
+                "with simulation.insertion_check: warn" if backlog > 0 else "")
         problems.append(f"SUMO inserted {inserted:,} vehicles for a demand of {expected:,} "
                         f"({inserted / expected - 1:+.1%}, more than {DEMAND_TOLERANCE:.0%} off; "
-                        f"{report.waiting or 0:,} still waiting to enter)")
+                        f"{backlog:,} still waiting to enter{hint})")
     storm = max(TELEPORT_STORM_MIN, TELEPORT_STORM_SHARE * (inserted or 0))
     if report.teleports is not None and report.teleports > storm:
         problems.append(f"SUMO teleported {report.teleports:,} vehicles (a jam it could not resolve; "
