@@ -42,8 +42,9 @@ def main(argv: list[str] | None = None) -> int:
             b.target_mask("val")[b.agent_valid].numpy())
            for b in scene_loader(SceneDataset(cache, "val", stride=10, max_scenes=200), batch_size=8)]
 
-    def rmse(front: str, speed_window: int, shrink: float) -> list[float]:
-        error = np.concatenate([(model.rollout(s, front, speed_window, shrink) - f)[t] for s, f, t in val])
+    def rmse(front: str, speed_window: int, shrink: float, lateral_decay_s: float | None = None) -> list[float]:
+        error = np.concatenate([(model.rollout(s, front, speed_window, shrink, lateral_decay_s) - f)[t]
+                                for s, f, t in val])
         return np.sqrt(np.mean(np.sum(error[:, 4::5] ** 2, axis=-1), axis=0)).round(3).tolist()
 
     rows = {"fitted": rmse(FRONT_RULES[int(model.front_rule)], window, float(model.shrink))}
@@ -52,7 +53,7 @@ def main(argv: list[str] | None = None) -> int:
         table = fitted.clone()
         table[:, 0], table[:, 1], table[:, 2], table[:, 3], table[:, 4] = 40.0, headway, jam, 0.5, 1.0
         model.class_params = table
-        rows[label] = rmse("hold", 5, 0.0)
+        rows[label] = rmse("hold", 5, 0.0, lateral_decay_s=0.0)  # lateral positions kept
     model.class_params = fitted
     for label, values in rows.items():
         print(f"{label:32s} " + " / ".join(f"{v:.2f}" for v in values))

@@ -12,9 +12,15 @@ from ded.cli import main
 from ded.config import load_config
 from ded.data.scenes import SceneDataset, scene_loader
 from ded.errors import DedError
-from ded.models.baselines.idm import IDMConfig, IDMRollout
+from ded.models.baselines.idm import IDMConfig, IDMRollout, SceneState
 from ded.models.baselines.idm_fit import FitRows, fit_population
-from ded.models.baselines.idm_rollout import IDMParams, idm_acceleration, idm_rollout, leaders
+from ded.models.baselines.idm_rollout import (
+    FRONT_RULES,
+    IDMParams,
+    idm_acceleration,
+    idm_rollout,
+    leaders,
+)
 from ded.models.checkpoint import load_model, save_checkpoint
 
 PARAMS = IDMParams(desired_speed=np.array(25.0), time_headway=np.array(1.0), jam_gap=np.array(2.0),
@@ -110,6 +116,14 @@ def test_fit_chooses_on_val_and_the_checkpoint_round_trip_gives_identical_predic
     batch = next(iter(scene_loader(SceneDataset(tiny_cache, "test", stride=10), batch_size=4)))
     first, second = tiny_idm.predict(batch), loaded.predict(batch)
     assert torch.equal(first.trajectories, second.trajectories) and torch.equal(first.sigma, second.sigma)
+    # across the road: kept with no decay, a fading drift v_x tau (1 - exp(-t / tau)) with one
+    state = SceneState.of(batch, [int(tiny_idm.speed_window)])
+    rules = (FRONT_RULES[int(tiny_idm.front_rule)], int(tiny_idm.speed_window), float(tiny_idm.shrink))
+    kept, drifting = tiny_idm.rollout(state, *rules, lateral_decay_s=0.0), tiny_idm.rollout(state, *rules, 2.0)
+    assert (kept[..., 0] == 0).all()
+    drift = state.lateral_speeds[rules[1]][:, None] * 2.0 * (1 - np.exp(-np.arange(1, 26) * 0.2 / 2.0))[None, :]
+    np.testing.assert_allclose(drifting[..., 0], drift)
+    np.testing.assert_array_equal(drifting[..., 1], kept[..., 1])
     # a prediction of some agents is the same as theirs in the whole scene's (every agent is rolled forward)
     some = batch.target_mask("test")
     part = tiny_idm.predict(batch, some)
@@ -121,7 +135,7 @@ def test_bad_input_gets_clear_errors(tiny_cache):
     with pytest.raises(DedError, match="not fitted"):
         IDMRollout(TINY).predict(batch)
     for bad in ({"front_rules": ["brake"]}, {"front_rules": []}, {"speed_windows": [0]}, {"shrinks": [1.5]},
-                {"dt_s": 0.15}, {"fit_horizon_s": 0.0}, {"rollout_fit_scenes": -1}):
+                {"dt_s": 0.15}, {"fit_horizon_s": 0.0}, {"rollout_fit_scenes": -1}, {"lateral_decays_s": [-1.0]}):
         with pytest.raises(DedError, match="IDMConfig"):
             load_config(IDMConfig, bad)
     with pytest.raises(DedError, match="needs val targets"):

@@ -12,3 +12,4 @@ model:
   shrinks: [0.0, 0.5, 1.0]
   dt_s: 0.1
   rollout_fit_scenes: 300
+  lateral_decays_s: [0.0, 1.0, 3.0]

@@ -22,6 +22,8 @@ of the other agents in view. One mode (probability 1) with a Gaussian per future
   parameter, every class alike, fitted by least squares of the rollouts' longitudinal position errors
   at 1..5 s of the train targets (``idm_fit.calibrate``); the scaled table is kept only where it scores
   lower on val than the least squares' (the fit's report says which, with both figures).
+- Across the road: the anchor's lateral speed fading out with a time constant chosen on val
+  (``lateral_decays_s``; 0 keeps the lateral position), added to the rollout's path.
 - Spread: ``sigma`` (25, 2) and ``rho`` (25,) from the val residuals, as ``gbt``'s.
 """
 
@@ -66,6 +68,7 @@ class IDMConfig:
     shrinks: list[float] = field(default_factory=lambda: [0.0, 0.5, 1.0])  # weight of the own history, on val
     dt_s: float = 0.1  # integration step
     rollout_fit_scenes: int = 300  # train scenes of the rollout calibration (0: none; kept only where it wins on val)
+    lateral_decays_s: list[float] = field(default_factory=lambda: [0.0, 1.0, 3.0])  # tried on val (0: x kept)
     min_sigma_m: float = 0.01
     max_abs_rho: float = 0.95
 
@@ -81,6 +84,8 @@ class IDMConfig:
             raise ValueError(f"dt_s must divide the {STEP_DT_S} s between future points, got {self.dt_s}")
         if not 0.2 <= self.fit_horizon_s <= FUTURE_POINTS * STEP_DT_S or self.max_fit_rows < 100:
             raise ValueError("fit_horizon_s must be in [0.2, 5] s and max_fit_rows >= 100")
+        if not self.lateral_decays_s or any(t < 0 for t in self.lateral_decays_s):
+            raise ValueError(f"lateral_decays_s must be non-negative times, got {self.lateral_decays_s}")
         if self.rollout_fit_scenes < 0:
             raise ValueError(f"rollout_fit_scenes must be >= 0, got {self.rollout_fit_scenes}")
         if self.min_class_rows < 1 or self.min_sigma_m <= 0 or not 0 <= self.max_abs_rho < 1:
@@ -94,6 +99,7 @@ class SceneState:
     scene: np.ndarray  # (A,) int64 scene index in the batch
     position: np.ndarray  # (A, 2) relative to the scene origin, m
     speeds: dict[int, np.ndarray]  # speed window -> (A,) longitudinal speed, m/s (NaN filled)
+    lateral_speeds: dict[int, np.ndarray]  # speed window -> (A,) lateral speed, m/s (0 where unknown)
     history_speed: np.ndarray  # (A,) mean speed over the whole history, m/s
     lanes: np.ndarray  # (A,)
     lengths: np.ndarray  # (A,) m, NaN where unknown
@@ -106,8 +112,10 @@ class SceneState:
         hv = batch.history_valid & valid[..., None]
         scene = torch.nonzero(valid, as_tuple=True)[0].numpy()
 
-        def speed(window: int) -> np.ndarray:
-            v = window_speed(history, hv, window)[..., 1][valid].numpy()
+        def speed(window: int, axis: int = 1) -> np.ndarray:
+            v = window_speed(history, hv, window)[..., axis][valid].numpy()
+            if axis == 0:
+                return np.nan_to_num(v, nan=0.0)
             known = np.isfinite(v)
             fill = np.zeros(batch.num_scenes)  # a lone point: the mean speed of its scene
             np.add.at(fill, scene[known], v[known])
@@ -116,7 +124,8 @@ class SceneState:
             return np.where(known, v, fill[scene])
 
         speeds = {w: speed(w) for w in windows}
-        return cls(scene=scene, position=batch.position.double()[valid].numpy(), speeds=speeds,
+        lateral = {w: speed(w, axis=0) for w in windows}
+        return cls(scene=scene, position=batch.position.double()[valid].numpy(), speeds=speeds, lateral_speeds=lateral,
                    history_speed=speed(HISTORY_POINTS - 1), lanes=agent_lanes(batch)[valid].double().numpy(),
                    lengths=batch.lengths()[valid].double().numpy(), classes=batch.classes()[valid].numpy())
 
@@ -140,6 +149,7 @@ class IDMRollout(TrajectoryModel):
         self.register_buffer("front_rule", torch.tensor(0))  # index into FRONT_RULES
         self.register_buffer("speed_window", torch.tensor(config.speed_windows[0]))  # history steps
         self.register_buffer("shrink", torch.tensor(config.shrinks[0], dtype=torch.float64))
+        self.register_buffer("lateral_decay_s", torch.tensor(0.0, dtype=torch.float64))  # 0: lateral kept
         self.register_buffer("sigma", torch.ones(FUTURE_POINTS, 2))  # (25, 2) m, from val residuals
         self.register_buffer("rho", torch.zeros(FUTURE_POINTS))  # (25,)
 
@@ -156,15 +166,23 @@ class IDMRollout(TrajectoryModel):
         return IDMParams(desired_speed=desired, time_headway=p["time_headway"], jam_gap=p["jam_gap"],
                          max_accel=p["max_accel"], comfort_decel=p["comfort_decel"])
 
-    def rollout(self, state: SceneState, front: str, window: int, shrink: float) -> np.ndarray:
-        """(A, 25, 2) every agent's predicted future relative to its own anchor position, m."""
+    def rollout(self, state: SceneState, front: str, window: int, shrink: float,
+                lateral_decay_s: float | None = None) -> np.ndarray:
+        """(A, 25, 2) every agent's predicted future relative to its own anchor position, m. Across the road
+        the rollout keeps each lane and lateral position; with a ``lateral_decay_s`` (default the fitted
+        one) tau > 0 the lateral speed v_x at the anchor fades out, x(t) = v_x tau (1 - exp(-t / tau))."""
         lengths = np.where(np.isfinite(state.lengths), state.lengths, float(self.default_length_m))
         speed = state.speeds[window]
         per_point = round(STEP_DT_S / self.config.dt_s)
         path = idm_rollout(state.position, np.stack([np.zeros_like(speed), speed], axis=1), state.lanes, lengths,
                            self.params_of(state, shrink, window), steps=FUTURE_POINTS * per_point,
                            dt_s=self.config.dt_s, scene=state.scene, front=front, record_every=per_point)
-        return path - state.position[:, None, :]
+        relative = path - state.position[:, None, :]
+        tau = float(self.lateral_decay_s) if lateral_decay_s is None else lateral_decay_s
+        if tau > 0:
+            times = np.arange(1, FUTURE_POINTS + 1) * STEP_DT_S
+            relative[:, :, 0] += state.lateral_speeds[window][:, None] * tau * (1.0 - np.exp(-times / tau))[None, :]
+        return relative
 
     def forward(self, batch: Batch, select: Tensor | None = None, noise_seed: int | None = None) -> Prediction:
         batch = batch.to("cpu") if batch.history.device.type != "cpu" else batch
@@ -209,10 +227,17 @@ class IDMRollout(TrajectoryModel):
         self.front_rule = torch.tensor(FRONT_RULES.index(front))
         self.speed_window = torch.tensor(window)
         self.shrink = torch.tensor(shrink, dtype=torch.float64)
-        self._fit_spread(self._val_errors(val, front, window, shrink))
+        lateral = {tau: self._val_errors(val, front, window, shrink, tau) for tau in cfg.lateral_decays_s}
+        lateral_rmse = {tau: float(np.sqrt(np.mean(error[..., 0] ** 2))) for tau, error in lateral.items()}
+        tau = min(lateral_rmse, key=lateral_rmse.get)
+        log("idm: val lateral RMSE over 0.2..5 s " + ", ".join(f"{v:.3f} m with lateral decay {t:g} s"
+                                                                for t, v in lateral_rmse.items()))
+        self.lateral_decay_s = torch.tensor(tau, dtype=torch.float64)
+        self._fit_spread(lateral[tau])
         return {**report, "front_rule": front, "speed_window_s": window * STEP_DT_S, "shrink": shrink,
                 "val_rmse_5s_m": {f"{f}/{w * STEP_DT_S:.1f}s/{s:g}": v for (f, w, s), v in scores.items()},
                 "rollout_calibration": calibration, "final_table": self.class_params.tolist(),
+                "lateral_decay_s": tau, "val_lateral_rmse_m": {f"{t:g}": v for t, v in lateral_rmse.items()},
                 "lane_changes": "none (MOBIL not tried)", "val_sigma_m": self.sigma.tolist(),
                 "val_rho": self.rho.tolist(), "seed": seed}
 
@@ -247,9 +272,10 @@ class IDMRollout(TrajectoryModel):
         return {"factors": dict(zip(PARAMETER_NAMES, factors.tolist(), strict=True)), "val_rmse_5s_m": calibrated,
                 "least_squares_val_rmse_5s_m": val_rmse, "kept": bool(kept)}
 
-    def _val_errors(self, val: list, front: str, window: int, shrink: float) -> np.ndarray:
+    def _val_errors(self, val: list, front: str, window: int, shrink: float, lateral_decay_s: float = 0.0) -> np.ndarray:
         """(T, 25, 2) predicted minus recorded futures of the val targets, m."""
-        errors = [(self.rollout(state, front, window, shrink) - future)[targets] for state, future, targets in val]
+        errors = [(self.rollout(state, front, window, shrink, lateral_decay_s) - future)[targets]
+                  for state, future, targets in val]
         return np.concatenate(errors)
 
     def _fit_spread(self, error: np.ndarray) -> None:
@@ -264,7 +290,7 @@ class IDMRollout(TrajectoryModel):
         return {"model": "idm", "k": 1, "sampler": None, "most_likely": "the single mode (one Gaussian per step)",
                 "prior": "the IDM rollout of the whole scene, lanes and lateral positions kept",
                 "front_rule": FRONT_RULES[int(self.front_rule)], "speed_window_s": int(self.speed_window) * STEP_DT_S,
-                "shrink": float(self.shrink),
+                "shrink": float(self.shrink), "lateral_decay_s": float(self.lateral_decay_s),
                 "population": {name: round(float(v), 3) for name, v in zip(PARAMETER_NAMES, table[0], strict=True)},
                 "spread": "per step and axis, from the val residuals (the same for every agent)"}
 
