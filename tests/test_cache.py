@@ -284,3 +284,26 @@ def test_prepare_killed_at_any_moment_leaves_no_cache_to_trust(tmp_path, partial
     assert subprocess.run(command, env=env, capture_output=True).returncode == 0
     TrajectoryCache.open(out)
     assert [p.name for p in tmp_path.iterdir() if p.name.startswith(".cache.")] == []
+
+
+def test_vehicle_sizes_and_classes_are_kept_and_an_older_cache_without_them_is_rebuilt(tmp_path, write_txt):
+    path = _tiny_recording(write_txt)
+    meta = prepare([path], tmp_path / "cache")
+    cache = TrajectoryCache.open(tmp_path / "cache")
+    # the fixture's rows are 15 ft long, 6 ft wide, class 2
+    np.testing.assert_allclose(cache.arrays["track_length_m"], 15.0 * FEET_TO_METRES, rtol=1e-6)
+    np.testing.assert_allclose(cache.arrays["track_width_m"], 6.0 * FEET_TO_METRES, rtol=1e-6)
+    assert (np.asarray(cache.arrays["track_class"]) == 2).all()
+    batch = next(iter(scene_loader(SceneDataset(cache, "all", stride=10), batch_size=2)))
+    assert np.isclose(batch.lengths()[batch.agent_valid].numpy(), 15.0 * FEET_TO_METRES).all()
+    # a cache written before the sizes: read as unknown, and prepare rebuilds it under the same key
+    for name in ("track_length_m", "track_width_m", "track_class"):
+        (tmp_path / "cache" / f"{name}.npy").unlink()
+        del meta["manifest"][name]
+    meta.pop("reused", None)
+    (tmp_path / "cache" / "meta.json").write_text(json.dumps(meta))
+    old = TrajectoryCache.open(tmp_path / "cache")
+    assert np.isnan(old.arrays["track_length_m"]).all() and (old.arrays["track_class"] == -1).all()
+    again = prepare([path], tmp_path / "cache")
+    assert not again["reused"] and again["key"] == meta["key"]
+    assert prepare([path], tmp_path / "cache")["reused"]
