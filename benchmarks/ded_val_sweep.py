@@ -28,6 +28,7 @@ from ded.evaluation.evaluate import evaluate
 from ded.evaluation.flops import count_flops
 from ded.io import write_result_json
 from ded.models.checkpoint import load_model
+from ded.models.ded.model import is_full_ded
 from ded.models.diffusion import SamplerChange
 from ded.provenance import provenance
 
@@ -57,7 +58,7 @@ def main(argv: list[str] | None = None) -> None:
                "n_targets": scores["n_targets"], "gflops_100": flops / 1e9, "seconds": time.perf_counter() - started}
         print(json.dumps(row), flush=True)
         result["sweep"].append(row)
-    if model.config.use_ep and model.config.use_ed and not args.sweep_only:
+    if is_full_ded(model) and not args.sweep_only:
         val = SceneDataset(cache, "val", stride=args.stride)
         result["tuning"] = tune_calibration(model, val)
         print("tuned:", json.dumps(result["tuning"]["best"]), "paper rule:", result["tuning"]["paper_rule_val_rmse_5s_m"])

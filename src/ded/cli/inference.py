@@ -203,7 +203,7 @@ def run_diagnose(args: argparse.Namespace) -> int:
     from ded.data.scenes import SceneDataset
     from ded.errors import DedError
     from ded.evaluation.diagnostics import diagnose, format_diagnostics
-    from ded.models.ded.model import DED
+    from ded.models.ded.model import require_full_ded
 
     if args.render is not None:
         if args.checkpoint is not None or args.data is not None:
@@ -221,8 +221,7 @@ def run_diagnose(args: argparse.Namespace) -> int:
         raise DedError("ded diagnose needs --checkpoint CKPT and --data CACHE (or --render JSON).")
     check_output_file(args.json, "--json", (".json",))
     model, payload = _load(args.checkpoint, args.samples, args.steps)
-    if not isinstance(model, DED) or not (model.config.use_ep and model.config.use_ed):
-        raise DedError(f"{args.checkpoint}: holds a {model.name} model; the diagnostics need a full DED (EP and ED).")
+    require_full_ded(model, "the diagnostics need", source=str(args.checkpoint))
     cache = _open_cache(args.data)
     dataset = SceneDataset(cache, args.split, stride=args.stride)
     if len(dataset) == 0:

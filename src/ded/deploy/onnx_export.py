@@ -28,11 +28,8 @@ import torch
 from torch import Tensor, nn
 
 from ded.errors import DedError
-from ded.models.ded.calibration import calibrate
-from ded.models.ded.model import DED
+from ded.models.ded.model import DED, require_full_ded
 from ded.models.diffusion.density import DENSITY_DTYPE, sample_covariance, scott_factor
-from ded.models.diffusion.samplers import ddim_sample
-from ded.models.features import last_step_velocity, scaled_features
 from ded.timing import lap, summary_ms
 
 
@@ -78,9 +75,7 @@ class SceneGraph(nn.Module):
 
     def __init__(self, model: DED) -> None:
         super().__init__()
-        cfg = model.config
-        if not (cfg.use_ep and cfg.use_ed):
-            raise DedError(f"ONNX export needs a full DED (EP and ED); this is {cfg.variant}.")
+        cfg = require_full_ded(model, "ONNX export needs").config
         if cfg.road_context:
             raise DedError("ONNX export takes a scene's histories and positions alone; this model (ded-ahead) also "
                            "reads the road context from lane ids, which the exported graph has no input for. "
@@ -92,24 +87,18 @@ class SceneGraph(nn.Module):
         self.model = model.eval()
 
     def forward(self, history: Tensor, history_valid: Tensor, position: Tensor, noise: Tensor):
-        model, cfg = self.model, self.model.config
+        """The model's public steps on one scene (``DED.encode_scene``, ``propose``, ``sample_endpoints``,
+        ``calibrated_probs``, ``decode``), its density in closed form (``kde_log_prob_2d``)."""
+        model = self.model
         agent_valid = torch.ones_like(history_valid[:, 0])[None]  # (1, N)
-        features = scaled_features(history[None], history_valid[None], tuple(cfg.guidance.feature_scales))
-        velocity = last_step_velocity(history[None], history_valid[None])  # (1, N, 2)
-        guidance, _ = model.guidance(features, position[None], velocity, agent_valid)
-        features, velocity, guidance = features[0], velocity[0], guidance[0]
-        proposals, logits = model.proposer(features, history_valid)
-        endpoints = model.decode_endpoint(proposals, velocity)  # (N, K, 2)
-        cond = model._guidance_for("ed", guidance)
-        settings = cfg.diffusion
-        samples = ddim_sample(model.diffusion.denoiser, model.diffusion.schedule, cond,
-                              settings.num_samples, settings.sample_steps, 0.0, None, settings.clip_denoised,
-                              noise=GivenNoise(noise))
-        samples_m = model.decode_endpoint(samples, velocity)  # (N, M, 2)
-        floor = torch.as_tensor(settings.bandwidth_floor_m, dtype=DENSITY_DTYPE).expand(2)
+        inputs = model.encode_scene(history[None], history_valid[None], position[None], agent_valid,
+                                    noise=GivenNoise(noise))
+        endpoints, logits = model.propose(inputs)  # (N, K, 2) m, (N, K)
+        samples_m = model.sample_endpoints(inputs)  # (N, M, 2) m
+        floor = torch.as_tensor(model.config.diffusion.bandwidth_floor_m, dtype=DENSITY_DTYPE).expand(2)
         nll = -kde_log_prob_2d(samples_m, endpoints, floor, 0.99).to(endpoints.dtype)
-        probs = calibrate(nll, logits, cfg.calibration.temperature, cfg.calibration.logit_weight)
-        mu, sigma, rho = model.decoder(features, history_valid, guidance, velocity, endpoints)
+        probs = model.calibrated_probs(nll, logits)
+        mu, sigma, rho = model.decode(inputs, endpoints, probs)
         return mu, probs, sigma, rho
 
 

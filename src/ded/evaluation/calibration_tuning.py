@@ -16,7 +16,7 @@ import torch
 
 from ded.data.scenes import SceneDataset, scene_loader
 from ded.models.ded.calibration import calibrate
-from ded.models.ded.model import DED
+from ded.models.ded.model import DED, require_full_ded
 
 TEMPERATURES = (0.25, 0.5, 1.0, 2.0, 4.0, 8.0)
 LOGIT_WEIGHTS = (0.0, 0.25, 0.5, 1.0, 2.0, 4.0, 16.0)
@@ -31,8 +31,7 @@ def tune_calibration(model: DED, dataset: SceneDataset, batch_size: int = 8, see
     val RMSE at 5 s, "grid": [...], "targets": n}``; ties go to the paper's rule, then to the smaller
     logit weight.
     """
-    if not (model.config.use_ep and model.config.use_ed):
-        raise ValueError(f"calibration tuning needs the full DED (EP and ED), not {model.name}")
+    require_full_ded(model, "calibration tuning needs")
     torch.manual_seed(seed)
     model.eval()
     grid = list(itertools.product(temperatures, logit_weights))
@@ -44,7 +43,7 @@ def tune_calibration(model: DED, dataset: SceneDataset, batch_size: int = 8, see
             continue
         inputs = model.encode(batch, mask, noise_seed=seed)
         endpoints, logits, nll, _ = model.scored_proposals(inputs)  # (A, K, 2), (A, K), (A, K)
-        mu, _, _ = model.decoder(inputs.features, inputs.valid, inputs.guidance, inputs.velocity, endpoints)
+        mu, _, _ = model.decode(inputs, endpoints, model.calibrated_probs(nll, logits))  # (A, K, 25, 2)
         error = (mu[:, :, -1] - batch.future[mask][:, None, -1]).square().sum(-1).double()  # (A, K) at 5 s
         for index, (temperature, weight) in enumerate(grid):
             choice = calibrate(nll, logits, temperature, weight).argmax(-1)

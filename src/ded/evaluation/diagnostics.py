@@ -26,8 +26,7 @@ from torch import Tensor
 
 from ded.data.scenes import SceneDataset, scene_loader
 from ded.models.baselines.cv import ConstantVelocity
-from ded.models.ded.calibration import calibrate
-from ded.models.ded.model import DED
+from ded.models.ded.model import DED, require_full_ded
 from ded.units import HORIZON_STEPS
 
 LANE_CHANGE_M = 1.8  # as cslstm's manoeuvre labels (CSLSTMConfig.lane_change_m)
@@ -87,8 +86,7 @@ def _squared_at_horizons(path: Tensor, future: Tensor) -> Tensor:
 @torch.inference_mode()
 def diagnose(model: DED, dataset: SceneDataset, batch_size: int = 8, seed: int = 0) -> dict:
     """The diagnostic table (module docstring) of a full DED over ``dataset``'s partition targets."""
-    if not (model.config.use_ep and model.config.use_ed):
-        raise ValueError(f"the diagnostics need the full DED (EP and ED), not {model.name}")
+    require_full_ded(model, "the diagnostics need")
     torch.manual_seed(seed)
     model.eval()
     cfg = model.config
@@ -107,10 +105,9 @@ def diagnose(model: DED, dataset: SceneDataset, batch_size: int = 8, seed: int =
 
         inputs = model.encode(batch, mask, noise_seed=seed)
         endpoints, logits, nll, samples = model.scored_proposals(inputs)  # (A, K, 2), (A, K), (A, K), (A, M, 2)
-        probs = calibrate(nll, logits, cfg.calibration.temperature, cfg.calibration.logit_weight)
+        probs = model.calibrated_probs(nll, logits)
         extra = torch.stack([future[:, -1], samples.mean(dim=1)], dim=1)  # (A, 2, 2): truth, ED mean
-        mu, _, _ = model.decoder(inputs.features, inputs.valid, inputs.guidance, inputs.velocity,
-                                 torch.cat([endpoints, extra], dim=1))  # (A, K + 2, 25, 2)
+        mu, _, _ = model.decode(inputs, torch.cat([endpoints, extra], dim=1), probs)  # (A, K + 2, 25, 2)
         k = endpoints.shape[1]
         rows = torch.arange(len(future))
         pool.add("tp_true_endpoint", groups, _squared_at_horizons(mu[:, k], future))

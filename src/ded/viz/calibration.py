@@ -15,8 +15,7 @@ import torch
 
 from ded.data.cache import TrajectoryCache
 from ded.errors import DedError
-from ded.models.ded.calibration import calibrate
-from ded.models.ded.model import DED
+from ded.models.ded.model import DED, require_full_ded
 from ded.units import STEP_DT_S
 from ded.viz.common import STYLE, find_scene, new_figure, save_figure
 
@@ -57,9 +56,7 @@ def plot_calibration(
     grid: int = 120,
 ) -> Path:
     """Write the calibration figure of one agent (a full DED: EP and ED) and return its path."""
-    if not isinstance(model, DED) or not (model.config.use_ep and model.config.use_ed):
-        raise DedError("the calibration figure needs a full DED checkpoint (EP and ED); "
-                       f"this one holds {getattr(model, 'name', type(model).__name__)}.")
+    require_full_ded(model, "the calibration figure needs")
     batch = find_scene(cache, recording, frame, partition=partition if vehicle is None else "all")
     index = _pick_agent(batch, vehicle, partition)
     select = torch.zeros_like(batch.agent_valid)
@@ -69,7 +66,7 @@ def plot_calibration(
         inputs = model.encode(batch, select, noise_seed=seed)
         view = model.calibration_view(inputs)
         cal = model.config.calibration
-        probs = calibrate(view.nll, view.logits, cal.temperature, cal.logit_weight)[0].numpy()
+        probs = model.calibrated_probs(view.nll, view.logits)[0].numpy()
         endpoints, nll = view.endpoints[0].numpy(), view.nll[0].numpy()
         samples = view.samples[0].numpy()
         lows, highs = np.vstack([samples, endpoints]).min(0), np.vstack([samples, endpoints]).max(0)

@@ -6,7 +6,7 @@ whose losses count.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import replace
 
 import torch
 import torch.nn.functional as F
@@ -14,12 +14,14 @@ from torch import Tensor
 
 from ded.data.batch import Batch
 from ded.data.road import road_context, road_context_dim
+from ded.errors import DedError
 from ded.models.base import LossTerms, Prediction, TrajectoryModel, scatter_modes
 from ded.models.ded.calibration import calibrate
 from ded.models.ded.config import DEDConfig
 from ded.models.ded.decoder import TrajectoryDecoder
 from ded.models.ded.endpoint import EndpointProposer, winner_takes_all_loss
 from ded.models.ded.guidance import GuidanceExtractor
+from ded.models.ded.inputs import AgentInputs, CalibrationView, Candidates
 from ded.models.diffusion import (
     Denoiser,
     DiffusionConfig,
@@ -31,39 +33,6 @@ from ded.models.features import last_step_velocity, scaled_features
 from ded.models.gaussian import bivariate_normal_log_prob
 from ded.models.noise import KeyedNoise, batch_keys
 from ded.models.standardiser import ResidualStandardiser
-
-
-@dataclass
-class AgentInputs:
-    """The per-agent inputs of the heads, flattened over the selected agents (A of them)."""
-
-    features: Tensor  # (A, 16, 7) scaled history features
-    valid: Tensor  # (A, 16) bool
-    velocity: Tensor  # (A, 2) last-step velocity, m/s
-    guidance: Tensor  # (A, G) gi
-    noise: KeyedNoise | None = None  # the agents' keyed sampling noise (inference), else the global generator
-    context: Tensor | None = None  # (A, C) road context (`ded-ahead`), None for the paper's model
-
-
-@dataclass
-class CalibrationView:
-    """EP's endpoints (A, K, 2) m and logits (A, K), their NLL (A, K) under ED's kernel density of its M
-    samples (A, M, 2) m, and that density (in each agent's frame: relative to its position at the anchor)."""
-
-    endpoints: Tensor
-    logits: Tensor
-    nll: Tensor
-    samples: Tensor
-    density: GaussianKDE
-
-
-@dataclass
-class Candidates:
-    """Endpoint candidates of each agent with their calibrated probabilities."""
-
-    endpoints: Tensor  # (A, K, 2) m relative to the agent
-    probs: Tensor  # (A, K)
-    best: Tensor  # (A,) index of the most likely candidate (largest probability)
 
 
 class DED(TrajectoryModel):
@@ -139,14 +108,24 @@ class DED(TrajectoryModel):
         return features, batch.position, velocity, batch.agent_valid
 
     def encode(self, batch: Batch, select: Tensor, noise_seed: int | None = None) -> AgentInputs:
-        """GE over every agent of the scenes, then the selected agents (B, N) bool flattened (with their
-        keyed noise when ``noise_seed`` is given)."""
-        features, position, velocity, agent_valid = self.guidance_inputs(batch)
-        context = self.road_context(batch)
-        guidance, _ = self.guidance(features, position, velocity, agent_valid, context)
+        """Step 1 of inference, encode the scene: GE over every agent of the scenes, then the selected
+        agents (B, N) bool flattened (with their keyed noise when ``noise_seed`` is given)."""
         noise = None if noise_seed is None else KeyedNoise(batch_keys(batch, noise_seed)[select])
-        return AgentInputs(features[select], batch.history_valid[select], velocity[select], guidance[select], noise,
-                           None if context is None else context[select])
+        return self.encode_scene(batch.history, batch.history_valid, batch.position, batch.agent_valid, select,
+                                 self.road_context(batch), noise)
+
+    def encode_scene(self, history: Tensor, history_valid: Tensor, position: Tensor, agent_valid: Tensor,
+                     select: Tensor | None = None, context: Tensor | None = None, noise=None) -> AgentInputs:
+        """``encode`` from the scene's tensors: history (B, N, 16, 2) m, history_valid (B, N, 16), position
+        (B, N, 2) m, agent_valid (B, N), the road context (B, N, C) of a model that reads it; ``select``
+        (B, N) bool, or None for every agent of the grid (all of them valid: the exported graph's one
+        scene); ``noise`` the selected agents' sampling noise (``KeyedNoise`` or the graph's given x_T)."""
+        features = scaled_features(history, history_valid, tuple(self.config.guidance.feature_scales))
+        velocity = last_step_velocity(history, history_valid)  # (B, N, 2) m/s
+        guidance, _ = self.guidance(features, position, velocity, agent_valid, context)
+        rows = (lambda x: x.flatten(0, 1)) if select is None else (lambda x: x[select])  # noqa: E731
+        return AgentInputs(rows(features), rows(history_valid), rows(velocity), rows(guidance), noise,
+                           None if context is None else rows(context))
 
     @torch.no_grad()
     def endpoint_proposals(self, batch: Batch) -> Tensor:
@@ -165,22 +144,38 @@ class DED(TrajectoryModel):
         return guidance.detach() if head in self.config.regime.stop_gradient else guidance
 
     # ----------------------------------------------------------------- candidates and calibration
-    def sample_density(self, inputs: AgentInputs, at_least: int = 1) -> tuple[Tensor, GaussianKDE]:
-        """ED's M endpoint samples (A, M, 2) in metres (M from the model's sampler, raised to
-        ``at_least`` where it is fewer) and their kernel density."""
+    def propose(self, inputs: AgentInputs) -> tuple[Tensor, Tensor]:
+        """EP's K candidate endpoints (A, K, 2) in metres relative to each agent, and their logits (A, K)."""
+        proposals, logits = self.proposer(inputs.features, inputs.valid, inputs.context)
+        return self.decode_endpoint(proposals, inputs.velocity), logits
+
+    def sample_endpoints(self, inputs: AgentInputs, at_least: int = 1) -> Tensor:
+        """ED's M endpoint samples (A, M, 2) in metres (M from the model's sampler, raised to ``at_least``
+        where it is fewer), drawn from ``inputs.noise`` when it is given."""
         assert self.diffusion is not None
-        settings = self.config.diffusion
-        if settings.num_samples < at_least:
-            settings = replace(settings, num_samples=at_least)
+        settings = self._sampler_settings(at_least)
         cond = self._guidance_for("ed", inputs.guidance)
         samples = self.diffusion.sample(cond, settings, noise=inputs.noise)
-        samples_m = self.decode_endpoint(samples, inputs.velocity)
-        return samples_m, GaussianKDE(samples_m, floor=settings.bandwidth_floor_m)
+        return self.decode_endpoint(samples, inputs.velocity)
+
+    def sample_density(self, inputs: AgentInputs, at_least: int = 1) -> tuple[Tensor, GaussianKDE]:
+        """ED's M endpoint samples (A, M, 2) in metres (``sample_endpoints``) and their kernel density."""
+        samples_m = self.sample_endpoints(inputs, at_least)
+        return samples_m, GaussianKDE(samples_m, floor=self._sampler_settings(at_least).bandwidth_floor_m)
+
+    def _sampler_settings(self, at_least: int = 1) -> DiffusionConfig:
+        settings = self.config.diffusion
+        return replace(settings, num_samples=at_least) if settings.num_samples < at_least else settings
+
+    def calibrated_probs(self, nll: Tensor, logits: Tensor | None) -> Tensor:
+        """The candidates' probabilities (A, K) from their NLL (A, K) under ED's density and EP's logits,
+        by the model's calibration (``calibrate``)."""
+        cal = self.config.calibration
+        return calibrate(nll, logits, cal.temperature, cal.logit_weight)
 
     def calibration_view(self, inputs: AgentInputs) -> CalibrationView:
         """Everything the full model's calibration reads, with ED's density itself (for figures)."""
-        proposals, logits = self.proposer(inputs.features, inputs.valid, inputs.context)  # (A, K, 2), (A, K)
-        endpoints = self.decode_endpoint(proposals, inputs.velocity)
+        endpoints, logits = self.propose(inputs)  # (A, K, 2), (A, K)
         samples, density = self.sample_density(inputs)
         return CalibrationView(endpoints, logits, -density.log_prob(endpoints), samples, density)
 
@@ -191,16 +186,16 @@ class DED(TrajectoryModel):
         return view.endpoints, view.logits, view.nll, view.samples
 
     def candidates(self, inputs: AgentInputs) -> Candidates:
-        """The K endpoints of each agent and their probabilities, by the variant's rule, with the
-        model's sampler (``set_sampler`` / ``sampling`` change it)."""
+        """Step 2 of inference, propose and calibrate: the K endpoints of each agent and their
+        probabilities, by the variant's rule, with the model's sampler (``set_sampler`` / ``sampling``
+        change it)."""
         cfg = self.config
         k = cfg.num_modes
         if cfg.use_ep and cfg.use_ed:  # the paper's calibration
             endpoints, logits, nll, _ = self.scored_proposals(inputs)
-            probs = calibrate(nll, logits, cfg.calibration.temperature, cfg.calibration.logit_weight)
+            probs = self.calibrated_probs(nll, logits)
         elif cfg.use_ep:  # variant 2: EP alone
-            proposals, logits = self.proposer(inputs.features, inputs.valid, inputs.context)
-            endpoints = self.decode_endpoint(proposals, inputs.velocity)
+            endpoints, logits = self.propose(inputs)
             probs = torch.softmax(logits, dim=-1)
         else:  # variant 1: the K highest-density ED samples (so at least K of them)
             samples, density = self.sample_density(inputs, at_least=k)
@@ -210,20 +205,27 @@ class DED(TrajectoryModel):
             probs = calibrate(nll.gather(1, order), None, cfg.calibration.temperature, 0.0)
         return Candidates(endpoints, probs, probs.argmax(dim=-1))
 
+    def decode(self, inputs: AgentInputs, endpoints: Tensor | None, probs: Tensor | None = None
+               ) -> tuple[Tensor, Tensor, Tensor]:
+        """Step 3 of inference, decode paths: TP's trajectory for each of the given endpoints (A, K, 2) m
+        (None for variant 3: one path per agent): mu (A, K, 25, 2) m, sigma (A, K, 25, 2) m, rho (A, K, 25).
+        ``probs`` (A, K) are the candidates' probabilities where the caller has them."""
+        return self.decoder(inputs.features, inputs.valid, self._guidance_for("tp", inputs.guidance), inputs.velocity,
+                            endpoints)
+
     # ----------------------------------------------------------------- inference
     def forward(self, batch: Batch, select: Tensor | None = None, noise_seed: int | None = None) -> Prediction:
-        """K modes for the ``select``ed agents (default: every agent); GE always sees every agent of the
-        scene, ED, EP and TP run only for the selected ones (the others get padding: zeros and
-        uniform probabilities)."""
+        """K modes for the ``select``ed agents (default: every agent), by the three public steps ``encode``,
+        ``candidates`` and ``decode``: GE always sees every agent of the scene, ED, EP and TP run only
+        for the selected ones (the others get padding: zeros and uniform probabilities)."""
         select = batch.agent_valid if select is None else select & batch.agent_valid
         inputs = self.encode(batch, select, noise_seed)
-        a = inputs.features.shape[0]
         if self.config.use_ep or self.config.use_ed:
             cands = self.candidates(inputs)
             endpoints, probs = cands.endpoints, cands.probs
         else:
-            endpoints, probs = None, inputs.features.new_ones(a, 1)
-        mu, sigma, rho = self.decoder(inputs.features, inputs.valid, inputs.guidance, inputs.velocity, endpoints)
+            endpoints, probs = None, inputs.features.new_ones(inputs.features.shape[0], 1)
+        mu, sigma, rho = self.decode(inputs, endpoints, probs)
         return scatter_modes(select, mu, sigma, rho, probs)
 
     # ----------------------------------------------------------------- training
@@ -254,10 +256,7 @@ class DED(TrajectoryModel):
         if cfg.use_ep or cfg.use_ed:
             condition, own = self._training_condition(inputs, endpoint_m)
             own_share = zero + own.float().mean()
-        mu, sigma, rho = self.decoder(
-            inputs.features, inputs.valid, self._guidance_for("tp", inputs.guidance), inputs.velocity,
-            None if condition is None else condition[:, None],
-        )
+        mu, sigma, rho = self.decode(inputs, None if condition is None else condition[:, None])
         mu, sigma, rho = mu[:, 0], sigma[:, 0], rho[:, 0]
         if self.final_regime():
             loss_tp = -bivariate_normal_log_prob(mu, sigma, rho, future).mean()
@@ -292,9 +291,7 @@ class DED(TrajectoryModel):
         """The most likely calibrated endpoint (R, 2) of the ``rows`` of ``inputs``, computed in eval
         mode (dropout off) with the training-time sampler, detached."""
         regime = self.config.regime
-        subset = AgentInputs(inputs.features[rows].detach(), inputs.valid[rows], inputs.velocity[rows].detach(),
-                             inputs.guidance[rows].detach(),
-                             context=None if inputs.context is None else inputs.context[rows].detach())
+        subset = inputs.subset(rows)
         modules = [m for m in (self.proposer, self.diffusion) if m is not None]
         states = [m.training for m in modules]
         for m in modules:
@@ -327,3 +324,18 @@ class DED(TrajectoryModel):
             "endpoint_mean": self.standardiser.mean.tolist(),
             "endpoint_std": self.standardiser.std.tolist(),
         }
+
+
+def is_full_ded(model: object) -> bool:
+    """Whether ``model`` is a full DED (EP and ED: the paper's model, with or without the road context)."""
+    return isinstance(model, DED) and model.config.use_ep and model.config.use_ed
+
+
+def require_full_ded(model: object, needs: str, source: str | None = None) -> DED:
+    """``model`` when it is a full DED, else a user error: ``needs`` says what needs it ("the diagnostics
+    need"), ``source`` the checkpoint it came from, where there is one."""
+    if not is_full_ded(model):
+        held = getattr(model, "name", type(model).__name__)
+        raise DedError(f"{f'{source}: ' if source else ''}{needs} a full DED checkpoint (EP and ED); "
+                       f"this one holds {held}.")
+    return model
