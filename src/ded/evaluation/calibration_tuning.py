@@ -44,6 +44,8 @@ def tune_calibration(model: DED, dataset: SceneDataset, batch_size: int = 8, see
         inputs = model.encode(batch, mask, noise_seed=seed)
         endpoints, logits, nll, _ = model.scored_proposals(inputs)  # (A, K, 2), (A, K), (A, K)
         mu, _, _ = model.decode(inputs, endpoints, model.calibrated_probs(nll, logits))  # (A, K, 25, 2)
+        # the targets' rows (a `ded-joint` decodes its whole scenes, its neighbours read at the model's setting)
+        mu, nll, logits = inputs.chosen(mu), inputs.chosen(nll), inputs.chosen(logits)
         error = (mu[:, :, -1] - batch.future[mask][:, None, -1]).square().sum(-1).double()  # (A, K) at 5 s
         for index, (temperature, weight) in enumerate(grid):
             choice = calibrate(nll, logits, temperature, weight).argmax(-1)

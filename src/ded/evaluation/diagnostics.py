@@ -106,8 +106,11 @@ def diagnose(model: DED, dataset: SceneDataset, batch_size: int = 8, seed: int =
         inputs = model.encode(batch, mask, noise_seed=seed)
         endpoints, logits, nll, samples = model.scored_proposals(inputs)  # (A, K, 2), (A, K), (A, K), (A, M, 2)
         probs = model.calibrated_probs(nll, logits)
-        extra = torch.stack([future[:, -1], samples.mean(dim=1)], dim=1)  # (A, 2, 2): truth, ED mean
+        # the truth and ED's mean as two more modes of every row (a `ded-joint` decodes its whole scenes;
+        # their rows' futures outside the targets are no label, and their extra modes are never read)
+        extra = torch.stack([batch.future[inputs.grid][:, -1], samples.mean(dim=1)], dim=1)  # (A, 2, 2)
         mu, _, _ = model.decode(inputs, torch.cat([endpoints, extra], dim=1), probs)  # (A, K + 2, 25, 2)
+        endpoints, logits, probs, mu = (inputs.chosen(x) for x in (endpoints, logits, probs, mu))  # the targets'
         k = endpoints.shape[1]
         rows = torch.arange(len(future))
         pool.add("tp_true_endpoint", groups, _squared_at_horizons(mu[:, k], future))

@@ -96,6 +96,12 @@ ARCHITECTURES: dict[str, Architecture] = {a.name: a for a in (
     Architecture("ded", "DED (ours)", DED, DEDConfig, "ded-cpu", tiny=TinyModel(_DED_TINY)),
     Architecture("ded-ahead", "DED + road ahead (ours)", DED, DEDConfig, "ded-ahead-cpu",
                  tiny=TinyModel({**_DED_TINY, "road_context": True})),
+    # ded-ahead whose futures fit together: the neighbours' decoded futures refine each agent's, one
+    # draw of ED is one future of the scene (issue 33); its refinement drawn at random in the tests
+    Architecture("ded-joint", "DED + road ahead, joint (ours)", DED, DEDConfig, "ded-joint-cpu",
+                 tiny=TinyModel({**_DED_TINY, "road_context": True,
+                                 "joint": {"rounds": 1, "scene_sampling": True, "d_model": 16, "heads": 2,
+                                           "feedforward": 32, "max_neighbours": 4}}, "joint.rounds.0.out")),
 )}
 TRAINED = tuple(name for name, a in ARCHITECTURES.items() if a.trained)
 UNTRAINED = tuple(name for name, a in ARCHITECTURES.items() if not a.trained)

@@ -64,7 +64,7 @@ def plot_calibration(
     model.eval()
     with torch.inference_mode():
         inputs = model.encode(batch, select, noise_seed=seed)
-        view = model.calibration_view(inputs)
+        view = model.calibration_view(inputs).chosen(inputs)  # the selected agent's row
         cal = model.config.calibration
         probs = model.calibrated_probs(view.nll, view.logits)[0].numpy()
         endpoints, nll = view.endpoints[0].numpy(), view.nll[0].numpy()

@@ -104,6 +104,46 @@ class CalibrationConfig:
 
 
 @dataclass
+class JointConfig:
+    """`ded-joint`: futures that fit together (issue 33). Both parts are off by default (``ded``, ``ded-ahead``).
+
+    ``rounds`` > 0 adds a stage after TP: every agent's decoded modes are refined by attending to its
+    neighbours' most likely decoded futures (the follower reads where its leader will be), each round
+    on the previous round's paths, with a residual on the means and a log-scale on the spreads whose
+    projections start at zero, so that a fresh stage returns TP's output unchanged. ``scene_sampling``
+    makes ED's denoiser attend across the scene's agents at each step, so that draw m of every agent
+    is one joint future of the scene. Either one makes the model decode every agent of the scene,
+    whichever are selected: an agent's prediction then depends on its scene, never on the selection.
+    Neighbours: the agents of the same scene inside the window around the agent's anchor position,
+    nearest first.
+    """
+
+    rounds: int = 0  # refinement rounds of the decoded futures (0: none)
+    scene_sampling: bool = False  # ED's denoiser attends across the scene's agents at each step
+    d_model: int = 48
+    heads: int = 4
+    feedforward: int = 96
+    window_longitudinal_m: float = 60.0  # +- along the road: a leader up to 60 m ahead (5 s of queue)
+    window_lateral_m: float = 6.0  # +- across the road: the own and the adjacent lanes
+    max_neighbours: int = 8  # nearest inside the window; 0 = all
+    residual_scale_m: list[float] = field(default_factory=lambda: [0.25, 1.0])  # (x, y) of the mean's residual
+    gap_scale_m: list[float] = field(default_factory=lambda: [4.0, 30.0])  # (x, y) of the paths' gaps
+
+    def __post_init__(self) -> None:
+        if self.rounds < 0:
+            raise ValueError(f"joint.rounds must be >= 0, got {self.rounds}")
+        if self.d_model % self.heads:
+            raise ValueError(f"joint.d_model ({self.d_model}) must be divisible by joint.heads ({self.heads})")
+        if self.max_neighbours < 0:
+            raise ValueError(f"joint.max_neighbours must be >= 0, got {self.max_neighbours}")
+
+    @property
+    def scene_wide(self) -> bool:
+        """Whether the model reads other agents' outputs (so decodes every agent of each scene)."""
+        return self.rounds > 0 or self.scene_sampling
+
+
+@dataclass
 class RegimeConfig:
     """The training regime, counted in optimiser steps of the weights (``trained_steps``), so that it
     means the same under any budget and a fine-tune continues it instead of repeating it.
@@ -151,6 +191,7 @@ class DEDConfig:
     decoder: DecoderConfig = field(default_factory=DecoderConfig)
     calibration: CalibrationConfig = field(default_factory=CalibrationConfig)
     regime: RegimeConfig = field(default_factory=RegimeConfig)
+    joint: JointConfig = field(default_factory=JointConfig)  # `ded-joint`: futures that fit together
     # the road ahead and behind each agent, lane by lane to 250 m (``ded.data.road``), read by GE (added
     # to its graph attention's output) and by EP (one more token): the `ded-ahead` entry; off is the paper's model
     road_context: bool = False
@@ -167,6 +208,8 @@ class DEDConfig:
             )
         if self.num_modes < 1:
             raise ValueError(f"num_modes must be at least 1, got {self.num_modes}")
+        if self.joint.scene_wide and self.variant != "full":
+            raise ValueError(f"the joint stages (joint.rounds, joint.scene_sampling) are for the full DED, not {self.variant}")
 
     @property
     def use_ep(self) -> bool:

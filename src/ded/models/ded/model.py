@@ -17,17 +17,18 @@ from ded.data.road import road_context, road_context_dim
 from ded.errors import DedError
 from ded.models.base import LossTerms, Prediction, TrajectoryModel, scatter_modes
 from ded.models.ded.calibration import calibrate
+from ded.models.ded.conditioning import EndpointConditioning
 from ded.models.ded.config import DEDConfig
 from ded.models.ded.decoder import TrajectoryDecoder
 from ded.models.ded.endpoint import EndpointProposer, winner_takes_all_loss
 from ded.models.ded.guidance import GuidanceExtractor
 from ded.models.ded.inputs import AgentInputs, CalibrationView, Candidates
+from ded.models.ded.joint import JointRefiner, scene_neighbours
 from ded.models.diffusion import (
     Denoiser,
     DiffusionConfig,
     GaussianDiffusion,
     GaussianKDE,
-    SamplerChange,
 )
 from ded.models.features import last_step_velocity, scaled_features
 from ded.models.gaussian import bivariate_normal_log_prob
@@ -35,7 +36,7 @@ from ded.models.noise import KeyedNoise, batch_keys
 from ded.models.standardiser import ResidualStandardiser
 
 
-class DED(TrajectoryModel):
+class DED(EndpointConditioning, TrajectoryModel):
     """Denoised Endpoint Distribution model.
 
     Args:
@@ -53,13 +54,16 @@ class DED(TrajectoryModel):
         g = self.guidance.output_dim
         d = config.diffusion
         self.diffusion = GaussianDiffusion(
-            d, Denoiser(g, hidden=d.hidden, depth=d.depth, conditioning=d.conditioning, step_embedding=d.step_embedding),
+            d, Denoiser(g, hidden=d.hidden, depth=d.depth, conditioning=d.conditioning, step_embedding=d.step_embedding,
+                        scene_attention=config.joint.scene_sampling),
             event_shape=(2,),
         ) if config.use_ed else None
         self.proposer = (EndpointProposer(config.endpoint, config.num_modes, context_dim=context_dim)
                          if config.use_ep else None)
         use_endpoint = config.use_ep or config.use_ed
         self.decoder = TrajectoryDecoder(config.decoder, g, use_endpoint=use_endpoint)
+        # `ded-joint`: the decoded futures refined by the neighbours' (None: TP's output as it is)
+        self.joint = JointRefiner(config.joint, g, config.decoder.min_sigma_m) if config.joint.rounds else None
         # the endpoint representation (CV residual by default), standardised by train statistics
         self.standardiser = ResidualStandardiser("endpoint", config.endpoint_representation == "cv_residual")
         # the (x, y) std of the noise on the true endpoint TP is trained with; fitted to EP's error
@@ -67,7 +71,9 @@ class DED(TrajectoryModel):
         if not config.variant == "full":
             self.name = f"ded-{config.variant}"
             self.most_likely = "one mode" if self.num_modes == 1 else "the mode of highest probability"
-        if config.road_context:
+        if config.joint.scene_wide:  # on top of ded-ahead: the registry's `ded-joint`
+            self.name = f"{self.name}-joint" + ("" if config.road_context else "-without-road-context")
+        elif config.road_context:
             self.name = f"{self.name}-ahead"
 
     def final_regime(self) -> bool:
@@ -109,10 +115,13 @@ class DED(TrajectoryModel):
 
     def encode(self, batch: Batch, select: Tensor, noise_seed: int | None = None) -> AgentInputs:
         """Step 1 of inference, encode the scene: GE over every agent of the scenes, then the selected
-        agents (B, N) bool flattened (with their keyed noise when ``noise_seed`` is given)."""
-        noise = None if noise_seed is None else KeyedNoise(batch_keys(batch, noise_seed)[select])
-        return self.encode_scene(batch.history, batch.history_valid, batch.position, batch.agent_valid, select,
-                                 self.road_context(batch), noise)
+        agents (B, N) bool flattened (with their keyed noise when ``noise_seed`` is given). A model that
+        reads other agents' outputs (``ded-joint``) keeps every agent as a row and marks the selected."""
+        grid = batch.agent_valid if self.config.joint.scene_wide else select
+        noise = None if noise_seed is None else KeyedNoise(batch_keys(batch, noise_seed)[grid])
+        inputs = self.encode_scene(batch.history, batch.history_valid, batch.position, batch.agent_valid, grid,
+                                   self.road_context(batch), noise)
+        return replace(inputs, grid=grid, selected=select[grid] if self.config.joint.scene_wide else None)
 
     def encode_scene(self, history: Tensor, history_valid: Tensor, position: Tensor, agent_valid: Tensor,
                      select: Tensor | None = None, context: Tensor | None = None, noise=None) -> AgentInputs:
@@ -124,8 +133,12 @@ class DED(TrajectoryModel):
         velocity = last_step_velocity(history, history_valid)  # (B, N, 2) m/s
         guidance, _ = self.guidance(features, position, velocity, agent_valid, context)
         rows = (lambda x: x.flatten(0, 1)) if select is None else (lambda x: x[select])  # noqa: E731
+        neighbours = None
+        if self.config.joint.scene_wide:
+            agents = agent_valid if select is None else select
+            neighbours = scene_neighbours(position, velocity, agents, self.config.joint)
         return AgentInputs(rows(features), rows(history_valid), rows(velocity), rows(guidance), noise,
-                           None if context is None else rows(context))
+                           None if context is None else rows(context), neighbours=neighbours)
 
     @torch.no_grad()
     def endpoint_proposals(self, batch: Batch) -> Tensor:
@@ -155,7 +168,8 @@ class DED(TrajectoryModel):
         assert self.diffusion is not None
         settings = self._sampler_settings(at_least)
         cond = self._guidance_for("ed", inputs.guidance)
-        samples = self.diffusion.sample(cond, settings, noise=inputs.noise)
+        scene = inputs.neighbours if self.config.joint.scene_sampling else None
+        samples = self.diffusion.sample(cond, settings, noise=inputs.noise, scene=scene)
         return self.decode_endpoint(samples, inputs.velocity)
 
     def sample_density(self, inputs: AgentInputs, at_least: int = 1) -> tuple[Tensor, GaussianKDE]:
@@ -209,9 +223,15 @@ class DED(TrajectoryModel):
                ) -> tuple[Tensor, Tensor, Tensor]:
         """Step 3 of inference, decode paths: TP's trajectory for each of the given endpoints (A, K, 2) m
         (None for variant 3: one path per agent): mu (A, K, 25, 2) m, sigma (A, K, 25, 2) m, rho (A, K, 25).
-        ``probs`` (A, K) are the candidates' probabilities where the caller has them."""
-        return self.decoder(inputs.features, inputs.valid, self._guidance_for("tp", inputs.guidance), inputs.velocity,
-                            endpoints)
+        ``probs`` (A, K) are the candidates' probabilities: ``ded-joint``'s refinement reads each neighbour's
+        most likely one of the first K paths (the endpoints may hold more, as the diagnostics decode)."""
+        guidance = self._guidance_for("tp", inputs.guidance)
+        mu, sigma, rho = self.decoder(inputs.features, inputs.valid, guidance, inputs.velocity, endpoints)
+        if self.joint is None:
+            return mu, sigma, rho
+        if probs is None or inputs.neighbours is None:
+            raise ValueError("the joint stage needs the candidates' probabilities and the scene's neighbours")
+        return self.joint(mu, sigma, rho, probs, guidance, inputs.velocity, inputs.neighbours)
 
     # ----------------------------------------------------------------- inference
     def forward(self, batch: Batch, select: Tensor | None = None, noise_seed: int | None = None) -> Prediction:
@@ -226,7 +246,7 @@ class DED(TrajectoryModel):
         else:
             endpoints, probs = None, inputs.features.new_ones(inputs.features.shape[0], 1)
         mu, sigma, rho = self.decode(inputs, endpoints, probs)
-        return scatter_modes(select, mu, sigma, rho, probs)
+        return scatter_modes(inputs.grid, mu, sigma, rho, probs)
 
     # ----------------------------------------------------------------- training
     def loss(self, batch: Batch, partition: str = "train") -> LossTerms:
@@ -235,29 +255,34 @@ class DED(TrajectoryModel):
         cfg, regime = self.config, self.config.regime
         mask = batch.target_mask(partition)
         inputs = self.encode(batch, mask)
+        # the targets' rows (``ded-joint`` decodes every agent of the scene; its loss is the targets')
+        targets = inputs if inputs.selected is None else inputs.subset(inputs.selected, detach=False)
         zero = inputs.features.new_zeros(())
-        if inputs.features.shape[0] == 0:
+        if targets.features.shape[0] == 0:
             return LossTerms(zero, {"ed": zero, "ep": zero, "tp": zero}, 0)
         future = batch.future[mask]  # (A, 25, 2)
         endpoint_m = future[:, -1]
-        target = self.encode_endpoint(endpoint_m, inputs.velocity)  # (A, 2) standardised
+        target = self.encode_endpoint(endpoint_m, targets.velocity)  # (A, 2) standardised
 
         loss_ed = loss_ep = zero
         if cfg.use_ed:
-            loss_ed = self.diffusion.loss(target, self._guidance_for("ed", inputs.guidance))
+            loss_ed = self.diffusion.loss(target, self._guidance_for("ed", targets.guidance),
+                                          scene=self._targets_scene(batch, mask))
         if cfg.use_ep:
-            ep_inputs = inputs.features if "ep" not in regime.stop_gradient else inputs.features.detach()
-            ep_context = inputs.context if inputs.context is None or "ep" not in regime.stop_gradient else (
-                inputs.context.detach())
-            proposals, logits = self.proposer(ep_inputs, inputs.valid, ep_context)
+            ep_inputs = targets.features if "ep" not in regime.stop_gradient else targets.features.detach()
+            ep_context = targets.context if targets.context is None or "ep" not in regime.stop_gradient else (
+                targets.context.detach())
+            proposals, logits = self.proposer(ep_inputs, targets.valid, ep_context)
             loss_ep, _ = winner_takes_all_loss(proposals, logits, target, cfg.endpoint.ce_weight)
 
         condition, own_share = None, zero
         if cfg.use_ep or cfg.use_ed:
-            condition, own = self._training_condition(inputs, endpoint_m)
+            condition, own = (self._training_condition(inputs, endpoint_m) if inputs.selected is None else
+                              self._scene_condition(inputs, endpoint_m))
             own_share = zero + own.float().mean()
-        mu, sigma, rho = self.decode(inputs, None if condition is None else condition[:, None])
-        mu, sigma, rho = mu[:, 0], sigma[:, 0], rho[:, 0]
+        one = inputs.features.new_ones(inputs.features.shape[0], 1)  # the single condition's probability
+        mu, sigma, rho = self.decode(inputs, None if condition is None else condition[:, None], one)
+        mu, sigma, rho = inputs.chosen(mu)[:, 0], inputs.chosen(sigma)[:, 0], inputs.chosen(rho)[:, 0]
         if self.final_regime():
             loss_tp = -bivariate_normal_log_prob(mu, sigma, rho, future).mean()
         else:
@@ -267,50 +292,12 @@ class DED(TrajectoryModel):
                  "noise_x": self.endpoint_noise[0].detach().clone(), "noise_y": self.endpoint_noise[1].detach().clone()}
         return LossTerms(total, parts, int(mask.sum()))
 
-    def _training_condition(self, inputs: AgentInputs, endpoint_m: Tensor) -> tuple[Tensor, Tensor]:
-        """The endpoint TP is conditioned on in training, per target (A, 2), and which targets got
-        their own calibrated endpoint (A,) bool; the others get the truth plus the noise.
-
-        The own endpoints are computed as at test time (eval mode, no gradient: dropout off); while
-        training, their error updates the noise's moving average (``fit_noise``).
-        """
-        regime = self.config.regime
-        own = torch.rand(endpoint_m.shape[0], device=endpoint_m.device) < regime.own_endpoint_share
-        condition = endpoint_m + torch.randn_like(endpoint_m) * self.endpoint_noise.to(endpoint_m.dtype)
-        if own.any():
-            chosen = self._calibrated_choice(inputs, own)  # (R, 2)
-            condition = condition.index_put((own.nonzero().squeeze(1),), chosen)
-            if regime.fit_noise and self.training:
-                error = (chosen - endpoint_m[own]).square().mean(dim=0)  # (2,) mean squared error per axis
-                m = regime.noise_momentum
-                self.endpoint_noise.copy_((m * self.endpoint_noise.square() + (1 - m) * error).sqrt())
-        return condition, own
-
-    @torch.no_grad()
-    def _calibrated_choice(self, inputs: AgentInputs, rows: Tensor) -> Tensor:
-        """The most likely calibrated endpoint (R, 2) of the ``rows`` of ``inputs``, computed in eval
-        mode (dropout off) with the training-time sampler, detached."""
-        regime = self.config.regime
-        subset = inputs.subset(rows)
-        modules = [m for m in (self.proposer, self.diffusion) if m is not None]
-        states = [m.training for m in modules]
-        for m in modules:
-            m.eval()
-        sampler = SamplerChange(num_samples=regime.train_num_samples, sample_steps=regime.train_sample_steps)
-        try:
-            if self.config.use_ed:
-                with self.sampling(sampler):
-                    cands = self.candidates(subset)
-            else:  # variant 2 does not sample
-                cands = self.candidates(subset)
-        finally:
-            for m, state in zip(modules, states, strict=True):
-                m.train(state)
-        return cands.endpoints[torch.arange(len(cands.best), device=cands.best.device), cands.best]
-
     def describe(self) -> dict:
-        """What is printed beside a result: variant, K, sampler, endpoint statistics."""
-        return {
+        """What is printed beside a result: variant, K, sampler, endpoint statistics (and the joint stages
+        of ``ded-joint``)."""
+        joint = self.config.joint
+        extra = {"joint": {"rounds": joint.rounds, "scene_sampling": joint.scene_sampling}} if joint.scene_wide else {}
+        return extra | {
             "variant": self.config.variant,
             "road_context": self.config.road_context,
             "road_context_last_second": self.config.road_context_last_second,

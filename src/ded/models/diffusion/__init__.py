@@ -17,6 +17,7 @@ from ded.models.diffusion.samplers import (
     ddpm_step,
     q_sample,
 )
+from ded.models.diffusion.scene import SceneAttention, SceneNeighbours
 from ded.models.diffusion.schedule import (
     Schedule,
     cosine_betas,
@@ -31,6 +32,8 @@ __all__ = [
     "GaussianDiffusion",
     "SAMPLER_FIELDS",
     "SamplerChange",
+    "SceneAttention",
+    "SceneNeighbours",
     "GaussianKDE",
     "Schedule",
     "StepOutput",

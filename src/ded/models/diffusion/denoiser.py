@@ -14,6 +14,8 @@ import torch
 from torch import Tensor, nn
 from torch.nn import functional as F
 
+from ded.models.diffusion.scene import OnScene, SceneAttention, SceneNeighbours
+
 CONDITIONINGS = ("concat", "film")
 
 
@@ -91,6 +93,8 @@ class Denoiser(nn.Module):
         conditioning: str = "film",
         step_embedding: int = 64,
         point_dim: int = 2,
+        scene_attention: bool = False,
+        scene_heads: int = 4,
     ) -> None:
         """Args:
         cond_dim: width C of the guidance ``cond`` (``gi_n``).
@@ -100,6 +104,9 @@ class Denoiser(nn.Module):
         step_embedding: width of the sinusoidal step embedding (even); a two-layer SiLU MLP maps
             it to the same width before it joins the context.
         point_dim: dimension of the diffused point (2: lateral x, longitudinal y).
+        scene_attention: after each residual block, attention across the scene's agents within each draw
+            (``ded.models.diffusion.scene``); the denoiser then needs the scene's neighbours at every call.
+        scene_heads: that attention's heads.
         """
         super().__init__()
         _check_conditioning(conditioning)
@@ -116,6 +123,9 @@ class Denoiser(nn.Module):
         self.blocks = nn.ModuleList(
             ResidualBlock(hidden, context_dim, conditioning) for _ in range(depth)
         )
+        self.scene_blocks = nn.ModuleList(
+            SceneAttention(hidden, scene_heads) for _ in range(depth)
+        ) if scene_attention else None
         self.output_norm = nn.LayerNorm(hidden)
         self.output = nn.Linear(hidden, point_dim)
         # Zero-initialised last layer: the untrained model predicts eps = 0 and starts training
@@ -123,7 +133,8 @@ class Denoiser(nn.Module):
         nn.init.zeros_(self.output.weight)
         nn.init.zeros_(self.output.bias)
 
-    def forward(self, e_k: Tensor, k: Tensor, cond: Tensor, cache: dict | None = None) -> Tensor:
+    def forward(self, e_k: Tensor, k: Tensor, cond: Tensor, cache: dict | None = None,
+                scene: SceneNeighbours | None = None) -> Tensor:
         """e_k (..., 2) noisy endpoint, k (...) int64 step index, cond (..., C) -> eps (..., 2).
 
         The leading shapes broadcast against each other: the samplers pass one scalar ``k`` and
@@ -132,8 +143,11 @@ class Denoiser(nn.Module):
         numbers, a fraction of the work). The context is [step embedding, cond], so each block's
         context terms split into a step part and a cond part; with a ``cache`` (a dict, empty at a
         sampling run's first step: ``conditioned``) the cond part is computed once and reused, so
-        that a sampler pays for it once, not at each of its S steps.
+        that a sampler pays for it once, not at each of its S steps. A denoiser with scene attention
+        takes ``scene``, the neighbours of the A agents on the leading axis of e_k (A, *S, 2).
         """
+        if (self.scene_blocks is None) != (scene is None):
+            raise ValueError("a denoiser with scene attention needs the scene's neighbours, and only it takes them")
         e = self.step_embedding
         linears = [block.context_linear() for block in self.blocks]
         fixed = None if cache is None else cache.get("cond_terms")
@@ -144,9 +158,15 @@ class Denoiser(nn.Module):
                 cache["cond_terms"] = fixed
         step = self.step_mlp(sinusoidal_embedding(k, e).to(e_k.dtype))  # (k..., E)
         h = self.input(e_k)  # (..., hidden)
-        for block, (weight, _), terms in zip(self.blocks, linears, fixed, strict=True):
+        for index, (block, (weight, _), terms) in enumerate(zip(self.blocks, linears, fixed, strict=True)):
             h = block.modulated(h, terms + F.linear(step, weight[:, :e]))
+            if scene is not None:
+                h = self.scene_blocks[index](h, scene)
         return self.output(F.silu(self.output_norm(h)))  # (..., 2)
+
+    def on_scene(self, scene: SceneNeighbours) -> OnScene:
+        """This denoiser bound to one scene's neighbours, for the samplers."""
+        return OnScene(self, scene)
 
     def conditioned(self, cond: Tensor) -> Callable[[Tensor, Tensor], Tensor]:
         """``eps_theta(., ., cond)`` as a function of (e_k, k) for one sampling run: each call goes

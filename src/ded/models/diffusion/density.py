@@ -7,6 +7,7 @@ an infinite density.
 
 from __future__ import annotations
 
+import copy
 import math
 from collections.abc import Sequence
 
@@ -95,6 +96,13 @@ class GaussianKDE:
             - self.cholesky.diagonal(dim1=-2, dim2=-1).log().sum(dim=-1)
             - math.log(num_samples)
         )
+
+    def select(self, rows: Tensor) -> GaussianKDE:
+        """The densities of the agents at ``rows`` (indices or a bool mask over the A agents) alone."""
+        kde = copy.copy(self)
+        kde.samples, kde.covariance, kde.cholesky, kde.log_norm = (
+            x[rows] for x in (self.samples, self.covariance, self.cholesky, self.log_norm))
+        return kde
 
     @torch.no_grad()
     def log_prob(self, points: Tensor) -> Tensor:

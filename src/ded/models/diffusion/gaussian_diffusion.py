@@ -20,6 +20,7 @@ from torch.nn import functional as F
 
 from ded.models.diffusion.denoiser import CONDITIONINGS
 from ded.models.diffusion.samplers import DDPM_VARIANCES, ddim_sample, ddpm_sample, q_sample
+from ded.models.diffusion.scene import SceneNeighbours
 from ded.models.diffusion.schedule import SCHEDULES, Schedule, make_schedule
 from ded.models.noise import KeyedNoise
 
@@ -154,16 +155,22 @@ class GaussianDiffusion(nn.Module):
                 f"({self.schedule_key} -> {(settings.schedule, settings.diffusion_steps)})"
             )
 
-    def loss(self, x0: Tensor, cond: Tensor, generator: torch.Generator | None = None) -> Tensor:
+    def loss(self, x0: Tensor, cond: Tensor, generator: torch.Generator | None = None,
+             scene: SceneNeighbours | None = None) -> Tensor:
         """The simple loss ``E ||eps - eps_theta(sqrt(abar_k) x0 + sqrt(1-abar_k) eps, k, f)||^2``.
 
-        Ho et al. 2020, eq. 14: k uniform over the T steps, one (k, eps) draw per sample.
+        Ho et al. 2020, eq. 14: k uniform over the T steps, one (k, eps) draw per sample; with ``scene``
+        (a denoiser with scene attention) one k per scene, shared by its agents, as in sampling.
         x0 (A, *E) clean samples, cond (A, C) -> scalar mean over samples and elements.
         """
-        k = torch.randint(0, self.schedule.steps, (x0.shape[0],), generator=generator, device=x0.device)  # (A,)
+        draws = x0.shape[0] if scene is None else scene.num_scenes
+        k = torch.randint(0, self.schedule.steps, (draws,), generator=generator, device=x0.device)  # (A,) or scenes
+        if scene is not None:
+            k = k[scene.scene]  # (A,)
         noise = torch.randn(x0.shape, generator=generator, device=x0.device, dtype=x0.dtype)
         x_k = q_sample(self._schedule_on(x0.device), x0, k, noise)
-        return F.mse_loss(self.denoiser(x_k, k, cond), noise)
+        predicted = self.denoiser(x_k, k, cond) if scene is None else self.denoiser(x_k, k, cond, scene=scene)
+        return F.mse_loss(predicted, noise)
 
     @torch.no_grad()
     def sample(
@@ -172,17 +179,20 @@ class GaussianDiffusion(nn.Module):
         settings: DiffusionConfig,
         generator: torch.Generator | None = None,
         noise: KeyedNoise | None = None,
+        scene: SceneNeighbours | None = None,
     ) -> Tensor:
         """M = ``settings.num_samples`` samples per condition with the sampler of ``settings`` (DDIM
         over its S = ``sample_steps``, or DDPM over all T): cond (A, C) -> (A, M, *E); with ``noise``
-        (keyed per agent) every draw comes from it instead of the generator. The one place M and S
-        are read."""
+        (keyed per agent) every draw comes from it instead of the generator; with ``scene`` (a denoiser
+        with scene attention) draw m of every agent is one joint draw of the scene. The one place M and
+        S are read."""
         self.check_settings(settings)
+        denoiser = self.denoiser if scene is None else self.denoiser.on_scene(scene)
         if settings.sampler == "ddpm":
-            return ddpm_sample(self.denoiser, self.schedule, cond, settings.num_samples, settings.ddpm_variance,
+            return ddpm_sample(denoiser, self.schedule, cond, settings.num_samples, settings.ddpm_variance,
                                generator, settings.clip_denoised, event_shape=self.event_shape, noise=noise)
         if settings.sampler == "ddim":
-            return ddim_sample(self.denoiser, self.schedule, cond, settings.num_samples, settings.sample_steps,
+            return ddim_sample(denoiser, self.schedule, cond, settings.num_samples, settings.sample_steps,
                                settings.eta, generator, settings.clip_denoised, event_shape=self.event_shape,
                                noise=noise)
         raise ValueError(f"unknown sampler {settings.sampler!r}; choose one of {', '.join(SAMPLERS)}")
