@@ -230,3 +230,23 @@ def test_bad_joint_settings_and_the_onnx_export_are_refused():
         replace(tiny_config("ded-joint"), variant="variant2")
     with pytest.raises(DedError, match="ded-joint"):
         SceneGraph(DED(replace(tiny_config("ded-joint"), road_context=False, road_context_last_second=False)))
+
+
+def test_the_scene_denoiser_reuses_its_relation_terms_to_the_same_numbers():
+    from ded.models.diffusion import Denoiser
+
+    position, velocity, agents = _two_scenes()
+    neighbours = scene_neighbours(position, velocity, agents, JointConfig(max_neighbours=4))
+    torch.manual_seed(0)
+    denoiser = Denoiser(8, hidden=16, depth=2, scene_attention=True, scene_heads=2, scene_width=8)
+    for layer in ("output", "scene_blocks.0.out", "scene_blocks.1.out"):
+        torch.nn.init.normal_(denoiser.get_submodule(layer).weight, std=0.1)
+    e, cond, k = torch.randn(4, 5, 2), torch.randn(4, 1, 8), torch.tensor(7)
+    direct = denoiser(e, k, cond, scene=neighbours)
+    sampler = denoiser.on_scene(neighbours).conditioned(cond)  # the terms of cond and relations computed once
+    torch.testing.assert_close(sampler(e, k), direct)
+    torch.testing.assert_close(sampler(e, k), direct)
+    with pytest.raises(ValueError, match="scene"):
+        denoiser(e, k, cond)
+    with pytest.raises(ValueError, match="scene"):
+        Denoiser(8, hidden=16, depth=2)(e, k, cond, scene=neighbours)

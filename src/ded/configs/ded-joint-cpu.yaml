@@ -36,6 +36,8 @@ model:
   joint:
     rounds: 1
     scene_sampling: true
+    scene_heads: 2
+    scene_width: 16
     d_model: 48
     heads: 4
     feedforward: 96

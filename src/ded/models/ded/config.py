@@ -120,6 +120,8 @@ class JointConfig:
 
     rounds: int = 0  # refinement rounds of the decoded futures (0: none)
     scene_sampling: bool = False  # ED's denoiser attends across the scene's agents at each step
+    scene_heads: int = 2  # that attention's heads
+    scene_width: int = 16  # and its query / key / value width (narrow: it runs for every draw and step)
     d_model: int = 48
     heads: int = 4
     feedforward: int = 96
@@ -134,6 +136,9 @@ class JointConfig:
             raise ValueError(f"joint.rounds must be >= 0, got {self.rounds}")
         if self.d_model % self.heads:
             raise ValueError(f"joint.d_model ({self.d_model}) must be divisible by joint.heads ({self.heads})")
+        if self.scene_width % self.scene_heads:
+            raise ValueError(f"joint.scene_width ({self.scene_width}) must be divisible by joint.scene_heads "
+                             f"({self.scene_heads})")
         if self.max_neighbours < 0:
             raise ValueError(f"joint.max_neighbours must be >= 0, got {self.max_neighbours}")
 

@@ -55,7 +55,8 @@ class DED(EndpointConditioning, TrajectoryModel):
         d = config.diffusion
         self.diffusion = GaussianDiffusion(
             d, Denoiser(g, hidden=d.hidden, depth=d.depth, conditioning=d.conditioning, step_embedding=d.step_embedding,
-                        scene_attention=config.joint.scene_sampling),
+                        scene_attention=config.joint.scene_sampling, scene_heads=config.joint.scene_heads,
+                        scene_width=config.joint.scene_width),
             event_shape=(2,),
         ) if config.use_ed else None
         self.proposer = (EndpointProposer(config.endpoint, config.num_modes, context_dim=context_dim)
@@ -237,7 +238,8 @@ class DED(EndpointConditioning, TrajectoryModel):
     def forward(self, batch: Batch, select: Tensor | None = None, noise_seed: int | None = None) -> Prediction:
         """K modes for the ``select``ed agents (default: every agent), by the three public steps ``encode``,
         ``candidates`` and ``decode``: GE always sees every agent of the scene, ED, EP and TP run only
-        for the selected ones (the others get padding: zeros and uniform probabilities)."""
+        for the selected ones (the others get padding: zeros and uniform probabilities), except in a
+        model that reads other agents' outputs (``ded-joint``), which predicts every agent."""
         select = batch.agent_valid if select is None else select & batch.agent_valid
         inputs = self.encode(batch, select, noise_seed)
         if self.config.use_ep or self.config.use_ed:

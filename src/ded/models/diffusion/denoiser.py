@@ -94,7 +94,8 @@ class Denoiser(nn.Module):
         step_embedding: int = 64,
         point_dim: int = 2,
         scene_attention: bool = False,
-        scene_heads: int = 4,
+        scene_heads: int = 2,
+        scene_width: int = 16,
     ) -> None:
         """Args:
         cond_dim: width C of the guidance ``cond`` (``gi_n``).
@@ -106,7 +107,7 @@ class Denoiser(nn.Module):
         point_dim: dimension of the diffused point (2: lateral x, longitudinal y).
         scene_attention: after each residual block, attention across the scene's agents within each draw
             (``ded.models.diffusion.scene``); the denoiser then needs the scene's neighbours at every call.
-        scene_heads: that attention's heads.
+        scene_heads, scene_width: that attention's heads and the width of its queries, keys and values.
         """
         super().__init__()
         _check_conditioning(conditioning)
@@ -124,7 +125,7 @@ class Denoiser(nn.Module):
             ResidualBlock(hidden, context_dim, conditioning) for _ in range(depth)
         )
         self.scene_blocks = nn.ModuleList(
-            SceneAttention(hidden, scene_heads) for _ in range(depth)
+            SceneAttention(hidden, scene_heads, width=scene_width) for _ in range(depth)
         ) if scene_attention else None
         self.output_norm = nn.LayerNorm(hidden)
         self.output = nn.Linear(hidden, point_dim)
@@ -156,12 +157,17 @@ class Denoiser(nn.Module):
             fixed = [F.linear(cond, weight[:, e:], bias) for weight, bias in linears]  # (..., out) per block
             if cache is not None:
                 cache["cond_terms"] = fixed
+        relations = None if cache is None or scene is None else cache.get("scene_relations")
+        if scene is not None and relations is None:
+            relations = [block.relation_terms(scene) for block in self.scene_blocks]  # (A, J, 2W) per block
+            if cache is not None:
+                cache["scene_relations"] = relations
         step = self.step_mlp(sinusoidal_embedding(k, e).to(e_k.dtype))  # (k..., E)
         h = self.input(e_k)  # (..., hidden)
         for index, (block, (weight, _), terms) in enumerate(zip(self.blocks, linears, fixed, strict=True)):
             h = block.modulated(h, terms + F.linear(step, weight[:, :e]))
             if scene is not None:
-                h = self.scene_blocks[index](h, scene)
+                h = self.scene_blocks[index](h, scene, relations[index])
         return self.output(F.silu(self.output_norm(h)))  # (..., 2)
 
     def on_scene(self, scene: SceneNeighbours) -> OnScene:

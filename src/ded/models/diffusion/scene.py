@@ -40,40 +40,49 @@ class SceneAttention(nn.Module):
 
     Args:
         hidden: width of the states.
-        heads: attention heads (dividing ``hidden``).
+        heads: attention heads (dividing ``width``).
         relation_dim: numbers per neighbour relation.
+        width: width of the queries, keys and values (the attention runs for every draw of every
+            agent and neighbour at each step: narrower than the states, it costs a fraction of them).
     """
 
-    def __init__(self, hidden: int, heads: int = 4, relation_dim: int = 4) -> None:
+    def __init__(self, hidden: int, heads: int = 4, relation_dim: int = 4, width: int | None = None) -> None:
         super().__init__()
-        if hidden % heads:
-            raise ValueError(f"scene attention: hidden ({hidden}) must be divisible by heads ({heads})")
+        width = hidden if width is None else width
+        if width % heads:
+            raise ValueError(f"scene attention: width ({width}) must be divisible by heads ({heads})")
         self.heads = heads
         self.norm = nn.LayerNorm(hidden)
-        self.query = nn.Linear(hidden, hidden)
-        self.key_value = nn.Linear(hidden, 2 * hidden)
-        self.relation = nn.Sequential(nn.Linear(relation_dim, hidden), nn.SiLU(), nn.Linear(hidden, 2 * hidden))
-        self.out = nn.Linear(hidden, hidden)
+        self.query = nn.Linear(hidden, width)
+        self.key_value = nn.Linear(hidden, 2 * width)
+        self.relation = nn.Sequential(nn.Linear(relation_dim, width), nn.SiLU(), nn.Linear(width, 2 * width))
+        self.out = nn.Linear(width, hidden)
         nn.init.zeros_(self.out.weight)
         nn.init.zeros_(self.out.bias)
 
-    def forward(self, h: Tensor, scene: SceneNeighbours) -> Tensor:
-        """h (A, *S, H) states (S: the draw axes, (M,) in sampling, () in training) -> (A, *S, H)."""
+    def relation_terms(self, scene: SceneNeighbours) -> Tensor:
+        """The relations' part of the keys and values (A, J, 2W): one per scene, shared by every draw and step."""
+        return self.relation(scene.relation)
+
+    def forward(self, h: Tensor, scene: SceneNeighbours, relation: Tensor | None = None) -> Tensor:
+        """h (A, *S, H) states (S: the draw axes, (M,) in sampling, () in training) -> (A, *S, H); ``relation``
+        the block's ``relation_terms`` where a sampler computed them once."""
         a, j = scene.index.shape
         draws = h.shape[1:-1]
         x = self.norm(h)
-        q = self.query(x)  # (A, *S, H)
+        q = self.query(x)  # (A, *S, W)
+        relation = self.relation_terms(scene) if relation is None else relation
         widen = (a, j, *([1] * len(draws)), -1)
-        kv = self.key_value(x)[scene.index] + self.relation(scene.relation).reshape(widen)  # (A, J, *S, 2H)
+        kv = self.key_value(x)[scene.index] + relation.reshape(widen)  # (A, J, *S, 2W)
         k, v = kv.chunk(2, dim=-1)
-        heads, width = self.heads, h.shape[-1] // self.heads
+        heads, width = self.heads, q.shape[-1] // self.heads
         split = lambda t: t.reshape(*t.shape[:-1], heads, width)  # noqa: E731
         scores = (split(q)[:, None] * split(k)).sum(-1) / math.sqrt(width)  # (A, J, *S, heads)
         valid = scene.valid.reshape(a, j, *([1] * (len(draws) + 1)))
         has = scene.valid.any(dim=1).reshape(a, *([1] * (len(draws) + 1)))  # (A, 1.., 1)
         scores = scores.masked_fill(~valid, -math.inf).masked_fill(~has[:, None], 0.0)
         weights = torch.softmax(scores, dim=1)  # over the neighbours
-        attended = (weights[..., None] * split(v)).sum(dim=1).flatten(-2)  # (A, *S, H)
+        attended = (weights[..., None] * split(v)).sum(dim=1).flatten(-2)  # (A, *S, W)
         return h + torch.where(has, self.out(attended), torch.zeros_like(h))
 
 
