@@ -7,9 +7,8 @@ from dataclasses import replace
 import numpy as np
 import pytest
 import torch
-from omegaconf import OmegaConf
 
-from ded.config import resolve_config_path
+from ded.config import load_preset
 from ded.data.scenes import SceneDataset, collate_scenes, scene_loader
 from ded.errors import DedError
 from ded.evaluation.calibration_tuning import tune_calibration
@@ -212,12 +211,9 @@ def test_the_diagnostics_and_the_tuning_take_a_joint_model(tiny_cache):
 
 
 def test_the_preset_is_ded_aheads_with_the_joint_stages():
-    def model_block(name):
-        return OmegaConf.to_container(OmegaConf.load(resolve_config_path(name)))["model"]
-
-    joint, ahead = model_block("ded-joint-cpu"), model_block("ded-ahead-cpu")
-    stages = joint.pop("joint")
-    assert joint == ahead  # nothing else differs (the preset system has no inheritance: held here)
+    joint, ahead = load_preset("ded-joint-cpu"), load_preset("ded-ahead-cpu")
+    stages = joint["model"].pop("joint")
+    assert joint == ahead  # nothing else differs: the preset inherits ded-ahead-cpu's
     assert stages["rounds"] >= 1 and stages["scene_sampling"] is True
 
 
