@@ -43,8 +43,8 @@ def _fitted(tiny_cache, name="ded-joint", randomise=JOINT_LAYERS, **joint) -> DE
 def _subset(scene, keep):
     """The scene with only the agents at ``keep`` (indices), in that order."""
     fields = ("history", "history_valid", "future", "future_valid", "anchor_position", "is_target", "partition",
-              "lane_id", "vehicle_id", "track")
-    return replace(scene, **{f: getattr(scene, f)[keep] for f in fields})
+              "lane_id", "vehicle_id", "track", "length_m", "width_m", "vehicle_class")
+    return replace(scene, **{f: getattr(scene, f)[keep] for f in fields if getattr(scene, f) is not None})
 
 
 def test_shapes_loss_and_description(tiny_cache):
