@@ -155,6 +155,7 @@ def main() -> None:
             "architecture": payload["architecture"],
             "parameters": int(sum(p.numel() for p in model.parameters())),
             "bytes": written.stat().st_size,
+            "sha256": file_record(written)["sha256"],
             "made_by": args.made_by,
             "trained_at_commit": payload.get("git_commit"),
             "trained_on": TRAINED_ON,

@@ -215,7 +215,7 @@ def test_open_rejects_what_is_not_a_cache(tmp_path):
     with pytest.raises(DedError, match="not a ded cache"):
         TrajectoryCache.open(tmp_path)
     (tmp_path / "meta.json").write_text('{"format_version": 1}')
-    with pytest.raises(DedError, match="incomplete"):
+    with pytest.raises(DedError, match="field key is missing"):
         TrajectoryCache.open(tmp_path)
 
 

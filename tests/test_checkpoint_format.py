@@ -1,5 +1,5 @@
-"""The checkpoint format: format 3 at the top level, format 1 (commit c8276d5) still loads and scores
-exactly as it did, unknown and newer formats are refused with their version."""
+"""The checkpoint format: format 4 at the top level with its checksums, format 1 (commit c8276d5) still
+loads and scores exactly as it did, unknown and newer formats are refused with their version."""
 
 from __future__ import annotations
 
@@ -66,16 +66,19 @@ def test_a_format_1_checkpoint_scores_as_it_did_at_c8276d5(tiny_cache, name):
         assert result["sampler"]["sampler"] == "ddim" and result["sampler"]["S"] == 10
 
 
-def test_format_3_is_written_with_the_architecture_on_top(tmp_path):
+def test_format_4_is_written_with_the_architecture_on_top_and_checksums(tmp_path):
     model = DED(small_ded_config(variant="variant2"))
     save_checkpoint(tmp_path / "m.pt", "ded", model, {"model": {}, "train": {}})
     payload = torch.load(tmp_path / "m.pt", weights_only=True)
-    assert payload["format_version"] == 3 and payload["architecture"] == "ded"
+    assert payload["format_version"] == 4 and payload["architecture"] == "ded"
+    assert set(payload["checksums"]["state_dict"]) == set(payload["state_dict"])
+    assert set(payload["checksums"]["fields"]) == set(payload) - {"state_dict", "checksums"}
     assert payload["model"] == "ded-variant2"
     assert "standardiser.mean" in payload["state_dict"] and "trained_steps" in payload["state_dict"]
 
 
-@pytest.mark.parametrize("version, message", [(4, "newer than the format 3"), ("x", "'x' is not the format 3")])
+@pytest.mark.parametrize("version, message", [(FORMAT_VERSION + 1, f"newer than the format {FORMAT_VERSION}"),
+                                              ("x", f"'x' is not the format {FORMAT_VERSION}")])
 def test_unknown_and_newer_formats_are_refused(tmp_path, version, message):
     payload = torch.load(FIXTURES / "pecnet.pt", weights_only=True)
     payload["format_version"] = version

@@ -118,4 +118,7 @@ def test_tracks_csv_needs_a_frame_rate_that_divides_into_5_hz(tmp_path, capsys):
             "--fps", "multiple of the protocol's 5 Hz")
     refused(["prepare", str(path), "--layout", "tracks", "--fps", "10", "--out", str(tmp_path / "c")], capsys,
             "line 4", "time_s 0.13 is not on the 10 Hz frame grid")
-    refused(["prepare", str(path), "--fps", "10", "--out", str(tmp_path / "c")], capsys, "--fps applies to")
+    # without --layout it is not read as NGSIM's layout (and blamed for a missing Vehicle_ID): the fix is named
+    refused(["prepare", str(path), "--fps", "10", "--out", str(tmp_path / "c")], capsys, "looks like a tracks csv",
+            "--layout tracks --fps F")
+    refused(["prepare", str(path), "--out", str(tmp_path / "c")], capsys, "--layout tracks --fps F")

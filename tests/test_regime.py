@@ -151,7 +151,7 @@ def test_a_format_2_checkpoint_is_read_with_its_layout(tmp_path, tiny_cache, bat
     old_model["regime"].update(switch_epoch=2, mse_warmup_epochs=1)
     torch.save(old, tmp_path / "old.pt")
     read, upgraded = load_model(tmp_path / "old.pt")
-    assert upgraded["format_version"] == 3 and upgraded["upgraded_from_format"] == 2
+    assert upgraded["format_version"] == 4 and upgraded["upgraded_from_format"] == 2
     assert read.config.decoder.attention == "self" and read.config.decoder.prior == "anchored"
     assert read.steps == 0
     with torch.no_grad():

@@ -20,7 +20,7 @@ from ded.data.cache import TrajectoryCache, prepare
 from ded.data.seeds import EVALUATION_SEED_START, is_evaluation_seed, parse_simulated_name
 from ded.evaluation.evaluate import evaluate
 from ded.evaluation.untrained import build_untrained
-from ded.models.checkpoint import load_checkpoint, load_model
+from ded.models.checkpoint import FORMAT_VERSION, load_checkpoint, load_model
 from ded.models.shipped import (
     EXPORTABLE_NAME,
     SHIPPED_NAME,
@@ -62,7 +62,7 @@ def test_it_loads_is_small_and_scores_its_cards_figure(name, partial_cache):
     """The card's check figure (the real test partition at anchor stride 20, DDIM with noise keyed
     per prediction) re-derived from the shipped weights: other weights, or another sampler, move it."""
     model, payload = load_model(shipped_checkpoint(name))
-    assert payload["architecture"] == ARCHITECTURES[name] and payload["format_version"] == 3
+    assert payload["architecture"] == ARCHITECTURES[name] and payload["format_version"] == FORMAT_VERSION
     assert shipped_checkpoint(name).stat().st_size <= 5 * 1024 * 1024
     card = shipped_card(name)
     assert card["name"] == name and card["architecture"] == ARCHITECTURES[name]

@@ -43,12 +43,23 @@ def full_disk_error(error: BaseException, folder: Path) -> Exception | None:
 
 
 @contextlib.contextmanager
-def atomic_path(target: str | Path) -> Iterator[Path]:
-    """Yield a temporary path beside ``target``; on success rename it onto ``target``, else delete it."""
+def atomic_path(target: str | Path, keep_suffix: bool = False) -> Iterator[Path]:
+    """Yield a temporary path beside ``target``; on success rename it onto ``target``, else delete it.
+
+    ``keep_suffix``: the temporary name ends in ``target``'s own suffix (``.tmp.gif``), for writers that
+    choose their format by the name (matplotlib's, onnx's). A write that fails for a reason of the file
+    system (a folder in the way, no permission) is one error naming ``target``, never the temporary name.
+    """
     target = Path(target)
-    target.parent.mkdir(parents=True, exist_ok=True)
-    remove_stale(target)
-    handle, temporary = tempfile.mkstemp(prefix=f".{target.name}.{os.getpid()}.", suffix=".tmp", dir=target.parent)
+    if target.is_dir():
+        raise DedError(f"{target}: is a folder; give a file name to write.")
+    try:
+        target.parent.mkdir(parents=True, exist_ok=True)
+        remove_stale(target)
+        suffix = ".tmp" + (target.suffix if keep_suffix else "")
+        handle, temporary = tempfile.mkstemp(prefix=f".{target.name}.{os.getpid()}.", suffix=suffix, dir=target.parent)
+    except OSError as error:
+        raise DedError(f"{target}: cannot be written ({error.strerror or error}).") from None
     os.close(handle)
     temporary = Path(temporary)
     make_readable(temporary)
@@ -59,6 +70,10 @@ def atomic_path(target: str | Path) -> Iterator[Path]:
         temporary.unlink(missing_ok=True)
         if (full := full_disk_error(error, target.parent)) is not None:
             raise full from None
+        if isinstance(error, OSError) and str(temporary) in (str(error.filename), str(error.filename2)):
+            raise DedError(f"{target}: cannot be written ({error.strerror or error}).") from None
+        if isinstance(error, DedError) and str(temporary) in str(error):  # a writer's message names the target
+            raise type(error)(str(error).replace(str(temporary), str(target))) from None
         raise
 
 
@@ -95,7 +110,7 @@ def remove_stale(target: Path) -> None:
     ``.NAME.old-PID``), whose process is gone; a live writer's are left alone."""
     for leftover in target.parent.glob(f".{target.name}.*"):
         tail = leftover.name[len(target.name) + 2:]
-        pid = tail.split(".", 1)[0] if leftover.name.endswith(".tmp") else tail.removeprefix("old-")
+        pid = tail.split(".", 1)[0] if ".tmp" in leftover.name else tail.removeprefix("old-")
         if not pid.isdigit() or _alive(int(pid)):
             continue
         if leftover.is_dir():
@@ -124,6 +139,10 @@ def atomic_directory(target: str | Path) -> Iterator[Path]:
         shutil.rmtree(temporary, ignore_errors=True)
         if (full := full_disk_error(error, target.parent)) is not None:
             raise full from None
+        if isinstance(error, OSError) and str(temporary) in f"{error.filename}|{error.filename2}":
+            raise DedError(f"{target}: cannot be written ({error.strerror or error}).") from None
+        if isinstance(error, DedError) and str(temporary) in str(error):  # a writer's message names the target
+            raise type(error)(str(error).replace(str(temporary), str(target))) from None
         raise
 
 

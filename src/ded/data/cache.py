@@ -2,7 +2,9 @@
 
 A cache is a folder of ``.npy`` arrays and a ``meta.json``. It is keyed by everything that shaped
 it (input files, split rule, sampling constants, format version), written to a temporary folder
-and renamed when complete, so a reader never sees half of one.
+and renamed when complete, so a reader never sees half of one. ``meta.json`` is checked against its
+schema (``ded.data.cache_meta``) before any field of it is used, and every array against the
+manifest written with it (size and SHA-256): a cache without its manifest is refused.
 
 Rows are sorted by (recording, vehicle, frame); a *track* is a contiguous run of frames of one
 vehicle (a frame gap splits a vehicle into several tracks, and the number of splits is counted).
@@ -23,8 +25,10 @@ from pathlib import Path
 
 import numpy as np
 
+from ded.data.cache_meta import check_meta, read_meta
 from ded.data.inputs import expand_inputs, read_inputs
 from ded.data.mat_reader import MAT_SPLIT_RULE, is_mat_file, read_cslstm_mat
+from ded.data.ranges import check_recording_count
 from ded.data.readers import BENCHMARK_LOCATIONS, Recording
 from ded.data.splits import SPLIT_RULES
 from ded.data.tracks import ARRAYS, TrackTable, build_arrays
@@ -109,9 +113,10 @@ def prepare(
     _check_replaceable(out)
     key = cache_key(paths, split_rule, locations, layout, fps)
     if not force and (out / "meta.json").is_file():
-        try:
-            existing = json.loads((out / "meta.json").read_text())
-        except (OSError, json.JSONDecodeError):
+        try:  # reused only when whole: a meta.json that fails its schema is rebuilt, never trusted
+            existing = read_meta(out / "meta.json")
+            check_meta(existing, out / "meta.json", ARRAYS)
+        except (OSError, DedError):
             existing = {}
         if existing.get("key") == key:
             existing["reused"] = True
@@ -125,6 +130,7 @@ def prepare(
         recordings = read_cslstm_mat(mat_paths)
     else:
         recordings = read_inputs(paths, layout=layout, fps=fps, locations=locations)
+    check_recording_count(len(recordings))
     names = [r.name for r in recordings]
     if len(set(names)) != len(names):
         raise DedError(f"two input recordings share a name ({names}); give files distinct names.")
@@ -202,7 +208,7 @@ def _check_replaceable(out: Path) -> None:
         return
     try:
         is_cache = "format_version" in json.loads((out / "meta.json").read_text())
-    except (OSError, json.JSONDecodeError, TypeError):
+    except (OSError, ValueError, TypeError):  # ValueError: not JSON, or not UTF-8
         is_cache = False
     if not is_cache:
         raise DedError(
@@ -228,23 +234,19 @@ class TrajectoryCache:
             raise DedError(
                 f"{root}: is not a ded cache (no meta.json); make one with `ded prepare FILE... --out {root}`."
             )
-        try:
-            meta = json.loads(meta_path.read_text())
-        except json.JSONDecodeError as error:
-            raise DedError(f"{meta_path}: is not valid JSON ({error}); re-run `ded prepare`.") from None
+        meta = read_meta(meta_path)
         if meta.get("format_version") not in READABLE_FORMATS:
             raise DedError(
-                f"{root}: cache format {meta.get('format_version')} is not the format {FORMAT_VERSION} "
+                f"{root}: cache format {meta.get('format_version')!r} is not the format {FORMAT_VERSION} "
                 "this version of ded reads; re-run `ded prepare` to rebuild it."
             )
+        check_meta(meta, meta_path, ARRAYS)  # the integrity record included: a cache without one is refused
         arrays = {}
-        manifest = meta.get("manifest")  # absent in caches of older ded versions (then sizes are not checked)
         for name in ARRAYS:
             path = root / f"{name}.npy"
             if not path.is_file():
                 raise DedError(f"{root}: the cache is incomplete ({path.name} is missing); re-run `ded prepare`.")
-            if manifest is not None:
-                _verify(path, manifest.get(name), root)
+            _verify(path, meta["manifest"][name], root)
             try:
                 arrays[name] = np.load(path, mmap_mode="r", allow_pickle=False)
             except (ValueError, OSError, EOFError) as error:

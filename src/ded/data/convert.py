@@ -17,6 +17,14 @@ import pandas as pd
 import pyarrow as pa
 import pyarrow.csv as pacsv
 
+from ded.data.ranges import (
+    Where,
+    check_frames,
+    check_global_time,
+    check_ids,
+    check_lanes,
+    check_positions,
+)
 from ded.data.readers.ngsim import (
     CLASSIC_COLUMNS,
     REQUIRED,
@@ -24,7 +32,9 @@ from ded.data.readers.ngsim import (
     _locate_bad_line,
     _sniff,
 )
+from ded.data.readers.text_checks import line_of
 from ded.io import atomic_path
+from ded.units import FEET_TO_METRES
 
 EXPORT_SPELLING = {"v_Length": "v_length"}  # the public export's header spells these so
 ARTERIAL_COLUMNS = ("O_Zone", "D_Zone", "Int_ID", "Section_ID", "Direction", "Movement")
@@ -57,6 +67,17 @@ def to_modern_csv(files: list[Path], out: Path, locations: list[str]) -> int:
     return rows
 
 
+def _check_ranges(path: Path, chunk: pd.DataFrame, rows_before: int) -> None:
+    """The ranges ``ded prepare`` reads (``ded.data.ranges``): convert writes nothing its reader would refuse."""
+    where = Where(path, lambda row: line_of(path, rows_before + row, 1))
+    check_ids(chunk["Vehicle_ID"].to_numpy(), where, "Vehicle_ID")
+    check_frames(chunk["Frame_ID"].to_numpy(), where, "Frame_ID")
+    for name in ("Local_X", "Local_Y"):
+        check_positions(chunk[name].to_numpy(), where, name, scale=FEET_TO_METRES)
+    check_lanes(chunk["Lane_ID"].to_numpy(), where, "Lane_ID")
+    check_global_time(chunk["Global_Time"].to_numpy(), where, "Global_Time")
+
+
 def _convert_one(path: Path, location: str, schema: pa.Schema, writer: pacsv.CSVWriter) -> int:
     if not path.is_file():
         raise InputFileError(f"{path}: no such file.")
@@ -70,6 +91,7 @@ def _convert_one(path: Path, location: str, schema: pa.Schema, writer: pacsv.CSV
             if chunk.shape[1] != len(CLASSIC_COLUMNS) or chunk.iloc[:, -1].isna().any():
                 raise _locate_bad_line(path, ValueError("ragged rows"), header=False, columns=required)
             chunk.columns = list(_EXPORT_CLASSIC)
+            _check_ranges(path, chunk, rows)
             n = len(chunk)
             arrays = []
             for column in MODERN_COLUMNS:

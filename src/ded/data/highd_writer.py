@@ -25,9 +25,10 @@ import pyarrow as pa
 import pyarrow.compute as pc
 import pyarrow.csv as pacsv
 
+from ded.data.ranges import check_frame_rate
 from ded.data.readers import Recording
 from ded.errors import DedError
-from ded.io import atomic_path
+from ded.io import atomic_directory, atomic_path
 from ded.units import LANE_WIDTH_M
 
 TRACKS_COLUMNS = ("frame,id,x,y,width,height,xVelocity,yVelocity,xAcceleration,yAcceleration,frontSightDistance,"
@@ -122,7 +123,8 @@ def lane_lines(ways: list[Carriageway]) -> tuple[list[float], list[float]]:
 
 def write_highd_recording(folder: Path, number: int, ways: list[Carriageway], fps: int, location_id: int = 0) -> dict:
     """Write recording ``number`` (``NN_tracks.csv`` and the rest) of ``ways`` (one or two carriageways)
-    into ``folder``; each file appears only when complete. Returns what was written."""
+    into ``folder`` (``to_highd`` writes them into a temporary folder renamed into place whole).
+    Returns what was written."""
     if len({w.direction for w in ways}) != len(ways):
         raise DedError("two carriageways of one highD recording travel the same direction.")
     upper, lower = lane_lines(ways)
@@ -292,6 +294,8 @@ def to_highd(recordings: list[Recording], out: Path, fps: int | None = None, bot
     others each fill the lower carriageway, or with ``both_directions`` two by two both carriageways."""
     if not recordings:
         raise DedError("no recordings to write in highD's layout.")
+    if fps is not None:
+        fps = check_frame_rate(fps, "--fps")  # the rates ded's own reader reads back, no other
     groups: list[list[tuple[int, Recording]]] = []
     from_highd: dict[tuple, list[tuple[int, Recording]]] = {}
     others = []
@@ -307,16 +311,36 @@ def to_highd(recordings: list[Recording], out: Path, fps: int | None = None, bot
             others.append(recording)
     pairs = [others[i:i + 2] for i in range(0, len(others), 2)] if both_directions else [[r] for r in others]
     groups += [[(2, pair[0]), *([(1, pair[1])] if len(pair) > 1 else [])] for pair in pairs]
+    out = Path(out)
+    _check_target(out, len(groups))
     written = []
-    for number, group in enumerate(groups, start=1):
-        rates = {r.frame_rate_hz for _, r in group}
-        rate = fps or max(rates)
-        ways, offset = [], 0
-        for direction, recording in group:
-            way = carriageway(recording, rate, direction, id_offset=0 if recording.layout == "highd" else offset)
-            offset = int(way.vehicle.max()) if len(way.vehicle) else offset
-            ways.append(way)
-        summary = write_highd_recording(out, number, ways, rate)
-        summary["sources"] = [r.name for _, r in group]
-        written.append(summary)
+    with atomic_directory(out) as folder:  # the recordings appear together, or not at all
+        for number, group in enumerate(groups, start=1):
+            rates = {r.frame_rate_hz for _, r in group}
+            rate = fps or max(rates)
+            ways, offset = [], 0
+            for direction, recording in group:
+                way = carriageway(recording, rate, direction, id_offset=0 if recording.layout == "highd" else offset)
+                offset = int(way.vehicle.max()) if len(way.vehicle) else offset
+                ways.append(way)
+            summary = write_highd_recording(folder, number, ways, rate)
+            summary["sources"] = [r.name for _, r in group]
+            written.append(summary)
     return written
+
+
+def _check_target(out: Path, count: int) -> None:
+    """``out`` is absent, empty, or holds only the files of recordings 01..``count`` that this conversion
+    writes again (then it is replaced whole); anything else in it (another recording, another file) is
+    refused, never left beside the new recordings nor deleted."""
+    if not out.exists():
+        return
+    if not out.is_dir():
+        raise DedError(f"{out}: exists and is not a folder; give --out a folder for the highD recordings.")
+    written = {f"{n:02d}_{kind}" for n in range(1, count + 1)
+               for kind in ("tracks.csv", "tracksMeta.csv", "recordingMeta.csv", "highway.png")}
+    other = sorted(p.name for p in out.iterdir() if p.name not in written and not p.name.startswith("."))
+    if other:
+        shown = ", ".join(other[:4]) + (f" and {len(other) - 4} more" if len(other) > 4 else "")
+        raise DedError(f"{out}: holds {shown}, which this conversion ({count} recording(s)) would not write; "
+                       "the folder is written as one unit, so choose a new or empty folder (or remove them).")

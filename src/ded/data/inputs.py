@@ -43,10 +43,23 @@ def layout_of(path: Path, layout: str) -> str:
     else NGSIM's."""
     if layout != "auto":
         return layout
-    if path.name.endswith(TRACKS_SUFFIX) or (path.suffix.lower() == ".csv"
-                                             and looks_like_highd(header_of(path, "a trajectory csv"))):
+    if path.name.endswith(TRACKS_SUFFIX):
         return "highd"
+    if path.suffix.lower() == ".csv":
+        header = header_of(path, "a trajectory csv")
+        if looks_like_highd(header):
+            return "highd"
+        if looks_like_tracks(header):  # read as NGSIM it would be blamed for a missing Vehicle_ID: say what to give
+            raise DedError(f"{path}: looks like a tracks csv (columns {', '.join(n for n in header if n)[:80]}), not "
+                           "NGSIM's; read it with `--layout tracks --fps F`, F its frame rate in Hz.")
     return "ngsim"
+
+
+def looks_like_tracks(header: list[str]) -> bool:
+    """Whether a csv header is the generic tracks csv's (id, x, y and frame or time_s) and not NGSIM's."""
+    names = set(header)
+    return {"id", "x", "y"} <= names and bool(names & {"frame", "time_s"}) and not any(
+        n.lower() == "vehicle_id" for n in names)
 
 
 def read_inputs(files: list[Path], layout: str = "auto", fps: float | None = None,

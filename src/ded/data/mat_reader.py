@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from ded.data.mat_layout import FILE_NAMES, GRID_ROWS, TRAJ_COLUMNS
+from ded.data.ranges import MAX_POSITION_M
 from ded.data.readers import Recording
 from ded.errors import DedError, InputFileError
 from ded.units import FEET_TO_METRES
@@ -198,8 +199,12 @@ def _load(path: Path) -> tuple[np.ndarray, np.ndarray]:
         wrong |= (values != np.round(values)).any(axis=1)
     wrong |= (traj[:, :2] < 1).any(axis=1) | (traj[:, 2] < 0) | (traj[:, 8:] < 0).any(axis=1)
     wrong |= (traj[:, :3] >= 2**_KEY_BITS).any(axis=1) | (traj[:, 8:] >= 2**_KEY_BITS).any(axis=1)
+    wrong |= (np.abs(traj[:, 3:5]) * FEET_TO_METRES >= MAX_POSITION_M).any(axis=1)
     if wrong.any():
         bad = int(np.flatnonzero(wrong)[0])
+        if (np.abs(traj[bad, 3:5]) * FEET_TO_METRES >= MAX_POSITION_M).any():
+            raise InputFileError(f"{path}: traj row {bad + 1} holds a position of {traj[bad, 3:5].tolist()} ft; expected "
+                                 f"positions within {MAX_POSITION_M / FEET_TO_METRES:,.0f} ft, where float32 keeps 1 mm.")
         raise InputFileError(
             f"{path}: traj row {bad + 1} holds a dataset, vehicle, frame, lane or neighbour id that is not a "
             f"whole number in 1 .. {2**_KEY_BITS - 1} (frames from 0, grid cells 0 when empty); expected ids."
@@ -229,6 +234,9 @@ def _track_rows(path: Path, tracks: np.ndarray) -> tuple[np.ndarray, ...]:
             raise InputFileError(f"{where} holds a non-finite value or a frame that is not a whole number.")
         if v + 1 >= 2**_KEY_BITS or track[0].max() >= 2**_KEY_BITS or track[0].min() < 0:
             raise InputFileError(f"{where}: vehicle ids and frames must lie in 0 .. {2**_KEY_BITS - 1}.")
+        if (np.abs(track[1:]) * FEET_TO_METRES >= MAX_POSITION_M).any():
+            raise InputFileError(f"{where} holds a position beyond {MAX_POSITION_M / FEET_TO_METRES:,.0f} ft; expected "
+                                 "positions where float32 keeps 1 mm.")
         n = track.shape[1]
         columns.append((np.full(n, d + 1), np.full(n, v + 1), track[0].astype(np.int64), track[1], track[2]))
     if not columns:

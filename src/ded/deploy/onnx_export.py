@@ -19,8 +19,6 @@ the ONNX file's metadata as ``min_agents``.
 from __future__ import annotations
 
 import math
-import os
-import tempfile
 import warnings
 from pathlib import Path
 
@@ -28,6 +26,7 @@ import torch
 from torch import Tensor, nn
 
 from ded.errors import DedError
+from ded.io import atomic_path
 from ded.models.ded.calibration import calibrate
 from ded.models.ded.model import DED
 from ded.models.diffusion.density import DENSITY_DTYPE, sample_covariance, scott_factor
@@ -154,24 +153,16 @@ def export_onnx(model: DED, path: str | Path, example_agents: int = 32, opset: i
     names = ["history", "history_valid", "position", "noise"]
     outputs = ["trajectories", "probs", "sigma", "rho"]
     axes = {name: {0: "agents"} for name in names + outputs}
-    path.parent.mkdir(parents=True, exist_ok=True)
-    handle, temporary = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".onnx", dir=path.parent)
-    os.close(handle)
     previous = torch.backends.mha.get_fastpath_enabled()
     torch.backends.mha.set_fastpath_enabled(False)  # the fused kernel has no ONNX form (for a model that uses torch's)
     try:
-        with torch.no_grad(), warnings.catch_warnings():
+        with atomic_path(path, keep_suffix=True) as temporary, torch.no_grad(), warnings.catch_warnings():
             warnings.simplefilter("ignore")  # the tracer's notes on Python values frozen into the graph
-            torch.onnx.export(graph, example, temporary, input_names=names, output_names=outputs,
+            torch.onnx.export(graph, example, str(temporary), input_names=names, output_names=outputs,
                               dynamic_axes=axes, opset_version=opset, dynamo=False)
-        _stamp(temporary, {"min_agents": str(min_agents(model)), "num_samples": str(m),
-                           "sample_steps": str(model.config.diffusion.sample_steps), "num_modes": str(model.config.num_modes),
-                           "producer": "ded export-model"})
-        os.chmod(temporary, 0o644)
-        os.replace(temporary, path)
-    except BaseException:
-        Path(temporary).unlink(missing_ok=True)
-        raise
+            _stamp(str(temporary), {"min_agents": str(min_agents(model)), "num_samples": str(m),
+                                    "sample_steps": str(model.config.diffusion.sample_steps),
+                                    "num_modes": str(model.config.num_modes), "producer": "ded export-model"})
     finally:
         torch.backends.mha.set_fastpath_enabled(previous)
     return path

@@ -21,6 +21,7 @@ import pyarrow.compute as pc
 import torch
 
 from ded.data.cache import TrajectoryCache
+from ded.data.ranges import FRAME_BITS, ID_BITS, MAX_FRAME, MAX_ID
 from ded.data.scenes import SceneDataset, scene_loader
 from ded.errors import DedError
 from ded.evaluation.evaluate import (
@@ -34,7 +35,7 @@ from ded.evaluation.metrics import TrajectoryMetrics, horizon_squared_errors
 from ded.units import FEET_TO_METRES, FUTURE_POINTS
 
 KEY_COLUMNS = ("recording", "vehicle_id", "frame_id")
-_ID_BITS = 22  # vehicle ids and frame numbers below 2^22 (NGSIM: < 4,000 and < 12,000)
+# a target's key packs (recording, vehicle, frame) with the widths ``prepare`` accepts (ded.data.ranges)
 
 
 class ScoredFile:
@@ -66,8 +67,10 @@ class ScoredFile:
             if bad.any():
                 raise DedError(f"{self.path}: row {int(np.argmax(bad)) + 1}: column {name} is not a finite number.")
         vehicle, frame = column["vehicle_id"].astype(np.int64), column["frame_id"].astype(np.int64)
-        if len(vehicle) and (min(vehicle.min(), frame.min()) < 0 or max(vehicle.max(), frame.max()) >= 1 << _ID_BITS):
-            raise DedError(f"{self.path}: vehicle_id and frame_id must be in [0, {1 << _ID_BITS}).")
+        for name, values, largest in (("vehicle_id", vehicle, MAX_ID), ("frame_id", frame, MAX_FRAME)):
+            if len(values) and (values.min() < 0 or values.max() > largest):
+                raise DedError(f"{self.path}: column {name} must hold integers in 0 .. {largest:,} (what `ded prepare` "
+                               "accepts).")
         mode, step = column["mode"].astype(np.int64), column["step"].astype(np.int64)
         row_keys = target_key(recording, vehicle, frame)
         order = np.lexsort((step, mode, row_keys))
@@ -115,12 +118,11 @@ class ScoredFile:
 def target_key(recording, vehicle, frame) -> np.ndarray:
     """One int64 per (recording index, vehicle id, frame)."""
     recording, vehicle, frame = (np.asarray(a, dtype=np.int64) for a in (recording, vehicle, frame))
-    return (recording << (2 * _ID_BITS)) | (vehicle << _ID_BITS) | frame
+    return (recording << (ID_BITS + FRAME_BITS)) | (vehicle << FRAME_BITS) | frame
 
 
 def split_key(key: int) -> tuple[int, int, int]:
-    mask = (1 << _ID_BITS) - 1
-    return key >> (2 * _ID_BITS), (key >> _ID_BITS) & mask, key & mask
+    return key >> (ID_BITS + FRAME_BITS), (key >> FRAME_BITS) & MAX_ID, key & MAX_FRAME
 
 
 def _read_table(path: Path) -> pa.Table:

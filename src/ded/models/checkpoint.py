@@ -3,11 +3,19 @@
 A checkpoint is a dict of tensors and plain values (nothing is ever unpickled from a file a user was
 handed: ``torch.load(weights_only=True)`` refuses anything else, and so do we):
 
-- ``format`` = ``"ded-checkpoint"``, ``format_version`` (now 2) and ``architecture`` (a name of
+- ``format`` = ``"ded-checkpoint"``, ``format_version`` (now 4) and ``architecture`` (a name of
   ``ded.models.registry``) at the top level;
 - ``model``: the model's own name (``ded-variant1``, ``cslstm-m``, ...); ``config``: the resolved run
   config (``model`` and ``train`` blocks); ``state_dict``; ``ded_version`` and ``git_commit``;
-- ``train``: what training recorded (data, cache key, val RMSE, endpoint statistics, ...).
+- ``train``: what training recorded (data, cache key, val RMSE, endpoint statistics, ...);
+- ``checksums`` (format 4 on): a SHA-256 of every tensor of the state dict and of every other field
+  (``ded.models.checkpoint_checks``), checked at load before anything is used: a flipped byte, a cut
+  or a hand-edited field is refused naming the file and the field.
+
+Before the checksums and after them, the structure is checked (a state dict of tensors, a config
+with a model block, an architecture name) and every floating-point tensor must be finite: a file
+that is not what ``save_checkpoint`` writes is one error naming it, never an IndexError or a
+Cholesky error later.
 
 Compatibility, in one place (``upgrade``), one step per format:
 
@@ -20,6 +28,9 @@ Compatibility, in one place (``upgrade``), one step per format:
   layout the weights were trained for), the epoch settings dropped for the step-counted ones'
   defaults, ``trained_steps`` = 0 (not counted then) and DED's endpoint noise at its configured
   value. Inference is unchanged.
+- format 3 (up to the checksums) is format 4 without the checksum record: read as it is, unverified
+  (nothing can verify a file written before its checksums were), and marked ``checksums_verified``
+  False. Re-saving it (``save_checkpoint`` of the loaded model) adds the record.
 
 A file of an unknown or newer format is refused with its version.
 """
@@ -38,13 +49,23 @@ from ded.config import load_config
 from ded.errors import DedError
 from ded.io import atomic_path
 from ded.models.base import TrajectoryModel
+from ded.models.checkpoint_checks import (
+    CHECKSUMS,
+    check_finite,
+    check_structure,
+    checksums_of,
+    mismatch_message,
+    verify_checksums,
+)
 from ded.models.ded.config import CalibrationConfig
 from ded.models.diffusion import SamplerChange
 from ded.models.registry import architecture, build
 from ded.provenance import provenance
 
 FORMAT = "ded-checkpoint"
-FORMAT_VERSION = 3
+FORMAT_VERSION = 4
+CHECKSUMMED_FROM = 4  # the first format that carries checksums
+LOAD_ONLY_FIELDS = (CHECKSUMS, "checksums_verified", "upgraded_from_format")  # added at load, never saved
 # format 1 -> 2: state_dict keys renamed per architecture (old prefix -> new prefix)
 V1_RENAMES = {
     "ded": {"endpoint_mean": "standardiser.mean", "endpoint_std": "standardiser.std"},
@@ -65,8 +86,9 @@ def save_checkpoint(path: str | Path, architecture_name: str, model: torch.nn.Mo
         "config": config,
         "state_dict": {k: v.detach().cpu().clone() for k, v in model.state_dict().items()},
         **provenance(),
-        **(extra or {}),
+        **{k: v for k, v in (extra or {}).items() if k not in LOAD_ONLY_FIELDS},
     }
+    payload[CHECKSUMS] = checksums_of(payload)
     with atomic_path(path) as temporary:
         torch.save(payload, temporary)
 
@@ -89,7 +111,28 @@ def load_checkpoint(path: str | Path) -> dict[str, Any]:
         raise DedError(f"{path}: is not a readable checkpoint ({str(error).splitlines()[0][:200]}).") from None
     if not isinstance(payload, dict) or payload.get("format") != FORMAT:
         raise DedError(f"{path}: is not a ded checkpoint (no '{FORMAT}' header); write one with `ded train`.")
+    version = payload.get("format_version")
+    if isinstance(version, int) and not isinstance(version, bool) and 1 <= version <= FORMAT_VERSION:
+        check_structure(payload, path)
+        if version >= CHECKSUMMED_FROM:
+            verify_checksums(payload, path)
+        check_finite(payload["state_dict"], path)
     return upgrade(payload, path)
+
+
+def add_checksums(source: str | Path, target: str | Path) -> dict:
+    """Re-write a format 3 checkpoint as format 4, its tensors and fields exactly as they are, with the
+    checksum record; returns the written payload. (How the shipped weights got theirs.)"""
+    payload = torch.load(Path(source), map_location="cpu", weights_only=True)
+    if not isinstance(payload, dict) or payload.get("format") != FORMAT or payload.get("format_version") != 3:
+        raise DedError(f"{source}: only a format 3 ded checkpoint gets checksums added.")
+    check_structure(payload, Path(source))
+    check_finite(payload["state_dict"], Path(source))
+    payload = {**payload, "format_version": FORMAT_VERSION}
+    payload[CHECKSUMS] = checksums_of(payload)
+    with atomic_path(target) as temporary:
+        torch.save(payload, temporary)
+    return payload
 
 
 def upgrade(payload: dict, path: str | Path = "checkpoint") -> dict:
@@ -97,7 +140,10 @@ def upgrade(payload: dict, path: str | Path = "checkpoint") -> dict:
     docstring), the current one is returned as it is, any other is refused with its version named."""
     version = payload.get("format_version")
     if version == FORMAT_VERSION:
+        payload.setdefault("checksums_verified", CHECKSUMS in payload)
         return payload
+    if version == 3:  # the same layout, written before the checksums (see the module docstring)
+        return {**payload, "format_version": FORMAT_VERSION, "checksums_verified": False}
     if version not in (1, 2):
         newer = isinstance(version, int) and version > FORMAT_VERSION
         raise DedError(
@@ -108,7 +154,7 @@ def upgrade(payload: dict, path: str | Path = "checkpoint") -> dict:
     if version == 1:
         payload, version = _upgrade_1_to_2(payload), 2
     payload = _upgrade_2_to_3(payload)
-    return {**payload, "upgraded_from_format": original}
+    return {**payload, "format_version": FORMAT_VERSION, "upgraded_from_format": original, "checksums_verified": False}
 
 
 def _upgrade_1_to_2(payload: dict) -> dict:
@@ -161,8 +207,11 @@ def load_model(path: str | Path, sampler: SamplerChange | None = None,
     if calibration is not None and not isinstance(calibration, CalibrationConfig):
         raise TypeError(f"calibration must be a CalibrationConfig, got {type(calibration).__name__}")
     payload = load_checkpoint(path)
-    arch = architecture(payload["architecture"])
-    config = load_config(arch.config, payload["config"]["model"])
+    try:
+        arch = architecture(payload["architecture"])
+        config = load_config(arch.config, payload["config"]["model"])
+    except DedError as error:
+        raise DedError(f"{path}: {error}") from None
     if calibration is not None:
         if "calibration" not in {f.name for f in fields(arch.config)}:
             raise DedError(f"{path}: this {payload.get('model', arch.name)} model has no calibration; only sampling "
@@ -181,7 +230,7 @@ def load_model(path: str | Path, sampler: SamplerChange | None = None,
             raise DedError(f"{path}: {error}.") from None
     try:
         model.load_state_dict(payload["state_dict"], strict=True)
-    except RuntimeError as error:
-        raise DedError(f"{path}: its weights do not fit its config ({str(error).splitlines()[0]}).") from None
+    except RuntimeError:
+        raise DedError(mismatch_message(path, model, payload["state_dict"])) from None
     model.eval()
     return model, payload

@@ -74,6 +74,8 @@ class TrainConfig:
             if not math.isfinite(value) or value < 0 or (name in positive and value == 0):
                 kind = "a finite number > 0" if name in positive else "a finite number >= 0"
                 raise ValueError(f"train.{name} must be {kind}, got {value}")
+        if not 0 <= self.seed < 2**32:  # numpy's and LightGBM's seeds are unsigned 32-bit
+            raise ValueError(f"train.seed must be an integer in 0 .. {2**32 - 1}, got {self.seed}")
         if self.lr_schedule not in ("step", "cosine"):
             raise ValueError(f"unknown lr_schedule {self.lr_schedule!r}; expected step or cosine")
         if self.num_workers < -1:

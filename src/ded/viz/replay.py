@@ -3,8 +3,6 @@ frame by frame as in a running system (GIF; MP4 where ffmpeg is available)."""
 
 from __future__ import annotations
 
-import os
-import tempfile
 import time
 from pathlib import Path
 
@@ -12,6 +10,7 @@ import numpy as np
 
 from ded.data.cache import TrajectoryCache
 from ded.errors import DedError
+from ded.io import atomic_path
 from ded.models.base import TrajectoryModel
 from ded.viz.common import SceneIndex, lanes_of, new_figure
 from ded.viz.scene import KEY, SceneDrawing, draw_scene, lateral_limits
@@ -109,15 +108,8 @@ def plot_replay(
     suffix = out.suffix.lower()
     writer = animation.PillowWriter(fps=rate) if suffix == ".gif" else animation.FFMpegWriter(fps=rate)
     out.parent.mkdir(parents=True, exist_ok=True)
-    handle, temporary = tempfile.mkstemp(prefix=f".{out.stem}.", suffix=suffix, dir=out.parent)
-    os.close(handle)
-    try:
+    with atomic_path(out, keep_suffix=True) as temporary:
         movie.save(temporary, writer=writer, dpi=100)
-        os.chmod(temporary, 0o644)
-        os.replace(temporary, out)
-    except BaseException:
-        Path(temporary).unlink(missing_ok=True)
-        raise
     per_frame = np.asarray(timings) * 1000.0
     return {"path": str(out), "frames": len(drawings), "first_frame": int(shown[0]), "last_frame": int(shown[-1]),
             "seconds_per_frame": float(step_s), "frames_per_second": float(rate),

@@ -16,16 +16,28 @@ line, lane 1 the leftmost (median) lane. Rows are kept on the protocol's grid at
 
 from __future__ import annotations
 
+import csv
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 
+from ded.data.ranges import (
+    MAX_LENGTH_M,
+    MAX_WIDTH_M,
+    Where,
+    check_frame_rate,
+    check_frames,
+    check_ids,
+    check_lanes,
+    check_positions,
+    check_sizes,
+)
 from ded.data.readers.csv_table import check_values, read_columns, sort_and_check_rows
 from ded.data.readers.recording import Recording
 from ded.data.readers.text_checks import line_of
 from ded.errors import InputFileError
-from ded.units import PROTOCOL_RATE_HZ, stored_frame_step
+from ded.units import stored_frame_step
 
 TRACKS_SUFFIX = "_tracks.csv"
 TRACKS_REQUIRED = ("frame", "id", "x", "y", "width", "height")
@@ -71,6 +83,16 @@ def read_highd(path: str | Path, every_frame: bool = False) -> list[Recording]:
     direction_of = _tracks_meta(tracks_meta_path)
     columns = read_columns(path, TRACKS_REQUIRED, TRACKS_OPTIONAL, EXPECTED)
     check_values(path, columns, TRACKS_REQUIRED, ("frame", "id"))
+    where = Where(path, lambda row: line_of(path, row, 2))
+    check_ids(columns["id"], where, "id")
+    check_frames(columns["frame"], where, "frame")
+    # highD's width is the vehicle's length along the road, its height the width across it
+    check_sizes(columns["width"], where, "width", MAX_LENGTH_M)
+    check_sizes(columns["height"], where, "height", MAX_WIDTH_M)
+    for name in ("x", "y"):
+        check_positions(columns[name], where, name)
+    if "laneId" in columns:
+        check_lanes(columns["laneId"], where, "laneId")
     vehicle, frame = columns["id"].astype(np.int64), columns["frame"].astype(np.int64)
     order = sort_and_check_rows(path, vehicle, frame)
     vehicle, frame = vehicle[order], frame[order]
@@ -127,8 +149,9 @@ def read_highd(path: str | Path, every_frame: bool = False) -> list[Recording]:
 
 def _recording_meta(path: Path) -> tuple[int, list[float], list[float], int | None, int | None]:
     """frameRate (a whole multiple of 5 Hz), the upper and lower lane lines, locationId, id."""
+    _check_meta_fields(path)
     try:
-        meta = pd.read_csv(path, dtype=str, keep_default_na=False)
+        meta = pd.read_csv(path, dtype=str, keep_default_na=False, index_col=False)
     except (ValueError, pd.errors.ParserError, UnicodeDecodeError) as error:
         raise InputFileError(f"{path}: unreadable as highD's recordingMeta csv ({str(error).splitlines()[0]}).") from None
     missing = [name for name in RECORDING_META_REQUIRED if name not in meta.columns]
@@ -140,13 +163,9 @@ def _recording_meta(path: Path) -> tuple[int, list[float], list[float], int | No
     row = meta.iloc[0]
     text = row["frameRate"].strip()
     try:
-        rate_value = float(text)
-    except ValueError:
-        rate_value = float("nan")
-    if not (np.isfinite(rate_value) and rate_value == round(rate_value) and round(rate_value) >= PROTOCOL_RATE_HZ
-            and round(rate_value) % PROTOCOL_RATE_HZ == 0):
-        raise InputFileError(f"{path}: field frameRate is {text!r}; expected a frame rate in Hz that is a whole "
-                             f"multiple of the protocol's {PROTOCOL_RATE_HZ} Hz (highD's is 25).")
+        rate = check_frame_rate(text, f"{path}: field frameRate")
+    except InputFileError as error:
+        raise InputFileError(f"{error} (highD's is 25)") from None
     lines = []
     for name in ("upperLaneMarkings", "lowerLaneMarkings"):
         cell = row[name].strip()
@@ -158,7 +177,28 @@ def _recording_meta(path: Path) -> tuple[int, list[float], list[float], int | No
         if any(not np.isfinite(v) for v in values) or values != sorted(values):
             raise InputFileError(f"{path}: field {name} is {cell!r}; expected finite y values in increasing order.")
         lines.append(values)
-    return int(round(rate_value)), lines[0], lines[1], _integer_or_none(row, "locationId"), _integer_or_none(row, "id")
+    return rate, lines[0], lines[1], _integer_or_none(row, "locationId"), _integer_or_none(row, "id")
+
+
+def _check_meta_fields(path: Path) -> None:
+    """Every line of a meta csv has the header's field count: a row with one field more (a comma inside
+    lowerLaneMarkings) would shift every field after it, and the fault be blamed on another field."""
+    try:
+        lines = path.read_text(encoding="utf-8-sig").splitlines()
+    except UnicodeDecodeError as error:
+        raise InputFileError(f"{path}: is not UTF-8 text (byte {error.start}); expected highD's meta csv.") from None
+    try:
+        rows = list(csv.reader(line for line in lines if line.strip()))
+    except csv.Error as error:
+        raise InputFileError(f"{path}: is not a csv ({error}); expected highD's meta csv.") from None
+    if not rows:
+        return  # pandas names the empty file
+    for number, row in enumerate(rows[1:], start=2):
+        if len(row) != len(rows[0]):
+            extra = (": a field holds a comma (upperLaneMarkings and lowerLaneMarkings separate their lines with ';')"
+                     if len(row) > len(rows[0]) and "lowerLaneMarkings" in rows[0] else "")
+            raise InputFileError(f"{path}, line {number}: expected {len(rows[0])} comma-separated fields (as in the "
+                                 f"header), found {len(row)}{extra}.")
 
 
 def _integer_or_none(row: pd.Series, name: str) -> int | None:
@@ -170,8 +210,9 @@ def _integer_or_none(row: pd.Series, name: str) -> int | None:
 
 def _tracks_meta(path: Path) -> pd.Series:
     """drivingDirection (1 or 2) by track id."""
+    _check_meta_fields(path)
     try:
-        meta = pd.read_csv(path)
+        meta = pd.read_csv(path, index_col=False)
     except (ValueError, pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError) as error:
         raise InputFileError(f"{path}: unreadable as highD's tracksMeta csv ({str(error).splitlines()[0]}).") from None
     missing = [name for name in TRACKS_META_REQUIRED if name not in meta.columns]

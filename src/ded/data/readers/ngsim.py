@@ -12,6 +12,14 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from ded.data.ranges import (
+    Where,
+    check_frames,
+    check_global_time,
+    check_ids,
+    check_lanes,
+    check_positions,
+)
 from ded.data.readers.recording import Recording
 from ded.data.readers.text_checks import check_field_counts, line_of
 from ded.errors import InputFileError
@@ -227,7 +235,7 @@ def _locate_bad_line(
 
 
 def _check_values(path: Path, frame: pd.DataFrame, line_offset: int) -> None:
-    """Required values present and finite, ids integral."""
+    """Required values present and finite, ids integral; every quantity within its range (``ded.data.ranges``)."""
     for name in REQUIRED:
         values = frame[name].to_numpy()
         bad = ~np.isfinite(values)
@@ -242,6 +250,15 @@ def _check_values(path: Path, frame: pd.DataFrame, line_offset: int) -> None:
                 f"{path}, line {line}: column {name} holds {shown}; "
                 f"expected {kind} ({int(bad.sum())} such rows in the file)."
             )
+    where = Where(path, lambda row: line_of(path, int(frame.index[row]), line_offset))
+    check_ids(frame["Vehicle_ID"].to_numpy(), where, "Vehicle_ID")
+    check_frames(frame["Frame_ID"].to_numpy(), where, "Frame_ID")
+    for name in ("Local_X", "Local_Y"):
+        check_positions(frame[name].to_numpy(), where, name, scale=FEET_TO_METRES)
+    if "Lane_ID" in frame:
+        check_lanes(frame["Lane_ID"].to_numpy(), where, "Lane_ID")
+    if "Global_Time" in frame:
+        check_global_time(frame["Global_Time"].to_numpy(), where, "Global_Time")
 
 
 def _split_recordings(path: Path, frame: pd.DataFrame, line_offset: int) -> list[Recording]:

@@ -24,6 +24,7 @@ model text as a uint8 buffer of the state dict (no pickle), beside ``sigma`` and
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 
@@ -35,6 +36,7 @@ from ded.data.batch import Batch
 from ded.errors import DedError
 from ded.models.base import Prediction, TrajectoryModel, scatter_modes
 from ded.models.baselines.gbt_features import FEATURE_NAMES, NUM_FEATURES, scene_features
+from ded.models.baselines.gbt_text import MAX_LEAVES, check_booster_text
 from ded.models.features import last_step_velocity
 from ded.models.paths import constant_velocity_path
 from ded.units import FUTURE_POINTS, STEP_DT_S
@@ -63,12 +65,17 @@ class GBTConfig:
         if not steps or steps != sorted(set(steps)) or steps[0] < 1 or steps[-1] != FUTURE_POINTS:
             raise ValueError(f"knot_steps must be increasing future steps in 1..{FUTURE_POINTS} ending at "
                              f"{FUTURE_POINTS}, got {steps}")
-        if self.num_iterations < 1 or self.num_leaves < 2 or self.min_data_in_leaf < 1 or self.max_train_rows < 1:
-            raise ValueError("num_iterations, min_data_in_leaf and max_train_rows must be >= 1 and num_leaves >= 2")
+        if self.num_iterations < 1 or self.min_data_in_leaf < 1 or self.max_train_rows < 1:
+            raise ValueError("num_iterations, min_data_in_leaf and max_train_rows must be >= 1")
+        if not 2 <= self.num_leaves <= MAX_LEAVES:
+            raise ValueError(f"num_leaves must be in 2 .. {MAX_LEAVES} (LightGBM's bound), got {self.num_leaves}")
         if not 0.0 < self.learning_rate <= 1.0 or not 0.0 < self.feature_fraction <= 1.0:
             raise ValueError("learning_rate and feature_fraction must be in (0, 1]")
-        if self.early_stopping_rounds < 0 or self.min_sigma_m <= 0 or not 0 <= self.max_abs_rho < 1:
-            raise ValueError("early_stopping_rounds >= 0, min_sigma_m > 0 and 0 <= max_abs_rho < 1 are required")
+        if not (math.isfinite(self.lambda_l2) and self.lambda_l2 >= 0):
+            raise ValueError(f"lambda_l2 must be a finite number >= 0, got {self.lambda_l2}")
+        if self.early_stopping_rounds < 0 or not (math.isfinite(self.min_sigma_m) and self.min_sigma_m > 0) \
+                or not 0 <= self.max_abs_rho < 1:
+            raise ValueError("early_stopping_rounds >= 0, a finite min_sigma_m > 0 and 0 <= max_abs_rho < 1 are required")
 
 
 def spline_matrix(knot_steps: list[int]) -> Tensor:
@@ -88,6 +95,11 @@ def spline_matrix(knot_steps: list[int]) -> Tensor:
         values[k + 1] = 1.0
         columns.append(CubicSpline(times, values, bc_type=((1, 0.0), (2, 0.0)))(steps))
     return torch.from_numpy(np.stack(columns, axis=1))
+
+
+def _first_line(error: Exception) -> str:
+    """LightGBM's message without the C++ source location it appends."""
+    return str(error).strip().splitlines()[0].split(" at /")[0][:200] if str(error).strip() else type(error).__name__
 
 
 def _booster_buffer(axis: str, step: int) -> str:
@@ -166,10 +178,13 @@ class GradientBoostedTrees(TrajectoryModel):
                     text = getattr(self, _booster_buffer(axis, step))
                     if text.numel() == 0:
                         raise DedError("the gbt model is not fitted; fit it with `ded train --model gbt`.")
-                    booster = lightgbm.Booster(model_str=bytes(text.cpu().numpy()).decode("utf-8"))
-                    if tuple(booster.feature_name()) != FEATURE_NAMES:
-                        raise DedError("the gbt trees were fitted on other features than this version of ded "
-                                       "computes; fit the model again.")
+                    where = f"gbt booster {_booster_buffer(axis, step)}"
+                    model_text = check_booster_text(bytes(text.cpu().numpy()), where, FEATURE_NAMES)
+                    try:
+                        booster = lightgbm.Booster(model_str=model_text)
+                    except lightgbm.basic.LightGBMError as error:
+                        raise DedError(f"{where}: LightGBM refuses its text ({_first_line(error)}); fit the "
+                                       "model again.") from None
                     row.append(booster)
                 parsed.append(row)
             self._boosters = parsed
@@ -237,8 +252,12 @@ class GradientBoostedTrees(TrajectoryModel):
                 val_set = lightgbm.Dataset(val.features, val.residual[:, index, a], reference=train_set)
                 callbacks = ([lightgbm.early_stopping(cfg.early_stopping_rounds, verbose=False)]
                              if cfg.early_stopping_rounds > 0 else [])
-                booster = lightgbm.train(params, train_set, num_boost_round=cfg.num_iterations, valid_sets=[val_set],
-                                         callbacks=callbacks)
+                try:
+                    booster = lightgbm.train(params, train_set, num_boost_round=cfg.num_iterations,
+                                             valid_sets=[val_set], callbacks=callbacks)
+                except lightgbm.basic.LightGBMError as error:  # a setting LightGBM's own checks refuse
+                    raise DedError(f"gbt: LightGBM refuses the settings ({_first_line(error)}); see the "
+                                   "model block of the gbt config.") from None
                 best = booster.best_iteration if booster.best_iteration > 0 else booster.current_iteration()
                 row.append(lightgbm.Booster(model_str=booster.model_to_string(num_iteration=best)))
                 iterations[f"{axis}_step{step:02d}"] = int(best)
