@@ -120,3 +120,204 @@ def test_one_vehicle_one_agent_and_a_crowd(tmp_path, capsys, write_txt):
     assert main(["predict", str(path), "--out", str(tmp_path / "crowd.parquet"), "--stride", "30"]) == 0
     rows = pd.read_parquet(tmp_path / "crowd.parquet")
     assert rows["vehicle_id"].nunique() == 2000 and np.isfinite(rows[["x", "y"]].to_numpy()).all()
+
+
+# ----------------------------------------------------------------------------- issue 32: numbers, messages, writers
+def one_line_refusal(args: list[str], capsys, *expected: str) -> str:
+    """Exit 2, one error line holding ``expected``, no traceback, no --out left behind, no temporary name."""
+    from pathlib import Path
+
+    out = Path(args[args.index("--out") + 1])
+    code = main(args)
+    err = capsys.readouterr().err
+    assert code == 2 and "Traceback" not in err and len(err.strip().splitlines()) == 1, err
+    assert ".tmp" not in err, err
+    for text in expected:
+        assert text in err, err
+    assert not out.exists()
+    return err
+
+
+def classic_cell(lines: list[str], row: int, column: int, value: str) -> list[str]:
+    fields = lines[row].split()
+    fields[column] = value
+    return [*lines[:row], " ".join(fields), *lines[row + 1:]]
+
+
+# (column index of the classic layout, value, what the message names)
+CLASSIC_RANGES = {
+    "position 1e39 ft (float32 inf)": (5, "1e39", "column Local_Y holds 1e+39"),
+    "position 1e12 ft (600 rows one value)": (4, "1000000000000", "float32 keeps 1 mm"),
+    "vehicle id 1e20 (wrapped)": (0, "100000000000000000000", "column Vehicle_ID"),
+    "frame 2^27 (beyond the score key)": (1, str(2**27), "column Frame_ID holds 134217728"),
+    "lane 8.5 (truncated)": (13, "8.5", "column Lane_ID holds 8.5; expected an integer"),
+    "Global_Time 1e300": (3, "1e300", "column Global_Time"),
+}
+
+
+@pytest.mark.parametrize("case", CLASSIC_RANGES)
+def test_numbers_the_cache_cannot_hold_are_refused_where_they_enter(tmp_path, capsys, case):
+    column, value, expected = CLASSIC_RANGES[case]
+    lines = classic_cell(traffic(2, 40), 7, column, value)
+    path = tmp_path / "bad.txt"
+    path.write_text("\n".join(lines) + "\n")
+    one_line_refusal(["prepare", str(path), "--out", str(tmp_path / "cache")], capsys, f"{path}, line 8", expected)
+
+
+TRACKS_RANGES = {
+    "id 1e20": ("id", "1e20", "column id"),
+    "frame 10.7": ("frame", "10.7", "column frame holds 10.7; expected an integer"),
+    "negative frame": ("frame", "-3", "column frame holds -3"),
+    "lane 8.5": ("lane", "8.5", "column lane holds 8.5"),
+    "negative length": ("length", "-4.5", "column length holds -4.5; expected a vehicle size"),
+    "zero width": ("width", "0", "column width holds 0"),
+    "x 1e39": ("x", "1e39", "column x"),
+    "time_s that contradicts frame": ("time_s", "99.0", "but column frame holds"),
+}
+
+
+def tracks_csv(path, change: tuple[str, str] | None = None, row: int = 5) -> None:
+    names = ["id", "frame", "time_s", "x", "y", "lane", "length", "width"]
+    rows = [[str(v), str(f), f"{f / 10:.1f}", f"{1.8 + 3.6 * (v % 2):.2f}", f"{20.0 * v + 1.5 * f:.2f}", "1", "4.5",
+             "1.8"] for v in (1, 2) for f in range(60)]
+    if change is not None:
+        rows[row][names.index(change[0])] = change[1]
+    path.write_text(",".join(names) + "\n" + "\n".join(",".join(r) for r in rows) + "\n")
+
+
+@pytest.mark.parametrize("case", TRACKS_RANGES)
+def test_a_tracks_csv_value_out_of_range_is_named(tmp_path, capsys, case):
+    column, value, expected = TRACKS_RANGES[case]
+    path = tmp_path / "mine.csv"
+    tracks_csv(path, (column, value))
+    one_line_refusal(["prepare", str(path), "--layout", "tracks", "--fps", "10", "--out", str(tmp_path / "c")],
+                     capsys, f"{path}, line 7", expected)
+
+
+@pytest.mark.parametrize("fps", ["1e9", "1e21", "1e300", "7", "2000", "12.5"])
+def test_frame_rates_outside_5_to_1000_hz_are_refused_with_the_flag_named(tmp_path, capsys, fps):
+    path = tmp_path / "mine.csv"
+    tracks_csv(path)
+    one_line_refusal(["prepare", str(path), "--layout", "tracks", "--fps", fps, "--out", str(tmp_path / "c")],
+                     capsys, "--fps: a frame rate of", "from 5 to 1000 Hz")
+
+
+def test_a_tracks_csv_without_layout_says_which_flags_to_give(tmp_path, capsys):
+    path = tmp_path / "mine.csv"
+    tracks_csv(path)
+    err = one_line_refusal(["prepare", str(path), "--out", str(tmp_path / "c")], capsys, "looks like a tracks csv",
+                           "--layout tracks --fps F")
+    assert "Frame_ID" not in err and "Vehicle_ID" not in err
+    assert main(["prepare", str(path), "--layout", "tracks", "--fps", "10", "--out", str(tmp_path / "c")]) == 0
+
+
+def test_frames_of_2_to_the_22_and_more_prepare_and_score(tmp_path, capsys):
+    """What prepare accepts, score accepts: ded's own export of frames from 5,000,000 (beyond the former
+    2^22 key) scores."""
+    lines = []
+    for vehicle in range(1, 9):
+        lines += straight_vehicle(vehicle, first=5_000_000 + 3 * vehicle, count=160, speed_ft_s=40.0 + vehicle,
+                                  x_ft=6.0 + 12.0 * (vehicle % 3), y0_ft=25.0 * vehicle)
+    path = tmp_path / "late.txt"
+    path.write_text("\n".join(lines) + "\n")
+    assert main(["prepare", str(path), "--out", str(tmp_path / "c"), "--split-rule", "cslstm"]) == 0
+    export = tmp_path / "cv.csv"
+    assert main(["evaluate", "--data", str(tmp_path / "c"), "--model", "cv", "--split", "all", "--export", str(export),
+                 "--bootstrap", "20"]) == 0
+    capsys.readouterr()
+    assert main(["score", str(export), "--data", str(tmp_path / "c"), "--split", "all", "--bootstrap", "20"]) == 0
+
+
+def test_convert_writes_a_recording_folder_as_one_unit(tmp_path, capsys, monkeypatch):
+    """Refuses frame rates its reader refuses; a folder holding another recording is refused, not written
+    beside; a conversion that fails half-way leaves the folder as it was (or absent)."""
+    from ded.data import highd_writer
+
+    lines = traffic(6, 120)
+    sources = []
+    for name in ("a", "b"):
+        sources.append(tmp_path / f"{name}.txt")
+        sources[-1].write_text("\n".join(lines) + "\n")
+    out = tmp_path / "highd"
+    for fps in ("7", "1000000000"):
+        one_line_refusal(["convert", str(sources[0]), "--to", "highd", "--fps", fps, "--out", str(out)], capsys,
+                         "--fps: a frame rate of", "from 5 to 1000 Hz")
+    assert main(["convert", *map(str, sources), "--to", "highd", "--out", str(out)]) == 0  # 01 and 02
+    capsys.readouterr()
+    before = {p.name: p.read_bytes() for p in out.iterdir()}
+    code = main(["convert", str(sources[0]), "--to", "highd", "--out", str(out)])
+    err = capsys.readouterr().err
+    assert code == 2 and "02_tracks.csv" in err and "would not write" in err, err
+    assert {p.name: p.read_bytes() for p in out.iterdir()} == before  # untouched
+
+    calls = []
+
+    def fail_on_the_second(folder, number, ways, fps, **kwargs):
+        calls.append(number)
+        if number == 2:
+            raise OSError(28, "No space left on device", str(folder / "02_tracks.csv"))
+        return original(folder, number, ways, fps, **kwargs)
+
+    original = highd_writer.write_highd_recording
+    monkeypatch.setattr(highd_writer, "write_highd_recording", fail_on_the_second)
+    code = main(["convert", *map(str, sources), "--to", "highd", "--fps", "25", "--out", str(out)])
+    err = capsys.readouterr().err
+    assert code == 2 and calls == [1, 2] and ".tmp" not in err, err
+    assert {p.name: p.read_bytes() for p in out.iterdir()} == before  # the 10 Hz recordings, not a 25 Hz 01
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".highd")]
+
+
+def test_a_malformed_lane_marking_is_blamed_on_its_own_line(tmp_path, capsys):
+    """A comma inside lowerLaneMarkings shifted every field: the error blamed frameRate."""
+    lines = traffic(4, 90)
+    source = tmp_path / "s.txt"
+    source.write_text("\n".join(lines) + "\n")
+    assert main(["convert", str(source), "--to", "highd", "--fps", "25", "--out", str(tmp_path / "data")]) == 0
+    meta = tmp_path / "data" / "01_recordingMeta.csv"
+    header, row = meta.read_text().splitlines()
+    meta.write_text(header + "\n" + row.replace(";", ",", 1) + "\n")
+    err = one_line_refusal(["prepare", str(tmp_path / "data"), "--out", str(tmp_path / "c")], capsys,
+                           f"{meta}, line 2", "LaneMarkings")
+    assert "frameRate" not in err
+
+
+HIGHD_RANGES = {
+    "negative width (shifted every centre)": ("01_tracks.csv", 3, "width", "-4.5", "column width holds -4.5"),
+    "zero height": ("01_tracks.csv", 3, "height", "0", "column height holds 0"),
+    "laneId 8.5": ("01_tracks.csv", 3, "laneId", "8.5", "column laneId holds 8.5"),
+    "x of 1e12 m": ("01_tracks.csv", 3, "x", "1000000000000", "float32 keeps 1 mm"),
+    "id 1e20": ("01_tracks.csv", 3, "id", "1e20", "column id"),
+    "frameRate 1e9 (an empty cache, exit 0)": ("01_recordingMeta.csv", 2, "frameRate", "1000000000", "field frameRate"),
+    "frameRate 1e21 (OverflowError)": ("01_recordingMeta.csv", 2, "frameRate", "1e21", "field frameRate"),
+    "frameRate 1e300": ("01_recordingMeta.csv", 2, "frameRate", "1e300", "from 5 to 1000 Hz"),
+}
+
+
+@pytest.mark.parametrize("case", HIGHD_RANGES)
+def test_a_highd_value_out_of_range_is_named(tmp_path, capsys, case):
+    name, line, column, value, expected = HIGHD_RANGES[case]
+    source = tmp_path / "s.txt"
+    source.write_text("\n".join(traffic(4, 90)) + "\n")
+    assert main(["convert", str(source), "--to", "highd", "--fps", "25", "--out", str(tmp_path / "data")]) == 0
+    path = tmp_path / "data" / name
+    rows = path.read_text().splitlines()
+    names, fields = rows[0].split(","), rows[line - 1].split(",")
+    fields[names.index(column)] = value
+    rows[line - 1] = ",".join(fields)
+    path.write_text("\n".join(rows) + "\n")
+    capsys.readouterr()
+    where = f"{path}, line {line}" if name == "01_tracks.csv" else str(path)
+    one_line_refusal(["prepare", str(tmp_path / "data"), "--out", str(tmp_path / "c")], capsys, where, expected)
+
+
+def test_a_negative_seed_is_refused_naming_the_setting(tmp_path, capsys):
+    path = tmp_path / "t.txt"
+    path.write_text("\n".join(traffic(12, 200)) + "\n")
+    assert main(["prepare", str(path), "--out", str(tmp_path / "c")]) == 0
+    capsys.readouterr()
+    one_line_refusal(["train", "--model", "gbt", "--data", str(tmp_path / "c"), "--out", str(tmp_path / "run"),
+                      "--set", "train.seed=-1"], capsys, "train.seed must be an integer in 0 ..")
+    for setting, expected in (("model.num_leaves=200000", "num_leaves must be in 2 .. 131072"),
+                              ("model.lambda_l2=-1", "lambda_l2 must be a finite number >= 0")):
+        one_line_refusal(["train", "--model", "gbt", "--data", str(tmp_path / "c"), "--out", str(tmp_path / "run"),
+                          "--set", setting], capsys, expected)

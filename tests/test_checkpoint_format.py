@@ -3,6 +3,7 @@ loads and scores exactly as it did, unknown and newer formats are refused with t
 
 from __future__ import annotations
 
+import copy
 import json
 from pathlib import Path
 
@@ -10,14 +11,26 @@ import numpy as np
 import pytest
 import torch
 from helpers import small_ded_config
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
+from ded.cli import main
+from ded.config import load_config
 from ded.errors import DedError
 from ded.evaluation.evaluate import evaluate
 from ded.models.base import TrajectoryModel
-from ded.models.checkpoint import FORMAT_VERSION, load_checkpoint, load_model, save_checkpoint
+from ded.models.checkpoint import (
+    FORMAT_VERSION,
+    add_checksums,
+    load_checkpoint,
+    load_model,
+    save_checkpoint,
+)
+from ded.models.checkpoint_checks import checksums_of, tensor_digest
 from ded.models.ded.config import CalibrationConfig
 from ded.models.ded.model import DED
 from ded.models.diffusion import SamplerChange
+from ded.models.registry import TRAINED
 
 FIXTURES = Path(__file__).parent / "data" / "checkpoints-c8276d5"
 EXPECTED = json.loads((FIXTURES / "expected.json").read_text())
@@ -161,3 +174,231 @@ def test_resume_keeps_the_run_config_unless_a_block_or_preset_is_named(tiny_cach
     assert blocked.train.max_steps == 3000 and blocked.model.num_modes == 2  # the run's model, the real block
     preset = plan_run(tiny_cache.root, run, resume=True, preset="ded-demo").config
     assert preset.train.max_epochs == 6 and preset.model.num_modes == 6  # the preset, as a new run
+
+
+# ----------------------------------------------------------------------------- issue 32: payloads verified
+DAMAGE = settings(max_examples=12, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+
+
+@pytest.fixture(scope="module")
+def checkpoints(tiny_cache, tmp_path_factory):
+    """A checkpoint of every trained architecture of the registry (tiny; gbt fitted), by name."""
+    from helpers import build
+
+    from ded.config import to_dict
+    from ded.data.scenes import SceneDataset, scene_loader
+    from ded.training.config import RunConfig
+
+    batches = list(scene_loader(SceneDataset(tiny_cache, "train", stride=10), batch_size=8))
+    val = list(scene_loader(SceneDataset(tiny_cache, "val", stride=10), batch_size=8))
+    folder = tmp_path_factory.mktemp("kinds")
+    paths = {}
+    for name in TRAINED:
+        model = build(name, batches, val)
+        paths[name] = folder / f"{name}.pt"
+        save_checkpoint(paths[name], name, model, to_dict(RunConfig(model=model.config)), {"train": {}})
+    return paths
+
+
+def _digests(payload: dict) -> dict:
+    return {k: tensor_digest(v) for k, v in payload["state_dict"].items()}
+
+
+def _one_line_exit_2(path: Path, cache_root: Path, out: Path, capsys, *expected: str) -> str:
+    """`ded predict` with the checkpoint: exit 2, one error line naming the file, nothing written."""
+    code = main(["predict", str(cache_root.parent / "synthetic.txt"), "--checkpoint", str(path), "--out", str(out)])
+    err = capsys.readouterr().err
+    assert code == 2 and "Traceback" not in err and len(err.strip().splitlines()) == 1, err
+    assert str(path) in err, err
+    for text in expected:
+        assert text in err, err
+    assert not out.exists()
+    return err
+
+
+@pytest.mark.parametrize("name", TRAINED)
+def test_every_checkpoint_kind_is_verified_before_it_is_used(checkpoints, tiny_cache, tmp_path, capsys, name):
+    """A changed tensor, a changed field, a removed checksum record, no config, a list for the state, NaN
+    weights, a state that does not fit: each one line naming the file (and the field), exit 2."""
+    original = torch.load(checkpoints[name], weights_only=True)
+    assert load_checkpoint(checkpoints[name])["checksums_verified"] is True
+    key = next(k for k, v in original["state_dict"].items() if v.is_floating_point() and v.numel())
+
+    def written(payload: dict, reseal: bool = False) -> Path:
+        payload = {**payload}
+        if reseal:  # a payload whose checksums agree with it: the checks after the checksums are reached
+            payload["checksums"] = checksums_of(payload)
+        path = tmp_path / f"damaged-{len(list(tmp_path.iterdir()))}.pt"
+        torch.save(payload, path)
+        return path
+
+    out = tmp_path / "p.csv"
+    changed = original["state_dict"][key].clone()
+    changed.view(-1)[0] += 1.0
+    _one_line_exit_2(written({**original, "state_dict": {**original["state_dict"], key: changed}}), tiny_cache.root,
+                     out, capsys, f"tensor {key} fails its checksum")
+    config = copy.deepcopy(original["config"])
+    config["model"]["_edited"] = 1
+    _one_line_exit_2(written({**original, "config": config}), tiny_cache.root, out, capsys, "field config fails")
+    _one_line_exit_2(written({k: v for k, v in original.items() if k != "checksums"}), tiny_cache.root, out, capsys,
+                     "no checksum record")
+    _one_line_exit_2(written({k: v for k, v in original.items() if k != "config"}, reseal=True), tiny_cache.root, out,
+                     capsys, "no config")
+    _one_line_exit_2(written({**original, "state_dict": list(original["state_dict"].values())}),
+                     tiny_cache.root, out, capsys, "not a dict of tensors")
+    nan = {**original["state_dict"], key: torch.full_like(original["state_dict"][key], float("nan"))}
+    _one_line_exit_2(written({**original, "state_dict": nan}, reseal=True), tiny_cache.root, out, capsys,
+                     f"tensor {key} holds", "non-finite")
+    missing = {k: v for k, v in original["state_dict"].items() if k != key}
+    missing["unexpected.weight"] = torch.zeros(2)
+    _one_line_exit_2(written({**original, "state_dict": missing}, reseal=True), tiny_cache.root, out, capsys,
+                     f"missing {key}", "unexpected unexpected.weight")
+    empty = tmp_path / "empty.pt"
+    empty.write_bytes(b"")
+    _one_line_exit_2(empty, tiny_cache.root, out, capsys, "not a readable checkpoint")
+
+
+@pytest.mark.parametrize("name", TRAINED)
+def test_any_flipped_byte_or_cut_is_refused_or_changes_nothing(checkpoints, tmp_path_factory, name):
+    """Fuzzing: a byte flipped anywhere in the file, or the file cut anywhere, is refused with an error
+    naming the file, or (a byte of the zip's padding) loads with every tensor exactly as saved."""
+    data = checkpoints[name].read_bytes()
+    expected = _digests(torch.load(checkpoints[name], weights_only=True))
+
+    @DAMAGE
+    @given(at=st.integers(0, len(data) - 1), bit=st.integers(0, 7), cut=st.booleans())
+    def check(at: int, bit: int, cut: bool) -> None:
+        damaged = bytearray(data[:at] if cut else data)
+        if not cut:
+            damaged[at] ^= 1 << bit
+        path = tmp_path_factory.mktemp("flip") / "m.pt"
+        path.write_bytes(bytes(damaged))
+        try:
+            model, payload = load_model(path)
+        except DedError as error:
+            assert str(path) in str(error) and "\n" not in str(error)
+            return
+        assert _digests(payload) == expected and payload["checksums_verified"]
+
+    check()
+
+
+def test_a_gbt_booster_text_is_checked_before_lightgbm_parses_it(checkpoints, tiny_cache):
+    """Cut short, a non-number or NaN or 1e308 in leaf_value, a child outside the tree: refused naming the
+    booster (LightGBM's parser crashed the process on the first two: exit 139 and 134)."""
+    from ded.data.scenes import SceneDataset, scene_loader
+    from ded.models.baselines.gbt import GBTConfig, GradientBoostedTrees
+
+    model, _ = load_model(checkpoints["gbt"])
+    state = dict(model.state_dict())
+    text = bytes(state["booster_x_step05"].numpy()).decode()
+    batch = next(iter(scene_loader(SceneDataset(tiny_cache, "test", stride=10), batch_size=2)))
+    first_leaves = text[text.index("leaf_value="):].split("\n")[0]
+    damages = {
+        "cut short": text[: len(text) // 3],
+        "a word in leaf_value": text.replace(first_leaves, first_leaves.replace("=", "=x", 1), 1),
+        "NaN in leaf_value": text.replace(first_leaves, _first_value_replaced(first_leaves, "nan"), 1),
+        "1e308 in leaf_value": text.replace(first_leaves, _first_value_replaced(first_leaves, "1e308"), 1),
+        "a child outside the tree": text.replace("left_child=", "left_child=9999 ", 1),
+    }
+    for damaged in damages.values():
+        state["booster_x_step05"] = torch.from_numpy(np.frombuffer(damaged.encode(), dtype=np.uint8).copy())
+        broken = GradientBoostedTrees(model.config)
+        broken.load_state_dict(state)
+        with pytest.raises(DedError, match="booster_x_step05: the booster text is not a whole LightGBM model"):
+            broken.predict(batch)
+    for bad in ({"num_leaves": 200000}, {"lambda_l2": -1.0}, {"lambda_l2": float("nan")}):
+        with pytest.raises(DedError, match="GBTConfig"):
+            load_config(GBTConfig, bad)
+
+
+def _first_value_replaced(line: str, value: str) -> str:
+    name, values = line.split("=", 1)
+    return f"{name}={' '.join([value, *values.split()[1:]])}"
+
+
+def test_the_shipped_weights_carry_checksums_and_their_cards_check_them(tmp_path, monkeypatch):
+    """Both shipped files are format 4 with checksums (re-saved from format 3, tensors bit-identical: the
+    record is of the tensors as trained), and the card's sha256 is checked whenever the file is used."""
+    from ded.models import shipped
+
+    for name in shipped.SHIPPED_NAMES:
+        path = shipped.shipped_checkpoint(name)
+        payload = load_checkpoint(path)
+        assert payload["format_version"] == FORMAT_VERSION and payload["checksums_verified"]
+        card = shipped.shipped_card(name)
+        assert card["bytes"] == path.stat().st_size and len(card["sha256"]) == 64
+        copied = tmp_path / f"{name}.pt"
+        copied.write_bytes(path.read_bytes()[:-1] + bytes([path.read_bytes()[-1] ^ 1]))
+        with pytest.raises(DedError, match="is not the file its card describes"):
+            shipped.check_against_card(copied, card)
+        with pytest.raises(DedError, match="card has no sha256"):
+            shipped.check_against_card(path, {k: v for k, v in card.items() if k != "sha256"})
+
+
+def test_a_format_3_checkpoint_loads_unverified_and_add_checksums_keeps_its_tensors(checkpoints, tmp_path):
+    payload = torch.load(checkpoints["ded"], weights_only=True)
+    old = {k: v for k, v in payload.items() if k != "checksums"} | {"format_version": 3}
+    torch.save(old, tmp_path / "v3.pt")
+    read = load_checkpoint(tmp_path / "v3.pt")
+    assert read["checksums_verified"] is False and read["format_version"] == FORMAT_VERSION
+    assert "upgraded_from_format" not in read  # the same layout: a run of it resumes
+    add_checksums(tmp_path / "v3.pt", tmp_path / "v4.pt")
+    again = load_checkpoint(tmp_path / "v4.pt")
+    assert again["checksums_verified"] is True and _digests(again) == _digests(payload)
+
+
+BOOSTER_FUZZ = r"""
+import random, sys
+import numpy as np, lightgbm
+from ded.errors import DedError
+from ded.models.baselines.gbt_features import FEATURE_NAMES
+from ded.models.baselines.gbt_text import check_booster_text
+rng = np.random.default_rng(0)
+X = rng.normal(size=(400, len(FEATURE_NAMES)))
+X[rng.random(X.shape) < 0.1] = np.nan
+booster = lightgbm.train({"objective": "regression", "verbosity": -1, "num_leaves": 8, "min_data_in_leaf": 5},
+                         lightgbm.Dataset(X, X[:, 0] * 2, feature_name=list(FEATURE_NAMES)), num_boost_round=4)
+text = booster.model_to_string().encode()
+random.seed(int(sys.argv[1]))
+passed = refused = 0
+for _ in range(int(sys.argv[2])):
+    damaged = bytearray(text)
+    at = random.randrange(len(damaged))
+    kind = random.choice(["flip", "cut", "digit", "delete"])
+    if kind == "flip":
+        damaged[at] ^= 1 << random.randrange(8)
+    elif kind == "cut":
+        damaged = damaged[:at]
+    elif kind == "digit":
+        damaged[at] = ord(random.choice("0123456789-.e"))
+    else:
+        del damaged[at:at + random.randrange(1, 20)]
+    try:
+        checked = check_booster_text(bytes(damaged), "fuzz", FEATURE_NAMES)
+    except DedError:
+        refused += 1
+        continue
+    passed += 1
+    assert np.isfinite(lightgbm.Booster(model_str=checked).predict(X)).all()
+print(passed, refused)
+"""
+
+
+def test_no_damage_to_a_booster_text_reaches_lightgbm_as_a_crash(tmp_path):
+    """Fuzzing (seeded, in a child process so that a crash is a failure, not the end of the suite): 200
+    flips, cuts, digit changes and deletions of a booster text; each is refused or, checked and re-written,
+    parses and predicts finite values (given to LightGBM unchecked, 31 of 200 such texts of a like model
+    crashed the process with signal 11 or 6)."""
+    import os
+    import subprocess
+    import sys
+
+    script = tmp_path / "fuzz.py"
+    script.write_text(BOOSTER_FUZZ)
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(sys.path), "OMP_NUM_THREADS": "1"}
+    done = subprocess.run([sys.executable, str(script), "0", "200"], capture_output=True, text=True, env=env,
+                          timeout=300)
+    assert done.returncode == 0, (done.returncode, done.stderr[-2000:])
+    passed, refused = map(int, done.stdout.split()[-2:])
+    assert passed + refused == 200 and refused > 50 and passed > 20

@@ -107,8 +107,9 @@ def load_checkpoint(path: str | Path) -> dict[str, Any]:
             f"{path}: refused: the file holds objects other than tensors and plain values, and ded never "
             f"unpickles those ({first[:200]}). Only checkpoints written by `ded train` can be loaded."
         ) from None
-    except (RuntimeError, EOFError, ValueError, OSError) as error:
-        raise DedError(f"{path}: is not a readable checkpoint ({str(error).splitlines()[0][:200]}).") from None
+    except Exception as error:  # noqa: BLE001 - torch raises RuntimeError, EOFError, KeyError, ... on bad bytes
+        first = str(error).strip().splitlines()[0][:200] if str(error).strip() else type(error).__name__
+        raise DedError(f"{path}: is not a readable checkpoint ({first}).") from None
     if not isinstance(payload, dict) or payload.get("format") != FORMAT:
         raise DedError(f"{path}: is not a ded checkpoint (no '{FORMAT}' header); write one with `ded train`.")
     version = payload.get("format_version")
