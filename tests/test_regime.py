@@ -305,18 +305,29 @@ def test_a_non_finite_loss_stops_training_and_keeps_the_last_good_checkpoint(tmp
 
 
 def test_extreme_but_finite_positions_give_finite_predictions(tmp_path, write_txt):
-    """Vehicles a million feet down the road (and far across): every model's predictions stay finite."""
+    """Vehicles at the edge of what the cache keeps to 1 mm (16 km down the road and across, ``ded.data.ranges``):
+    every model's predictions stay finite; a million feet down the road is refused where it enters."""
     from helpers import build
 
     from conftest import straight_vehicle
     from ded.data.cache import TrajectoryCache, prepare
+    from ded.data.ranges import MAX_POSITION_M
     from ded.data.scenes import SceneDataset, scene_loader
+    from ded.errors import InputFileError
+    from ded.units import FEET_TO_METRES
 
-    lines = []
-    for vehicle in range(1, 9):
-        lines += straight_vehicle(vehicle, first=0, count=120, speed_ft_s=40.0 + vehicle, x_ft=1e5 + 12.0 * (vehicle % 3),
-                                  y0_ft=1e6 + 60.0 * vehicle)
-    prepare([write_txt(lines, "far.txt")], tmp_path / "cache")
+    edge_ft = 0.97 * MAX_POSITION_M / FEET_TO_METRES  # 52,000 ft, with room for 120 frames of travel
+
+    def far(x_ft: float, y_ft: float) -> list[str]:
+        lines = []
+        for vehicle in range(1, 9):
+            lines += straight_vehicle(vehicle, first=0, count=120, speed_ft_s=40.0 + vehicle,
+                                      x_ft=x_ft + 12.0 * (vehicle % 3), y0_ft=y_ft + 60.0 * vehicle)
+        return lines
+
+    with pytest.raises(InputFileError, match="float32 keeps 1 mm"):
+        prepare([write_txt(far(1e5, 1e6), "farther.txt")], tmp_path / "refused")
+    prepare([write_txt(far(edge_ft, edge_ft - 1000.0), "far.txt")], tmp_path / "cache")
     cache = TrajectoryCache.open(tmp_path / "cache")
     batches = list(scene_loader(SceneDataset(cache, "all", stride=10), batch_size=4))
     for name in ("cv-kalman", "cslstm", "ded:full", "mid"):
