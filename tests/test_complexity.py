@@ -133,7 +133,8 @@ def test_diffusion_flops_include_every_sampling_step(name):
 
 def _twice(scene: Batch) -> Batch:
     """The same scene twice: a batch of B = 2 identical scenes."""
-    return Batch(**{f.name: torch.cat([getattr(scene, f.name)] * 2) for f in fields(Batch)})
+    return Batch(**{f.name: None if getattr(scene, f.name) is None else torch.cat([getattr(scene, f.name)] * 2)
+                    for f in fields(Batch)})
 
 
 def test_report_and_latency():

@@ -58,7 +58,7 @@ def _result(model: str, errors: np.ndarray | None, rmse: list[float], **fields) 
     result = {"model": model, "checkpoint": fields.pop("checkpoint", None), "partition": "test", "anchor_stride": 1,
               "split_rule": "paper", "recordings": ["r"], "n_targets": 40, "n_vehicles": 40, "rmse_m": rmse,
               "rmse_ci95_m": [[v - 0.1, v + 0.1] for v in rmse], "nll": None, "coverage95": None,
-              "git_commit": "abc1234def", **fields}
+              "git_commit": "abc1234def", "cache_key": "tinykey", "data_files": ["tiny.txt"], **fields}
     return result if per_vehicle is None else {**result, "per_vehicle": per_vehicle}
 
 

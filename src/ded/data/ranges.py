@@ -11,7 +11,7 @@ Each bound is what the cache's types hold and what physical sense allows:
   cache's float32 keeps them to 1 mm (its spacing there is at most 0.98 mm); farther coordinates
   (a projected grid's 500 km) are refused with a hint to subtract an origin;
 - vehicle sizes: where given, finite, positive and at most ``MAX_LENGTH_M`` long, ``MAX_WIDTH_M`` wide;
-- lanes: where given, integers 0 .. 32767 (the cache's int16);
+- lanes: where given, integers 0 .. 32767 (the cache's int16), or -1 for unknown (as ded writes it);
 - time stamps: NGSIM's Global_Time whole milliseconds below 2^53 (exact in float64); a tracks csv's
   ``time_s`` on the frame grid and, beside a ``frame`` column, equal to ``frame / fps``.
 
@@ -87,7 +87,9 @@ def check_frames(values: np.ndarray, where: Where, column: str) -> None:
 
 
 def check_lanes(values: np.ndarray, where: Where, column: str) -> None:
-    check_integers(values, where, column, 0, MAX_LANE, optional=True)
+    """Lane numbers: integers 0 .. 32767, or -1 (the readers' and ded's own writers' code for an unknown lane)
+    or an empty cell."""
+    check_integers(values, where, column, -1, MAX_LANE, optional=True)
 
 
 def check_positions(values_m: np.ndarray, where: Where, column: str, scale: float = 1.0) -> None:
