@@ -11,14 +11,14 @@ from numbers import Integral, Real
 
 import numpy as np
 
+from ded.data.ranges import MAX_FRAME, MAX_FRAME_RATE_HZ, MAX_ID, MAX_POSITION_M
 from ded.errors import DedError
 from ded.units import PROTOCOL_RATE_HZ
 
 UNITS = {"ft": 0.3048, "m": 1.0}  # metres per unit of the caller's lengths
-MAX_FRAME = 2**31 - 1  # frame numbers 0 .. 2^31 - 1: 6.8 years of 10 Hz frames, exact in every type that holds them
-MAX_VEHICLE_ID = 2**53  # ids are read as float64: beyond 2^53 two ids can read as one
-MAX_ABS_POSITION_M = 8192.0  # positions are kept as float32 metres (as the cache keeps them): 1 mm steps up to 2^13 m
-MAX_FRAME_RATE_HZ = 1000
+# The bounds are the readers' own (ded.data.ranges: what the cache's types hold), so that a feed is refused
+# exactly where the same rows in a file would be: frames 0 .. 2^27 - 1, vehicle ids 0 .. 2^24 - 1, positions
+# within 2^14 m (float32 keeps 1 mm there), frame rates whole multiples of 5 Hz up to 1000 Hz.
 TIME_TOLERANCE = 0.25  # a frame's time stamp may be off the stated rate's grid by a quarter of a frame
 
 
@@ -98,21 +98,21 @@ def parse_rows(rows, frame: int, scale: float) -> tuple[np.ndarray, np.ndarray, 
         raise DedError(f"frame {frame}: rows must be (vehicle_id, x, y) or (vehicle_id, x, y, lane), got shape "
                        f"{array.shape}.")
     ids = array[:, 0]
-    bad = ~np.isfinite(ids) | (ids != np.round(ids)) | (ids < 0) | (ids >= MAX_VEHICLE_ID)
+    bad = ~np.isfinite(ids) | (ids != np.round(ids)) | (ids < 0) | (ids > MAX_ID)
     if bad.any():
         raise DedError(f"frame {frame}: row {int(np.argmax(bad)) + 1} has vehicle id {float(ids[bad][0])!r}; vehicle ids must "
-                       f"be whole numbers from 0 to 2^53.")
+                       f"be whole numbers from 0 to {MAX_ID:,}.")
     ids = ids.astype(np.int64)
     unique, first = np.unique(ids, return_index=True)
     if len(unique) != len(ids):
         dup = int(ids[np.setdiff1d(np.arange(len(ids)), first)[0]])
         raise DedError(f"frame {frame}: vehicle {dup} appears twice in one frame.")
     metres = array[:, 1:3] * scale
-    bad = ~np.isfinite(metres).all(axis=1) | (np.abs(metres) > MAX_ABS_POSITION_M).any(axis=1)
+    bad = ~np.isfinite(metres).all(axis=1) | (np.abs(metres) >= MAX_POSITION_M).any(axis=1)
     if bad.any():
         i = int(np.argmax(bad))
         what = "is not finite" if not np.isfinite(metres[i]).all() else \
-            f"is beyond +-{MAX_ABS_POSITION_M:g} m (positions are kept to 1 mm; subtract an origin of your road)"
+            f"is beyond +-{MAX_POSITION_M:,.0f} m (positions are kept to 1 mm; subtract an origin of your road)"
         raise DedError(f"frame {frame}: vehicle {ids[i]}: position ({float(array[i, 1])!r}, {float(array[i, 2])!r}) {what}.")
     lanes = np.full(len(ids), -1, np.int64)
     if array.shape[1] == 4:
