@@ -292,3 +292,71 @@ def test_a_replay_uses_the_recordings_own_lanes(lane_free_cache):
     predictor = Predictor(ConstantVelocity(), units="m")
     summary = replay_recording(predictor, recording, seconds=4.0, every=20)
     assert summary["predicted_frames"] == 2 and predictor.lane_model == lane_free_cache.lane_models[0]
+
+
+@pytest.fixture(scope="module")
+def sized_cache(tmp_path_factory):
+    """The synthetic highway with every fourth vehicle a 50 ft truck (v_Class 3), the others 15 ft cars."""
+    from conftest import synthetic_highway
+
+    lines = []
+    for line in synthetic_highway(n_vehicles=20, frames=320):
+        fields = line.split()
+        if int(fields[0]) % 4 == 0:
+            fields[8], fields[10] = "50.0", "3"
+        lines.append(" ".join(fields))
+    folder = tmp_path_factory.mktemp("sized")
+    (folder / "sized.txt").write_text("\n".join(lines) + "\n")
+    prepare([folder / "sized.txt"], folder / "cache")
+    return TrajectoryCache.open(folder / "cache")
+
+
+def test_streamed_vehicle_sizes_give_the_batch_paths_idm_predictions(sized_cache):
+    """idm reads each vehicle's length and class: rows that carry them (the file's v_Length, v_Width, v_Class) are
+    the batch path's predictions to 1e-5 m, and rows without them are not (the fitted default length instead)."""
+    model = build("idm", list(scene_loader(SceneDataset(sized_cache, "train", stride=20), batch_size=4)))
+    table = pd.read_csv(sized_cache.meta["files"][0], sep=r"\s+", header=None, usecols=[0, 1, 4, 5, 8, 9, 10, 13],
+                        names=["vehicle_id", "frame_id", "x", "y", "length", "width", "vehicle_class", "lane"])
+    dataset = SceneDataset(sized_cache, "all", stride=1, require_future=False)
+    by_frame = {int(f): i for i, f in enumerate(dataset.anchor_frame)}
+    worst = {True: 0.0, False: 0.0}
+    for sizes in (True, False):
+        predictor = Predictor(model, units="ft", seed=5, lanes=sized_cache.lane_models[0])
+        for frame, rows in stream_frames(table[table.frame_id <= 200], lanes=True, sizes=sizes):
+            predictor.update(frame, rows)
+            if frame < 150 or frame not in by_frame:
+                continue
+            streamed = predictor.predict()
+            batch = collate_scenes([dataset[by_frame[frame]]])
+            full = batch.agent_valid & batch.history_valid.all(dim=-1)
+            expected = model.predict(batch, full, noise_seed=5)
+            origin = (batch.scene_origin[0] + batch.position[0].double()).numpy()
+            for j in np.flatnonzero(full[0].numpy()):
+                row = int(np.flatnonzero(streamed.vehicle_id == batch.vehicle_id[0, j].item())[0])
+                want = origin[j] + expected.trajectories[0, j].double().numpy()
+                worst[sizes] = max(worst[sizes], float(np.abs(streamed.modes[row] * FEET_TO_METRES - want).max()))
+    assert worst[True] < 1e-5
+    assert worst[False] > 0.1  # the sizes reach the model: without them its predictions differ
+
+
+@pytest.mark.parametrize("size, message", [
+    ([-3.0, 2.0, 2], "vehicle 7: length -3.0"),
+    ([4.0, float("inf"), 2], "vehicle 7: width inf"),
+    ([60.0, 2.0, 2], "vehicle 7: length 60.0"),
+    ([4.0, 2.0, 2.5], "vehicle 7: vehicle_class 2.5"),
+])
+def test_bad_vehicle_sizes_are_refused_naming_the_vehicle(size, message):
+    predictor = Predictor(ConstantVelocity(), units="m")
+    with pytest.raises(DedError, match=message):
+        predictor.update(1, [[7, 0.0, 0.0, 1, *size]])
+    assert predictor.latest is None
+
+
+def test_unknown_sizes_are_unknown_in_the_scene():
+    predictor = Predictor(ConstantVelocity(), units="ft")
+    predictor.update(1, pd.DataFrame({"vehicle_id": [1, 2, 3], "x": [0.0, 12.0, 24.0], "y": [0.0, 50.0, 90.0],
+                                      "length": [15.0, 0.0, np.nan], "vehicle_class": [2, -1, 3]}))
+    predictor.update(2, [[1, 0.0, 1.0], [2, 12.0, 51.0], [3, 24.0, 91.0]])  # later rows keep the first row's sizes
+    scene = predictor.scene()
+    np.testing.assert_allclose(scene.length_m, [15.0 * FEET_TO_METRES, np.nan, np.nan], rtol=1e-6)
+    assert np.isnan(scene.width_m).all() and scene.vehicle_class.tolist() == [2, -1, 3]

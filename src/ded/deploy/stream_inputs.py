@@ -11,6 +11,7 @@ from numbers import Integral, Real
 
 import numpy as np
 
+from ded.data.ranges import MAX_LENGTH_M, MAX_WIDTH_M
 from ded.errors import DedError
 from ded.units import PROTOCOL_RATE_HZ
 
@@ -75,28 +76,35 @@ def check_spacing(frame: int, time_s: float, previous_frame: int, previous_time_
 
 
 ROW_COLUMNS = ("vehicle_id", "x", "y")
+DIMENSION_COLUMNS = ("length", "width", "vehicle_class")  # optional: the vehicle's size (caller's units) and class
+ROW_FORMS = "(vehicle_id, x, y) or (vehicle_id, x, y, lane[, length, width, vehicle_class])"
 
 
-def parse_rows(rows, frame: int, scale: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """``rows`` of (vehicle_id, x, y) or (vehicle_id, x, y, lane): an (n, 3 or 4) array, a sequence of them,
-    or a DataFrame with columns vehicle_id, x, y and an optional lane; in the caller's units (``scale``
-    metres per unit). Returns ids (n,) int64, positions (n, 2) float32 m (as the cache stores them) and
-    lanes (n,) int64 (-1 where not given: an empty or NaN lane, or -1)."""
+def parse_rows(rows, frame: int, scale: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """``rows`` of (vehicle_id, x, y), (vehicle_id, x, y, lane) or (vehicle_id, x, y, lane, length, width,
+    vehicle_class): an (n, 3, 4 or 7) array, a sequence of them, or a DataFrame with columns vehicle_id,
+    x, y and optional lane, length, width, vehicle_class; in the caller's units (``scale`` metres per unit).
+    Returns ids (n,) int64, positions (n, 2) float32 m (as the cache stores them), lanes (n,) int64 (-1 where
+    not given: an empty or NaN lane, or -1) and sizes (n, 3) float64: length m, width m (NaN unknown: not
+    given, NaN or 0, as the cache reads a size of 0) and NGSIM's v_Class (NaN unknown: not given, NaN or -1)."""
     if hasattr(rows, "columns"):  # a DataFrame
         missing = [c for c in ROW_COLUMNS if c not in rows.columns]
         if missing:
             raise DedError(f"frame {frame}: missing column(s) {', '.join(missing)}; expected vehicle_id, x, y "
-                           "and an optional lane.")
-        rows = rows[[*ROW_COLUMNS, *(["lane"] if "lane" in rows.columns else [])]].to_numpy()
+                           "and optional lane, length, width, vehicle_class.")
+        if any(c in rows.columns for c in DIMENSION_COLUMNS):
+            rows = rows.reindex(columns=[*ROW_COLUMNS, "lane", *DIMENSION_COLUMNS]).to_numpy()
+        else:
+            rows = rows[[*ROW_COLUMNS, *(["lane"] if "lane" in rows.columns else [])]].to_numpy()
     try:
         array = np.asarray(rows, dtype=np.float64)
     except (TypeError, ValueError):
-        raise DedError(f"frame {frame}: rows must be numbers (vehicle_id, x, y[, lane]).") from None
+        raise DedError(f"frame {frame}: rows must be numbers (vehicle_id, x, y[, lane[, length, width, "
+                       "vehicle_class]]).") from None
     if array.size == 0:
-        return np.zeros(0, np.int64), np.zeros((0, 2), np.float32), np.zeros(0, np.int64)
-    if array.ndim != 2 or array.shape[1] not in (3, 4):
-        raise DedError(f"frame {frame}: rows must be (vehicle_id, x, y) or (vehicle_id, x, y, lane), got shape "
-                       f"{array.shape}.")
+        return np.zeros(0, np.int64), np.zeros((0, 2), np.float32), np.zeros(0, np.int64), np.zeros((0, 3))
+    if array.ndim != 2 or array.shape[1] not in (3, 4, 7):
+        raise DedError(f"frame {frame}: rows must be {ROW_FORMS}, got shape {array.shape}.")
     ids = array[:, 0]
     bad = ~np.isfinite(ids) | (ids != np.round(ids)) | (ids < 0) | (ids >= MAX_VEHICLE_ID)
     if bad.any():
@@ -115,7 +123,7 @@ def parse_rows(rows, frame: int, scale: float) -> tuple[np.ndarray, np.ndarray, 
             f"is beyond +-{MAX_ABS_POSITION_M:g} m (positions are kept to 1 mm; subtract an origin of your road)"
         raise DedError(f"frame {frame}: vehicle {ids[i]}: position ({float(array[i, 1])!r}, {float(array[i, 2])!r}) {what}.")
     lanes = np.full(len(ids), -1, np.int64)
-    if array.shape[1] == 4:
+    if array.shape[1] >= 4:
         given = array[:, 3]
         known = np.isfinite(given) & (given != -1)
         bad = known & ((given != np.round(given)) | (given < 0) | (given > 10_000))
@@ -124,4 +132,30 @@ def parse_rows(rows, frame: int, scale: float) -> tuple[np.ndarray, np.ndarray, 
             raise DedError(f"frame {frame}: vehicle {ids[i]}: lane {float(given[i])!r}; a lane is a whole number from 0 to "
                            "10000 (-1 or NaN: not known).")
         lanes[known] = given[known].astype(np.int64)
-    return ids, metres.astype(np.float32), lanes
+    sizes = np.full((len(ids), 3), np.nan)
+    if array.shape[1] == 7:
+        sizes = _checked_sizes(array[:, 4:7], ids, frame, scale)
+    return ids, metres.astype(np.float32), lanes, sizes
+
+
+def _checked_sizes(given: np.ndarray, ids: np.ndarray, frame: int, scale: float) -> np.ndarray:
+    """(n, 3) length m, width m, class, NaN unknown, from the caller's (n, 3); a bad value is an error naming the
+    vehicle (the readers' limits, ``ded.data.ranges``)."""
+    sizes = given * np.array([scale, scale, 1.0])
+    sizes[:, :2][sizes[:, :2] == 0] = np.nan  # a size of 0 is unknown, as the cache reads it
+    sizes[sizes[:, 2] == -1, 2] = np.nan
+    for k, (name, largest) in enumerate((("length", MAX_LENGTH_M), ("width", MAX_WIDTH_M))):
+        with np.errstate(invalid="ignore"):
+            bad = ~np.isnan(sizes[:, k]) & ~((sizes[:, k] > 0) & (sizes[:, k] <= largest))
+        if bad.any():
+            i = int(np.argmax(bad))
+            raise DedError(f"frame {frame}: vehicle {ids[i]}: {name} {float(given[i, k])!r}; a vehicle's {name} is > 0 "
+                           f"and at most {largest:g} m (0 or NaN: not known).")
+    cls = sizes[:, 2]
+    with np.errstate(invalid="ignore"):
+        bad = ~np.isnan(cls) & ~((cls == np.round(cls)) & (cls >= 0) & (cls <= 127))
+    if bad.any():
+        i = int(np.argmax(bad))
+        raise DedError(f"frame {frame}: vehicle {ids[i]}: vehicle_class {float(cls[i])!r}; a class is a whole number "
+                       "from 0 to 127 (NGSIM's v_Class: 1 motorcycle, 2 auto, 3 truck; -1 or NaN: not known).")
+    return sizes

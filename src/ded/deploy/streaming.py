@@ -2,9 +2,9 @@
 
 ``Predictor(model, units=..., frame_rate_hz=...)`` states the feed's length unit (``"ft"``, NGSIM's, or
 ``"m"``) and frame rate (10 Hz NGSIM's, 25 Hz highD's, any whole multiple of 5 Hz up to 1000 Hz).
-``update(frame, rows, time_s=None)`` takes one frame of ``(vehicle_id, x, y)`` or ``(vehicle_id, x,
-y, lane)`` rows (NGSIM's axes: x across the road, increasing to the right of travel, y along it;
-lane 1 the leftmost); ``predict()`` returns, for every agent on the road in the latest frame, K
+``update(frame, rows, time_s=None)`` takes one frame of ``(vehicle_id, x, y)``, ``(vehicle_id, x,
+y, lane)`` or ``(vehicle_id, x, y, lane, length, width, vehicle_class)`` rows (NGSIM's axes: x across
+the road, increasing to the right of travel, y along it; lane 1 the leftmost); ``predict()`` returns, for every agent on the road in the latest frame, K
 modes with probabilities in the caller's frame and units, 0.2 .. 5 s ahead.
 
 - Rates: frames are numbered at the stated rate. As the readers do, a feed faster than 10 Hz is
@@ -18,6 +18,9 @@ modes with probabilities in the caller's frame and units, 0.2 .. 5 s ahead.
   your road's; without it the Predictor estimates one from its own first minute of rows (the rows'
   lane ids where they carry them, else the density of their lateral positions: ``lane_model_of``),
   re-estimated at each prediction during that minute and fixed after it (``lane_model``).
+- Sizes: a vehicle's length, width (caller's units) and class (NGSIM's v_Class) are those of the first
+  row of its history, as the cache takes a track's from its first row (unknown where not given: the
+  models that use them, ``idm``, then assume their fitted default, as for a file without them).
 - Checks (``ded.deploy.stream_inputs``): frame numbers whole, 0 .. 2^31 - 1; vehicle ids whole;
   positions finite and within +-8192 m (kept to 1 mm as float32), else a ``DedError`` naming the
   frame and vehicle. A vehicle whose position jumps further than it can move in the frames since it
@@ -53,6 +56,7 @@ from ded.data.lanes import LaneModel, lane_model_of, markings_in_recording_frame
 from ded.data.scenes import build_scene, collate_scenes, window_offsets
 from ded.data.tracks import SUSPECT_SPEED_M_S
 from ded.deploy.stream_inputs import (
+    DIMENSION_COLUMNS,
     UNITS,
     check_frame,
     check_rate,
@@ -135,6 +139,7 @@ class Predictor:
         self._received: tuple[int, float | None] | None = None  # the last frame received (kept or thinned), its time
         self._tracks: dict[int, deque] = {}  # vehicle -> deque of (frame, x_m float32, y_m float32, lane)
         self._last_seen: dict[int, int] = {}
+        self._sizes: dict[int, np.ndarray] = {}  # vehicle -> (3,) length m, width m, class of its history's first row
         self.counts = {"frames": 0, "late": 0, "duplicate": 0, "thinned": 0, "missing_frames": 0, "vehicle_gaps": 0,
                        "jumps": 0, "entered": 0, "left": 0, "predictions": 0, "short_history_predictions": 0}
 
@@ -152,13 +157,14 @@ class Predictor:
 
     # ------------------------------------------------------------------ input
     def update(self, frame: int, rows, time_s: float | None = None) -> bool:
-        """Add one frame: ``rows`` of (vehicle_id, x, y) or (vehicle_id, x, y, lane) as an (n, 3 or 4) array,
-        a sequence of them, or a DataFrame with columns vehicle_id, x, y (and lane); ``time_s`` the frame's
+        """Add one frame: ``rows`` of (vehicle_id, x, y), (vehicle_id, x, y, lane) or (vehicle_id, x, y, lane, length,
+        width, vehicle_class) as an (n, 3, 4 or 7) array, a sequence of them, or a DataFrame with columns
+        vehicle_id, x, y (and lane, length, width, vehicle_class); ``time_s`` the frame's
         time stamp, checked against the stated rate where given. Returns False when the frame was dropped
         (late, duplicate, or thinned to the protocol's grid)."""
         frame = check_frame(frame)
         time_s = check_time(time_s, frame)
-        ids, points, lanes = parse_rows(rows, frame, self.scale)
+        ids, points, lanes, sizes = parse_rows(rows, frame, self.scale)
         if self._received is not None:
             last_frame, last_time = self._received
             if frame < last_frame:
@@ -178,7 +184,7 @@ class Predictor:
         self.latest = frame
         self.counts["frames"] += 1
         self._keep_for_lanes(frame, points, lanes)
-        for vehicle, (x, y), lane in zip(ids.tolist(), points, lanes.tolist(), strict=True):
+        for vehicle, (x, y), lane, size in zip(ids.tolist(), points, lanes.tolist(), sizes, strict=True):
             track = self._tracks.get(vehicle)
             if track is None:
                 track = self._tracks[vehicle] = deque()
@@ -190,12 +196,14 @@ class Predictor:
                     self.counts["jumps"] += 1
                 elif frame - self._last_seen[vehicle] > self.step:
                     self.counts["vehicle_gaps"] += 1
+            if not track:
+                self._sizes[vehicle] = size  # the first row's, as the cache takes a track's size
             track.append((frame, x, y, lane))
             while track and track[0][0] < frame - self.history_span:
                 track.popleft()
             self._last_seen[vehicle] = frame
         for vehicle in [v for v, seen in self._last_seen.items() if frame - seen >= self.forget_after]:
-            del self._tracks[vehicle], self._last_seen[vehicle]
+            del self._tracks[vehicle], self._last_seen[vehicle], self._sizes[vehicle]
             self.counts["left"] += 1
         if self.counts["frames"] % 600 == 0:
             release_memory()  # every 600 kept frames: resident memory stays bounded however long the feed
@@ -246,9 +254,11 @@ class Predictor:
                 if (p := track.get(frame + int(offset))) is not None:
                     points[i, j] = p[:2]
                     valid[i, j] = True
+        sizes = np.array([self._sizes[vehicle] for vehicle in ids]).reshape(n, 3)
         return build_scene(points, valid, lane_id=lanes, partition=np.full(n, -1), vehicle_id=np.asarray(ids, np.int64),
                            track=np.arange(n), recording=self.recording, frame=frame, lane_model=self.lane_model,
-                           frame_rate_hz=self.frame_rate_hz)
+                           frame_rate_hz=self.frame_rate_hz, length_m=sizes[:, 0], width_m=sizes[:, 1],
+                           vehicle_class=np.where(np.isnan(sizes[:, 2]), -1, sizes[:, 2]))
 
     def predict(self) -> StreamPrediction:
         """K modes for every agent on the road in the latest frame (module docstring)."""
@@ -275,14 +285,29 @@ class Predictor:
         return sum(len(track) for track in self._tracks.values())
 
 
-def stream_frames(table, frame_column: str = "frame_id", lanes: bool = False):
-    """(frame, rows) of a long table of (frame_id, vehicle_id, x, y[, lane]), in frame order (for replays and
-    tests); the rows carry the lane column where ``lanes``."""
+def stream_frames(table, frame_column: str = "frame_id", lanes: bool = False, sizes: bool = False):
+    """(frame, rows) of a long table of (frame_id, vehicle_id, x, y[, lane][, length, width, vehicle_class]), in
+    frame order (for replays and tests); the rows carry the lane column where ``lanes`` (NaN, not known, where
+    only ``sizes``) and the size columns where ``sizes``."""
     order = np.argsort(table[frame_column].to_numpy(), kind="stable")
     table = table.iloc[order]
-    columns = ["vehicle_id", "x", "y", *(["lane"] if lanes else [])]
+    columns = ["vehicle_id", "x", "y", *(["lane"] if lanes or sizes else []), *(DIMENSION_COLUMNS if sizes else ())]
+    if sizes and not lanes:
+        table = table.drop(columns="lane", errors="ignore")
     for frame, rows in table.groupby(frame_column, sort=True):
-        yield int(frame), rows[columns].to_numpy()
+        yield int(frame), rows.reindex(columns=columns).to_numpy(dtype=np.float64 if sizes else None)
+
+
+def _sizes_of(recording) -> list[np.ndarray]:
+    """A recording's (R,) lengths, widths (m) and classes as row columns, NaN unknown (the cache's reading: a size
+    not > 0 unknown); none where the file has none of them."""
+    columns = [getattr(recording, name, None) for name in ("length_m", "width_m", "vehicle_class")]
+    if all(c is None for c in columns):
+        return []
+    unknown = np.full(len(recording.x_m), np.nan)
+    length, width, cls = (unknown if c is None else np.asarray(c, np.float64) for c in columns)
+    with np.errstate(invalid="ignore"):
+        return [np.where(length > 0, length, np.nan), np.where(width > 0, width, np.nan), cls]
 
 
 def replay_recording(predictor: Predictor, recording, start: int | None = None, seconds: float | None = None,
@@ -291,7 +316,7 @@ def replay_recording(predictor: Predictor, recording, start: int | None = None, 
     from ``start`` for ``seconds`` (all of it when None), predicting every ``every`` frames; returns the
     latency per predicted frame (update plus predict, ms: median, p90, p95, max), the agents per frame and the
     predictor's counts. ``on_prediction(StreamPrediction)`` is called with each prediction. The rows carry the
-    file's lanes; a Predictor built without ``lanes`` gets the recording's own lane model, measured from all its
+    file's lanes and vehicle sizes; a Predictor built without ``lanes`` gets the recording's own lane model, measured from all its
     rows as a cache measures it (``ded.data.lanes.lane_model_of``), for the rows without one."""
     if predictor.units != "m":
         raise DedError("replay_recording feeds metres (a Recording's unit): build the Predictor with units='m'.")
@@ -303,7 +328,7 @@ def replay_recording(predictor: Predictor, recording, start: int | None = None, 
         predictor._lanes = lane_model_of(x_m, recording.lane_id, markings_in_recording_frame(recording.details))
     order = np.lexsort((recording.vehicle_id, recording.frame))
     frame, vehicle = recording.frame[order], recording.vehicle_id[order]
-    rows = np.column_stack([recording.x_m, recording.y_m, recording.lane_id])[order]  # the file's lanes, -1 unknown
+    rows = np.column_stack([recording.x_m, recording.y_m, recording.lane_id, *_sizes_of(recording)])[order]
     first = int(frame[0]) if start is None else int(start)
     last = int(frame[-1]) if seconds is None else first + int(round(seconds * rate)) - 1
     keep = (frame >= first) & (frame <= last)
