@@ -21,8 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from ded.bench.entries import BenchSettings
-from ded.bench.runner import run_bench
-from ded.bench.tables import write_section
+from ded.bench.runner import run_bench, write_tables
 from ded.bench.verdicts import PairedVerdicts
 from ded.data.cache import TrajectoryCache, prepare
 from ded.data.splits import fold_rule
@@ -30,7 +29,7 @@ from ded.errors import DedError
 from ded.evaluation.bootstrap import rmse_interval
 from ded.evaluation.looks import looks_so_far
 from ded.evaluation.paired import VehicleErrors
-from ded.io import atomic_path, write_result_json
+from ded.io import write_result_json
 from ded.provenance import provenance
 
 
@@ -73,11 +72,7 @@ def run_folds(settings: BenchSettings, folds: int, log=print) -> dict[str, dict]
               for name in names}
     for name, record in pooled.items():
         write_result_json(record, settings.out / "pooled" / f"{name}.json")
-    text = render_pooled(pooled, settings, base.meta, folds)
-    with atomic_path(settings.out / "tables.md") as temporary:
-        temporary.write_text(text)
-    if settings.results is not None:
-        write_section(settings.results, settings.name, text)
+    write_tables(render_pooled(pooled, settings, base.meta, folds), settings)
     return pooled
 
 

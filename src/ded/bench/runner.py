@@ -276,12 +276,16 @@ def run_bench(settings: BenchSettings, log=print) -> dict[str, dict]:
             if folders[name] == settings.out:  # a --merge folder is read, never written
                 write_result_json(record, _result_path(settings, name))
     merged = {name: folder for name, folder in folders.items() if folder != settings.out and name in records}
-    text = render_tables(records, settings, cache.meta, merged)
+    write_tables(render_tables(records, settings, cache.meta, merged), settings)
+    return records
+
+
+def write_tables(text: str, settings: BenchSettings) -> None:
+    """A run's tables: ``tables.md`` in its folder, and its section of ``settings.results`` where one is named."""
     with atomic_path(settings.out / "tables.md") as temporary:
         temporary.write_text(text)
     if settings.results is not None:
         write_section(settings.results, settings.name, text)
-    return records
 
 
 def rescored_per_vehicle(record: dict, predictions: Path, settings: BenchSettings, cache, log) -> dict:
