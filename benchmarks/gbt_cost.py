@@ -27,11 +27,10 @@ from pathlib import Path
 import torch
 
 from ded.data.synthetic import synthetic_scene
-from ded.evaluation.complexity import measure_latency
+from ded.evaluation.complexity import latency_goal_result, measure_latency
 from ded.io import write_result_json
 from ded.models.baselines.gbt_features import scene_features
 from ded.models.checkpoint import load_model
-from ded.provenance import provenance
 from ded.timing import lap, summary_ms, time_repeated
 
 GOAL_MS_150 = 10.0
@@ -82,25 +81,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{agents:4d} agents: median {latency['median_ms']:.2f} ms, p90 {latency['p90_ms']:.2f} ms, CPU "
               f"{cpu['cpu_median_ms']:.2f} ms (features {stages['features_ms']:.2f} ms, trees {stages['trees_ms']:.2f} ms)",
               flush=True)
-    load_after = os.getloadavg()
-    at_150 = next((row for row in rows if row["agents"] == 150), None)
-    result = {
-        "what": "gbt predict latency per scene, one CPU thread, synthetic_scene(N, seed=0), every agent predicted",
-        "checkpoint": str(args.checkpoint),
-        "checkpoint_commit": payload.get("git_commit"),
-        "model": model.describe(),
-        "repeats": args.repeats,
-        "warmup": 5,
-        "threads": 1,
-        "rows": rows,
-        "goal_ms_150_agents": GOAL_MS_150,
-        "meets_goal_wall_median": None if at_150 is None else at_150["median_ms"] < GOAL_MS_150,
-        "meets_goal_cpu_median": None if at_150 is None else at_150["cpu_median_ms"] < GOAL_MS_150,
-        "load_average_1_5_15_min": {"before": [round(v, 2) for v in load_before],
-                                    "after": [round(v, 2) for v in load_after]},
-        "cpu_count": os.cpu_count(),
-        **provenance(),
-    }
+    what = "gbt predict latency per scene, one CPU thread, synthetic_scene(N, seed=0), every agent predicted"
+    result = latency_goal_result(what, args.checkpoint, payload, model, args.repeats, rows, GOAL_MS_150, load_before)
     write_result_json(result, args.out)
     print(f"-> {args.out}")
     return 0

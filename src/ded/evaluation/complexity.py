@@ -8,6 +8,8 @@ unless the caller gives one.
 
 from __future__ import annotations
 
+import os
+
 import torch
 from torch import nn
 
@@ -15,6 +17,7 @@ from ded.data.batch import Batch
 from ded.data.synthetic import synthetic_scene
 from ded.evaluation.flops import count_flops, seeded_inference
 from ded.models.base import TrajectoryModel
+from ded.provenance import provenance
 from ded.timing import summary_ms, time_repeated
 
 
@@ -92,3 +95,29 @@ def complexity_report(
 
 
 __all__ = ["complexity_report", "count_parameters", "measure_latency"]
+
+
+def latency_goal_result(what: str, checkpoint, payload: dict, model: TrajectoryModel, repeats: int, rows: list[dict],
+                        goal_ms_150: float, load_before: tuple[float, ...], warmup: int = 5) -> dict:
+    """A latency benchmark's JSON (``benchmarks/gbt_cost.py``, ``idm_latency.py``): its ``rows`` (each with
+    ``agents``, ``median_ms`` and ``cpu_median_ms``), whether the 150-agent row meets ``goal_ms_150``, the
+    machine's load average before (``load_before``) and now, and the provenance."""
+    load_after = os.getloadavg()
+    at_150 = next((row for row in rows if row["agents"] == 150), None)
+    return {
+        "what": what,
+        "checkpoint": str(checkpoint),
+        "checkpoint_commit": payload.get("git_commit"),
+        "model": model.describe(),
+        "repeats": repeats,
+        "warmup": warmup,
+        "threads": 1,
+        "rows": rows,
+        "goal_ms_150_agents": goal_ms_150,
+        "meets_goal_wall_median": None if at_150 is None else at_150["median_ms"] < goal_ms_150,
+        "meets_goal_cpu_median": None if at_150 is None else at_150["cpu_median_ms"] < goal_ms_150,
+        "load_average_1_5_15_min": {"before": [round(v, 2) for v in load_before],
+                                    "after": [round(v, 2) for v in load_after]},
+        "cpu_count": os.cpu_count(),
+        **provenance(),
+    }
