@@ -307,3 +307,15 @@ def test_vehicle_sizes_and_classes_are_kept_and_an_older_cache_without_them_is_r
     again = prepare([path], tmp_path / "cache")
     assert not again["reused"] and again["key"] == meta["key"]
     assert prepare([path], tmp_path / "cache")["reused"]
+
+
+def test_a_cache_missing_a_size_file_is_refused_and_rebuilt(tmp_path, write_txt):
+    """A cache whose manifest lists the sizes but whose file is gone is incomplete (not silently of unknown
+    sizes), and `prepare` rebuilds it rather than reusing it."""
+    path = _tiny_recording(write_txt)
+    prepare([path], tmp_path / "cache")
+    (tmp_path / "cache" / "track_class.npy").unlink()
+    with pytest.raises(DedError, match="incomplete \\(track_class.npy is missing\\)"):
+        TrajectoryCache.open(tmp_path / "cache")
+    assert not prepare([path], tmp_path / "cache")["reused"]
+    assert (np.asarray(TrajectoryCache.open(tmp_path / "cache").arrays["track_class"]) == 2).all()

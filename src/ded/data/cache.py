@@ -119,8 +119,10 @@ def prepare(
             check_meta(existing, out / "meta.json", ARRAYS)
         except (OSError, DedError):
             existing = {}
-        has_dimensions = all(name in (existing.get("manifest") or {}) for name in DIMENSION_ARRAYS)
-        if existing.get("key") == key and has_dimensions:  # one written before the vehicles' sizes is rebuilt
+        manifest = existing.get("manifest") or {}
+        has_dimensions = all(name in manifest for name in DIMENSION_ARRAYS)
+        whole = all((out / f"{name}.npy").is_file() for name in manifest)  # else `open` refuses it as incomplete
+        if existing.get("key") == key and has_dimensions and whole:  # one written before the vehicles' sizes is rebuilt
             existing["reused"] = True
             return existing
 
@@ -276,7 +278,9 @@ class TrajectoryCache:
         dimensions = unknown_dimensions(len(arrays["track_row_start"]))  # a cache written before them: unknown
         for name in DIMENSION_ARRAYS:
             path = root / f"{name}.npy"
-            if path.is_file() and name in meta["manifest"]:
+            if name in meta["manifest"]:  # written with the sizes: their files are as much the cache as the others
+                if not path.is_file():
+                    raise DedError(f"{root}: the cache is incomplete ({path.name} is missing); re-run `ded prepare`.")
                 _verify(path, meta["manifest"][name], root)
                 dimensions[name] = np.load(path, mmap_mode="r", allow_pickle=False)
         arrays.update(dimensions)
