@@ -4,10 +4,14 @@ entry (``Architecture.tiny``), so a new model is tested without an edit here."""
 
 from __future__ import annotations
 
+import importlib.util
+import json
 from dataclasses import replace
+from pathlib import Path
 
 import torch
 
+from ded.models.checkpoint import save_checkpoint
 from ded.models.ded.config import DEDConfig
 from ded.models.ded.model import DED
 from ded.models.registry import architecture, tiny_config
@@ -37,3 +41,25 @@ def build(name: str, batches, val_batches=None) -> torch.nn.Module:
     if tiny is not None and tiny.output_layer is not None:
         torch.nn.init.normal_(model.get_submodule(tiny.output_layer).weight, std=0.1)
     return model
+
+
+BENCHMARKS = Path(__file__).resolve().parents[1] / "benchmarks"
+
+
+def benchmark_module(name: str):
+    """``benchmarks/NAME.py`` imported as a module (its ``main(argv)`` runs the benchmark)."""
+    spec = importlib.util.spec_from_file_location(f"{name}_benchmark", BENCHMARKS / f"{name}.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def short_latency_run(name: str, architecture_name: str, model, model_config, tmp_path: Path) -> dict:
+    """A latency benchmark (``benchmarks/NAME.py --checkpoint ... --agents 20 150 --repeats 2``) on ``model``
+    saved as a checkpoint of ``architecture_name`` with ``model_config``; its JSON, once it exits 0."""
+    checkpoint = tmp_path / f"{architecture_name}.pt"
+    save_checkpoint(checkpoint, architecture_name, model, {"model": {**model_config.__dict__}, "train": {}})
+    out = tmp_path / f"{name}.json"
+    argv = ["--checkpoint", str(checkpoint), "--agents", "20", "150", "--repeats", "2", "--out", str(out)]
+    assert benchmark_module(name).main(argv) == 0
+    return json.loads(out.read_text())

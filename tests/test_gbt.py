@@ -8,6 +8,7 @@ import math
 import numpy as np
 import pytest
 import torch
+from helpers import short_latency_run
 from random_scenes import derived_lane, random_scene
 
 from ded.cli import main
@@ -214,17 +215,6 @@ def test_ded_train_fits_gbt_and_evaluate_reads_it(tiny_cache, tmp_path, capsys):
 
 def test_cost_benchmark_short_form(tiny_gbt, tmp_path):
     """benchmarks/gbt_cost.py writes its figures to a file (its times are measured, never asserted)."""
-    import importlib.util
-    from pathlib import Path
-
-    script = Path(__file__).resolve().parents[1] / "benchmarks" / "gbt_cost.py"
-    spec = importlib.util.spec_from_file_location("gbt_cost_benchmark", script)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    checkpoint = tmp_path / "gbt.pt"
-    save_checkpoint(checkpoint, "gbt", tiny_gbt, {"model": {**TINY.__dict__}, "train": {}})
-    out = tmp_path / "cost.json"
-    assert module.main(["--checkpoint", str(checkpoint), "--agents", "20", "150", "--repeats", "2", "--out", str(out)]) == 0
-    result = json.loads(out.read_text())
+    result = short_latency_run("gbt_cost", "gbt", tiny_gbt, TINY, tmp_path)
     assert [row["agents"] for row in result["rows"]] == [20, 150] and result["threads"] == 1
     assert result["meets_goal_wall_median"] in (True, False) and result["rows"][0]["cpu_median_ms"] > 0 and len(result["load_average_1_5_15_min"]["before"]) == 3

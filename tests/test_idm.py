@@ -7,6 +7,7 @@ import json
 import numpy as np
 import pytest
 import torch
+from helpers import short_latency_run
 
 from ded.cli import main
 from ded.config import load_config
@@ -164,16 +165,5 @@ def test_ded_train_fits_idm_and_evaluate_reads_it(tiny_cache, tmp_path, capsys):
 
 def test_latency_benchmark_short_form(tiny_idm, tmp_path):
     """benchmarks/idm_latency.py writes its figures to a file (its times are measured, never asserted)."""
-    import importlib.util
-    from pathlib import Path
-
-    script = Path(__file__).resolve().parents[1] / "benchmarks" / "idm_latency.py"
-    spec = importlib.util.spec_from_file_location("idm_latency_benchmark", script)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    checkpoint = tmp_path / "idm.pt"
-    save_checkpoint(checkpoint, "idm", tiny_idm, {"model": {**TINY.__dict__}, "train": {}})
-    out = tmp_path / "latency.json"
-    assert module.main(["--checkpoint", str(checkpoint), "--agents", "20", "150", "--repeats", "2", "--out", str(out)]) == 0
-    result = json.loads(out.read_text())
+    result = short_latency_run("idm_latency", "idm", tiny_idm, TINY, tmp_path)
     assert [row["agents"] for row in result["rows"]] == [20, 150] and result["threads"] == 1
