@@ -3,32 +3,21 @@ docs/results.md; these check that the scripts run and report what they say)."""
 
 from __future__ import annotations
 
-import importlib.util
-from pathlib import Path
-
 import pytest
+from helpers import benchmark_module
 
 from ded.data.scenes import default_workers
 
-BENCHMARKS = Path(__file__).resolve().parents[1] / "benchmarks"
-
-
-def _load(name: str):
-    spec = importlib.util.spec_from_file_location(f"{name}_benchmark", BENCHMARKS / f"{name}.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
 
 def test_loader_throughput_short_form(tiny_cache):
-    result = _load("loader_throughput").run(tiny_cache.root, workers=[0], batches=3, steps=1, threads=1)
+    result = benchmark_module("loader_throughput").run(tiny_cache.root, workers=[0], batches=3, steps=1, threads=1)
     assert result["delivered_scenes_per_s"]["0"] > 0
     assert set(result["consumed_scenes_per_s"]) == {"ded", "cslstm"}
     assert all(v > 0 for v in result["consumed_scenes_per_s"].values())
 
 
 def test_inference_throughput_short_form(tiny_cache):
-    result = _load("inference_throughput").run(tiny_cache.root, None, threads=[1, 2], stride=20, batch_size=4)
+    result = benchmark_module("inference_throughput").run(tiny_cache.root, None, threads=[1, 2], stride=20, batch_size=4)
     assert [r["threads"] for r in result["runs"]] == [1, 2]
     assert result["runs"][0]["agents"] == result["runs"][1]["agents"] > 0
     assert all(r["agents_per_s"] > 0 for r in result["runs"])
@@ -45,7 +34,7 @@ def test_ded_cost_profile_attributes_the_operators_to_their_stages():
     from ded.models.registry import build
     from ded.training.config import resolve_run_config
 
-    cost = _load("ded_cost")
+    cost = benchmark_module("ded_cost")
     model = build("ded", resolve_run_config("ded", preset="ded-cpu", train_block="sim").model).eval()
     batch = synthetic_scene(12, seed=0)
     times = cost.stage_times(model, batch, repeats=2)
