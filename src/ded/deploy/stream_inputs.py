@@ -11,7 +11,14 @@ from numbers import Integral, Real
 
 import numpy as np
 
-from ded.data.ranges import MAX_FRAME, MAX_FRAME_RATE_HZ, MAX_ID, MAX_LENGTH_M, MAX_POSITION_M, MAX_WIDTH_M
+from ded.data.ranges import (
+    MAX_FRAME,
+    MAX_FRAME_RATE_HZ,
+    MAX_ID,
+    MAX_LENGTH_M,
+    MAX_POSITION_M,
+    MAX_WIDTH_M,
+)
 from ded.errors import DedError
 from ded.units import PROTOCOL_RATE_HZ
 
