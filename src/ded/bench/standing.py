@@ -135,6 +135,8 @@ def read_sources(root: Path, index: Path) -> tuple[list[DataSet], list[dict[str,
         for source in entry.get("results") or []:
             spec = _require(source, ("file",), f"{where} ({entry['name']})")
             result = read_result_json(_file(root, spec["file"], where))
+            if result.get("registry_name"):  # a bench record: the page names rows by the registry, as elsewhere
+                result = {**result, "model": result.pop("registry_name")}
             rmse = result["rmse_m"]
             if not isinstance(rmse, list) or len(rmse) != 5 or not all(isinstance(v, (int, float)) for v in rmse):
                 raise DedError(f"{spec['file']}: `rmse_m` must be the five RMSE values at 1..5 s.")

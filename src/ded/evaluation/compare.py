@@ -45,7 +45,8 @@ def read_result_json(path: Path) -> dict[str, Any]:
     where it is not one."""
     payload = read_json(path)
     if isinstance(payload, dict) and isinstance(payload.get("result"), dict):  # a bench entry's record
-        payload = {**payload["result"], "model": payload.get("label", payload["result"].get("model"))}
+        payload = {**payload["result"], "model": payload.get("label", payload["result"].get("model")),
+                   "registry_name": payload["result"].get("model")}  # the label shown; the registry's name kept
     if not isinstance(payload, dict) or "rmse_m" not in payload:
         raise DedError(f"{path}: is not a result JSON (no `rmse_m`); give the output of ded evaluate --json, "
                        "ded score --json or a bench entry's results/ENTRY.json.")
