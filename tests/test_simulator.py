@@ -246,16 +246,22 @@ def test_slow_zone_schedule():
 V1_SHA256 = {"1.28.0": "f77d89df377cdae090633e0790b7d66f917586e6617d5e0f3aaaaa29671f4306"}
 
 
-def test_version_1_stays_runnable_by_name_with_the_same_bytes(tmp_path):
+def _assert_pinned_bytes(tmp_path, version: int, minutes: int, pins: dict[str, str]) -> None:
+    """`ded simulate --scenario us101-like-vVERSION --minutes MINUTES --seed 3` writes the bytes pinned for
+    this SUMO release (skipped on a release without a pin)."""
     import hashlib
     import importlib.metadata
 
     sumo_version = importlib.metadata.version("eclipse-sumo")
-    if sumo_version not in V1_SHA256:
-        pytest.skip(f"the version-1 bytes are pinned for SUMO {', '.join(V1_SHA256)}, not {sumo_version}")
-    (path,) = simulate(tmp_path, scenario="us101-like-v1", minutes=2, seed=3)
-    assert path.name == "us101-like-v1-seed3-rec0.txt"
-    assert hashlib.sha256(path.read_bytes()).hexdigest() == V1_SHA256[sumo_version]
+    if sumo_version not in pins:
+        pytest.skip(f"the version-{version} bytes are pinned for SUMO {', '.join(pins)}, not {sumo_version}")
+    (path,) = simulate(tmp_path, scenario=f"us101-like-v{version}", minutes=minutes, seed=3)
+    assert path.name == f"us101-like-v{version}-seed3-rec0.txt"
+    assert hashlib.sha256(path.read_bytes()).hexdigest() == pins[sumo_version]
+
+
+def test_version_1_stays_runnable_by_name_with_the_same_bytes(tmp_path):
+    _assert_pinned_bytes(tmp_path, 1, 2, V1_SHA256)
     assert load_scenario("us101-like").version >= 2  # the default is the newer scenario
 
 
@@ -305,9 +311,6 @@ V2_SHA256 = {"1.29.0": "3356d9ddc1ecf80ba381f70fce8a57eed459e10fdb6cdbb85628ee38
 def test_version_2_stays_runnable_by_name_with_its_flaws_and_bytes(tmp_path):
     """Version 2 keeps its unsorted route file (SUMO dropped most of its flows: its ramps were empty),
     its rate per slice and its unbounded wander and noise, so that its recordings stay reproducible."""
-    import hashlib
-    import importlib.metadata
-
     from ded.sim.sumo_inputs import demand_flows
 
     v2 = load_scenario("us101-like-v2")
@@ -316,9 +319,4 @@ def test_version_2_stays_runnable_by_name_with_its_flaws_and_bytes(tmp_path):
     routes = [flow.route for flow in demand_flows(v2, 600.0)]
     assert routes == sorted(routes, key=["main_through", "main_exit", "ramp_through", "ramp_exit"].index)
     assert load_scenario("us101-like").version == 3
-    sumo_version = importlib.metadata.version("eclipse-sumo")
-    if sumo_version not in V2_SHA256:
-        pytest.skip(f"the version-2 bytes are pinned for SUMO {', '.join(V2_SHA256)}, not {sumo_version}")
-    (path,) = simulate(tmp_path, scenario="us101-like-v2", minutes=1, seed=3)
-    assert path.name == "us101-like-v2-seed3-rec0.txt"
-    assert hashlib.sha256(path.read_bytes()).hexdigest() == V2_SHA256[sumo_version]
+    _assert_pinned_bytes(tmp_path, 2, 1, V2_SHA256)
