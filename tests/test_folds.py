@@ -65,3 +65,27 @@ def test_bench_folds_pools_every_vehicle_once(tmp_path, capsys):
     assert main(argv) == 0
     out = capsys.readouterr().out
     assert out.count("reused") == 3 and "finished earlier" in out
+
+
+def test_the_folds_share_one_pretraining(tiny_cache, tmp_path, capsys):
+    """--folds with --pretrain-data: a pretraining depends on the simulated cache, the config, the steps and
+    the seed, not on the fold, so it runs once in OUT/pretrain and every fold fine-tunes from those weights."""
+    source = tmp_path / "highway.txt"
+    source.write_text("\n".join(synthetic_highway(n_vehicles=24, frames=320, seed=3)) + "\n")
+    prepare([source], tmp_path / "cache")
+    argv = ["bench", "--data", str(tmp_path / "cache"), "--out", str(tmp_path / "bench"), "--name", "folded-pre",
+            "--quick", "--test-stride", "8", "--models", "cv", "vlstm", "--folds", "2", "--min-vehicles", "5",
+            "--pretrain-data", str(tiny_cache.root), "--results", str(tmp_path / "results.md")]
+    assert main(argv) == 0
+    out = capsys.readouterr().out
+    assert out.count("training vlstm (pretraining on") == 1
+    assert out.count("vlstm (pretraining on cache): its run with this key finished earlier, kept") == 1
+    shared = tmp_path / "bench" / "pretrain" / "vlstm" / "best.pt"
+    for fold in range(2):
+        summary = json.loads((tmp_path / "bench" / f"fold-{fold}" / "runs" / "vlstm" / "train-summary.json").read_text())
+        assert summary["init_from"] == str(shared)
+        record = json.loads((tmp_path / "bench" / f"fold-{fold}" / "results" / "vlstm.json").read_text())
+        assert record["pretrain"]["optimiser_steps"] > 0
+        assert not (tmp_path / "bench" / f"fold-{fold}" / "pretrain").exists()
+    pooled = json.loads((tmp_path / "bench" / "pooled" / "vlstm.json").read_text())
+    assert pooled["result"]["n_vehicles"] > 0

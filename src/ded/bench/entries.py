@@ -98,6 +98,9 @@ class BenchSettings:
     seed_models: tuple[str, ...] = ("ded",)
     pretrain_data: Path | None = None  # a simulated cache: pretrain every learned model there first
     pretrain_steps: int = 3000
+    # where the pretraining runs go (default OUT/pretrain): the folds of `--folds` share their parent's, since a
+    # pretraining depends on the simulated cache, the config, the steps and the seed, never on the fold
+    pretrain_out: Path | None = None
     test_stride: int = 1
     ddpm_stride: int = 20
     models: tuple[str, ...] = ENTRY_NAMES

@@ -66,6 +66,7 @@ def run_folds(settings: BenchSettings, folds: int, log=print) -> dict[str, dict]
     for fold, cache in enumerate(fold_caches(settings, folds, log)):
         log(f"[fold {fold + 1}/{folds}] bench")
         per_fold.append(run_bench(replace(settings, data=cache, out=settings.out / f"fold-{fold}",
+                                          pretrain_out=settings.out / "pretrain",  # one pretraining for all folds
                                           name=f"{settings.name}-fold{fold}", results=None), log=log))
     names = [name for name, record in per_fold[0].items()  # the main seed's rows (extra seeds stay per fold)
              if record.get("seed", settings.seed) == settings.seed and all(name in records for records in per_fold)]

@@ -42,6 +42,7 @@ class PlannedJob:
     pretrain: RunPlan | None  # its pretraining on the simulated cache, when the bench pretrains it
     key: str  # the digest of ``inputs``
     inputs: dict  # what the key was computed from
+    pretrain_key: str | None = None  # the pretraining's own key (the digest of ``inputs["pretrain"]`` and the seed)
 
 
 def jobs_for(settings: BenchSettings) -> list[Job]:
@@ -76,7 +77,8 @@ def plan_job(job: Job, settings: BenchSettings, cache_key: str, pretrain_key: st
                        overrides=list(entry.overrides),
                        budget=settings.train_budget(job.seed, settings.steps_per_model))
     if pretrains(entry, settings):
-        pretrain = plan_run(settings.pretrain_data, settings.out / "pretrain" / job.name, model=entry.arch,
+        pretrain = plan_run(settings.pretrain_data, (settings.pretrain_out or settings.out / "pretrain") / job.name,
+                            model=entry.arch,
                             preset=entry.preset, overrides=list(entry.overrides),
                             budget=settings.train_budget(job.seed, settings.pretrain_steps))
         run = replace(run, init_from=pretrain.out / "best.pt")
@@ -97,7 +99,12 @@ def plan_job(job: Job, settings: BenchSettings, cache_key: str, pretrain_key: st
         "latency": (settings.latency_agents, settings.latency_repeats) if run is not None else None,
         "quick": settings.quick,
     }
-    return PlannedJob(job, run, pretrain, _digest(inputs), inputs)
+    # the pretraining's run is kept by its own inputs, so that the folds of a cross-fitted bench (whose
+    # entry keys differ by the fold's cache) pretrain once and fine-tune K times from the same weights
+    pretrain_run_key = (_digest({"bench_version": BENCH_VERSION, "entry": entry.name, "seed": job.seed,
+                                 "quick": settings.quick, **inputs["pretrain"]})
+                        if pretrain is not None else None)
+    return PlannedJob(job, run, pretrain, _digest(inputs), inputs, pretrain_run_key)
 
 
 def _keyed(config: dict) -> dict:

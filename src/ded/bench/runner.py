@@ -96,7 +96,7 @@ def _train_entry(planned: PlannedJob, log) -> tuple[Path, dict, dict | None]:
     returns best.pt, its summary and the pretraining's summary."""
     run, pretrained = planned.run, None
     if planned.pretrain is not None:
-        _, pretrained = _train_once(planned.pretrain, planned.key, f"{planned.job.name} (pretraining on "
+        _, pretrained = _train_once(planned.pretrain, planned.pretrain_key, f"{planned.job.name} (pretraining on "
                                     f"{planned.pretrain.data.name})", log)
         run = load_init_weights(run)
     best, summary = _train_once(run, planned.key, planned.job.name, log)
