@@ -61,7 +61,7 @@ def test_shapes_loss_and_description(tiny_cache):
     terms = model.loss(batch, "all")
     assert torch.isfinite(terms.total) and terms.targets == int(batch.target_mask("all").sum())
     assert model.name == "ded-joint"
-    assert model.describe()["joint"] == {"rounds": 1, "scene_sampling": True}
+    assert model.describe()["joint"] == {"rounds": 1, "scene_sampling": True, "resolve_overlaps": False}
     assert "joint" not in DED(tiny_config("ded-ahead")).describe()  # ded-ahead's description as it was
 
 
@@ -226,6 +226,9 @@ def test_bad_joint_settings_and_the_onnx_export_are_refused():
         replace(tiny_config("ded-joint"), variant="variant2")
     with pytest.raises(DedError, match="ded-joint"):
         SceneGraph(DED(replace(tiny_config("ded-joint"), road_context=False, road_context_last_second=False)))
+    plain = replace(tiny_config("ded"), road_context=False, road_context_last_second=False)
+    with pytest.raises(DedError, match="resolves the overlaps"):
+        SceneGraph(DED(replace(plain, joint=replace(plain.joint, resolve_overlaps=True))))
 
 
 def test_the_scene_denoiser_reuses_its_relation_terms_to_the_same_numbers():

@@ -29,6 +29,9 @@ class Entry:
     overrides: tuple[str, ...] = ()
     paper: tuple[float, ...] | None = None  # the paper's RMSE (m) at 1..5 s on full NGSIM
     derived_from: str | None = None  # an entry whose trained model this one re-uses (no training of its own)
+    # a derived entry that takes its parent's model with ``joint.resolve_overlaps`` on (ded.models.overlaps)
+    # instead of tuning its calibration
+    resolve_overlaps: bool = False
 
 
 # the paper's Table I, RMSE (m) at 1..5 s on full NGSIM; a model it does not have gets no figures
@@ -62,10 +65,19 @@ ON_BASES = (
     Entry("ded-joint-gbt-tuned", "DED + road ahead, joint, on GBT (calibration tuned on val)", "I", "ded-joint",
           "ded-joint-cpu", ("model.base=gbt", "train.mirror_lateral=false"), derived_from="ded-joint-gbt"),
 )
+# the same trained models with the scene's most likely futures pushed apart where their footprints meet
+# (``joint.resolve_overlaps``, at inference; docs/joint.md "Overlaps resolved")
+RESOLVED = (
+    Entry("ded-ahead-resolved", "DED + road ahead (overlaps resolved)", "I", "ded-ahead", "ded-ahead-cpu",
+          derived_from="ded-ahead", resolve_overlaps=True),
+    Entry("ded-joint-gbt-resolved", "DED + road ahead, joint, on GBT (tuned, overlaps resolved)", "I", "ded-joint",
+          "ded-joint-cpu", ("model.base=gbt", "train.mirror_lateral=false"), derived_from="ded-joint-gbt-tuned",
+          resolve_overlaps=True),
+)
 ENTRIES: tuple[Entry, ...] = tuple(
     Entry(a.name, a.label, "I", a.name if a.trained else None, a.preset, paper=PAPER_RMSE.get(a.name))
     for a in ARCHITECTURES.values()
-) + (TUNED,) + ON_BASES + ABLATIONS
+) + (TUNED,) + ON_BASES + RESOLVED + ABLATIONS
 ENTRY_NAMES = tuple(entry.name for entry in ENTRIES)
 # table II: the paper's relative FLOPs and parameters (DED = 1)
 PAPER_COMPLEXITY = {"ded": (1.0, 1.0), "pecnet": (1.07, 6.12), "mid": (5.61, 2.94)}

@@ -21,7 +21,7 @@ from ded.training.plan import RunPlan, plan_run
 BENCH_VERSION = 2  # 2: step budgets, targets-only validation, DED's step regime (no row of version 1 is reused)
 # settings added to a model config after rows were keyed without them: at this value (the behaviour before
 # they existed) they are left out of the key, so that those rows stay finished
-KEYED_ONLY_OFF_DEFAULT = {("model", "base"): "none"}
+KEYED_ONLY_OFF_DEFAULT = {("model", "base"): "none", ("model", "joint", "resolve_overlaps"): False}
 
 
 @dataclass(frozen=True)
@@ -110,10 +110,13 @@ def plan_job(job: Job, settings: BenchSettings, cache_key: str, pretrain_key: st
 def _keyed(config: dict) -> dict:
     """A run's config as its key reads it: the ``KEYED_ONLY_OFF_DEFAULT`` settings dropped where they hold
     the value they stand for when absent."""
-    config = {block: dict(values) if isinstance(values, dict) else values for block, values in config.items()}
-    for (block, name), default in KEYED_ONLY_OFF_DEFAULT.items():
-        if isinstance(config.get(block), dict) and config[block].get(name) == default:
-            del config[block][name]
+    config = json.loads(json.dumps(config, default=str))  # a deep copy: the settings may be nested blocks
+    for (*blocks, name), default in KEYED_ONLY_OFF_DEFAULT.items():
+        values = config
+        for block in blocks:
+            values = values.get(block) if isinstance(values, dict) else None
+        if isinstance(values, dict) and name in values and values[name] == default:
+            del values[name]
     return config
 
 

@@ -114,6 +114,13 @@ def run_entry(planned: PlannedJob, settings: BenchSettings, cache, log, parent: 
     checkpoint = checkpoint_path(settings, job.name) if entry.arch is not None else None
     if entry.arch is None:
         model = build_untrained(entry.name, cache)
+    elif entry.derived_from is not None and entry.resolve_overlaps:  # the parent's model, its overlaps resolved
+        source = checkpoint_path(replace(settings, out=parent_folder or settings.out), parent["job"])
+        model, payload = load_model(source, resolve_overlaps=True)
+        payload["config"]["model"]["joint"] = {**payload["config"]["model"].get("joint", {}), "resolve_overlaps": True}
+        payload["train"] = {**payload.get("train", {}), "derived_from": str(source)}
+        save_checkpoint(checkpoint, payload["architecture"], model, payload["config"], {"train": payload["train"]})
+        record["train"] = parent.get("train")
     elif entry.derived_from is not None:
         source = checkpoint_path(replace(settings, out=parent_folder or settings.out), parent["job"])
         base, _ = load_model(source)

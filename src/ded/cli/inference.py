@@ -35,6 +35,9 @@ def add_parsers(commands) -> None:
     source.add_argument("--checkpoint", type=Path, metavar="CKPT", help="a model trained by `ded train`")
     evaluate.add_argument("--samples", type=positive_int, help="ED samples per agent M (default: the config's)")
     evaluate.add_argument("--steps", type=positive_int, help="DDIM sampling steps S (default: the config's)")
+    evaluate.add_argument("--resolve-overlaps", action="store_true",
+                          help="DED: push the scene's most likely futures apart where their footprints meet "
+                         "(docs/joint.md; the checkpoint's own setting otherwise)")
     evaluate.add_argument("--split", choices=("train", "val", "test", "all"), default="test")
     evaluate.add_argument("--stride", type=positive_int, default=1, help="anchor stride (default 1)")
     evaluate.add_argument("--export", type=Path, metavar="FILE", help="predictions, .csv or .parquet")
@@ -126,18 +129,23 @@ def add_parsers(commands) -> None:
     predict.add_argument("--stride", type=positive_int, default=1, help="anchor stride (default 1)")
     predict.add_argument("--samples", type=positive_int, help="ED samples per agent M")
     predict.add_argument("--steps", type=positive_int, help="DDIM sampling steps S")
+    predict.add_argument("--resolve-overlaps", action="store_true",
+                         help="DED: push the scene's most likely futures apart where their footprints meet "
+                         "(docs/joint.md; the checkpoint's own setting otherwise)")
     predict.add_argument("--batch-size", type=positive_int, default=16, help="scenes per batch")
     predict.add_argument("--seed", type=int, default=0)
     predict.add_argument("--all-locations", action="store_true")
     predict.set_defaults(run=run_predict)
 
 
-def _load(checkpoint: Path, samples: int | None = None, steps: int | None = None) -> tuple[TrajectoryModel, dict]:
+def _load(checkpoint: Path, samples: int | None = None, steps: int | None = None,
+          resolve_overlaps: bool = False) -> tuple[TrajectoryModel, dict]:
     """The model of ``checkpoint`` with ``--samples`` (M) / ``--steps`` (S) applied through the one sampler
-    channel (None: the checkpoint's own), and the checkpoint's payload."""
+    channel (None: the checkpoint's own), ``--resolve-overlaps`` switched on where given, and the
+    checkpoint's payload."""
     from ded.models.checkpoint import load_model
 
-    return load_model(checkpoint, sampler_change(samples, steps))
+    return load_model(checkpoint, sampler_change(samples, steps), resolve_overlaps=True if resolve_overlaps else None)
 
 
 def _open_cache(path: Path) -> TrajectoryCache:
@@ -163,14 +171,17 @@ def _report(lines: list[str], result: dict, json_path: Path | None, noun: str | 
 
 
 def run_evaluate(args: argparse.Namespace) -> int:
+    from ded.errors import DedError
     from ded.evaluation.evaluate import evaluate, format_result
     from ded.evaluation.untrained import build_untrained
 
     check_output_file(args.json, "--json", (".json",))
     check_output_file(args.export, "--export", (".csv", ".parquet"))
     cache = _open_cache(args.data)
+    if args.resolve_overlaps and args.checkpoint is None:
+        raise DedError(f"--resolve-overlaps is a setting of a trained DED: give its --checkpoint, not --model {args.model}.")
     if args.checkpoint is not None:
-        model, _ = _load(args.checkpoint, args.samples, args.steps)
+        model, _ = _load(args.checkpoint, args.samples, args.steps, args.resolve_overlaps)
     else:
         model = build_untrained(args.model, cache)
     result = evaluate(
@@ -333,7 +344,7 @@ def run_predict(args: argparse.Namespace) -> int:
     from ded.models.shipped import checkpoint_or_shipped
 
     check_output_file(args.out, "--out", (".csv", ".parquet"))
-    model, _ = _load(checkpoint_or_shipped(args.checkpoint), args.samples, args.steps)
+    model, _ = _load(checkpoint_or_shipped(args.checkpoint), args.samples, args.steps, args.resolve_overlaps)
     with tempfile.TemporaryDirectory(prefix="ded-predict-") as work:
         prepare(args.files, Path(work) / "cache", locations=None if args.all_locations else BENCHMARK_LOCATIONS)
         summary = predict_cache(model, _open_cache(Path(work) / "cache"), args.out, stride=args.stride,

@@ -83,9 +83,10 @@ class SceneGraph(nn.Module):
                            "reads the road context from lane ids, which the exported graph has no input for. "
                            "Serve it with `ded predict` or the streaming Predictor.")
         if cfg.joint.scene_wide:
-            raise DedError("ONNX export takes each agent's own pass; this model (ded-joint) reads its neighbours' "
-                           "decoded futures or draws, which the exported graph has no form for. Serve it with "
-                           "`ded predict` or the streaming Predictor.")
+            what = ("(ded-joint) reads its neighbours' decoded futures or draws" if cfg.joint.reads_neighbours else
+                    "resolves the overlaps of the scene's most likely futures (joint.resolve_overlaps)")
+            raise DedError(f"ONNX export takes each agent's own pass; this model {what}, which the exported graph "
+                           "has no form for. Serve it with `ded predict` or the streaming Predictor.")
         diffusion = cfg.diffusion
         if diffusion.sampler != "ddim" or diffusion.eta != 0:
             raise DedError("ONNX export unrolls DDIM with eta = 0 (its noise is x_T alone); this model samples "

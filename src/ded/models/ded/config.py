@@ -100,7 +100,8 @@ class JointConfig:
     on the previous round's paths, with a residual on the means and a log-scale on the spreads whose
     projections start at zero, so that a fresh stage returns TP's output unchanged. ``scene_sampling``
     makes ED's denoiser attend across the scene's agents at each step, so that draw m of every agent
-    is one joint future of the scene. Either one makes the model decode every agent of the scene,
+    is one joint future of the scene. ``resolve_overlaps`` moves the scene's most likely futures apart where
+    their footprints meet (``ded.models.overlaps``). Any one makes the model decode every agent of the scene,
     whichever are selected: an agent's prediction then depends on its scene, never on the selection.
     Neighbours: the agents of the same scene inside the window around the agent's anchor position,
     nearest first.
@@ -118,6 +119,9 @@ class JointConfig:
     max_neighbours: int = 8  # nearest inside the window; 0 = all
     residual_scale_m: list[float] = field(default_factory=lambda: [0.25, 1.0])  # (x, y) of the mean's residual
     gap_scale_m: list[float] = field(default_factory=lambda: [4.0, 30.0])  # (x, y) of the paths' gaps
+    # at inference, the scene's most likely futures pushed apart where their footprints meet
+    # (ded.models.overlaps; NGSIM's front-bumper positions); changes no weights
+    resolve_overlaps: bool = False
 
     def __post_init__(self) -> None:
         if self.rounds < 0:
@@ -131,9 +135,14 @@ class JointConfig:
             raise ValueError(f"joint.max_neighbours must be >= 0, got {self.max_neighbours}")
 
     @property
-    def scene_wide(self) -> bool:
-        """Whether the model reads other agents' outputs (so decodes every agent of each scene)."""
+    def reads_neighbours(self) -> bool:
+        """Whether the network reads other agents' outputs (the `ded-joint` stages)."""
         return self.rounds > 0 or self.scene_sampling
+
+    @property
+    def scene_wide(self) -> bool:
+        """Whether an agent's prediction depends on the others' (so every agent of each scene is decoded)."""
+        return self.reads_neighbours or self.resolve_overlaps
 
 
 @dataclass
@@ -211,7 +220,7 @@ class DEDConfig:
             )
         if self.num_modes < 1:
             raise ValueError(f"num_modes must be at least 1, got {self.num_modes}")
-        if self.joint.scene_wide and self.variant != "full":
+        if self.joint.reads_neighbours and self.variant != "full":
             raise ValueError(f"the joint stages (joint.rounds, joint.scene_sampling) are for the full DED, not {self.variant}")
 
     @property

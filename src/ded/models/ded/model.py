@@ -34,6 +34,7 @@ from ded.models.features import last_step_velocity, scaled_features
 from ded.models.gaussian import bivariate_normal_log_prob
 from ded.models.guidance import GuidanceExtractor
 from ded.models.noise import KeyedNoise, batch_keys
+from ded.models.overlaps import resolve_scene_overlaps
 from ded.models.standardiser import ResidualStandardiser
 
 
@@ -75,7 +76,7 @@ class DED(EndpointConditioning, TrajectoryModel):
         if not config.variant == "full":
             self.name = f"ded-{config.variant}"
             self.most_likely = "one mode" if self.num_modes == 1 else "the mode of highest probability"
-        if config.joint.scene_wide:  # on top of ded-ahead: the registry's `ded-joint`
+        if config.joint.reads_neighbours:  # on top of ded-ahead: the registry's `ded-joint`
             self.name = f"{self.name}-joint" + ("" if config.road_context else "-without-road-context")
         elif config.road_context:
             self.name = f"{self.name}-ahead"
@@ -117,16 +118,19 @@ class DED(EndpointConditioning, TrajectoryModel):
         velocity = last_step_velocity(batch.history, batch.history_valid)  # (B, N, 2) m/s
         return features, batch.position, velocity, batch.agent_valid
 
-    def encode(self, batch: Batch, select: Tensor, noise_seed: int | None = None) -> AgentInputs:
+    def encode(self, batch: Batch, select: Tensor, noise_seed: int | None = None,
+               scene_wide: bool | None = None) -> AgentInputs:
         """Step 1 of inference, encode the scene: GE over every agent of the scenes, then the selected
-        agents (B, N) bool flattened (with their keyed noise when ``noise_seed`` is given). A model that
-        reads other agents' outputs (``ded-joint``) keeps every agent as a row and marks the selected."""
-        grid = batch.agent_valid if self.config.joint.scene_wide else select
+        agents (B, N) bool flattened (with their keyed noise when ``noise_seed`` is given). A model whose
+        predictions depend on the other agents' (``ded-joint``, ``joint.resolve_overlaps``) keeps every agent
+        as a row and marks the selected; ``scene_wide`` overrides that (the loss: only the joint stages)."""
+        scene_wide = self.config.joint.scene_wide if scene_wide is None else scene_wide
+        grid = batch.agent_valid if scene_wide else select
         noise = None if noise_seed is None else KeyedNoise(batch_keys(batch, noise_seed)[grid])
         base = None if self.base is None else base_paths(self.base, batch)
         inputs = self.encode_scene(batch.history, batch.history_valid, batch.position, batch.agent_valid, grid,
                                    self.road_context(batch), noise, base)
-        return replace(inputs, grid=grid, selected=select[grid] if self.config.joint.scene_wide else None)
+        return replace(inputs, grid=grid, selected=select[grid] if scene_wide else None)
 
     def encode_scene(self, history: Tensor, history_valid: Tensor, position: Tensor, agent_valid: Tensor,
                      select: Tensor | None = None, context: Tensor | None = None, noise=None,
@@ -144,7 +148,7 @@ class DED(EndpointConditioning, TrajectoryModel):
         guidance, _ = self.guidance(features, position, velocity, agent_valid, context)
         rows = (lambda x: x.flatten(0, 1)) if select is None else (lambda x: x[select])  # noqa: E731
         neighbours = None
-        if self.config.joint.scene_wide:
+        if self.config.joint.reads_neighbours:
             agents = agent_valid if select is None else select
             neighbours = scene_neighbours(position, velocity, agents, self.config.joint)
         return AgentInputs(rows(features), rows(history_valid), rows(velocity), rows(guidance), noise,
@@ -276,7 +280,10 @@ class DED(EndpointConditioning, TrajectoryModel):
         else:
             endpoints, probs = None, inputs.features.new_ones(inputs.features.shape[0], 1)
         mu, sigma, rho = self.decode(inputs, endpoints, probs)
-        return scatter_modes(inputs.grid, mu, sigma, rho, probs)
+        prediction = scatter_modes(inputs.grid, mu, sigma, rho, probs)
+        if self.config.joint.resolve_overlaps:
+            prediction, _ = resolve_scene_overlaps(prediction, batch, inputs.grid)
+        return prediction
 
     # ----------------------------------------------------------------- training
     def loss(self, batch: Batch, partition: str = "train") -> LossTerms:
@@ -284,7 +291,7 @@ class DED(EndpointConditioning, TrajectoryModel):
         (the regime: ``RegimeConfig``)."""
         cfg, regime = self.config, self.config.regime
         mask = batch.target_mask(partition)
-        inputs = self.encode(batch, mask)
+        inputs = self.encode(batch, mask, scene_wide=cfg.joint.reads_neighbours)  # overlaps: inference only
         # the targets' rows (``ded-joint`` decodes every agent of the scene; its loss is the targets')
         targets = inputs if inputs.selected is None else inputs.subset(inputs.selected, detach=False)
         zero = inputs.features.new_zeros(())
@@ -326,7 +333,8 @@ class DED(EndpointConditioning, TrajectoryModel):
         """What is printed beside a result: variant, K, sampler, endpoint statistics (and the joint stages
         of ``ded-joint``)."""
         joint = self.config.joint
-        extra = {"joint": {"rounds": joint.rounds, "scene_sampling": joint.scene_sampling}} if joint.scene_wide else {}
+        extra = {"joint": {"rounds": joint.rounds, "scene_sampling": joint.scene_sampling,
+                           "resolve_overlaps": joint.resolve_overlaps}} if joint.scene_wide else {}
         return extra | {
             "variant": self.config.variant,
             "road_context": self.config.road_context,

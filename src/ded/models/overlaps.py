@@ -1,0 +1,153 @@
+"""Most likely scene futures that fit together: the footprints of a scene's most likely futures pushed
+apart where they meet (issue 33; docs/joint.md, "Overlaps resolved").
+
+Each agent's most likely future is a path of Gaussians (the model's ``sigma`` per step); the recorded
+futures never overlap (PROTOCOL section 4's footprint rule: an axis-aligned box of the vehicle's
+length along the road, NGSIM's front bumper at the position, and its width across). Where two
+agents' boxes meet at a step, the pair is moved apart, shared between the two in proportion to
+their variances (the most probable pair of positions that do not meet: the maximum of the two
+independent Gaussians under the one linear constraint). Which way apart, and who stays ahead,
+comes from the pair's arrangement at the first step (0.2 s): one behind the other there (one lane),
+along the road, the one ahead kept ahead (a follower never passes through its leader); side by
+side, across, each kept on its side; neither (a lane change into a gap) or both, whichever costs
+less under the two Gaussians. Every meeting pair of every step is moved
+at once, and that is repeated until none meets or ``iterations`` is reached (a chain of followers
+settles in a few rounds). Steps are treated independently; agents without a length or width are
+neither moved nor obstacles.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import Tensor
+
+from ded.data.batch import Batch
+from ded.models.base import Prediction
+
+MARGIN_M = 0.05  # how far past touching a resolved pair is left, m
+ITERATIONS = 24  # moves of the meeting pairs per round
+ROUNDS = 8  # looks for new meetings that the moves made
+
+
+def resolve_overlaps(points: Tensor, sigma: Tensor, valid: Tensor, length: Tensor, width: Tensor,
+                     front_bumper: bool = True, iterations: int = ITERATIONS,
+                     margin: float = MARGIN_M) -> tuple[Tensor, int]:
+    """The most likely future ``points`` (n, S, 2) of one scene's agents (x across, y along the road, one
+    frame, m) with their meetings resolved; returns them and how many (pair, step) meetings were left.
+
+    sigma (n, S, 2) the standard deviations of those points, m (> 0); valid (n,) bool the agents that
+    take part (a length and width known); length, width (n,) m; ``front_bumper``: the position is the
+    front bumper (NGSIM), else the centre (highD, tracks files).
+
+    The meetings are found over every pair (O(n^2 S), once per round); the pairs that meet are then
+    moved on their own until they part, and a new round looks for meetings the moves made.
+    """
+    points = points.clone()
+    if points.shape[0] < 2 or int(valid.sum()) < 2:
+        return points, 0
+    variance = sigma.clamp_min(1e-3) ** 2  # (n, S, 2)
+    half = length / 2  # (n,)
+    behind = half if front_bumper else torch.zeros_like(half)  # how far the box's centre is behind the position
+    n = points.shape[0]
+    pairs = torch.zeros(0, dtype=torch.long, device=points.device)  # i * n + j of every pair that has met
+    for _ in range(ROUNDS):
+        first, second = _meeting_pairs(points, valid, half, behind, width)
+        if first.numel() == 0:
+            return points, 0
+        # the pairs met in earlier rounds stay in: parted once, they must stay parted while others move
+        pairs = torch.unique(torch.cat([pairs, first * n + second]))
+        first, second = pairs // n, pairs % n
+        reach_y, reach_x = (half[first] + half[second])[:, None], ((width[first] + width[second]) / 2)[:, None]
+        var_first, var_second = variance[first], variance[second]  # (P, S, 2)
+        var_y = var_first[..., 1] + var_second[..., 1]  # (P, S)
+        var_x = var_first[..., 0] + var_second[..., 0]
+        share_y, share_x = var_first[..., 1] / var_y, var_first[..., 0] / var_x  # the first agent's share of a move
+        # the pair's arrangement at the first step decides who is ahead (or to the left) at every step, and
+        # the way apart: one behind the other there (one lane) part along the road; side by side, across;
+        # neither (a lane change into the gap) or both, the cheaper way under the two Gaussians
+        a, b = points[first, 0], points[second, 0]  # (P, 2)
+        dy0 = (a[:, 1] - behind[first]) - (b[:, 1] - behind[second])
+        dx0 = a[:, 0] - b[:, 0]
+        column, level = (reach_x[:, 0] - dx0.abs()) > 0, (reach_y[:, 0] - dy0.abs()) > 0  # (P,)
+        sign_y = torch.where(dy0 >= 0, 1.0, -1.0).to(points.dtype)[:, None]  # a level pair: the first goes ahead
+        sign_x = torch.where(dx0 >= 0, 1.0, -1.0).to(points.dtype)[:, None]
+        for _ in range(iterations):
+            a, b = points[first], points[second]  # (P, S, 2)
+            dy = (a[..., 1] - behind[first, None]) - (b[..., 1] - behind[second, None])  # first's centre ahead, m
+            dx = a[..., 0] - b[..., 0]
+            # what is still to part them the kept way round, m (> 0: overlapping, or one gone through the other)
+            behind_y, behind_x = reach_y - sign_y * dy, reach_x - sign_x * dx
+            along, across = reach_y - dy.abs(), reach_x - dx.abs()  # overlaps, m (> 0: overlapping)
+            gap_y, gap_x = behind_y + margin, behind_x + margin
+            cheaper = gap_y ** 2 / var_y <= gap_x ** 2 / var_x
+            by_along = torch.where((column & ~level)[:, None], True,
+                                   torch.where((level & ~column)[:, None], False, cheaper))
+            # a pair of one lane also where the follower has gone through its leader (no box meets then)
+            meeting = torch.where(by_along, (behind_y > 0) & (across > 0), (along > 0) & (behind_x > 0))
+            if not bool(meeting.any()):
+                break
+            move = torch.zeros_like(a)  # the first agent's move; the second's is the rest of the gap, opposite
+            move[..., 1] = torch.where(meeting & by_along, sign_y * gap_y, 0.0)
+            move[..., 0] = torch.where(meeting & ~by_along, sign_x * gap_x, 0.0)
+            shares = torch.stack([share_x, share_y], dim=-1)
+            points.index_add_(0, first, move * shares)
+            points.index_add_(0, second, -move * (1 - shares))
+    first, _ = _meeting_pairs(points, valid, half, behind, width, count_steps=True)
+    return points, int(first.numel())
+
+
+def _meeting_pairs(points: Tensor, valid: Tensor, half: Tensor, behind: Tensor, width: Tensor,
+                   count_steps: bool = False) -> tuple[Tensor, Tensor]:
+    """The pairs (i < j) whose boxes meet at some step, or of one lane at the first step whose order along
+    the road has turned since, as two index tensors (with ``count_steps``, one entry per meeting (pair,
+    step) instead, meetings only). Only the pairs whose whole paths' boxes meet are looked at
+    step by step (on a highway, an agent's lane neighbours within its 5 s of travel)."""
+    n = points.shape[0]
+    x, y = points[..., 0], points[..., 1] - behind[:, None]  # (n, S): box centres
+    low_y, high_y = y.amin(dim=1) - half, y.amax(dim=1) + half  # (n,) the path's box
+    reach_x = width / 2
+    low_x, high_x = x.amin(dim=1) - reach_x, x.amax(dim=1) + reach_x
+    near = ((low_y[:, None] < high_y[None, :]) & (low_y[None, :] < high_y[:, None])
+            & (low_x[:, None] < high_x[None, :]) & (low_x[None, :] < high_x[:, None]))
+    near &= torch.ones(n, n, dtype=torch.bool, device=points.device).triu(1) & valid[:, None] & valid[None, :]
+    first, second = torch.nonzero(near, as_tuple=True)
+    dy = y[first] - y[second]  # (P, S)
+    along = (half[first] + half[second])[:, None] - dy.abs()
+    across = (reach_x[first] + reach_x[second])[:, None] - (x[first] - x[second]).abs()
+    meeting = (along > 0) & (across > 0)
+    if not count_steps:  # and, to be moved back, a pair of one lane in which one has gone through the other
+        one_lane = across[:, :1] > 0
+        meeting |= one_lane & (across > 0) & (dy * dy[:, :1] < 0)
+    if count_steps:
+        rows = torch.nonzero(meeting, as_tuple=True)[0]
+        return first[rows], second[rows]
+    rows = meeting.any(dim=1)
+    return first[rows], second[rows]
+
+
+def resolve_scene_overlaps(prediction: Prediction, batch: Batch, agents: Tensor,
+                           front_bumper: bool = True) -> tuple[Prediction, int]:
+    """``prediction`` (B, N, ...) with the most likely modes of ``agents`` (B, N) bool resolved per scene
+    (``resolve_overlaps``; the other modes, the spreads and the probabilities unchanged); returns it and the
+    (pair, step) meetings left over every scene."""
+    trajectories = prediction.trajectories.clone()
+    best = prediction.most_likely_index()  # (B, N)
+    lengths, widths = batch.lengths(), batch.widths()  # NaN unknown
+    left = 0
+    for b in torch.nonzero(agents.sum(dim=1) > 1).flatten().tolist():
+        rows = torch.nonzero(agents[b]).flatten()
+        mode = best[b, rows]
+        offset = batch.position[b, rows].to(trajectories.dtype)[:, None, :]  # agent-relative -> the scene's frame
+        points = trajectories[b, rows, mode] + offset  # (n, 25, 2)
+        sigma = (prediction.sigma[b, rows, mode] if prediction.sigma is not None
+                 else torch.ones_like(points))
+        length, width = lengths[b, rows].to(points.dtype), widths[b, rows].to(points.dtype)
+        sized = length.isfinite() & width.isfinite()
+        moved, remaining = resolve_overlaps(points, sigma, sized, length.nan_to_num(), width.nan_to_num(),
+                                            front_bumper=front_bumper)
+        trajectories[b, rows, mode] = moved - offset
+        left += remaining
+    return Prediction(trajectories, prediction.probs, prediction.sigma, prediction.rho), left
+
+
+__all__ = ["ITERATIONS", "MARGIN_M", "resolve_overlaps", "resolve_scene_overlaps"]

@@ -1,0 +1,182 @@
+"""The scene's most likely futures pushed apart where their footprints meet (``ded.models.overlaps``,
+``joint.resolve_overlaps``; issue 33)."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import replace
+
+import pytest
+import torch
+
+from ded.cli import main
+from ded.config import to_dict
+from ded.data.scenes import SceneDataset, collate_scenes
+from ded.errors import DedError
+from ded.evaluation.scene import overlapping
+from ded.models.base import Prediction
+from ded.models.checkpoint import load_model, save_checkpoint
+from ded.models.ded.model import DED
+from ded.models.overlaps import MARGIN_M, resolve_overlaps, resolve_scene_overlaps
+from ded.models.registry import architecture, tiny_config
+
+S = 25
+
+
+def _paths(*agents):
+    """(n, S, 2) straight paths: each agent (x, y0, speed) in m, m/s, every 0.2 s."""
+    t = torch.arange(1, S + 1, dtype=torch.float64) * 0.2
+    return torch.stack([torch.stack([torch.full((S,), x, dtype=torch.float64), y0 + v * t], dim=-1)
+                        for x, y0, v in agents])
+
+
+def _meets(points, length, width):
+    return overlapping(points, torch.ones(points.shape[:2], dtype=torch.bool), length, width, True)
+
+
+def test_a_follower_running_into_its_leader_is_held_back_in_proportion_to_the_spreads():
+    # one lane: the follower (agent 0, 20 m behind) 5 m/s faster than its leader (agent 1); agent 2 in the
+    # next lane, level with them, never meets anyone
+    points = _paths((0.0, 0.0, 25.0), (0.0, 20.0, 20.0), (3.7, 10.0, 22.5))
+    length, width = torch.tensor([4.5, 4.5, 4.5], dtype=torch.float64), torch.full((3,), 1.8, dtype=torch.float64)
+    assert _meets(points, length, width)[:2].any() and not _meets(points, length, width)[2].any()
+    sigma = torch.ones_like(points)
+    sigma[0] *= 3.0  # the follower is the uncertain one: it gives way 9 parts in 10
+    resolved, left = resolve_overlaps(points, sigma, torch.ones(3, dtype=torch.bool), length, width)
+    assert left == 0 and not _meets(resolved, length, width).any()
+    assert torch.equal(resolved[2], points[2]) and torch.equal(resolved[..., 0], points[..., 0])  # along only
+    back, ahead = points[0, :, 1] - resolved[0, :, 1], resolved[1, :, 1] - points[1, :, 1]
+    moved = back > 0
+    assert torch.equal(moved, ahead > 0) and moved[-1] and not moved[0]  # only the steps where they met
+    torch.testing.assert_close(back[moved], 9 * ahead[moved])
+    # the pair ends just apart: the leader's rear (front bumper - length) the margin ahead of the follower's front
+    gap = (resolved[1, :, 1] - length[1]) - resolved[0, :, 1]
+    torch.testing.assert_close(gap[moved], torch.full_like(gap[moved], MARGIN_M))
+
+
+def test_side_by_side_boxes_part_across_and_a_chain_settles():
+    # two cars level in adjacent lanes drifting 0.4 m into each other: parting across costs less than along
+    side = _paths((0.0, 0.0, 20.0), (2.0, 1.0, 20.0))
+    length, width = torch.full((2,), 4.5, dtype=torch.float64), torch.full((2,), 2.2, dtype=torch.float64)
+    resolved, left = resolve_overlaps(side, torch.ones_like(side), torch.ones(2, dtype=torch.bool), length, width)
+    assert left == 0 and torch.equal(resolved[..., 1], side[..., 1]) and (resolved[1, :, 0] > side[1, :, 0]).all()
+    # a queue of five closing on a stopped car: every meeting resolved in a few rounds
+    queue = _paths(*[(0.0, 8.0 * i, 10.0 - 2.0 * i) for i in range(5)], (0.0, 40.0, 0.0))
+    length, width = torch.full((6,), 4.5, dtype=torch.float64), torch.full((6,), 1.8, dtype=torch.float64)
+    assert _meets(queue, length, width).any()
+    resolved, left = resolve_overlaps(queue, torch.ones_like(queue), torch.ones(6, dtype=torch.bool), length, width)
+    assert left == 0 and not _meets(resolved, length, width).any()
+    order = resolved[:, -1, 1]
+    assert (order[1:] > order[:-1]).all()  # nobody passes through the one ahead
+
+
+def test_agents_without_a_size_neither_move_nor_block():
+    points = _paths((0.0, 0.0, 25.0), (0.0, 20.0, 20.0))
+    length, width = torch.tensor([4.5, 4.5], dtype=torch.float64), torch.full((2,), 1.8, dtype=torch.float64)
+    resolved, left = resolve_overlaps(points, torch.ones_like(points), torch.tensor([True, False]), length, width)
+    assert left == 0 and torch.equal(resolved, points)
+
+
+def _scene_batch(tiny_cache):
+    dataset = SceneDataset(tiny_cache, "all", stride=25)
+    return collate_scenes([dataset[i] for i in range(4)])
+
+
+def test_a_scene_prediction_keeps_its_other_modes_spreads_and_probabilities(tiny_cache):
+    batch = _scene_batch(tiny_cache)
+    b, n = batch.agent_valid.shape
+    assert batch.lengths()[batch.agent_valid].isfinite().all()
+    # the scenes laid out as three lanes of agents 15 m apart, each mode a straight path at a speed drawn from
+    # 10-30 m/s, so that the faster followers run into their leaders
+    index = torch.arange(n)
+    position = torch.stack([(index % 3) * 3.66, (index // 3) * 15.0], dim=-1).float().expand(b, n, 2)
+    batch = replace(batch, position=position)
+    k = 3
+    torch.manual_seed(0)
+    speed = 10 + 20 * torch.rand(b, n, k, 1, dtype=torch.float64)
+    t = torch.arange(1, S + 1, dtype=torch.float64) * 0.2
+    trajectories = torch.stack([torch.zeros(b, n, k, S, dtype=torch.float64), speed * t], dim=-1)
+    probs = torch.softmax(torch.randn(b, n, k, dtype=torch.float64), dim=-1)
+    sigma = torch.rand(b, n, k, S, 2, dtype=torch.float64) + 0.5
+    prediction = Prediction(trajectories, probs, sigma, torch.zeros(b, n, k, S, dtype=torch.float64))
+    agents = batch.agent_valid
+
+    def meetings(pred):
+        found = 0
+        for scene in range(b):
+            rows = torch.nonzero(agents[scene]).flatten()
+            points = pred.most_likely()[scene, rows] + batch.position[scene, rows].double()[:, None]
+            found += int(overlapping(points, torch.ones(points.shape[:2], dtype=torch.bool),
+                                     batch.lengths()[scene, rows].double(), batch.widths()[scene, rows].double(),
+                                     True).sum())
+        return found
+
+    assert meetings(prediction) > 0
+    resolved, left = resolve_scene_overlaps(prediction, batch, agents)
+    assert left == 0 and meetings(resolved) == 0
+    best = prediction.most_likely_index()
+    other = torch.ones(b, n, k, dtype=torch.bool).scatter(2, best[..., None], False)
+    assert torch.equal(resolved.trajectories[other], trajectories[other])
+    assert torch.equal(resolved.probs, probs) and torch.equal(resolved.sigma, sigma)
+    assert torch.equal(resolved.trajectories[..., 0], trajectories[..., 0])  # one lane each: along only
+
+
+def _ded(tiny_cache, **joint) -> DED:
+    torch.manual_seed(0)
+    config = tiny_config("ded-ahead")
+    model = DED(replace(config, joint=replace(config.joint, **joint)))
+    model.fit_statistics([_scene_batch(tiny_cache)])
+    return model.eval()
+
+
+def test_ded_with_resolve_overlaps_predicts_the_whole_scene_and_resolves_it(tiny_cache, tmp_path):
+    plain = _ded(tiny_cache)
+    batch = _scene_batch(tiny_cache)
+    # one target: the model still decodes every agent of the scene, then resolves the scene
+    select = torch.zeros_like(batch.agent_valid)
+    select[0, torch.nonzero(batch.agent_valid[0])[0]] = True
+    every = plain.predict(batch, batch.agent_valid, noise_seed=0)
+    expected, _ = resolve_scene_overlaps(every, batch, batch.agent_valid)
+    path = tmp_path / "ded-ahead.pt"
+    save_checkpoint(path, "ded-ahead", plain, {"model": to_dict(plain.config), "train": {}})
+    resolved, payload = load_model(path, resolve_overlaps=True)
+    assert resolved.config.joint.resolve_overlaps and resolved.name == "ded-ahead"
+    got = resolved.predict(batch, select, noise_seed=0)
+    torch.testing.assert_close(got.trajectories[select], expected.trajectories[select])
+    assert resolved.describe()["joint"]["resolve_overlaps"] is True
+    # training is unchanged by it: the loss decodes the targets only, as the plain model's
+    torch.manual_seed(1)
+    a = plain.loss(batch, "all").total
+    torch.manual_seed(1)
+    b = resolved.loss(batch, "all").total
+    torch.testing.assert_close(a, b)
+
+
+def test_resolve_overlaps_is_refused_where_it_has_no_meaning(tiny_cache, tmp_path, capsys):
+    model = architecture("vlstm").model(tiny_config("vlstm"))
+    path = tmp_path / "vlstm.pt"
+    save_checkpoint(path, "vlstm", model, {"model": to_dict(model.config), "train": {}})
+    with pytest.raises(DedError, match="cannot resolve its overlaps"):
+        load_model(path, resolve_overlaps=True)
+    capsys.readouterr()
+    assert main(["evaluate", "--model", "cv", "--data", str(tiny_cache.root), "--resolve-overlaps"]) == 2
+    assert "--resolve-overlaps is a setting of a trained DED" in capsys.readouterr().err
+
+
+def test_the_bench_scores_a_model_with_its_overlaps_resolved_from_the_same_weights(tiny_cache, tmp_path, capsys):
+    argv = ["bench", "--data", str(tiny_cache.root), "--out", str(tmp_path / "b"), "--name", "resolved", "--quick",
+            "--test-stride", "8", "--ddpm-stride", "16", "--results", str(tmp_path / "r.md"),
+            "--models", "ded-ahead", "ded-ahead-resolved"]
+    assert main(argv) == 0
+    plain, resolved = (json.loads((tmp_path / "b" / "results" / f"{name}.json").read_text())
+                       for name in ("ded-ahead", "ded-ahead-resolved"))
+    assert resolved["train"] == plain["train"]  # the same run, not trained again
+    model, payload = load_model(tmp_path / "b" / "checkpoints" / "ded-ahead-resolved.pt")
+    assert model.config.joint.resolve_overlaps and payload["config"]["model"]["joint"]["resolve_overlaps"] is True
+    weights, _ = load_model(tmp_path / "b" / "checkpoints" / "ded-ahead.pt")
+    assert all(torch.equal(a, b) for a, b in zip(weights.state_dict().values(), model.state_dict().values(), strict=True))
+    scene = resolved["result"]["scene"]
+    assert scene["overlap_agents"] <= plain["result"]["scene"]["overlap_agents"]
+    assert "DED + road ahead (overlaps resolved)" in (tmp_path / "r.md").read_text()
+    capsys.readouterr()
+    assert main(argv) == 0 and "training" not in capsys.readouterr().out  # both kept
