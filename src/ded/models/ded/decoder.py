@@ -6,6 +6,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
+from ded.models.ded.base import reference_velocity
 from ded.models.ded.config import DecoderConfig
 from ded.models.gaussian import gaussian_head
 from ded.models.paths import constant_velocity_endpoint, future_times, path_prior
@@ -128,7 +129,7 @@ class TrajectoryDecoder(nn.Module):
             endpoints = None
         a = features.shape[0]
         k = 1 if endpoints is None else endpoints.shape[1]
-        reference = velocity if base is None else base[:, -1] / HORIZON_S  # arrives at the base's endpoint
+        reference = velocity if base is None else reference_velocity(base)  # arrives at the base's endpoint
         out = self._cross(features, valid, guidance, reference, endpoints) if self.cross else \
             self._self(features, valid, guidance, endpoints)  # (A, K, 25, channels)
         if base is None:
