@@ -5,12 +5,11 @@ Each agent's most likely future is a path of Gaussians (the model's ``sigma`` pe
 futures never overlap (PROTOCOL section 4's footprint rule: an axis-aligned box of the vehicle's
 length along the road, NGSIM's front bumper at the position, and its width across). Where two
 agents' boxes meet at a step, the pair is moved apart, shared between the two in proportion to
-their variances (the most probable pair of positions that do not meet: the maximum of the two
-independent Gaussians under the one linear constraint). Which way apart, and who stays ahead,
-comes from the pair's arrangement at the first step (0.2 s): one behind the other there (one lane),
-along the road, the one ahead kept ahead (a follower never passes through its leader); side by
-side, across, each kept on its side; neither (a lane change into a gap) or both, whichever costs
-less under the two Gaussians. Every meeting pair of every step is moved
+their variances, each to its nearer side, along the road or across it, whichever costs less under
+the two Gaussians: the most probable pair of positions at that step that do not meet (the maximum
+of the two independent Gaussians over the four half-planes that part them). Keeping each lane's
+order instead (the pair's arrangement at 0.2 s deciding the way apart, so that a follower never
+ends through its leader) was tried and scored worse on val (docs/joint.md). Every meeting pair of every step is moved
 at once, and that is repeated until none meets or ``iterations`` is reached (a chain of followers
 settles in a few rounds). Steps are treated independently; agents without a length or width are
 neither moved nor obstacles.
@@ -62,30 +61,18 @@ def resolve_overlaps(points: Tensor, sigma: Tensor, valid: Tensor, length: Tenso
         var_y = var_first[..., 1] + var_second[..., 1]  # (P, S)
         var_x = var_first[..., 0] + var_second[..., 0]
         share_y, share_x = var_first[..., 1] / var_y, var_first[..., 0] / var_x  # the first agent's share of a move
-        # the pair's arrangement at the first step decides who is ahead (or to the left) at every step, and
-        # the way apart: one behind the other there (one lane) part along the road; side by side, across;
-        # neither (a lane change into the gap) or both, the cheaper way under the two Gaussians
-        a, b = points[first, 0], points[second, 0]  # (P, 2)
-        dy0 = (a[:, 1] - behind[first]) - (b[:, 1] - behind[second])
-        dx0 = a[:, 0] - b[:, 0]
-        column, level = (reach_x[:, 0] - dx0.abs()) > 0, (reach_y[:, 0] - dy0.abs()) > 0  # (P,)
-        sign_y = torch.where(dy0 >= 0, 1.0, -1.0).to(points.dtype)[:, None]  # a level pair: the first goes ahead
-        sign_x = torch.where(dx0 >= 0, 1.0, -1.0).to(points.dtype)[:, None]
         for _ in range(iterations):
             a, b = points[first], points[second]  # (P, S, 2)
             dy = (a[..., 1] - behind[first, None]) - (b[..., 1] - behind[second, None])  # first's centre ahead, m
             dx = a[..., 0] - b[..., 0]
-            # what is still to part them the kept way round, m (> 0: overlapping, or one gone through the other)
-            behind_y, behind_x = reach_y - sign_y * dy, reach_x - sign_x * dx
             along, across = reach_y - dy.abs(), reach_x - dx.abs()  # overlaps, m (> 0: overlapping)
-            gap_y, gap_x = behind_y + margin, behind_x + margin
-            cheaper = gap_y ** 2 / var_y <= gap_x ** 2 / var_x
-            by_along = torch.where((column & ~level)[:, None], True,
-                                   torch.where((level & ~column)[:, None], False, cheaper))
-            # a pair of one lane also where the follower has gone through its leader (no box meets then)
-            meeting = torch.where(by_along, (behind_y > 0) & (across > 0), (along > 0) & (behind_x > 0))
+            meeting = (along > 0) & (across > 0)
             if not bool(meeting.any()):
                 break
+            gap_y, gap_x = along + margin, across + margin
+            by_along = gap_y ** 2 / var_y <= gap_x ** 2 / var_x  # the cheaper way apart under the two Gaussians
+            sign_y = torch.where(dy >= 0, 1.0, -1.0).to(points.dtype)  # each to its nearer side (level: first ahead)
+            sign_x = torch.where(dx >= 0, 1.0, -1.0).to(points.dtype)
             move = torch.zeros_like(a)  # the first agent's move; the second's is the rest of the gap, opposite
             move[..., 1] = torch.where(meeting & by_along, sign_y * gap_y, 0.0)
             move[..., 0] = torch.where(meeting & ~by_along, sign_x * gap_x, 0.0)
@@ -98,9 +85,8 @@ def resolve_overlaps(points: Tensor, sigma: Tensor, valid: Tensor, length: Tenso
 
 def _meeting_pairs(points: Tensor, valid: Tensor, half: Tensor, behind: Tensor, width: Tensor,
                    count_steps: bool = False) -> tuple[Tensor, Tensor]:
-    """The pairs (i < j) whose boxes meet at some step, or of one lane at the first step whose order along
-    the road has turned since, as two index tensors (with ``count_steps``, one entry per meeting (pair,
-    step) instead, meetings only). Only the pairs whose whole paths' boxes meet are looked at
+    """The pairs (i < j) whose boxes meet at some step, as two index tensors (with ``count_steps``, one
+    entry per meeting (pair, step) instead). Only the pairs whose whole paths' boxes meet are looked at
     step by step (on a highway, an agent's lane neighbours within its 5 s of travel)."""
     n = points.shape[0]
     x, y = points[..., 0], points[..., 1] - behind[:, None]  # (n, S): box centres
@@ -115,9 +101,6 @@ def _meeting_pairs(points: Tensor, valid: Tensor, half: Tensor, behind: Tensor, 
     along = (half[first] + half[second])[:, None] - dy.abs()
     across = (reach_x[first] + reach_x[second])[:, None] - (x[first] - x[second]).abs()
     meeting = (along > 0) & (across > 0)
-    if not count_steps:  # and, to be moved back, a pair of one lane in which one has gone through the other
-        one_lane = across[:, :1] > 0
-        meeting |= one_lane & (across > 0) & (dy * dy[:, :1] < 0)
     if count_steps:
         rows = torch.nonzero(meeting, as_tuple=True)[0]
         return first[rows], second[rows]
