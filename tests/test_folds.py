@@ -53,9 +53,16 @@ def test_bench_folds_pools_every_vehicle_once(tmp_path, capsys):
     assert pooled["cv"]["n_vehicles"] == everything["n_vehicles"] and pooled["cv"]["n_targets"] == everything["n_targets"]
     np.testing.assert_allclose(pooled["cv"]["rmse_m"], everything["rmse_m"], rtol=1e-9)
     assert pooled["gbt"]["per_vehicle"]["targets_sha256"] == pooled["cv"]["per_vehicle"]["targets_sha256"]
+    # the folds' scene metrics pooled: counts summed, shares weighted by the agents they are shares of
+    folds = [json.loads((tmp_path / "bench" / f"fold-{k}" / "results" / "gbt.json").read_text())["result"]["scene"]
+             for k in range(3)]
+    scene = pooled["gbt"]["scene"]
+    assert scene["agents"] == sum(f["agents"] for f in folds) > 0
+    np.testing.assert_allclose(scene["overlap_agents"] * scene["agents"],
+                               sum(f["overlap_agents"] * f["agents"] for f in folds))
     text = results.read_text()
     assert "3-fold cross-fitted" in text and "| GBT (trees, ours) |" in text and "veh.)" in text
-    assert "Ranking at 5 s, here (paired sign-flip test over the" in text
+    assert "Ranking at 5 s, here (paired sign-flip test over the" in text and "#### Scene consistency" in text
     # the pooled rows are result JSONs that ded compare takes
     capsys.readouterr()
     assert main(["compare", str(tmp_path / "bench" / "pooled" / "cv.json"), str(tmp_path / "bench" / "pooled" / "gbt.json"),
@@ -89,3 +96,28 @@ def test_the_folds_share_one_pretraining(tiny_cache, tmp_path, capsys):
         assert not (tmp_path / "bench" / f"fold-{fold}" / "pretrain").exists()
     pooled = json.loads((tmp_path / "bench" / "pooled" / "vlstm.json").read_text())
     assert pooled["result"]["n_vehicles"] > 0
+
+
+def test_fold_rescore_scores_a_cross_fitted_bench_again_to_the_same_rows(tmp_path, capsys):
+    """benchmarks/fold_rescore.py: each fold's checkpoints scored again on freshly prepared fold caches and
+    pooled as the bench pools them give the bench's own pooled rows; a setting of DED's only is refused."""
+    from helpers import benchmark_module
+
+    source = tmp_path / "highway.txt"
+    source.write_text("\n".join(synthetic_highway(n_vehicles=24, frames=320, seed=3)) + "\n")
+    prepare([source], tmp_path / "cache")
+    assert main(["bench", "--data", str(tmp_path / "cache"), "--out", str(tmp_path / "bench"), "--name", "f",
+                 "--quick", "--test-stride", "1", "--models", "cv", "gbt", "--folds", "2", "--min-vehicles", "5"]) == 0
+    rescore = benchmark_module("fold_rescore")
+    argv = ["--bench", str(tmp_path / "bench"), "--data", str(tmp_path / "cache"), "--out", str(tmp_path / "again"),
+            "--entries", "cv", "gbt", "--folds", "2", "--bootstrap", "50"]
+    assert rescore.main(argv) == 0
+    for name in ("cv", "gbt"):
+        bench = json.loads((tmp_path / "bench" / "pooled" / f"{name}.json").read_text())["result"]
+        again = json.loads((tmp_path / "again" / "pooled" / f"{name}.json").read_text())["result"]
+        np.testing.assert_allclose(again["rmse_m"], bench["rmse_m"], rtol=1e-6)
+        assert again["n_targets"] == bench["n_targets"] and again["scene"]["agents"] == bench["scene"]["agents"]
+    assert "#### Scene consistency" in (tmp_path / "again" / "tables.md").read_text()
+    capsys.readouterr()
+    assert rescore.main(argv + ["--resolve-overlaps", "gbt"]) == 2
+    assert "cannot resolve its overlaps" in capsys.readouterr().err

@@ -23,6 +23,7 @@ import numpy as np
 from ded.bench.entries import BenchSettings
 from ded.bench.floor import add_floor
 from ded.bench.runner import run_bench, write_tables
+from ded.bench.tables import scene_table
 from ded.bench.verdicts import PairedVerdicts
 from ded.data.cache import TrajectoryCache, prepare
 from ded.data.splits import fold_rule
@@ -114,7 +115,7 @@ def pooled_record(records: list[dict], meta: dict, folds: int, settings: BenchSe
         "nll": weighted("nll"), "coverage95": weighted("coverage95"), "ade_m": weighted("ade_m"),
         "fde_m": weighted("fde_m"), "bootstrap": {"unit": "vehicle", "n_boot": settings.bootstrap,
                                                   "seed": settings.seed, "level": 0.95},
-        "per_vehicle": errors.to_json(), "seed": settings.seed,
+        "per_vehicle": errors.to_json(), "seed": settings.seed, "scene": pooled_scene(results),
         "folds": [{"fold": k, "cache_key": result["cache_key"], "n_vehicles": result["n_vehicles"],
                    "rmse_m": result["rmse_m"], "test_looks": result.get("test_looks")}
                   for k, result in enumerate(results)],
@@ -122,6 +123,29 @@ def pooled_record(records: list[dict], meta: dict, folds: int, settings: BenchSe
     }
     return {"entry": records[0]["entry"], "label": records[0]["label"], "table": records[0]["table"],
             "result": result}
+
+
+SCENE_COUNTS = ("scenes", "agents", "agents_without_size")
+SCENE_SHARES = {  # each share of the scene metrics (ded.evaluation.scene) and what it is a share of
+    "overlap_agents": "agents", "overlap_agent_steps": "agents", "recorded_overlap_agents": "agents",
+    "recorded_overlap_agent_steps": "agents", "sampled_scene_overlap": "scenes", "joint_min_ade_m": "agents",
+    "joint_min_fde_m": "agents", "marginal_min_ade_m": "agents", "marginal_min_fde_m": "agents"}
+
+
+def pooled_scene(results: list[dict]) -> dict | None:
+    """The folds' scene metrics as one: counts summed, each share weighted by what it is a share of (the
+    scored agents, whose recorded futures are whole, so that their steps are 25 each; or the scenes, each
+    drawn K times); None where a fold has none."""
+    scenes = [result.get("scene") for result in results]
+    if any(not scene or not scene.get("agents") for scene in scenes):
+        return None
+    pooled = {key: scenes[0][key] for key in ("footprint", "k", "anchors_every") if key in scenes[0]}
+    pooled |= {key: int(sum(scene.get(key) or 0 for scene in scenes)) for key in SCENE_COUNTS}
+    for key, weight in SCENE_SHARES.items():
+        values = [scene.get(key) for scene in scenes]
+        pooled[key] = (None if any(v is None for v in values) else
+                       sum(v * scene[weight] for v, scene in zip(values, scenes, strict=True)) / pooled[weight])
+    return pooled
 
 
 def render_pooled(pooled: dict[str, dict], settings: BenchSettings, meta: dict, folds: int) -> str:
@@ -161,4 +185,7 @@ def render_pooled(pooled: dict[str, dict], settings: BenchSettings, meta: dict, 
               "when this table was written: " + ", ".join(f"fold {k} {'not counted' if n is None else n}"
                                                          for k, n in enumerate(looks)) + ".",
               "", paired.ranking_line(), "", *paired.matrix()]
+    scene = scene_table(rows)
+    if scene:
+        lines += ["", *scene]
     return "\n".join(lines).rstrip("\n") + "\n"
