@@ -53,6 +53,9 @@ def main(argv: list[str] | None = None) -> int:
         unknown = sorted(set(args.resolve_overlaps) - set(args.entries))
         if unknown:
             raise DedError(f"--resolve-overlaps {' '.join(unknown)}: not among --entries.")
+        untrained = [name for name in args.resolve_overlaps if entry_named(name).arch is None]
+        if untrained:
+            raise DedError(f"--resolve-overlaps {' '.join(untrained)}: a setting of a trained DED, which these are not.")
         settings = BenchSettings(data=args.data, out=args.out, name=args.name, bootstrap=args.bootstrap, seed=args.seed,
                                  test_stride=1, command="python benchmarks/fold_rescore.py " + " ".join(sys.argv[1:]))
         caches = fold_caches(settings, args.folds)

@@ -15,7 +15,7 @@ from ded.data.cache import TrajectoryCache, prepare
 from ded.data.highd_writer import to_highd
 from ded.data.inputs import read_inputs
 from ded.data.readers import read_highd
-from ded.data.scenes import SceneDataset
+from ded.data.scenes import SceneDataset, collate_scenes
 
 
 @pytest.fixture(scope="module")
@@ -103,6 +103,9 @@ def test_a_25_hz_cache_scores_as_the_10_hz_one_at_the_same_times(highd_files, tm
     ngsim, highd = TrajectoryCache.open(tmp_path / "ngsim"), TrajectoryCache.open(tmp_path / "highd")
     assert highd.meta["format_version"] == 2 and ngsim.meta["format_version"] == 1
     assert highd.frame_rates_hz == [25, 25] and highd.frame_steps == [5, 5]
+    # highD's positions are centres: the scenes say so (the footprints of ded.models.overlaps), NGSIM's are not
+    assert collate_scenes([SceneDataset(highd, "all", stride=10)[0]]).centre_positions.tolist() == [True]
+    assert collate_scenes([SceneDataset(ngsim, "all", stride=10)[0]]).centre_positions.tolist() == [False]
     # anchors every 0.2 s at 25 Hz (stride 2 = 0.2 s) are NGSIM's even frames; stride 10 is 1 s on both
     for stride in (2, 10):
         a = SceneDataset(ngsim, "all", stride=stride)

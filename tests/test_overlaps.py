@@ -69,6 +69,22 @@ def test_side_by_side_boxes_part_across_and_a_chain_settles():
     assert left == 0 and not _meets(resolved, length, width).any()
 
 
+def test_centre_positions_draw_the_box_around_the_position():
+    # highD and tracks files hold centres: a 10 m truck at 0 and a 2 m car 4 m ahead meet (their boxes are
+    # [-5, 5] and [3, 5]), which the front-bumper rule ([-10, 0] and [2, 4]) would not see
+    points = _paths((0.0, 0.0, 20.0), (0.0, 4.0, 20.0))
+    length, width = torch.tensor([10.0, 2.0], dtype=torch.float64), torch.full((2,), 2.0, dtype=torch.float64)
+    every = torch.ones(points.shape[:2], dtype=torch.bool)
+    assert overlapping(points, every, length, width, False).all() and not overlapping(points, every, length, width, True).any()
+    resolved, left = resolve_overlaps(points, torch.ones_like(points), torch.ones(2, dtype=torch.bool), length, width,
+                                      front_bumper=False)
+    assert left == 0 and not overlapping(resolved, every, length, width, False).any()
+    # float32 points with float64 spreads
+    resolved, left = resolve_overlaps(points.float(), torch.ones_like(points), torch.ones(2, dtype=torch.bool),
+                                      length.float(), width.float(), front_bumper=False)
+    assert left == 0 and resolved.dtype == torch.float32
+
+
 def test_agents_without_a_size_neither_move_nor_block():
     points = _paths((0.0, 0.0, 25.0), (0.0, 20.0, 20.0))
     length, width = torch.tensor([4.5, 4.5], dtype=torch.float64), torch.full((2,), 1.8, dtype=torch.float64)

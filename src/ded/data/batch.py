@@ -11,6 +11,8 @@ from torch import Tensor
 PARTITION_CODES = {"train": 0, "val": 1, "test": 2}
 
 
+CENTRE_LAYOUTS = ("highd", "tracks")  # layouts whose position is the vehicle's centre; the others' is the front bumper
+
 @dataclass
 class SceneItem:
     """One scene of N agents at an anchor frame, as numpy: what ``SceneDataset`` yields and ``collate_scenes`` pads.
@@ -40,6 +42,7 @@ class SceneItem:
     # None: the lanes of the scene's own known lane ids (collate_scenes), for scenes made by hand
     time_key: np.int64 | None = None  # the anchor's time in 0.1 s of the recording's clock (frame x 10 / rate):
     # the sampling noise's key (ded.models.noise), the same for the same traffic at any frame rate; None: frame
+    centre_positions: bool = False  # the positions are the vehicles' centres (highD, tracks), not NGSIM's front bumper
 
     @property
     def num_agents(self) -> int:
@@ -76,6 +79,7 @@ class Batch:
     # +inf padding. A lane unknown in lane_id is lane_numbers[searchsorted(lane_edges, x)] (ded.data.road)
     lane_numbers: Tensor | None = None  # (B, E + 1) float64, the last number repeated over the padding
     time_key: Tensor | None = None  # (B,) int64 the anchor's time in 0.1 s (SceneItem.time_key); None: frame
+    centre_positions: Tensor | None = None  # (B,) bool: SceneItem.centre_positions (None: every one NGSIM's front bumper)
 
     def lengths(self) -> Tensor:
         """(B, N) float32 vehicle lengths, m, NaN where unknown (all NaN for a batch without them)."""

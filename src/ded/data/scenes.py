@@ -8,7 +8,7 @@ import numpy as np
 import torch
 from torch.utils.data import DataLoader, Dataset
 
-from ded.data.batch import PARTITION_CODES, Batch, SceneItem
+from ded.data.batch import CENTRE_LAYOUTS, PARTITION_CODES, Batch, SceneItem
 from ded.data.cache import TrajectoryCache
 from ded.data.lanes import LaneModel, from_density, from_lane_ids
 from ded.errors import DedError
@@ -81,6 +81,7 @@ class SceneDataset(Dataset):
         self.offsets = [np.concatenate(window_offsets(int(rate))) for rate in tracks.rate]  # per recording (41,)
         self.lane_models = cache.lane_models  # per recording (ded.data.lanes)
         self.rates = [int(rate) for rate in tracks.rate]  # per recording, Hz
+        self.centre = [r.get("layout", "ngsim") in CENTRE_LAYOUTS for r in cache.meta["recordings"]]  # per recording
         self.anchor_recording, self.anchor_frame = cache.tracks.anchors(
             partition_codes(partition), stride, require_future=require_future
         )
@@ -108,14 +109,14 @@ class SceneDataset(Dataset):
                            recording=recording, frame=frame, lane_model=self.lane_models[recording],
                            frame_rate_hz=self.rates[recording],
                            length_m=self.track_length_m[tracks], width_m=self.track_width_m[tracks],
-                           vehicle_class=self.track_class[tracks])
+                           vehicle_class=self.track_class[tracks], centre_positions=self.centre[recording])
 
 
 def build_scene(points: np.ndarray, valid: np.ndarray, lane_id: np.ndarray, partition: np.ndarray,
                 vehicle_id: np.ndarray, track: np.ndarray, recording: int, frame: int,
                 lane_model: LaneModel | None, frame_rate_hz: int = FRAME_RATE_HZ,
                 length_m: np.ndarray | None = None, width_m: np.ndarray | None = None,
-                vehicle_class: np.ndarray | None = None) -> SceneItem:
+                vehicle_class: np.ndarray | None = None, centre_positions: bool = False) -> SceneItem:
     """The one scene builder of every path (the cache's ``SceneDataset``, the streaming ``Predictor``).
 
     ``points`` (N, 41, 2) float32 m in the recording's frame at the 16 history and 25 future points of
@@ -123,7 +124,8 @@ def build_scene(points: np.ndarray, valid: np.ndarray, lane_id: np.ndarray, part
     anchor (-1 unknown: ``ded.data.road`` derives it from the position with ``lane_model``, the recording's
     lanes, the same way on every path); ``partition`` (N,) codes (-1 none); ``vehicle_id`` and ``track`` (N,);
     ``frame_rate_hz`` the rate ``frame`` counts in (the noise is keyed by the anchor's time, not its frame number);
-    ``length_m``, ``width_m`` (N,) m, NaN unknown, and ``vehicle_class`` (N,), -1 unknown (None: all unknown).
+    ``length_m``, ``width_m`` (N,) m, NaN unknown, and ``vehicle_class`` (N,), -1 unknown (None: all unknown);
+    ``centre_positions``: the positions are the vehicles' centres (highD, tracks files), not NGSIM's front bumper.
     """
     edges, numbers = lane_model.arrays() if lane_model is not None else (None, None)
     n_history = HISTORY_POINTS
@@ -148,6 +150,7 @@ def build_scene(points: np.ndarray, valid: np.ndarray, lane_id: np.ndarray, part
         length_m=None if length_m is None else np.asarray(length_m).astype(np.float32),
         width_m=None if width_m is None else np.asarray(width_m).astype(np.float32),
         vehicle_class=None if vehicle_class is None else np.asarray(vehicle_class).astype(np.int64),
+        centre_positions=bool(centre_positions),
     )
 
 
@@ -222,6 +225,7 @@ def collate_scenes(scenes: Sequence[SceneItem]) -> Batch:
         lane_numbers=torch.from_numpy(lane_numbers),
         time_key=(torch.tensor([int(s.time_key) for s in scenes], dtype=torch.int64)
                   if all(s.time_key is not None for s in scenes) else None),
+        centre_positions=torch.tensor([bool(s.centre_positions) for s in scenes], dtype=torch.bool),
     )
 
 

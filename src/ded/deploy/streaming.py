@@ -108,12 +108,15 @@ class Predictor:
         seed: the sampling noise's seed (as ``ded predict --seed``).
         forget_after_frames: a vehicle absent this many frames in a row is forgotten (None: 1 s of frames).
         lanes: the road's lane model (metres, whatever ``units``; the feed's lateral axis) (None: estimated from the first minute of rows).
+        centre_positions: the feed's positions are the vehicles' centres (highD, tracks), not NGSIM's front bumper
+            (what a model that resolves overlaps draws its footprints from).
     """
 
     LANE_ESTIMATE_S = 60.0  # without ``lanes``, the lane model comes from this first stretch of the feed
 
     def __init__(self, model: TrajectoryModel, units: str = "ft", frame_rate_hz: int = 10, recording: int = 0,
-                 seed: int = 0, forget_after_frames: int | None = None, lanes: LaneModel | None = None) -> None:
+                 seed: int = 0, forget_after_frames: int | None = None, lanes: LaneModel | None = None,
+                 centre_positions: bool = False) -> None:
         if lanes is not None and not isinstance(lanes, LaneModel):
             raise DedError(f"lanes must be a ded.data.lanes.LaneModel (or None), got {type(lanes).__name__}.")
         self.scale = check_units(units)
@@ -122,6 +125,7 @@ class Predictor:
         if isinstance(forget, bool) or not isinstance(forget, int) or forget < 1:
             raise DedError(f"forget_after_frames must be a whole number of at least 1, got {forget_after_frames!r}.")
         self.model = model.eval()
+        self.centre_positions = bool(centre_positions)
         self.units = units
         self.recording = recording
         self.seed = seed
@@ -258,7 +262,8 @@ class Predictor:
         return build_scene(points, valid, lane_id=lanes, partition=np.full(n, -1), vehicle_id=np.asarray(ids, np.int64),
                            track=np.arange(n), recording=self.recording, frame=frame, lane_model=self.lane_model,
                            frame_rate_hz=self.frame_rate_hz, length_m=sizes[:, 0], width_m=sizes[:, 1],
-                           vehicle_class=np.where(np.isnan(sizes[:, 2]), -1, sizes[:, 2]))
+                           vehicle_class=np.where(np.isnan(sizes[:, 2]), -1, sizes[:, 2]),
+                           centre_positions=self.centre_positions)
 
     def predict(self) -> StreamPrediction:
         """K modes for every agent on the road in the latest frame (module docstring)."""

@@ -34,9 +34,8 @@ from typing import Any
 import torch
 from torch import Tensor
 
-from ded.data.batch import Batch
+from ded.data.batch import CENTRE_LAYOUTS, Batch
 
-CENTRE_LAYOUTS = ("highd", "tracks")  # layouts whose position is the vehicle's centre; the others' is the front bumper
 FOOTPRINT_RULE = ("axis-aligned box, length along the road x width across it; the recorded position is the front "
                   "bumper (NGSIM: [y - length, y]) or, for highD and tracks files, the centre")
 

@@ -44,7 +44,7 @@ def resolve_overlaps(points: Tensor, sigma: Tensor, valid: Tensor, length: Tenso
     points = points.clone()
     if points.shape[0] < 2 or int(valid.sum()) < 2:
         return points, 0
-    variance = sigma.clamp_min(1e-3) ** 2  # (n, S, 2)
+    variance = sigma.to(points.dtype).clamp_min(1e-3) ** 2  # (n, S, 2)
     half = length / 2  # (n,)
     behind = half if front_bumper else torch.zeros_like(half)  # how far the box's centre is behind the position
     n = points.shape[0]
@@ -108,10 +108,10 @@ def _meeting_pairs(points: Tensor, valid: Tensor, half: Tensor, behind: Tensor, 
     return first[rows], second[rows]
 
 
-def resolve_scene_overlaps(prediction: Prediction, batch: Batch, agents: Tensor,
-                           front_bumper: bool = True) -> tuple[Prediction, int]:
+def resolve_scene_overlaps(prediction: Prediction, batch: Batch, agents: Tensor) -> tuple[Prediction, int]:
     """``prediction`` (B, N, ...) with the most likely modes of ``agents`` (B, N) bool resolved per scene
-    (``resolve_overlaps``; the other modes, the spreads and the probabilities unchanged); returns it and the
+    (``resolve_overlaps``; the other modes, the spreads and the probabilities unchanged; each scene's
+    positions the front bumper, or the centre where ``batch.centre_positions`` says so); returns it and the
     (pair, step) meetings left over every scene."""
     trajectories = prediction.trajectories.clone()
     best = prediction.most_likely_index()  # (B, N)
@@ -126,8 +126,9 @@ def resolve_scene_overlaps(prediction: Prediction, batch: Batch, agents: Tensor,
                  else torch.ones_like(points))
         length, width = lengths[b, rows].to(points.dtype), widths[b, rows].to(points.dtype)
         sized = length.isfinite() & width.isfinite()
+        centre = batch.centre_positions is not None and bool(batch.centre_positions[b])
         moved, remaining = resolve_overlaps(points, sigma, sized, length.nan_to_num(), width.nan_to_num(),
-                                            front_bumper=front_bumper)
+                                            front_bumper=not centre)
         trajectories[b, rows, mode] = moved - offset
         left += remaining
     return Prediction(trajectories, prediction.probs, prediction.sigma, prediction.rho), left
