@@ -76,11 +76,15 @@ def _assert_rescorable(bench, name: str) -> None:
         assert payload["architecture"] == entry_named(name).arch
         if entry_named(name).derived_from is None:
             assert filecmp.cmp(checkpoint, bench / "runs" / name / "best.pt", shallow=False)
-        else:  # DED's weights with the calibration chosen on val, written into the checkpoint's config
+        else:  # the parent's weights with the calibration chosen on val (or the overlaps resolved) in its config
             parent, _ = load_model(bench / "checkpoints" / f"{entry_named(name).derived_from}.pt")
-            tuned = json.loads((bench / "results" / f"{name}.json").read_text())["calibration_tuning"]["best"]
-            assert model.config.calibration.logit_weight == tuned["logit_weight"]
-            assert model.config.calibration.temperature == tuned["temperature"]
+            if entry_named(name).resolve_overlaps:
+                assert model.config.joint.resolve_overlaps and not parent.config.joint.resolve_overlaps
+                assert model.config.calibration == parent.config.calibration
+            else:
+                tuned = json.loads((bench / "results" / f"{name}.json").read_text())["calibration_tuning"]["best"]
+                assert model.config.calibration.logit_weight == tuned["logit_weight"]
+                assert model.config.calibration.temperature == tuned["temperature"]
             for key, value in parent.state_dict().items():
                 assert (model.state_dict()[key] == value).all(), key
 
