@@ -9,9 +9,9 @@ their variances, each to its nearer side, along the road or across it, whichever
 the two Gaussians: the most probable pair of positions at that step that do not meet (the maximum
 of the two independent Gaussians over the four half-planes that part them). Keeping each lane's
 order instead (the pair's arrangement at 0.2 s deciding the way apart, so that a follower never
-ends through its leader) was tried and scored worse on val (docs/joint.md). Every meeting pair of every step is moved
-at once, and that is repeated until none meets or ``iterations`` is reached (a chain of followers
-settles in a few rounds). Steps are treated independently; agents without a length or width are
+ends through its leader) was tried and scored worse on val (docs/joint.md). Every meeting pair of
+every step is moved at once, up to ``iterations`` times until none of them meets; each of ``ROUNDS``
+rounds then looks again over every pair for meetings the moves made, the pairs met before kept in. Steps are treated independently; agents without a length or width are
 neither moved nor obstacles.
 """
 
@@ -60,7 +60,8 @@ def resolve_overlaps(points: Tensor, sigma: Tensor, valid: Tensor, length: Tenso
         var_first, var_second = variance[first], variance[second]  # (P, S, 2)
         var_y = var_first[..., 1] + var_second[..., 1]  # (P, S)
         var_x = var_first[..., 0] + var_second[..., 0]
-        share_y, share_x = var_first[..., 1] / var_y, var_first[..., 0] / var_x  # the first agent's share of a move
+        # the first agent's share of a move, per axis (P, S, 2); the second's is the rest
+        shares = torch.stack([var_first[..., 0] / var_x, var_first[..., 1] / var_y], dim=-1)
         for _ in range(iterations):
             a, b = points[first], points[second]  # (P, S, 2)
             dy = (a[..., 1] - behind[first, None]) - (b[..., 1] - behind[second, None])  # first's centre ahead, m
@@ -76,7 +77,6 @@ def resolve_overlaps(points: Tensor, sigma: Tensor, valid: Tensor, length: Tenso
             move = torch.zeros_like(a)  # the first agent's move; the second's is the rest of the gap, opposite
             move[..., 1] = torch.where(meeting & by_along, sign_y * gap_y, 0.0)
             move[..., 0] = torch.where(meeting & ~by_along, sign_x * gap_x, 0.0)
-            shares = torch.stack([share_x, share_y], dim=-1)
             points.index_add_(0, first, move * shares)
             points.index_add_(0, second, -move * (1 - shares))
     first, _ = _meeting_pairs(points, valid, half, behind, width, count_steps=True)
