@@ -3,6 +3,8 @@
 Usage:
   python benchmarks/e2e_latency.py [--agents 50 100 150 300] [--repeats 20] [--samplers stored 8,3]
       [--presets ded ded-ahead] [--checkpoints CKPT ...] [--out benchmarks/out/e2e-latency.json] [--quick]
+  python benchmarks/e2e_latency.py --pair FIRST SECOND [--agents 150] [--repeats 60]
+      [--out benchmarks/out/e2e-latency-paired.json]
 
 The scenes: for each N, a synthetic recording of N vehicles that are all on the road for the whole
 recording (``crowded_recording``: 5 lanes 3.7 m apart, about 30 m between vehicles of a lane, speeds
@@ -34,6 +36,15 @@ sampler (both shipped models measured side by side, at one load: ``ded standing`
 - ``model_only``: ``measure_latency``'s forward pass on a prebuilt batch (the first scene of the same
   recording; no scene building, no conversion), the figure of ``benchmarks/ded_cost.py``.
 
+With ``--pair FIRST SECOND`` (each a registry name at its CPU preset with fresh weights, or a checkpoint
+path; a checkpoint path ending in ``@resolved`` is loaded with ``resolve_overlaps=True``), only the two
+are measured, interleaved: scene by scene, each scene's ``predict`` work (as above, batch size 1) is
+timed for both, in the order FIRST, SECOND on even scenes and SECOND, FIRST on odd ones, and then the
+same for ``model_only`` on the prebuilt scene, so that a change of the machine's load falls on both
+alike. Reported per path: each one's median and p90, the median over scenes of SECOND's time divided
+by FIRST's on the same scene, with a 95 % interval from 2,000 bootstrap resamples of the scenes, and
+the ratio of the two medians (the cost goal of issue 33 is read off this, one run).
+
 Each figure: median and p90 over ``--repeats`` scenes, batches (a quarter as many, at least 3) or
 frames, in ms. The machine's load average (``os.getloadavg``) is recorded at the start and end and
 before each N: the figures are only as quiet as the machine.
@@ -42,6 +53,7 @@ before each N: the figures are only as quiet as the machine.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import os
 import tempfile
 import time
@@ -58,6 +70,7 @@ from ded.data.scenes import SceneDataset, collate_scenes, scene_loader
 from ded.deploy.streaming import Predictor, replay_recording
 from ded.evaluation.complexity import measure_latency
 from ded.evaluation.export import PredictionWriter
+from ded.evaluation.flops import seeded_inference
 from ded.io import write_result_json
 from ded.models.base import TrajectoryModel
 from ded.models.checkpoint import load_model
@@ -230,6 +243,100 @@ def measure_agents(models: dict[str, TrajectoryModel], agents: int, warmup: int,
     return rows
 
 
+# ----------------------------------------------------------------------------- two models interleaved
+RESOLVED_SUFFIX = "@resolved"
+BOOTSTRAP = 2000
+
+
+def pair_model(spec: str) -> tuple[str, TrajectoryModel]:
+    """A ``--pair`` item: a registry name (its CPU preset, fresh weights) or a checkpoint path, which with
+    ``@resolved`` is loaded with its scene's overlaps resolved; returns a label and the model."""
+    resolved = spec.endswith(RESOLVED_SUFFIX)
+    path = Path(spec[: -len(RESOLVED_SUFFIX)] if resolved else spec)
+    if path.suffix == ".pt":
+        model, _ = load_model(path, resolve_overlaps=True if resolved else None)
+        return f"{path.name}" + (" (overlaps resolved)" if resolved else ""), model.eval()
+    if resolved:
+        raise SystemExit(f"--pair {spec}: {RESOLVED_SUFFIX} needs a checkpoint path (.pt)")
+    return f"{spec} preset, fresh weights", preset_model(spec)
+
+
+def ratio_figures(first_ms: list[float], second_ms: list[float], seed: int = SEED) -> dict:
+    """SECOND's time over FIRST's on the same scenes: the median ratio with its bootstrap 95 % interval
+    over the scenes, and the ratio of the two medians."""
+    first, second = np.asarray(first_ms), np.asarray(second_ms)
+    ratios = second / first
+    rng = np.random.default_rng(seed)
+    draws = np.median(ratios[rng.integers(0, len(ratios), size=(BOOTSTRAP, len(ratios)))], axis=1)
+    low, high = np.quantile(draws, [0.025, 0.975])
+    return {"median_ratio": round(float(np.median(ratios)), 3), "ci95": [round(float(low), 3), round(float(high), 3)],
+            "ratio_of_medians": round(float(np.median(second) / np.median(first)), 3), "n": int(len(ratios))}
+
+
+def time_pair(first: TrajectoryModel, second: TrajectoryModel, cache: TrajectoryCache, scene, work: Path,
+              warmup: int, repeats: int) -> dict:
+    """The ``predict`` and ``model_only`` paths of both models interleaved scene by scene (module docstring)."""
+    dataset = SceneDataset(cache, partition="all", stride=1, require_future=False)
+    models = (first, second)
+    predict: tuple[list[float], list[float]] = ([], [])
+    model_only: tuple[list[float], list[float]] = ([], [])
+    for index, batch in enumerate(scene_loader(dataset, batch_size=1)):
+        if index >= warmup + repeats:
+            break
+        full_history = batch.agent_valid & batch.history_valid.all(dim=-1)
+        for which in ((0, 1) if index % 2 == 0 else (1, 0)):
+            writer = PredictionWriter(work / f"paired-{which}.parquet", cache.recording_names)
+            began = time.perf_counter()
+            prediction = models[which].predict(batch, full_history, noise_seed=SEED)
+            writer.write(batch, prediction, full_history)
+            elapsed = 1000.0 * (time.perf_counter() - began)
+            writer.close()
+            began = time.perf_counter()
+            models[which](scene)
+            alone = 1000.0 * (time.perf_counter() - began)
+            if index >= warmup:
+                predict[which].append(elapsed)
+                model_only[which].append(alone)
+    return {path: {"first": summary(times[0]), "second": summary(times[1]), "second_over_first": ratio_figures(*times)}
+            for path, times in (("predict", predict), ("model_only", model_only))}
+
+
+def run_pair(specs: tuple[str, str], agents: list[int], repeats: int, warmup: int) -> dict:
+    """``--pair``: the two models interleaved at each ``agents`` count; a JSON-ready result."""
+    torch.set_num_threads(1)
+    load_start = os.getloadavg()
+    began = time.perf_counter()
+    (first_label, first), (second_label, second) = (pair_model(spec) for spec in specs)
+    rows = []
+    with tempfile.TemporaryDirectory(prefix="ded-e2e-pair-") as work:
+        for n in agents:
+            path = Path(work) / f"crowded-{n}.txt"
+            crowded_recording(path, n, HISTORY_FRAMES + 1 + warmup + repeats + 1, seed=SEED)
+            cache, _ = build_cache(path, Path(work) / f"cache-{n}")
+            scene = collate_scenes([SceneDataset(cache, "all", stride=1, require_future=False)[0]])
+            with contextlib.ExitStack() as stack:  # both in eval and inference mode, the RNG restored after
+                for model in (first, second):
+                    stack.enter_context(seeded_inference(model, SEED))
+                figures = time_pair(first, second, cache, scene, Path(work), warmup, repeats)
+            rows.append({"agents": n, "agents_per_scene": int(scene.agent_valid.sum()),
+                         "load_average_before": [round(v, 2) for v in os.getloadavg()], "paths_ms": figures})
+            for key in ("predict", "model_only"):
+                f = figures[key]
+                r = f["second_over_first"]
+                print(f"{n} agents, {key}: {first_label} {f['first']['median_ms']:.1f} ms, {second_label} "
+                      f"{f['second']['median_ms']:.1f} ms; second / first {r['median_ratio']:.2f} "
+                      f"[{r['ci95'][0]:.2f}, {r['ci95'][1]:.2f}] (ratio of medians {r['ratio_of_medians']:.2f})", flush=True)
+    return {"pair": {"first": first_label, "second": second_label, "specs": list(specs)},
+            "threads": torch.get_num_threads(), "torch": torch.__version__, "repeats": repeats, "warmup": warmup,
+            "cpu_count": os.cpu_count(), "load_average_start": [round(v, 2) for v in load_start],
+            "load_average_end": [round(v, 2) for v in os.getloadavg()], "seconds": round(time.perf_counter() - began, 1),
+            "order": "scene by scene: first then second on even scenes, second then first on odd ones",
+            "paths": {"predict": "ded predict's work per scene at batch size 1 (model.predict with keyed noise and "
+                                 "PredictionWriter.write's export rows; the loader's scene shared by both)",
+                      "model_only": "model(batch) on the prebuilt first scene, right after each predict"},
+            "rows": rows, **provenance()}
+
+
 # ----------------------------------------------------------------------------- the report
 def format_row(row: dict) -> str:
     """One markdown table row: median (p90) ms of each path."""
@@ -320,7 +427,11 @@ def main(argv: list[str] | None = None) -> dict:
                         help="also these registry entries at their CPU presets, fresh weights (e.g. ded ded-ahead)")
     parser.add_argument("--checkpoints", type=Path, nargs="+", default=[], metavar="CKPT",
                         help="also these checkpoints, each at its stored sampler (e.g. both shipped models)")
-    parser.add_argument("--out", type=Path, default=Path("benchmarks/out/e2e-latency.json"))
+    parser.add_argument("--pair", nargs=2, metavar=("FIRST", "SECOND"), default=None,
+                        help="only these two, interleaved scene by scene (a registry name, fresh weights, or a "
+                             "checkpoint path, with @resolved for its overlaps resolved); SECOND's time over FIRST's")
+    parser.add_argument("--out", type=Path, default=None,
+                        help="the JSON (default benchmarks/out/e2e-latency.json, with --pair e2e-latency-paired.json)")
     parser.add_argument("--quick", action="store_true", help="the short form for tests: 20 agents, 3 repeats, "
                         "1 warm-up, the stored sampler")
     args = parser.parse_args(argv)
@@ -328,6 +439,15 @@ def main(argv: list[str] | None = None) -> dict:
         args.agents, args.repeats, args.warmup, args.samplers = [20], 3, 1, [Sampler()]
     if min(args.agents) < 1 or args.repeats < 1 or args.warmup < 0:
         parser.error("--agents and --repeats must be positive, --warmup not negative")
+    if args.pair:
+        out = args.out or Path("benchmarks/out/e2e-latency-paired.json")
+        result = run_pair(tuple(args.pair), args.agents, args.repeats, args.warmup)
+        write_result_json(result, out)
+        print(f"load average (1, 5, 15 min) at the start {result['load_average_start']}, at the end "
+              f"{result['load_average_end']}; torch {result['torch']}, 1 thread, commit "
+              f"{result['git_commit'][:12]} -> {out}")
+        return result
+    args.out = args.out or Path("benchmarks/out/e2e-latency.json")
     result = run(args.agents, args.repeats, args.warmup, args.samplers, tuple(args.presets), tuple(args.checkpoints))
     write_result_json(result, args.out)
     print(f"load average (1, 5, 15 min) at the start {result['load_average_start']}, at the end "

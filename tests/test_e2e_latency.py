@@ -9,6 +9,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from ded.data.readers import read_ngsim
 from ded.models.shipped import shipped_card
@@ -64,3 +65,28 @@ def test_e2e_latency_compares_presets(tmp_path):
     assert result["rows"][0]["sampler_settings"] == result["rows"][1]["sampler_settings"]  # the same sampler
     for row in result["rows"]:
         assert row["agents_per_scene"] == 12 and 0 < row["paths_ms"]["predict"]["median_ms"]
+
+
+def test_e2e_latency_pairs_two_models_scene_by_scene(tmp_path):
+    """``--pair``: two models interleaved on the same scenes, SECOND's time over FIRST's with an interval;
+    a checkpoint with ``@resolved`` is loaded with its overlaps resolved."""
+    from ded.config import to_dict
+    from ded.models.checkpoint import save_checkpoint
+
+    module = _load()
+    checkpoint, model = tmp_path / "ded-ahead.pt", module.preset_model("ded-ahead")
+    save_checkpoint(checkpoint, "ded-ahead", model, {"model": to_dict(model.config), "train": {}})
+    out = tmp_path / "pair.json"
+    module.main(["--pair", "ded-ahead", f"{checkpoint}@resolved", "--agents", "12", "--repeats", "4", "--warmup", "1",
+                 "--out", str(out)])
+    result = json.loads(out.read_text())
+    assert result["pair"]["first"].startswith("ded-ahead preset") and "overlaps resolved" in result["pair"]["second"]
+    (row,) = result["rows"]
+    assert row["agents_per_scene"] == 12 and set(row["paths_ms"]) == {"predict", "model_only"}
+    for timing in row["paths_ms"].values():
+        ratio = timing["second_over_first"]
+        assert ratio["n"] == 4 and ratio["ci95"][0] <= ratio["median_ratio"] <= ratio["ci95"][1]
+        assert 0 < timing["first"]["median_ms"] and 0 < timing["second"]["median_ms"]
+    assert module.ratio_figures([1.0, 2.0, 4.0], [2.0, 4.0, 8.0])["median_ratio"] == 2.0
+    with pytest.raises(SystemExit, match="@resolved needs a checkpoint"):
+        module.pair_model("ded-ahead@resolved")

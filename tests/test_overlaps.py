@@ -17,7 +17,7 @@ from ded.evaluation.scene import overlapping
 from ded.models.base import Prediction
 from ded.models.checkpoint import load_model, save_checkpoint
 from ded.models.ded.model import DED
-from ded.models.overlaps import MARGIN_M, resolve_overlaps, resolve_scene_overlaps
+from ded.models.overlaps import MARGIN_M, overlap_depth, resolve_overlaps, resolve_scene_overlaps
 from ded.models.registry import architecture, tiny_config
 
 S = 25
@@ -194,3 +194,64 @@ def test_the_bench_scores_a_model_with_its_overlaps_resolved_from_the_same_weigh
     assert "DED + road ahead (overlaps resolved)" in (tmp_path / "r.md").read_text()
     capsys.readouterr()
     assert main(argv) == 0 and "training" not in capsys.readouterr().out  # both kept
+
+
+# ----------------------------------------------------------------- the training penalty (joint.overlap_weight)
+def test_overlap_depth_is_the_shorter_way_apart_and_zero_where_boxes_do_not_meet():
+    length, width = torch.tensor([[4.0, 5.0]]), torch.tensor([[2.0, 1.8]])
+    front = length / 2  # NGSIM: the box's centre half a length behind the position
+    leader, follower = _paths((0.0, 10.0, 0.0)), _paths((0.3, 8.0, 0.0))  # fronts 2 m apart, 0.3 m across
+    depth = overlap_depth(follower[None].float()[0][None], leader.float()[None], length, width, front)[0]
+    # along: reach 4.5 m - |(8 - 2.5) - (10 - 2)| = 2.0; across: 1.9 - 0.3 = 1.6: the shorter, 1.6 m
+    assert torch.allclose(depth, torch.full((S,), 1.6))
+    apart = overlap_depth(_paths((0.0, 0.0, 0.0)).float()[None], leader.float()[None], length, width, front)[0]
+    assert (apart == 0).all()  # 10 m apart along the road: no overlap
+    beside = overlap_depth(_paths((2.0, 8.0, 0.0)).float()[None], leader.float()[None], length, width, front)[0]
+    assert (beside == 0).all()  # 2.0 m across, boxes 1.9 m wide together: no overlap
+    centred = overlap_depth(follower.float()[None], leader.float()[None], length, width, torch.zeros(1, 2))[0]
+    assert torch.allclose(centred, torch.full((S,), 1.6))  # along 4.5 - 2 = 2.5; across still the shorter
+
+
+def test_the_training_penalty_is_zero_where_no_futures_meet_and_pushes_meeting_ones_apart(tiny_cache):
+    """The penalty on the decoded scene futures: 0 where no two neighbours' footprints meet, positive where
+    two are made to meet, and its gradient moves them apart."""
+    model = DED(replace(tiny_config("ded-joint"), joint=replace(tiny_config("ded-joint").joint,
+                                                                overlap_weight=1.0)))
+    batch = collate_scenes([SceneDataset(tiny_cache, "all", stride=25)[i] for i in range(2)])
+    inputs = model.encode(batch, batch.agent_valid, scene_wide=True)
+    position = batch.position[inputs.grid]
+    a = 0
+    b = int(inputs.neighbours.index[a][inputs.neighbours.valid[a]][0])
+    # every agent on a road of its own (10 m apart across, in the scene's frame): nothing meets
+    t = torch.arange(1, S + 1).float() * 0.2
+    lanes = 10.0 * torch.arange(position.shape[0]).float()
+    truth = torch.stack([lanes[:, None].expand(-1, S), 30.0 * t.expand(position.shape[0], -1)], dim=-1) - position[:, None]
+    assert float(model.overlap_loss(batch, inputs, truth)) == 0.0
+    # one agent's future drawn onto its nearest neighbour's (in the scene's frame): they meet at every step
+    a = 0
+    b = int(inputs.neighbours.index[a][inputs.neighbours.valid[a]][0])
+    position = batch.position[inputs.grid]
+    moved = truth.clone()
+    moved[a] = truth[b] + position[b] - position[a] + torch.tensor([0.1, 0.5])
+    moved.requires_grad_(True)
+    penalty = model.overlap_loss(batch, inputs, moved)
+    assert float(penalty) > 0
+    penalty.backward()
+    step = 10
+    apart = (moved[a, step] + position[a]) - (moved[b, step] + position[b])  # (x, y) a from b, m
+    # descending the gradient moves each agent away from the other (a: 0.1 m left, 0.5 m ahead of b)
+    assert float((-moved.grad[a, step] * apart).sum()) > 0
+    assert float((-moved.grad[b, step] * apart).sum()) < 0
+
+
+def test_the_training_penalty_enters_the_loss_and_needs_the_joint_stage(tiny_cache):
+    model = DED(replace(tiny_config("ded-joint"), joint=replace(tiny_config("ded-joint").joint,
+                                                                overlap_weight=2.0))).train()
+    batch = collate_scenes([SceneDataset(tiny_cache, "all", stride=25)[i] for i in range(2)])
+    terms = model.loss(batch, "all")
+    assert "overlap" in terms.parts and torch.isfinite(terms.parts["overlap"]) and float(terms.parts["overlap"]) >= 0
+    assert "overlap" not in DED(tiny_config("ded-joint")).train().loss(batch, "all").parts
+    with pytest.raises(ValueError, match="joint.rounds >= 1"):
+        replace(tiny_config("ded-ahead").joint, overlap_weight=1.0)
+    with pytest.raises(ValueError, match="overlap_weight must be >= 0"):
+        replace(tiny_config("ded-joint").joint, overlap_weight=-1.0)

@@ -74,10 +74,22 @@ RESOLVED = (
           "ded-joint-cpu", ("model.base=gbt", "train.mirror_lateral=false"), derived_from="ded-joint-gbt-tuned",
           resolve_overlaps=True),
 )
+# `ded-joint-gbt` trained with the penalty on its decoded scene futures' footprints meeting
+# (``joint.overlap_weight``, 50: chosen on val, docs/joint.md "Overlaps in training"), with its calibration
+# tuned on val, and that with the overlaps left resolved at inference
+APART = ("model.base=gbt", "train.mirror_lateral=false", "model.joint.overlap_weight=50")
+TRAINED_APART = (
+    Entry("ded-joint-gbt-apart", "DED + road ahead, joint, on GBT, trained apart (ours)", "I", "ded-joint",
+          "ded-joint-cpu", APART),
+    Entry("ded-joint-gbt-apart-tuned", "DED + road ahead, joint, on GBT, trained apart (calibration tuned on val)",
+          "I", "ded-joint", "ded-joint-cpu", APART, derived_from="ded-joint-gbt-apart"),
+    Entry("ded-joint-gbt-apart-resolved", "DED + road ahead, joint, on GBT, trained apart (tuned, overlaps resolved)",
+          "I", "ded-joint", "ded-joint-cpu", APART, derived_from="ded-joint-gbt-apart-tuned", resolve_overlaps=True),
+)
 ENTRIES: tuple[Entry, ...] = tuple(
     Entry(a.name, a.label, "I", a.name if a.trained else None, a.preset, paper=PAPER_RMSE.get(a.name))
     for a in ARCHITECTURES.values()
-) + (TUNED,) + ON_BASES + RESOLVED + ABLATIONS
+) + (TUNED,) + ON_BASES + RESOLVED + TRAINED_APART + ABLATIONS
 ENTRY_NAMES = tuple(entry.name for entry in ENTRIES)
 # table II: the paper's relative FLOPs and parameters (DED = 1)
 PAPER_COMPLEXITY = {"ded": (1.0, 1.0), "pecnet": (1.07, 6.12), "mid": (5.61, 2.94)}

@@ -21,7 +21,8 @@ from ded.training.plan import RunPlan, plan_run
 BENCH_VERSION = 2  # 2: step budgets, targets-only validation, DED's step regime (no row of version 1 is reused)
 # settings added to a model config after rows were keyed without them: at this value (the behaviour before
 # they existed) they are left out of the key, so that those rows stay finished
-KEYED_ONLY_OFF_DEFAULT = {("model", "base"): "none", ("model", "joint", "resolve_overlaps"): False}
+KEYED_ONLY_OFF_DEFAULT = {("model", "base"): "none", ("model", "joint", "resolve_overlaps"): False,
+                          ("model", "joint", "overlap_weight"): 0.0}
 
 
 @dataclass(frozen=True)

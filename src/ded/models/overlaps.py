@@ -108,6 +108,22 @@ def _meeting_pairs(points: Tensor, valid: Tensor, half: Tensor, behind: Tensor, 
     return first[rows], second[rows]
 
 
+def overlap_depth(first: Tensor, second: Tensor, length: Tensor, width: Tensor, behind: Tensor) -> Tensor:
+    """How far each of P pairs of footprints overlaps at each step (P, S), m: the shorter of the two ways
+    apart, along the road or across it (0 where the boxes do not meet); differentiable in the points.
+
+    first, second (P, S, 2) the two agents' points (x across, y along the road, one frame, m); length,
+    width, behind (P, 2) the two agents' lengths, widths and how far each box's centre is behind its
+    position (half the length for NGSIM's front bumper, 0 for a centre), m. The footprint rule is
+    ``resolve_overlaps``'.
+    """
+    dy = (first[..., 1] - behind[:, :1]) - (second[..., 1] - behind[:, 1:])
+    dx = first[..., 0] - second[..., 0]
+    along = (length.sum(dim=1, keepdim=True) / 2) - dy.abs()
+    across = (width.sum(dim=1, keepdim=True) / 2) - dx.abs()
+    return torch.minimum(along, across).clamp_min(0.0)
+
+
 def resolve_scene_overlaps(prediction: Prediction, batch: Batch, agents: Tensor) -> tuple[Prediction, int]:
     """``prediction`` (B, N, ...) with the most likely modes of ``agents`` (B, N) bool resolved per scene
     (``resolve_overlaps``; the other modes, the spreads and the probabilities unchanged; each scene's
@@ -134,4 +150,4 @@ def resolve_scene_overlaps(prediction: Prediction, batch: Batch, agents: Tensor)
     return Prediction(trajectories, prediction.probs, prediction.sigma, prediction.rho), left
 
 
-__all__ = ["ITERATIONS", "MARGIN_M", "resolve_overlaps", "resolve_scene_overlaps"]
+__all__ = ["ITERATIONS", "MARGIN_M", "overlap_depth", "resolve_overlaps", "resolve_scene_overlaps"]

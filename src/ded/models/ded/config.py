@@ -122,8 +122,17 @@ class JointConfig:
     # at inference, the scene's most likely futures pushed apart where their footprints meet
     # (ded.models.overlaps; NGSIM's front-bumper positions); changes no weights
     resolve_overlaps: bool = False
+    # in training, the weight of a penalty on the decoded futures' footprints meeting their neighbours'
+    # (``ded.models.overlaps.overlap_depth``: how far each meeting pair would have to move apart, m, per
+    # agent and step); 0: none. Needs the joint stage (every agent of the scene decoded)
+    overlap_weight: float = 0.0
 
     def __post_init__(self) -> None:
+        if self.overlap_weight < 0:
+            raise ValueError(f"joint.overlap_weight must be >= 0, got {self.overlap_weight}")
+        if self.overlap_weight > 0 and self.rounds == 0:
+            raise ValueError("joint.overlap_weight needs joint.rounds >= 1: the penalty is on the scene's decoded "
+                             "futures, which only the joint stage decodes for every agent of the scene")
         if self.rounds < 0:
             raise ValueError(f"joint.rounds must be >= 0, got {self.rounds}")
         if self.d_model % self.heads:

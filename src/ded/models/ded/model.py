@@ -34,7 +34,7 @@ from ded.models.features import last_step_velocity, scaled_features
 from ded.models.gaussian import bivariate_normal_log_prob
 from ded.models.guidance import GuidanceExtractor
 from ded.models.noise import KeyedNoise, batch_keys
-from ded.models.overlaps import resolve_scene_overlaps
+from ded.models.overlaps import overlap_depth, resolve_scene_overlaps
 from ded.models.standardiser import ResidualStandardiser
 
 
@@ -319,15 +319,41 @@ class DED(EndpointConditioning, TrajectoryModel):
             own_share = zero + own.float().mean()
         one = inputs.features.new_ones(inputs.features.shape[0], 1)  # the single condition's probability
         mu, sigma, rho = self.decode(inputs, None if condition is None else condition[:, None], one)
+        loss_overlap = (self.overlap_loss(batch, inputs, mu[:, 0]) if cfg.joint.overlap_weight > 0 else zero)
         mu, sigma, rho = inputs.chosen(mu)[:, 0], inputs.chosen(sigma)[:, 0], inputs.chosen(rho)[:, 0]
         if self.final_regime():
             loss_tp = -bivariate_normal_log_prob(mu, sigma, rho, future).mean()
         else:
             loss_tp = F.mse_loss(mu, future)
-        total = regime.weight_ed * loss_ed + regime.weight_ep * loss_ep + regime.weight_tp * loss_tp
+        total = (regime.weight_ed * loss_ed + regime.weight_ep * loss_ep + regime.weight_tp * loss_tp
+                 + cfg.joint.overlap_weight * loss_overlap)
         parts = {"ed": loss_ed.detach(), "ep": loss_ep.detach(), "tp": loss_tp.detach(), "own_endpoints": own_share,
+                 **({"overlap": loss_overlap.detach()} if cfg.joint.overlap_weight > 0 else {}),
                  "noise_x": self.endpoint_noise[0].detach().clone(), "noise_y": self.endpoint_noise[1].detach().clone()}
         return LossTerms(total, parts, int(mask.sum()))
+
+    def overlap_loss(self, batch: Batch, inputs: AgentInputs, mu: Tensor) -> Tensor:
+        """The penalty on the scene's decoded futures ``mu`` (A, 25, 2) m, one per row of ``inputs`` (every
+        agent of the scenes: ``ded-joint``), where their footprints meet a neighbour's (``joint.overlap_weight``):
+        the overlap depth (``overlap_depth``, m) summed over every neighbour pair and step, per agent and step.
+        The recorded futures never overlap, so the penalty is 0 on the truth; agents without a length or
+        width take no part; the pairs are the joint stage's neighbours (the window, the nearest few)."""
+        neighbours = inputs.neighbours
+        if neighbours is None or inputs.grid is None:
+            raise ValueError("the overlap penalty needs every agent of the scene decoded, with its neighbours")
+        length, width = batch.lengths()[inputs.grid], batch.widths()[inputs.grid]  # (A,) NaN unknown
+        centre = (torch.zeros(batch.agent_valid.shape[0], dtype=torch.bool, device=mu.device)
+                  if batch.centre_positions is None else batch.centre_positions.to(mu.device))[neighbours.scene]
+        behind = torch.where(centre, 0.0, length / 2)
+        points = mu + batch.position[inputs.grid].to(mu.dtype)[:, None]  # each agent's frame -> the scene's
+        rows = torch.arange(mu.shape[0], device=mu.device)[:, None].expand_as(neighbours.index)
+        first, second = rows[neighbours.valid], neighbours.index[neighbours.valid]  # (P,) each pair twice
+        sized = length.isfinite() & width.isfinite()
+        keep = sized[first] & sized[second]
+        first, second = first[keep], second[keep]
+        pair = lambda x: torch.stack([x[first], x[second]], dim=1).to(mu.dtype)  # noqa: E731
+        depth = overlap_depth(points[first], points[second], pair(length), pair(width), pair(behind))
+        return depth.sum() / (2 * mu.shape[0] * mu.shape[1])
 
     def describe(self) -> dict:
         """What is printed beside a result: variant, K, sampler, endpoint statistics (and the joint stages
