@@ -38,10 +38,11 @@ sampler (both shipped models measured side by side, at one load: ``ded standing`
 
 With ``--pair FIRST SECOND`` (each a registry name at its CPU preset with fresh weights, or a checkpoint
 path; a checkpoint path ending in ``@resolved`` is loaded with ``resolve_overlaps=True``), only the two
-are measured, interleaved: scene by scene, each scene's ``predict`` work (as above, batch size 1) is
-timed for both, in the order FIRST, SECOND on even scenes and SECOND, FIRST on odd ones, and then the
-same for ``model_only`` on the prebuilt scene, so that a change of the machine's load falls on both
-alike. Reported per path: each one's median and p90, the median over scenes of SECOND's time divided
+are measured, interleaved: scene by scene, each scene's ``predict`` work (as above, batch size 1; the
+scene is built once by the loader and its time counted for both, as each would build it) is timed for
+both, in the order FIRST, SECOND on even scenes and SECOND, FIRST on odd ones, each model's
+``model_only`` pass on the prebuilt scene right after its own predict, so that a change of the
+machine's load falls on both alike. ``--agents`` defaults to 150 here. Reported per path: each one's median and p90, the median over scenes of SECOND's time divided
 by FIRST's on the same scene, with a 95 % interval from 2,000 bootstrap resamples of the scenes, and
 the ratio of the two medians (the cost goal of issue 33 is read off this, one run).
 
@@ -280,16 +281,18 @@ def time_pair(first: TrajectoryModel, second: TrajectoryModel, cache: Trajectory
     models = (first, second)
     predict: tuple[list[float], list[float]] = ([], [])
     model_only: tuple[list[float], list[float]] = ([], [])
-    for index, batch in enumerate(scene_loader(dataset, batch_size=1)):
-        if index >= warmup + repeats:
-            break
+    batches = iter(scene_loader(dataset, batch_size=1))
+    for index in range(warmup + repeats):
+        began = time.perf_counter()
+        batch = next(batches)  # the scene, built once: its time goes to both, as each would build it
+        built = 1000.0 * (time.perf_counter() - began)
         full_history = batch.agent_valid & batch.history_valid.all(dim=-1)
         for which in ((0, 1) if index % 2 == 0 else (1, 0)):
             writer = PredictionWriter(work / f"paired-{which}.parquet", cache.recording_names)
             began = time.perf_counter()
             prediction = models[which].predict(batch, full_history, noise_seed=SEED)
             writer.write(batch, prediction, full_history)
-            elapsed = 1000.0 * (time.perf_counter() - began)
+            elapsed = built + 1000.0 * (time.perf_counter() - began)
             writer.close()
             began = time.perf_counter()
             models[which](scene)
@@ -331,9 +334,10 @@ def run_pair(specs: tuple[str, str], agents: list[int], repeats: int, warmup: in
             "cpu_count": os.cpu_count(), "load_average_start": [round(v, 2) for v in load_start],
             "load_average_end": [round(v, 2) for v in os.getloadavg()], "seconds": round(time.perf_counter() - began, 1),
             "order": "scene by scene: first then second on even scenes, second then first on odd ones",
-            "paths": {"predict": "ded predict's work per scene at batch size 1 (model.predict with keyed noise and "
-                                 "PredictionWriter.write's export rows; the loader's scene shared by both)",
-                      "model_only": "model(batch) on the prebuilt first scene, right after each predict"},
+            "paths": {"predict": "ded predict's work per scene at batch size 1: the loader's scene (built once, its "
+                                 "time counted for both), model.predict with keyed noise, PredictionWriter.write's "
+                                 "export rows",
+                      "model_only": "model(batch) on the prebuilt first scene, right after the model's own predict"},
             "rows": rows, **provenance()}
 
 
@@ -418,7 +422,7 @@ def run(agents: list[int], repeats: int, warmup: int, samplers: list[Sampler | N
 
 def main(argv: list[str] | None = None) -> dict:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--agents", type=int, nargs="+", default=[50, 100, 150, 300])
+    parser.add_argument("--agents", type=int, nargs="+", default=None, help="default 50 100 150 300; with --pair 150")
     parser.add_argument("--repeats", type=int, default=20, help="scenes / frames timed per path (default 20)")
     parser.add_argument("--warmup", type=int, default=3, help="scenes / frames run first, untimed (default 3)")
     parser.add_argument("--samplers", type=sampler_argument, nargs="+", default=[Sampler(), Sampler(8, 3)],
@@ -435,6 +439,7 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--quick", action="store_true", help="the short form for tests: 20 agents, 3 repeats, "
                         "1 warm-up, the stored sampler")
     args = parser.parse_args(argv)
+    args.agents = args.agents or ([150] if args.pair else [50, 100, 150, 300])
     if args.quick:
         args.agents, args.repeats, args.warmup, args.samplers = [20], 3, 1, [Sampler()]
     if min(args.agents) < 1 or args.repeats < 1 or args.warmup < 0:

@@ -10,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import torch
 
 from ded.data.readers import read_ngsim
 from ded.models.shipped import shipped_card
@@ -87,6 +88,36 @@ def test_e2e_latency_pairs_two_models_scene_by_scene(tmp_path):
         ratio = timing["second_over_first"]
         assert ratio["n"] == 4 and ratio["ci95"][0] <= ratio["median_ratio"] <= ratio["ci95"][1]
         assert 0 < timing["first"]["median_ms"] and 0 < timing["second"]["median_ms"]
-    assert module.ratio_figures([1.0, 2.0, 4.0], [2.0, 4.0, 8.0])["median_ratio"] == 2.0
+    figures = module.ratio_figures([1.0, 2.0, 3.0], [3.0, 2.0, 9.0])  # ratios 3, 1, 3; medians 2 and 3
+    assert figures["median_ratio"] == 3.0 and figures["ratio_of_medians"] == 1.5
+    label, loaded = module.pair_model(f"{checkpoint}@resolved")
+    assert loaded.config.joint.resolve_overlaps and not module.pair_model(str(checkpoint))[1].config.joint.resolve_overlaps
     with pytest.raises(SystemExit, match="@resolved needs a checkpoint"):
         module.pair_model("ded-ahead@resolved")
+
+
+def test_the_pair_is_timed_in_alternating_order_on_the_same_scenes(tmp_path, monkeypatch):
+    """Each scene is predicted by both models, FIRST then SECOND on even scenes, the other way on odd ones."""
+    module = _load()
+    calls = []
+
+    class Recording(torch.nn.Module):
+        def __init__(self, name, model):
+            super().__init__()
+            self.name, self.model = name, model
+
+        def predict(self, batch, select, noise_seed=None):
+            calls.append((self.name, int(batch.time_key[0])))
+            return self.model.predict(batch, select, noise_seed=noise_seed)
+
+        def forward(self, batch):
+            return self.model(batch)
+
+    base = module.preset_model("ded-ahead")
+    path = tmp_path / "crowded.txt"
+    module.crowded_recording(path, 6, 40)
+    cache, _ = module.build_cache(path, tmp_path / "cache")
+    scene = module.collate_scenes([module.SceneDataset(cache, "all", stride=1, require_future=False)[0]])
+    module.time_pair(Recording("a", base), Recording("b", base), cache, scene, tmp_path, warmup=1, repeats=3)
+    assert [name for name, _ in calls] == ["a", "b", "b", "a", "a", "b", "b", "a"]
+    assert [key for _, key in calls[0::2]] == [key for _, key in calls[1::2]]  # both on the same scene

@@ -199,17 +199,27 @@ def test_the_bench_scores_a_model_with_its_overlaps_resolved_from_the_same_weigh
 # ----------------------------------------------------------------- the training penalty (joint.overlap_weight)
 def test_overlap_depth_is_the_shorter_way_apart_and_zero_where_boxes_do_not_meet():
     length, width = torch.tensor([[4.0, 5.0]]), torch.tensor([[2.0, 1.8]])
-    front = length / 2  # NGSIM: the box's centre half a length behind the position
+    front = length / 2  # NGSIM: each box's centre half its own length behind the position
     leader, follower = _paths((0.0, 10.0, 0.0)), _paths((0.3, 8.0, 0.0))  # fronts 2 m apart, 0.3 m across
-    depth = overlap_depth(follower[None].float()[0][None], leader.float()[None], length, width, front)[0]
-    # along: reach 4.5 m - |(8 - 2.5) - (10 - 2)| = 2.0; across: 1.9 - 0.3 = 1.6: the shorter, 1.6 m
+    depth = overlap_depth(follower.float()[None], leader.float()[None], length, width, front)[0]
+    # centres 8 - 2 = 6 and 10 - 2.5 = 7.5: along 4.5 - 1.5 = 3.0; across 1.9 - 0.3 = 1.6: the shorter, 1.6 m
     assert torch.allclose(depth, torch.full((S,), 1.6))
     apart = overlap_depth(_paths((0.0, 0.0, 0.0)).float()[None], leader.float()[None], length, width, front)[0]
     assert (apart == 0).all()  # 10 m apart along the road: no overlap
     beside = overlap_depth(_paths((2.0, 8.0, 0.0)).float()[None], leader.float()[None], length, width, front)[0]
     assert (beside == 0).all()  # 2.0 m across, boxes 1.9 m wide together: no overlap
-    centred = overlap_depth(follower.float()[None], leader.float()[None], length, width, torch.zeros(1, 2))[0]
-    assert torch.allclose(centred, torch.full((S,), 1.6))  # along 4.5 - 2 = 2.5; across still the shorter
+
+
+def test_overlap_depth_draws_the_box_behind_a_front_bumper_and_around_a_centre():
+    """A 4 m car whose front is 8 m behind a 12 m truck's front, in the same lane (wide boxes, so that the
+    along way apart is the shorter): with front-bumper positions the box centres are 10 and 14, 4 m apart
+    against 8 m of reach, 4 m of overlap; with centre positions they are 8 m apart and just touch."""
+    length, width = torch.tensor([[4.0, 12.0]]), torch.tensor([[5.0, 5.0]])
+    car, truck = _paths((0.0, 12.0, 0.0)).float()[None], _paths((0.0, 20.0, 0.0)).float()[None]
+    bumper = overlap_depth(car, truck, length, width, length / 2)[0]
+    assert torch.allclose(bumper, torch.full((S,), 4.0))
+    assert torch.allclose(overlap_depth(truck, car, length.flip(1), width, (length / 2).flip(1))[0], bumper)
+    assert (overlap_depth(car, truck, length, width, torch.zeros(1, 2))[0] == 0).all()
 
 
 def test_the_training_penalty_is_zero_where_no_futures_meet_and_pushes_meeting_ones_apart(tiny_cache):
@@ -248,10 +258,35 @@ def test_the_training_penalty_enters_the_loss_and_needs_the_joint_stage(tiny_cac
     model = DED(replace(tiny_config("ded-joint"), joint=replace(tiny_config("ded-joint").joint,
                                                                 overlap_weight=2.0))).train()
     batch = collate_scenes([SceneDataset(tiny_cache, "all", stride=25)[i] for i in range(2)])
+    for layer in ("joint.rounds.0.out",):  # a joint stage that moves the paths
+        torch.nn.init.normal_(model.get_submodule(layer).weight, std=0.1)
+    # the same weights without the penalty (copied before a loss moves the endpoint noise's average)
+    plain = DED(tiny_config("ded-joint")).train()
+    plain.load_state_dict(model.state_dict())
+    torch.manual_seed(3)
     terms = model.loss(batch, "all")
-    assert "overlap" in terms.parts and torch.isfinite(terms.parts["overlap"]) and float(terms.parts["overlap"]) >= 0
-    assert "overlap" not in DED(tiny_config("ded-joint")).train().loss(batch, "all").parts
+    assert "overlap" in terms.parts and torch.isfinite(terms.parts["overlap"]) and float(terms.parts["overlap"]) > 0
+    # the total differs by exactly the weight times the penalty
+    torch.manual_seed(3)
+    without = plain.loss(batch, "all")
+    assert "overlap" not in without.parts
+    torch.testing.assert_close(terms.total - without.total, 2.0 * terms.parts["overlap"])
     with pytest.raises(ValueError, match="joint.rounds >= 1"):
         replace(tiny_config("ded-ahead").joint, overlap_weight=1.0)
     with pytest.raises(ValueError, match="overlap_weight must be >= 0"):
         replace(tiny_config("ded-joint").joint, overlap_weight=-1.0)
+
+
+def test_the_bench_row_trained_apart_is_keyed_apart_and_the_others_keep_their_keys(tiny_cache, tmp_path):
+    """``ded-joint-gbt-apart`` trains with the penalty (its own key); a row without it keeps the key it had
+    before ``joint.overlap_weight`` existed (``KEYED_ONLY_OFF_DEFAULT``)."""
+    from ded.bench.entries import BenchSettings, entry_named
+    from ded.bench.plans import Job, plan_job
+
+    settings = BenchSettings(data=tiny_cache.root, out=tmp_path / "out", name="x")
+    plain = plan_job(Job(entry_named("ded-joint-gbt"), 0, "ded-joint-gbt"), settings, "k")
+    apart = plan_job(Job(entry_named("ded-joint-gbt-apart"), 0, "ded-joint-gbt-apart"), settings, "k")
+    assert "overlap_weight" not in plain.inputs["config"]["model"]["joint"]
+    assert apart.inputs["config"]["model"]["joint"]["overlap_weight"] == 50 and apart.key != plain.key
+    assert apart.run.config.model.joint.overlap_weight == 50
+    assert entry_named("ded-joint-gbt-apart-resolved").derived_from == "ded-joint-gbt-apart-tuned"

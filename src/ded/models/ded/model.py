@@ -335,9 +335,11 @@ class DED(EndpointConditioning, TrajectoryModel):
     def overlap_loss(self, batch: Batch, inputs: AgentInputs, mu: Tensor) -> Tensor:
         """The penalty on the scene's decoded futures ``mu`` (A, 25, 2) m, one per row of ``inputs`` (every
         agent of the scenes: ``ded-joint``), where their footprints meet a neighbour's (``joint.overlap_weight``):
-        the overlap depth (``overlap_depth``, m) summed over every neighbour pair and step, per agent and step.
-        The recorded futures never overlap, so the penalty is 0 on the truth; agents without a length or
-        width take no part; the pairs are the joint stage's neighbours (the window, the nearest few)."""
+        the overlap depth (``overlap_depth``, m) summed over every listed neighbour and step, halved, per agent
+        and step: a pair that lists each other (a leader and its follower, as a rule) counts once in full, a
+        pair that only one of the two lists among its nearest counts half. The recorded futures all but never
+        overlap (0.00-0.01 % of agents), so the penalty asks next to nothing of the truth; agents without a
+        length or width take no part; the pairs are the joint stage's neighbours (the window, the nearest few)."""
         neighbours = inputs.neighbours
         if neighbours is None or inputs.grid is None:
             raise ValueError("the overlap penalty needs every agent of the scene decoded, with its neighbours")
@@ -347,7 +349,7 @@ class DED(EndpointConditioning, TrajectoryModel):
         behind = torch.where(centre, 0.0, length / 2)
         points = mu + batch.position[inputs.grid].to(mu.dtype)[:, None]  # each agent's frame -> the scene's
         rows = torch.arange(mu.shape[0], device=mu.device)[:, None].expand_as(neighbours.index)
-        first, second = rows[neighbours.valid], neighbours.index[neighbours.valid]  # (P,) each pair twice
+        first, second = rows[neighbours.valid], neighbours.index[neighbours.valid]  # (P,) i lists j
         sized = length.isfinite() & width.isfinite()
         keep = sized[first] & sized[second]
         first, second = first[keep], second[keep]
