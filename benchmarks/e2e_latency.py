@@ -37,7 +37,8 @@ sampler (both shipped models measured side by side, at one load: ``ded standing`
   recording; no scene building, no conversion), the figure of ``benchmarks/ded_cost.py``.
 
 With ``--pair FIRST SECOND`` (each a registry name at its CPU preset with fresh weights, or a checkpoint
-path; a checkpoint path ending in ``@resolved`` is loaded with ``resolve_overlaps=True``), only the two
+path; a checkpoint path ending in ``@resolved`` is loaded with ``resolve_overlaps=True``, one ending in
+``@resolved-all``, with every scene sample resolved, ``resolve_modes="all"``), only the two
 are measured, interleaved: scene by scene, each scene's ``predict`` work (as above, batch size 1; the
 scene is built once by the loader and its time counted for both, as each would build it) is timed for
 both, in the order FIRST, SECOND on even scenes and SECOND, FIRST on odd ones, each model's
@@ -246,19 +247,25 @@ def measure_agents(models: dict[str, TrajectoryModel], agents: int, warmup: int,
 
 # ----------------------------------------------------------------------------- two models interleaved
 RESOLVED_SUFFIX = "@resolved"
+RESOLVED_ALL_SUFFIX = "@resolved-all"
 BOOTSTRAP = 2000
 
 
 def pair_model(spec: str) -> tuple[str, TrajectoryModel]:
     """A ``--pair`` item: a registry name (its CPU preset, fresh weights) or a checkpoint path, which with
-    ``@resolved`` is loaded with its scene's overlaps resolved; returns a label and the model."""
-    resolved = spec.endswith(RESOLVED_SUFFIX)
-    path = Path(spec[: -len(RESOLVED_SUFFIX)] if resolved else spec)
+    ``@resolved`` is loaded with its scene's most likely futures' overlaps resolved (``@resolved-all``:
+    every scene sample's); returns a label and the model."""
+    suffix = next((s for s in (RESOLVED_ALL_SUFFIX, RESOLVED_SUFFIX) if spec.endswith(s)), None)
+    path = Path(spec[: -len(suffix)] if suffix else spec)
     if path.suffix == ".pt":
-        model, _ = load_model(path, resolve_overlaps=True if resolved else None)
-        return f"{path.name}" + (" (overlaps resolved)" if resolved else ""), model.eval()
-    if resolved:
-        raise SystemExit(f"--pair {spec}: {RESOLVED_SUFFIX} needs a checkpoint path (.pt)")
+        if suffix is None:
+            model, _ = load_model(path)
+            return path.name, model.eval()
+        modes = "all" if suffix == RESOLVED_ALL_SUFFIX else "most-likely"
+        model, _ = load_model(path, resolve_overlaps=True, resolve_modes=modes)
+        return f"{path.name} (overlaps resolved{', every sample' if modes == 'all' else ''})", model.eval()
+    if suffix:
+        raise SystemExit(f"--pair {spec}: {suffix} needs a checkpoint path (.pt)")
     return f"{spec} preset, fresh weights", preset_model(spec)
 
 
@@ -433,7 +440,7 @@ def main(argv: list[str] | None = None) -> dict:
                         help="also these checkpoints, each at its stored sampler (e.g. both shipped models)")
     parser.add_argument("--pair", nargs=2, metavar=("FIRST", "SECOND"), default=None,
                         help="only these two, interleaved scene by scene (a registry name, fresh weights, or a "
-                             "checkpoint path, with @resolved for its overlaps resolved); SECOND's time over FIRST's")
+                             "checkpoint path, with @resolved for its overlaps resolved, @resolved-all for every scene sample's); SECOND's time over FIRST's")
     parser.add_argument("--out", type=Path, default=None,
                         help="the JSON (default benchmarks/out/e2e-latency.json, with --pair e2e-latency-paired.json)")
     parser.add_argument("--quick", action="store_true", help="the short form for tests: 20 agents, 3 repeats, "

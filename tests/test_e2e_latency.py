@@ -92,6 +92,9 @@ def test_e2e_latency_pairs_two_models_scene_by_scene(tmp_path):
     assert figures["median_ratio"] == 3.0 and figures["ratio_of_medians"] == 1.5
     label, loaded = module.pair_model(f"{checkpoint}@resolved")
     assert loaded.config.joint.resolve_overlaps and not module.pair_model(str(checkpoint))[1].config.joint.resolve_overlaps
+    assert loaded.config.joint.resolve_modes == "most-likely"
+    label, loaded = module.pair_model(f"{checkpoint}@resolved-all")
+    assert loaded.config.joint.resolve_modes == "all" and "every sample" in label
     with pytest.raises(SystemExit, match="@resolved needs a checkpoint"):
         module.pair_model("ded-ahead@resolved")
 

@@ -97,12 +97,12 @@ def _scene_batch(tiny_cache):
     return collate_scenes([dataset[i] for i in range(4)])
 
 
-def test_a_scene_prediction_keeps_its_other_modes_spreads_and_probabilities(tiny_cache):
+def _crowded_scenes(tiny_cache):
+    """Four scenes laid out as three lanes of agents 15 m apart, each of 3 modes a straight path at a speed
+    drawn from 10-30 m/s, so that the faster followers run into their leaders: (batch, prediction)."""
     batch = _scene_batch(tiny_cache)
     b, n = batch.agent_valid.shape
     assert batch.lengths()[batch.agent_valid].isfinite().all()
-    # the scenes laid out as three lanes of agents 15 m apart, each mode a straight path at a speed drawn from
-    # 10-30 m/s, so that the faster followers run into their leaders
     index = torch.arange(n)
     position = torch.stack([(index % 3) * 3.66, (index // 3) * 15.0], dim=-1).float().expand(b, n, 2)
     batch = replace(batch, position=position)
@@ -113,26 +113,68 @@ def test_a_scene_prediction_keeps_its_other_modes_spreads_and_probabilities(tiny
     trajectories = torch.stack([torch.zeros(b, n, k, S, dtype=torch.float64), speed * t], dim=-1)
     probs = torch.softmax(torch.randn(b, n, k, dtype=torch.float64), dim=-1)
     sigma = torch.rand(b, n, k, S, 2, dtype=torch.float64) + 0.5
-    prediction = Prediction(trajectories, probs, sigma, torch.zeros(b, n, k, S, dtype=torch.float64))
+    return batch, Prediction(trajectories, probs, sigma, torch.zeros(b, n, k, S, dtype=torch.float64))
+
+
+def _scene_meetings(batch, trajectories):
+    """(pair, step) meetings, per scene sample, of ``trajectories`` (B, N, S, 2) over the valid agents."""
     agents = batch.agent_valid
+    found = 0
+    for scene in range(agents.shape[0]):
+        rows = torch.nonzero(agents[scene]).flatten()
+        points = trajectories[scene, rows] + batch.position[scene, rows].double()[:, None]
+        found += int(overlapping(points, torch.ones(points.shape[:2], dtype=torch.bool),
+                                 batch.lengths()[scene, rows].double(), batch.widths()[scene, rows].double(),
+                                 True).sum())
+    return found
 
-    def meetings(pred):
-        found = 0
-        for scene in range(b):
-            rows = torch.nonzero(agents[scene]).flatten()
-            points = pred.most_likely()[scene, rows] + batch.position[scene, rows].double()[:, None]
-            found += int(overlapping(points, torch.ones(points.shape[:2], dtype=torch.bool),
-                                     batch.lengths()[scene, rows].double(), batch.widths()[scene, rows].double(),
-                                     True).sum())
-        return found
 
-    assert meetings(prediction) > 0
+def test_a_scene_prediction_keeps_its_other_modes_spreads_and_probabilities(tiny_cache):
+    batch, prediction = _crowded_scenes(tiny_cache)
+    trajectories, probs, sigma = prediction.trajectories, prediction.probs, prediction.sigma
+    b, n, k = probs.shape
+    agents = batch.agent_valid
+    assert _scene_meetings(batch, prediction.most_likely()) > 0
     resolved, left = resolve_scene_overlaps(prediction, batch, agents)
-    assert left == 0 and meetings(resolved) == 0
+    assert left == 0 and _scene_meetings(batch, resolved.most_likely()) == 0
     best = prediction.most_likely_index()
     other = torch.ones(b, n, k, dtype=torch.bool).scatter(2, best[..., None], False)
     assert torch.equal(resolved.trajectories[other], trajectories[other])
     assert torch.equal(resolved.probs, probs) and torch.equal(resolved.sigma, sigma)
+
+
+def test_every_scene_sample_is_resolved_on_its_own_with_modes_all(tiny_cache):
+    batch, prediction = _crowded_scenes(tiny_cache)
+    k = prediction.probs.shape[-1]
+    samples = [prediction.trajectories[:, :, j] for j in range(k)]
+    assert all(_scene_meetings(batch, sample) > 0 for sample in samples)
+    # most-likely leaves the other samples meeting; all resolves each sample (mode k of every agent)
+    most, _ = resolve_scene_overlaps(prediction, batch, batch.agent_valid)
+    assert sum(_scene_meetings(batch, most.trajectories[:, :, j]) for j in range(k)) > 0
+    every, left = resolve_scene_overlaps(prediction, batch, batch.agent_valid, modes="all")
+    assert left == 0 and all(_scene_meetings(batch, every.trajectories[:, :, j]) == 0 for j in range(k))
+    assert _scene_meetings(batch, every.most_likely()) == 0  # the most likely futures among them
+    assert torch.equal(every.probs, prediction.probs) and torch.equal(every.sigma, prediction.sigma)
+    # with one mode, the sample is the most likely future: the same as most-likely
+    alone = Prediction(prediction.trajectories[:, :, :1], torch.ones_like(prediction.probs[..., :1]),
+                       prediction.sigma[:, :, :1], prediction.rho[:, :, :1])
+    single, _ = resolve_scene_overlaps(alone, batch, batch.agent_valid)
+    both, _ = resolve_scene_overlaps(alone, batch, batch.agent_valid, modes="all")
+    torch.testing.assert_close(both.trajectories, single.trajectories)
+    with pytest.raises(ValueError, match="modes must be"):
+        resolve_scene_overlaps(prediction, batch, batch.agent_valid, modes="best")
+
+
+def test_only_pairable_agents_meet():
+    # the follower-into-leader pair twice: only the first copy's two agents are marked as a pair that can meet
+    points = _paths((0.0, 0.0, 23.8), (0.0, 20.0, 20.0)).repeat(2, 1, 1)
+    length, width = torch.full((4,), 4.5, dtype=torch.float64), torch.full((4,), 1.8, dtype=torch.float64)
+    pairable = torch.zeros(4, 4, dtype=torch.bool)
+    pairable[0, 1] = pairable[1, 0] = True
+    resolved, left = resolve_overlaps(points, torch.ones_like(points), torch.ones(4, dtype=torch.bool), length, width,
+                                      pairable=pairable)
+    assert left == 0 and not _meets(resolved[:2], length[:2], width[:2]).any()
+    assert torch.equal(resolved[2:], points[2:]) and not torch.equal(resolved[:2], points[:2])
 
 
 def _ded(tiny_cache, **joint) -> DED:
@@ -164,6 +206,35 @@ def test_ded_with_resolve_overlaps_predicts_the_whole_scene_and_resolves_it(tiny
     torch.manual_seed(1)
     b = resolved.loss(batch, "all").total
     torch.testing.assert_close(a, b)
+
+
+def test_resolve_modes_all_loads_from_a_checkpoint_and_the_command_line(tiny_cache, tmp_path, capsys):
+    plain = _ded(tiny_cache)
+    path = tmp_path / "ded-ahead.pt"
+    save_checkpoint(path, "ded-ahead", plain, {"model": to_dict(plain.config), "train": {}})
+    model, _ = load_model(path, resolve_overlaps=True, resolve_modes="all")
+    assert model.config.joint.resolve_overlaps and model.config.joint.resolve_modes == "all"
+    assert model.describe()["joint"]["resolve_modes"] == "all"
+    batch = _scene_batch(tiny_cache)
+    expected, _ = resolve_scene_overlaps(plain.predict(batch, batch.agent_valid, noise_seed=0), batch,
+                                         batch.agent_valid, modes="all")
+    got = model.predict(batch, batch.agent_valid, noise_seed=0)
+    torch.testing.assert_close(got.trajectories[batch.agent_valid], expected.trajectories[batch.agent_valid])
+    with pytest.raises(DedError, match=r"ded-ahead.pt: joint.resolve_modes must be one of most-likely, all"):
+        load_model(path, resolve_overlaps=True, resolve_modes="every")
+    with pytest.raises(ValueError, match="joint.resolve_modes"):
+        replace(plain.config.joint, resolve_modes="every")
+    # the flag: bare is the most likely futures, "all" every sample; the JSON says which
+    for flag, modes in ((["--resolve-overlaps"], "most-likely"), (["--resolve-overlaps", "all"], "all")):
+        out = tmp_path / f"{modes}.json"
+        assert main(["evaluate", "--checkpoint", str(path), "--data", str(tiny_cache.root), "--split", "all",
+                     "--stride", "25", "--bootstrap", "10", "--json", str(out), *flag]) == 0
+        capsys.readouterr()
+        joint = json.loads(out.read_text())["model_details"]["joint"]
+        assert joint["resolve_overlaps"] is True and joint["resolve_modes"] == modes
+    with pytest.raises(SystemExit):
+        main(["evaluate", "--checkpoint", str(path), "--data", str(tiny_cache.root), "--resolve-overlaps", "every"])
+    assert "invalid choice" in capsys.readouterr().err
 
 
 def test_resolve_overlaps_is_refused_where_it_has_no_meaning(tiny_cache, tmp_path, capsys):

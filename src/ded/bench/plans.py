@@ -22,7 +22,8 @@ BENCH_VERSION = 2  # 2: step budgets, targets-only validation, DED's step regime
 # settings added to a model config after rows were keyed without them: at this value (the behaviour before
 # they existed) they are left out of the key, so that those rows stay finished
 KEYED_ONLY_OFF_DEFAULT = {("model", "base"): "none", ("model", "joint", "resolve_overlaps"): False,
-                          ("model", "joint", "overlap_weight"): 0.0}
+                          ("model", "joint", "overlap_weight"): 0.0,
+                          ("model", "joint", "resolve_modes"): "most-likely"}
 
 
 @dataclass(frozen=True)

@@ -20,6 +20,7 @@ from ded.cli.common import (
     sampler_change,
     verdict_rule,
 )
+from ded.models.ded.config import RESOLVE_MODES
 from ded.models.registry import UNTRAINED
 
 if TYPE_CHECKING:
@@ -35,8 +36,9 @@ def add_parsers(commands) -> None:
     source.add_argument("--checkpoint", type=Path, metavar="CKPT", help="a model trained by `ded train`")
     evaluate.add_argument("--samples", type=positive_int, help="ED samples per agent M (default: the config's)")
     evaluate.add_argument("--steps", type=positive_int, help="DDIM sampling steps S (default: the config's)")
-    evaluate.add_argument("--resolve-overlaps", action="store_true",
-                          help="DED: push the scene's most likely futures apart where their footprints meet "
+    evaluate.add_argument("--resolve-overlaps", nargs="?", const="most-likely", choices=RESOLVE_MODES, metavar="MODES",
+                          help="DED: push the scene's futures apart where their footprints meet: the most likely ones "
+                          "(no value, or most-likely) or every scene sample, mode k of every agent (all) "
                          "(docs/joint.md; the checkpoint's own setting otherwise)")
     evaluate.add_argument("--split", choices=("train", "val", "test", "all"), default="test")
     evaluate.add_argument("--stride", type=positive_int, default=1, help="anchor stride (default 1)")
@@ -129,8 +131,9 @@ def add_parsers(commands) -> None:
     predict.add_argument("--stride", type=positive_int, default=1, help="anchor stride (default 1)")
     predict.add_argument("--samples", type=positive_int, help="ED samples per agent M")
     predict.add_argument("--steps", type=positive_int, help="DDIM sampling steps S")
-    predict.add_argument("--resolve-overlaps", action="store_true",
-                         help="DED: push the scene's most likely futures apart where their footprints meet "
+    predict.add_argument("--resolve-overlaps", nargs="?", const="most-likely", choices=RESOLVE_MODES, metavar="MODES",
+                         help="DED: push the scene's futures apart where their footprints meet: the most likely ones "
+                         "(no value, or most-likely) or every scene sample, mode k of every agent (all) "
                          "(docs/joint.md; the checkpoint's own setting otherwise)")
     predict.add_argument("--batch-size", type=positive_int, default=16, help="scenes per batch")
     predict.add_argument("--seed", type=int, default=0)
@@ -139,13 +142,15 @@ def add_parsers(commands) -> None:
 
 
 def _load(checkpoint: Path, samples: int | None = None, steps: int | None = None,
-          resolve_overlaps: bool = False) -> tuple[TrajectoryModel, dict]:
+          resolve_overlaps: str | None = None) -> tuple[TrajectoryModel, dict]:
     """The model of ``checkpoint`` with ``--samples`` (M) / ``--steps`` (S) applied through the one sampler
-    channel (None: the checkpoint's own), ``--resolve-overlaps`` switched on where given, and the
+    channel (None: the checkpoint's own), ``--resolve-overlaps MODES`` switched on where given, and the
     checkpoint's payload."""
     from ded.models.checkpoint import load_model
 
-    return load_model(checkpoint, sampler_change(samples, steps), resolve_overlaps=True if resolve_overlaps else None)
+    if resolve_overlaps is None:
+        return load_model(checkpoint, sampler_change(samples, steps))
+    return load_model(checkpoint, sampler_change(samples, steps), resolve_overlaps=True, resolve_modes=resolve_overlaps)
 
 
 def _open_cache(path: Path) -> TrajectoryCache:

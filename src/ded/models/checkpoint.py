@@ -196,13 +196,15 @@ def _upgrade_2_to_3(payload: dict) -> dict:
 
 def load_model(path: str | Path, sampler: SamplerChange | None = None,
                calibration: CalibrationConfig | None = None,
-               resolve_overlaps: bool | None = None) -> tuple[TrajectoryModel, dict]:
+               resolve_overlaps: bool | None = None,
+               resolve_modes: str | None = None) -> tuple[TrajectoryModel, dict]:
     """Rebuild a trained model from a checkpoint; returns it (in eval mode) and the payload.
 
     Typed changes of settings that change no weights may come with it: ``sampler``, applied by
     the model's own ``set_sampler`` (the one channel: the same as calling it on the loaded model),
     and, for DED, ``calibration``, which replaces the stored one, and ``resolve_overlaps``, which sets
-    ``joint.resolve_overlaps`` (the scene's most likely futures pushed apart where they meet). A model
+    ``joint.resolve_overlaps`` (the scene's most likely futures pushed apart where they meet), and
+    ``resolve_modes``, which sets ``joint.resolve_modes`` ("all": every scene sample resolved). A model
     without a diffusion sampler (or a calibration, or the joint block) refuses the change, naming the file.
     """
     if sampler is not None and not isinstance(sampler, SamplerChange):
@@ -220,11 +222,17 @@ def load_model(path: str | Path, sampler: SamplerChange | None = None,
             raise DedError(f"{path}: this {payload.get('model', arch.name)} model has no calibration; only sampling "
                            "settings of a trained model may change (a SamplerChange).")
         config = replace(config, calibration=calibration)
-    if resolve_overlaps is not None:
+    if resolve_overlaps is not None or resolve_modes is not None:
         if "joint" not in {f.name for f in fields(arch.config)}:
             raise DedError(f"{path}: this {payload.get('model', arch.name)} model cannot resolve its overlaps; "
                            "that is a setting of the DED family (ded, ded-ahead, ded-joint).")
-        config = replace(config, joint=replace(config.joint, resolve_overlaps=resolve_overlaps))
+        changes = {"resolve_overlaps": resolve_overlaps} if resolve_overlaps is not None else {}
+        if resolve_modes is not None:
+            changes["resolve_modes"] = resolve_modes
+        try:
+            config = replace(config, joint=replace(config.joint, **changes))
+        except ValueError as error:
+            raise DedError(f"{path}: {error}.") from None
     try:
         model = build(arch.name, config)
     except ValueError as error:

@@ -30,7 +30,7 @@ ROUNDS = 8  # looks for new meetings that the moves made
 
 def resolve_overlaps(points: Tensor, sigma: Tensor, valid: Tensor, length: Tensor, width: Tensor,
                      front_bumper: bool = True, iterations: int = ITERATIONS,
-                     margin: float = MARGIN_M) -> tuple[Tensor, int]:
+                     margin: float = MARGIN_M, pairable: Tensor | None = None) -> tuple[Tensor, int]:
     """The most likely future ``points`` (n, S, 2) of one scene's agents (x across, y along the road, one
     frame, m) with their meetings resolved; returns them and how many (pair, step) meetings were left.
 
@@ -50,7 +50,7 @@ def resolve_overlaps(points: Tensor, sigma: Tensor, valid: Tensor, length: Tenso
     n = points.shape[0]
     pairs = torch.zeros(0, dtype=torch.long, device=points.device)  # i * n + j of every pair that has met
     for _ in range(ROUNDS):
-        first, second = _meeting_pairs(points, valid, half, behind, width)
+        first, second = _meeting_pairs(points, valid, half, behind, width, pairable=pairable)
         if first.numel() == 0:
             return points, 0
         # the pairs met in earlier rounds stay in: parted once, they must stay parted while others move
@@ -79,12 +79,12 @@ def resolve_overlaps(points: Tensor, sigma: Tensor, valid: Tensor, length: Tenso
             move[..., 0] = torch.where(meeting & ~by_along, sign_x * gap_x, 0.0)
             points.index_add_(0, first, move * shares)
             points.index_add_(0, second, -move * (1 - shares))
-    first, _ = _meeting_pairs(points, valid, half, behind, width, count_steps=True)
+    first, _ = _meeting_pairs(points, valid, half, behind, width, count_steps=True, pairable=pairable)
     return points, int(first.numel())
 
 
 def _meeting_pairs(points: Tensor, valid: Tensor, half: Tensor, behind: Tensor, width: Tensor,
-                   count_steps: bool = False) -> tuple[Tensor, Tensor]:
+                   count_steps: bool = False, pairable: Tensor | None = None) -> tuple[Tensor, Tensor]:
     """The pairs (i < j) whose boxes meet at some step, as two index tensors (with ``count_steps``, one
     entry per meeting (pair, step) instead). Only the pairs whose whole paths' boxes meet are looked at
     step by step (on a highway, an agent's lane neighbours within its 5 s of travel)."""
@@ -96,6 +96,8 @@ def _meeting_pairs(points: Tensor, valid: Tensor, half: Tensor, behind: Tensor, 
     near = ((low_y[:, None] < high_y[None, :]) & (low_y[None, :] < high_y[:, None])
             & (low_x[:, None] < high_x[None, :]) & (low_x[None, :] < high_x[:, None]))
     near &= torch.ones(n, n, dtype=torch.bool, device=points.device).triu(1) & valid[:, None] & valid[None, :]
+    if pairable is not None:
+        near &= pairable
     first, second = torch.nonzero(near, as_tuple=True)
     dy = y[first] - y[second]  # (P, S)
     along = (half[first] + half[second])[:, None] - dy.abs()
@@ -124,28 +126,48 @@ def overlap_depth(first: Tensor, second: Tensor, length: Tensor, width: Tensor, 
     return torch.minimum(along, across).clamp_min(0.0)
 
 
-def resolve_scene_overlaps(prediction: Prediction, batch: Batch, agents: Tensor) -> tuple[Prediction, int]:
-    """``prediction`` (B, N, ...) with the most likely modes of ``agents`` (B, N) bool resolved per scene
-    (``resolve_overlaps``; the other modes, the spreads and the probabilities unchanged; each scene's
-    positions the front bumper, or the centre where ``batch.centre_positions`` says so); returns it and the
-    (pair, step) meetings left over every scene."""
+def resolve_scene_overlaps(prediction: Prediction, batch: Batch, agents: Tensor,
+                           modes: str = "most-likely") -> tuple[Prediction, int]:
+    """``prediction`` (B, N, ...) with the futures of ``agents`` (B, N) bool resolved per scene
+    (``resolve_overlaps``): with ``modes`` "most-likely" each agent's most likely mode against the others'
+    most likely; with "all" every scene sample k (mode k of every agent) against the others' mode k and,
+    at once, the most likely modes against each other as well (one projection of all K N paths over
+    both kinds of pair, so that neither undoes the other); the spreads and the probabilities unchanged
+    (with "most-likely" the other modes too); each scene's positions the front bumper, or the centre where
+    ``batch.centre_positions`` says so. Returns it and the (pair, step) meetings left over every scene."""
+    if modes not in ("most-likely", "all"):
+        raise ValueError(f"modes must be 'most-likely' or 'all', got {modes!r}")
     trajectories = prediction.trajectories.clone()
     best = prediction.most_likely_index()  # (B, N)
     lengths, widths = batch.lengths(), batch.widths()  # NaN unknown
+    k = trajectories.shape[2]
     left = 0
     for b in torch.nonzero(agents.sum(dim=1) > 1).flatten().tolist():
         rows = torch.nonzero(agents[b]).flatten()
-        mode = best[b, rows]
+        n = rows.numel()
         offset = batch.position[b, rows].to(trajectories.dtype)[:, None, :]  # agent-relative -> the scene's frame
-        points = trajectories[b, rows, mode] + offset  # (n, 25, 2)
-        sigma = (prediction.sigma[b, rows, mode] if prediction.sigma is not None
-                 else torch.ones_like(points))
-        length, width = lengths[b, rows].to(points.dtype), widths[b, rows].to(points.dtype)
+        length, width = lengths[b, rows].to(trajectories.dtype), widths[b, rows].to(trajectories.dtype)
         sized = length.isfinite() & width.isfinite()
         centre = batch.centre_positions is not None and bool(batch.centre_positions[b])
-        moved, remaining = resolve_overlaps(points, sigma, sized, length.nan_to_num(), width.nan_to_num(),
-                                            front_bumper=not centre)
-        trajectories[b, rows, mode] = moved - offset
+        if modes == "most-likely":
+            mode = best[b, rows]
+            points = trajectories[b, rows, mode] + offset  # (n, 25, 2)
+            sigma = (prediction.sigma[b, rows, mode] if prediction.sigma is not None
+                     else torch.ones_like(points))
+            moved, remaining = resolve_overlaps(points, sigma, sized, length.nan_to_num(), width.nan_to_num(),
+                                                front_bumper=not centre)
+            trajectories[b, rows, mode] = moved - offset
+        else:  # every sample at once, sample-major: row k * n + i is agent i's mode k
+            points = (trajectories[b, rows] + offset[:, None]).transpose(0, 1).reshape(k * n, -1, 2)
+            sigma = (prediction.sigma[b, rows].transpose(0, 1).reshape(k * n, -1, 2)
+                     if prediction.sigma is not None else torch.ones_like(points))
+            sample = torch.arange(k, device=points.device).repeat_interleave(n)  # (k n,)
+            likeliest = (best[b, rows][None, :] == torch.arange(k, device=points.device)[:, None]).flatten()
+            pairable = (sample[:, None] == sample[None, :]) | (likeliest[:, None] & likeliest[None, :])
+            moved, remaining = resolve_overlaps(points, sigma, sized.repeat(k), length.nan_to_num().repeat(k),
+                                                width.nan_to_num().repeat(k), front_bumper=not centre,
+                                                pairable=pairable)
+            trajectories[b, rows] = moved.reshape(k, n, -1, 2).transpose(0, 1) - offset[:, None]
         left += remaining
     return Prediction(trajectories, prediction.probs, prediction.sigma, prediction.rho), left
 

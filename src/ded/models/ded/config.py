@@ -91,6 +91,9 @@ class CalibrationConfig:
             raise ValueError(f"calibration logit_weight must be finite, got {self.logit_weight}")
 
 
+RESOLVE_MODES = ("most-likely", "all")  # the futures joint.resolve_overlaps moves apart
+
+
 @dataclass
 class JointConfig:
     """`ded-joint`: futures that fit together (issue 33). Both parts are off by default (``ded``, ``ded-ahead``).
@@ -101,7 +104,8 @@ class JointConfig:
     projections start at zero, so that a fresh stage returns TP's output unchanged. ``scene_sampling``
     makes ED's denoiser attend across the scene's agents at each step, so that draw m of every agent
     is one joint future of the scene. ``resolve_overlaps`` moves the scene's most likely futures apart where
-    their footprints meet (``ded.models.overlaps``). Any one makes the model decode every agent of the scene,
+    their footprints meet (``ded.models.overlaps``); with ``resolve_modes`` "all", every scene sample
+    (mode k of every agent) as well, in the same projection. Any one makes the model decode every agent of the scene,
     whichever are selected: an agent's prediction then depends on its scene, never on the selection.
     Neighbours: the agents of the same scene inside the window around the agent's anchor position,
     nearest first.
@@ -122,12 +126,17 @@ class JointConfig:
     # at inference, the scene's most likely futures pushed apart where their footprints meet
     # (ded.models.overlaps; NGSIM's front-bumper positions); changes no weights
     resolve_overlaps: bool = False
+    # which futures it resolves: "most-likely" (each agent's most likely mode, against the others' most
+    # likely) or "all" (that, and each scene sample k, mode k of every agent, against the others' mode k)
+    resolve_modes: str = "most-likely"
     # in training, the weight of a penalty on the decoded futures' footprints meeting their neighbours'
     # (``ded.models.overlaps.overlap_depth``: how far each meeting pair would have to move apart, m, per
     # agent and step); 0: none. Needs the joint stage (every agent of the scene decoded)
     overlap_weight: float = 0.0
 
     def __post_init__(self) -> None:
+        if self.resolve_modes not in RESOLVE_MODES:
+            raise ValueError(f"joint.resolve_modes must be one of {', '.join(RESOLVE_MODES)}, got {self.resolve_modes!r}")
         if self.overlap_weight < 0:
             raise ValueError(f"joint.overlap_weight must be >= 0, got {self.overlap_weight}")
         if self.overlap_weight > 0 and self.rounds == 0:

@@ -282,7 +282,7 @@ class DED(EndpointConditioning, TrajectoryModel):
         mu, sigma, rho = self.decode(inputs, endpoints, probs)
         prediction = scatter_modes(inputs.grid, mu, sigma, rho, probs)
         if self.config.joint.resolve_overlaps:
-            prediction, _ = resolve_scene_overlaps(prediction, batch, inputs.grid)
+            prediction, _ = resolve_scene_overlaps(prediction, batch, inputs.grid, self.config.joint.resolve_modes)
         return prediction
 
     # ----------------------------------------------------------------- training
@@ -362,7 +362,8 @@ class DED(EndpointConditioning, TrajectoryModel):
         of ``ded-joint``)."""
         joint = self.config.joint
         extra = {"joint": {"rounds": joint.rounds, "scene_sampling": joint.scene_sampling,
-                           "resolve_overlaps": joint.resolve_overlaps}} if joint.scene_wide else {}
+                           "resolve_overlaps": joint.resolve_overlaps}
+                 | ({"resolve_modes": joint.resolve_modes} if joint.resolve_overlaps else {})} if joint.scene_wide else {}
         return extra | {
             "variant": self.config.variant,
             "road_context": self.config.road_context,
