@@ -165,6 +165,22 @@ def test_every_scene_sample_is_resolved_on_its_own_with_modes_all(tiny_cache):
         resolve_scene_overlaps(prediction, batch, batch.agent_valid, modes="best")
 
 
+def test_one_agents_own_modes_never_push_each_other_apart(tiny_cache):
+    # agent 0's three modes are one path (they meet each other at every step); the scene's other agents are
+    # 1 km away: with "all", nothing meets another agent's future, so nothing moves
+    batch, prediction = _crowded_scenes(tiny_cache)
+    b, n, k = prediction.probs.shape
+    position = batch.position.clone()
+    position[..., 1] += 1000.0 * torch.arange(n, dtype=position.dtype)
+    batch = replace(batch, position=position)
+    trajectories = prediction.trajectories.clone()
+    trajectories[:, 0] = trajectories[:, 0, :1]
+    prediction = Prediction(trajectories, prediction.probs, prediction.sigma, prediction.rho)
+    every, left = resolve_scene_overlaps(prediction, batch, batch.agent_valid, modes="all")
+    assert left == 0
+    torch.testing.assert_close(every.trajectories, trajectories, rtol=0, atol=1e-9)  # to the frame change's rounding
+
+
 def test_only_pairable_agents_meet():
     # the follower-into-leader pair twice: only the first copy's two agents are marked as a pair that can meet
     points = _paths((0.0, 0.0, 23.8), (0.0, 20.0, 20.0)).repeat(2, 1, 1)
@@ -216,16 +232,17 @@ def test_resolve_modes_all_loads_from_a_checkpoint_and_the_command_line(tiny_cac
     assert model.config.joint.resolve_overlaps and model.config.joint.resolve_modes == "all"
     assert model.describe()["joint"]["resolve_modes"] == "all"
     batch = _scene_batch(tiny_cache)
-    expected, _ = resolve_scene_overlaps(plain.predict(batch, batch.agent_valid, noise_seed=0), batch,
-                                         batch.agent_valid, modes="all")
+    expected, left = resolve_scene_overlaps(plain.predict(batch, batch.agent_valid, noise_seed=0), batch,
+                                            batch.agent_valid, modes="all")
     got = model.predict(batch, batch.agent_valid, noise_seed=0)
     torch.testing.assert_close(got.trajectories[batch.agent_valid], expected.trajectories[batch.agent_valid])
+    assert left == 0  # the model's own crowded futures: every sample and the most likely ones end apart
     with pytest.raises(DedError, match=r"ded-ahead.pt: joint.resolve_modes must be one of most-likely, all"):
         load_model(path, resolve_overlaps=True, resolve_modes="every")
     with pytest.raises(ValueError, match="joint.resolve_modes"):
         replace(plain.config.joint, resolve_modes="every")
     # the flag: bare is the most likely futures, "all" every sample; the JSON says which
-    for flag, modes in ((["--resolve-overlaps"], "most-likely"), (["--resolve-overlaps", "all"], "all")):
+    for flag, modes in ((["--resolve-overlaps"], "most-likely"), (["--resolve-modes", "all"], "all")):
         out = tmp_path / f"{modes}.json"
         assert main(["evaluate", "--checkpoint", str(path), "--data", str(tiny_cache.root), "--split", "all",
                      "--stride", "25", "--bootstrap", "10", "--json", str(out), *flag]) == 0
@@ -233,8 +250,22 @@ def test_resolve_modes_all_loads_from_a_checkpoint_and_the_command_line(tiny_cac
         joint = json.loads(out.read_text())["model_details"]["joint"]
         assert joint["resolve_overlaps"] is True and joint["resolve_modes"] == modes
     with pytest.raises(SystemExit):
-        main(["evaluate", "--checkpoint", str(path), "--data", str(tiny_cache.root), "--resolve-overlaps", "every"])
+        main(["evaluate", "--checkpoint", str(path), "--data", str(tiny_cache.root), "--resolve-modes", "every"])
     assert "invalid choice" in capsys.readouterr().err
+    # the flag takes no value: a file after it is still a file of `ded predict`
+    from ded.cli import build_parser
+    args = build_parser().parse_args(["predict", "--resolve-overlaps", "a.txt", "--out", "x.parquet"])
+    assert args.resolve_overlaps and args.resolve_modes is None and [str(f) for f in args.files] == ["a.txt"]
+    # a checkpoint stored with "all": a bare --resolve-overlaps keeps its modes
+    model, _ = load_model(path, resolve_modes="all")
+    assert model.config.joint.resolve_overlaps
+    stored = tmp_path / "all.pt"
+    save_checkpoint(stored, "ded-ahead", model, {"model": to_dict(model.config), "train": {}})
+    out = tmp_path / "stored.json"
+    assert main(["evaluate", "--checkpoint", str(stored), "--data", str(tiny_cache.root), "--split", "all",
+                 "--stride", "25", "--bootstrap", "10", "--json", str(out), "--resolve-overlaps"]) == 0
+    capsys.readouterr()
+    assert json.loads(out.read_text())["model_details"]["joint"]["resolve_modes"] == "all"
 
 
 def test_resolve_overlaps_is_refused_where_it_has_no_meaning(tiny_cache, tmp_path, capsys):

@@ -36,10 +36,12 @@ def add_parsers(commands) -> None:
     source.add_argument("--checkpoint", type=Path, metavar="CKPT", help="a model trained by `ded train`")
     evaluate.add_argument("--samples", type=positive_int, help="ED samples per agent M (default: the config's)")
     evaluate.add_argument("--steps", type=positive_int, help="DDIM sampling steps S (default: the config's)")
-    evaluate.add_argument("--resolve-overlaps", nargs="?", const="most-likely", choices=RESOLVE_MODES, metavar="MODES",
-                          help="DED: push the scene's futures apart where their footprints meet: the most likely ones "
-                          "(no value, or most-likely) or every scene sample, mode k of every agent (all) "
-                         "(docs/joint.md; the checkpoint's own setting otherwise)")
+    evaluate.add_argument("--resolve-overlaps", action="store_true",
+                          help="DED: push the scene's most likely futures apart where their footprints meet "
+                          "(docs/joint.md; the checkpoint's own setting otherwise)")
+    evaluate.add_argument("--resolve-modes", choices=RESOLVE_MODES, default=None,
+                          help="which futures --resolve-overlaps moves (implies it): most-likely, or all (every "
+                          "scene sample, mode k of every agent, as well); default the checkpoint's own")
     evaluate.add_argument("--split", choices=("train", "val", "test", "all"), default="test")
     evaluate.add_argument("--stride", type=positive_int, default=1, help="anchor stride (default 1)")
     evaluate.add_argument("--export", type=Path, metavar="FILE", help="predictions, .csv or .parquet")
@@ -131,10 +133,12 @@ def add_parsers(commands) -> None:
     predict.add_argument("--stride", type=positive_int, default=1, help="anchor stride (default 1)")
     predict.add_argument("--samples", type=positive_int, help="ED samples per agent M")
     predict.add_argument("--steps", type=positive_int, help="DDIM sampling steps S")
-    predict.add_argument("--resolve-overlaps", nargs="?", const="most-likely", choices=RESOLVE_MODES, metavar="MODES",
-                         help="DED: push the scene's futures apart where their footprints meet: the most likely ones "
-                         "(no value, or most-likely) or every scene sample, mode k of every agent (all) "
+    predict.add_argument("--resolve-overlaps", action="store_true",
+                         help="DED: push the scene's most likely futures apart where their footprints meet "
                          "(docs/joint.md; the checkpoint's own setting otherwise)")
+    predict.add_argument("--resolve-modes", choices=RESOLVE_MODES, default=None,
+                         help="which futures --resolve-overlaps moves (implies it): most-likely, or all (every "
+                         "scene sample, mode k of every agent, as well); default the checkpoint's own")
     predict.add_argument("--batch-size", type=positive_int, default=16, help="scenes per batch")
     predict.add_argument("--seed", type=int, default=0)
     predict.add_argument("--all-locations", action="store_true")
@@ -142,15 +146,15 @@ def add_parsers(commands) -> None:
 
 
 def _load(checkpoint: Path, samples: int | None = None, steps: int | None = None,
-          resolve_overlaps: str | None = None) -> tuple[TrajectoryModel, dict]:
+          resolve_overlaps: bool = False, resolve_modes: str | None = None) -> tuple[TrajectoryModel, dict]:
     """The model of ``checkpoint`` with ``--samples`` (M) / ``--steps`` (S) applied through the one sampler
-    channel (None: the checkpoint's own), ``--resolve-overlaps MODES`` switched on where given, and the
-    checkpoint's payload."""
+    channel (None: the checkpoint's own), ``--resolve-overlaps`` switched on where given (or implied by
+    ``--resolve-modes``, which sets its modes), and the checkpoint's payload."""
     from ded.models.checkpoint import load_model
 
-    if resolve_overlaps is None:
-        return load_model(checkpoint, sampler_change(samples, steps))
-    return load_model(checkpoint, sampler_change(samples, steps), resolve_overlaps=True, resolve_modes=resolve_overlaps)
+    switched = resolve_overlaps or resolve_modes is not None
+    return load_model(checkpoint, sampler_change(samples, steps), resolve_overlaps=True if switched else None,
+                      resolve_modes=resolve_modes)
 
 
 def _open_cache(path: Path) -> TrajectoryCache:
@@ -183,10 +187,10 @@ def run_evaluate(args: argparse.Namespace) -> int:
     check_output_file(args.json, "--json", (".json",))
     check_output_file(args.export, "--export", (".csv", ".parquet"))
     cache = _open_cache(args.data)
-    if args.resolve_overlaps and args.checkpoint is None:
+    if (args.resolve_overlaps or args.resolve_modes) and args.checkpoint is None:
         raise DedError(f"--resolve-overlaps is a setting of a trained DED: give its --checkpoint, not --model {args.model}.")
     if args.checkpoint is not None:
-        model, _ = _load(args.checkpoint, args.samples, args.steps, args.resolve_overlaps)
+        model, _ = _load(args.checkpoint, args.samples, args.steps, args.resolve_overlaps, args.resolve_modes)
     else:
         model = build_untrained(args.model, cache)
     result = evaluate(
@@ -349,7 +353,8 @@ def run_predict(args: argparse.Namespace) -> int:
     from ded.models.shipped import checkpoint_or_shipped
 
     check_output_file(args.out, "--out", (".csv", ".parquet"))
-    model, _ = _load(checkpoint_or_shipped(args.checkpoint), args.samples, args.steps, args.resolve_overlaps)
+    model, _ = _load(checkpoint_or_shipped(args.checkpoint), args.samples, args.steps, args.resolve_overlaps,
+                     args.resolve_modes)
     with tempfile.TemporaryDirectory(prefix="ded-predict-") as work:
         prepare(args.files, Path(work) / "cache", locations=None if args.all_locations else BENCHMARK_LOCATIONS)
         summary = predict_cache(model, _open_cache(Path(work) / "cache"), args.out, stride=args.stride,

@@ -84,7 +84,7 @@ class SceneGraph(nn.Module):
                            "Serve it with `ded predict` or the streaming Predictor.")
         if cfg.joint.scene_wide:
             what = ("(ded-joint) reads its neighbours' decoded futures or draws" if cfg.joint.reads_neighbours else
-                    "resolves the overlaps of the scene's most likely futures (joint.resolve_overlaps)")
+                    "resolves the overlaps of the scene's futures (joint.resolve_overlaps)")
             raise DedError(f"ONNX export takes each agent's own pass; this model {what}, which the exported graph "
                            "has no form for. Serve it with `ded predict` or the streaming Predictor.")
         diffusion = cfg.diffusion

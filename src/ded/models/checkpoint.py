@@ -204,7 +204,8 @@ def load_model(path: str | Path, sampler: SamplerChange | None = None,
     the model's own ``set_sampler`` (the one channel: the same as calling it on the loaded model),
     and, for DED, ``calibration``, which replaces the stored one, and ``resolve_overlaps``, which sets
     ``joint.resolve_overlaps`` (the scene's most likely futures pushed apart where they meet), and
-    ``resolve_modes``, which sets ``joint.resolve_modes`` ("all": every scene sample resolved). A model
+    ``resolve_modes``, which sets ``joint.resolve_modes`` ("all": every scene sample resolved) and, unless
+    ``resolve_overlaps`` is False, switches the resolving on. A model
     without a diffusion sampler (or a calibration, or the joint block) refuses the change, naming the file.
     """
     if sampler is not None and not isinstance(sampler, SamplerChange):
@@ -227,8 +228,8 @@ def load_model(path: str | Path, sampler: SamplerChange | None = None,
             raise DedError(f"{path}: this {payload.get('model', arch.name)} model cannot resolve its overlaps; "
                            "that is a setting of the DED family (ded, ded-ahead, ded-joint).")
         changes = {"resolve_overlaps": resolve_overlaps} if resolve_overlaps is not None else {}
-        if resolve_modes is not None:
-            changes["resolve_modes"] = resolve_modes
+        if resolve_modes is not None:  # which futures to resolve: the switch on, unless said off
+            changes = {"resolve_overlaps": True} | changes | {"resolve_modes": resolve_modes}
         try:
             config = replace(config, joint=replace(config.joint, **changes))
         except ValueError as error:

@@ -30,7 +30,8 @@ ROUNDS = 8  # looks for new meetings that the moves made
 
 def resolve_overlaps(points: Tensor, sigma: Tensor, valid: Tensor, length: Tensor, width: Tensor,
                      front_bumper: bool = True, iterations: int = ITERATIONS,
-                     margin: float = MARGIN_M, pairable: Tensor | None = None) -> tuple[Tensor, int]:
+                     margin: float = MARGIN_M, pairable: Tensor | None = None,
+                     rounds: int = ROUNDS) -> tuple[Tensor, int]:
     """The most likely future ``points`` (n, S, 2) of one scene's agents (x across, y along the road, one
     frame, m) with their meetings resolved; returns them and how many (pair, step) meetings were left.
 
@@ -49,7 +50,7 @@ def resolve_overlaps(points: Tensor, sigma: Tensor, valid: Tensor, length: Tenso
     behind = half if front_bumper else torch.zeros_like(half)  # how far the box's centre is behind the position
     n = points.shape[0]
     pairs = torch.zeros(0, dtype=torch.long, device=points.device)  # i * n + j of every pair that has met
-    for _ in range(ROUNDS):
+    for _ in range(rounds):
         first, second = _meeting_pairs(points, valid, half, behind, width, pairable=pairable)
         if first.numel() == 0:
             return points, 0
@@ -166,7 +167,7 @@ def resolve_scene_overlaps(prediction: Prediction, batch: Batch, agents: Tensor,
             pairable = (sample[:, None] == sample[None, :]) | (likeliest[:, None] & likeliest[None, :])
             moved, remaining = resolve_overlaps(points, sigma, sized.repeat(k), length.nan_to_num().repeat(k),
                                                 width.nan_to_num().repeat(k), front_bumper=not centre,
-                                                pairable=pairable)
+                                                pairable=pairable, rounds=ROUNDS * k)  # K times the paths
             trajectories[b, rows] = moved.reshape(k, n, -1, 2).transpose(0, 1) - offset[:, None]
         left += remaining
     return Prediction(trajectories, prediction.probs, prediction.sigma, prediction.rho), left
