@@ -210,15 +210,18 @@ def test_the_default_is_the_road_context_model_and_onnx_export_takes_the_other(t
 
 @pytest.mark.parametrize("name", SHIPPED_NAMES)
 def test_the_card_records_the_exact_config_and_a_committed_preset_equal_to_it(name):
-    """The card's ``config`` is the checkpoint's run config, complete; its ``preset`` (committed in ded/configs)
-    resolves to that same config; ``ship_model.py --remake`` re-makes it with that preset and the card's steps."""
+    """The card's ``config`` is the checkpoint's run config, complete when it was shipped (settings added since,
+    at their defaults, are filled in alike on both sides: they change nothing of the shipped model); its
+    ``preset`` (committed in ded/configs) resolves to that same config; ``ship_model.py --remake`` re-makes it
+    with that preset and the card's steps."""
     from ded.config import load_config, to_dict
     from ded.training.config import resolve_run_config, run_config_schema
 
     payload = load_checkpoint(shipped_checkpoint(name))
     card = shipped_card(name)
-    exact = to_dict(load_config(run_config_schema(payload["architecture"]), [payload["config"]]))
-    assert card["config"] == exact
+    schema = run_config_schema(payload["architecture"])
+    exact = to_dict(load_config(schema, [payload["config"]]))
+    assert to_dict(load_config(schema, [card["config"]])) == exact
     assert to_dict(resolve_run_config(payload["architecture"], preset=card["preset"], train_block="real")) == exact
     assert card["preset"] == name and card["recipe"]["finetune"]["max_steps"] == exact["train"]["max_steps"]
     commands = ship_model().remake_commands(name, card)
