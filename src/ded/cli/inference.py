@@ -20,7 +20,7 @@ from ded.cli.common import (
     sampler_change,
     verdict_rule,
 )
-from ded.models.ded.config import RESOLVE_MODES
+from ded.models.overlaps import RESOLVE_MODES
 from ded.models.registry import UNTRAINED
 
 if TYPE_CHECKING:

@@ -26,6 +26,7 @@ from ded.models.base import Prediction
 MARGIN_M = 0.05  # how far past touching a resolved pair is left, m
 ITERATIONS = 24  # moves of the meeting pairs per round
 ROUNDS = 8  # looks for new meetings that the moves made
+RESOLVE_MODES = ("most-likely", "all")  # which futures resolve_scene_overlaps moves apart (joint.resolve_modes)
 
 
 def resolve_overlaps(points: Tensor, sigma: Tensor, valid: Tensor, length: Tensor, width: Tensor,
@@ -136,8 +137,8 @@ def resolve_scene_overlaps(prediction: Prediction, batch: Batch, agents: Tensor,
     both kinds of pair, so that neither undoes the other); the spreads and the probabilities unchanged
     (with "most-likely" the other modes too); each scene's positions the front bumper, or the centre where
     ``batch.centre_positions`` says so. Returns it and the (pair, step) meetings left over every scene."""
-    if modes not in ("most-likely", "all"):
-        raise ValueError(f"modes must be 'most-likely' or 'all', got {modes!r}")
+    if modes not in RESOLVE_MODES:
+        raise ValueError(f"modes must be one of {', '.join(RESOLVE_MODES)}, got {modes!r}")
     trajectories = prediction.trajectories.clone()
     best = prediction.most_likely_index()  # (B, N)
     lengths, widths = batch.lengths(), batch.widths()  # NaN unknown
@@ -173,4 +174,4 @@ def resolve_scene_overlaps(prediction: Prediction, batch: Batch, agents: Tensor,
     return Prediction(trajectories, prediction.probs, prediction.sigma, prediction.rho), left
 
 
-__all__ = ["ITERATIONS", "MARGIN_M", "overlap_depth", "resolve_overlaps", "resolve_scene_overlaps"]
+__all__ = ["ITERATIONS", "MARGIN_M", "RESOLVE_MODES", "overlap_depth", "resolve_overlaps", "resolve_scene_overlaps"]

@@ -8,6 +8,7 @@ from dataclasses import dataclass, field
 from ded.data.road import check_road_context_switches
 from ded.models.diffusion import DiffusionConfig
 from ded.models.guidance import GuidanceConfig
+from ded.models.overlaps import RESOLVE_MODES
 
 VARIANTS = {  # paper table III: (use EP, use ED)
     "full": (True, True),
@@ -91,7 +92,6 @@ class CalibrationConfig:
             raise ValueError(f"calibration logit_weight must be finite, got {self.logit_weight}")
 
 
-RESOLVE_MODES = ("most-likely", "all")  # the futures joint.resolve_overlaps moves apart
 
 
 @dataclass
