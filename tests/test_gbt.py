@@ -20,8 +20,13 @@ from ded.models.baselines.gbt import GBTConfig, GradientBoostedTrees, spline_mat
 from ded.models.baselines.gbt_features import (
     ADJACENT_LANE_BINS,
     FEATURE_NAMES,
+    LEADER_FUTURE_NAMES,
     OWN_LANE_BINS_M,
+    SceneRows,
+    design,
+    design_names,
     scene_features,
+    scene_rows,
 )
 from ded.models.checkpoint import load_model, save_checkpoint
 from ded.units import FUTURE_POINTS, HISTORY_POINTS, STEP_DT_S
@@ -218,3 +223,85 @@ def test_cost_benchmark_short_form(tiny_gbt, tmp_path):
     result = short_latency_run("gbt_cost", "gbt", tiny_gbt, TINY, tmp_path)
     assert [row["agents"] for row in result["rows"]] == [20, 150] and result["threads"] == 1
     assert result["meets_goal_wall_median"] in (True, False) and result["rows"][0]["cpu_median_ms"] > 0 and len(result["load_average_1_5_15_min"]["before"]) == 3
+
+
+# ----------------------------------------------------------------------------- the scene's rounds
+SCENE = GBTConfig(num_iterations=30, min_data_in_leaf=5, num_leaves=7, early_stopping_rounds=10,
+                  leader_features=True, scene_rounds=1)
+
+
+@pytest.fixture(scope="module")
+def scene_gbt(tiny_cache) -> GradientBoostedTrees:
+    model = GradientBoostedTrees(SCENE)
+    model.fit(scene_loader(SceneDataset(tiny_cache, "train", stride=5), batch_size=8),
+              scene_loader(SceneDataset(tiny_cache, "val", stride=5), batch_size=8), threads=1, seed=0)
+    return model
+
+
+def test_the_leader_columns_are_the_leaders_rows():
+    """design(): the leader's own features, its residual and the gap at own constant velocity at 1..5 s."""
+    features = np.full((3, len(FEATURE_NAMES)), np.nan)
+    features[:, 0] = [20.0, 25.0, 22.0]  # speed_m_s
+    features[:, 1] = [0.1, 0.2, 0.3]
+    rows = SceneRows(features, np.array([1, -1, 0]), np.array([0.0, 30.0, -12.0]))
+    residual = np.arange(15, dtype=np.float64).reshape(3, 5)
+    x = design(rows, True, residual)
+    assert x.shape == (3, len(design_names(True, True))) == (3, 2 * len(FEATURE_NAMES) + len(LEADER_FUTURE_NAMES))
+    f = len(FEATURE_NAMES)
+    assert np.array_equal(x[0, f:2 * f], features[1], equal_nan=True) and np.isnan(x[1, f:]).all()
+    t = np.arange(1, 6, dtype=np.float64)
+    assert np.allclose(x[0, 2 * f:2 * f + 5], residual[1])
+    assert np.allclose(x[0, 2 * f + 5:], (30.0 + 25.0 * t + residual[1]) - (0.0 + 20.0 * t))
+    assert np.allclose(x[2, 2 * f + 5:], (0.0 + 20.0 * t + residual[0]) - (-12.0 + 22.0 * t))
+    assert design(rows, False, None) is features
+
+
+def test_scene_rounds_fit_round_trip_and_read_the_leader(tiny_cache, scene_gbt, tmp_path):
+    state = scene_gbt.state_dict()
+    assert "booster_scene1_y_step25" in state and "booster_y_step25" in state
+    assert scene_gbt.describe()["features"] == 2 * len(FEATURE_NAMES) + 10
+    assert scene_gbt.tree_count() > GradientBoostedTrees(SCENE).tree_count() == 0
+    path = tmp_path / "gbt-scene.pt"
+    save_checkpoint(path, "gbt", scene_gbt, {"model": {**SCENE.__dict__}, "train": {}})
+    loaded, _ = load_model(path)
+    batch = next(iter(scene_loader(SceneDataset(tiny_cache, "test", stride=10), batch_size=4)))
+    first = scene_gbt.predict(batch)
+    assert torch.equal(first.trajectories, loaded.predict(batch).trajectories)
+    # an agent's prediction is the same whoever else is selected: its leader is read either way
+    one = torch.zeros_like(batch.agent_valid)
+    i = int(batch.agent_valid[0].nonzero()[0])
+    one[0, i] = True
+    alone = scene_gbt.predict(batch, select=one)
+    assert torch.allclose(alone.trajectories[0, i], first.trajectories[0, i])
+    # ... and it moves when the leader's history does (the plain trees read only the leader's gap and speed)
+    rows, _ = scene_rows(batch)
+    followers = np.flatnonzero(rows.leader >= 0)
+    assert len(followers) > 0
+    knots = scene_gbt.scene_knots(rows)
+    shifted = rows.features.copy()
+    shifted[rows.leader[followers], 2] += 3.0  # the leaders' acceleration_m_s2
+    moved = scene_gbt.scene_knots(SceneRows(shifted, rows.leader, rows.y_m))
+    leaders_only = np.setdiff1d(followers, rows.leader[followers])  # followers that are nobody's leader
+    changed = np.abs(moved[leaders_only] - knots[leaders_only]).max(axis=(1, 2)) > 0
+    assert changed.any()
+
+
+def test_scene_rounds_are_bounded():
+    with pytest.raises(DedError, match="scene_rounds"):
+        load_config(GBTConfig, {"scene_rounds": 9})
+
+
+def test_the_bench_rows_on_the_scenes_trees(tiny_cache, tmp_path):
+    """`gbt-scene` and `ded-joint-gbt-scene-apart` (``base: gbt-scene``) train and score in a quick bench."""
+    argv = ["bench", "--data", str(tiny_cache.root), "--out", str(tmp_path / "b"), "--name", "scene", "--quick",
+            "--test-stride", "8", "--models", "gbt-scene", "ded-joint-gbt-scene-apart",
+            "--results", str(tmp_path / "r.md")]
+    assert main(argv) == 0
+    trees, _ = load_model(tmp_path / "b" / "checkpoints" / "gbt-scene.pt")
+    assert trees.config.leader_features and trees.config.scene_rounds == 2 and trees.reads_scene
+    network, _ = load_model(tmp_path / "b" / "checkpoints" / "ded-joint-gbt-scene-apart.pt")
+    assert network.config.base == "gbt-scene" and network.base.config.scene_rounds == 2
+    assert network.base.tree_count() > 0
+    for name in ("gbt-scene", "ded-joint-gbt-scene-apart"):
+        record = json.loads((tmp_path / "b" / "results" / f"{name}.json").read_text())
+        assert all(math.isfinite(v) for v in record["result"]["rmse_m"])

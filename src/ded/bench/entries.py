@@ -86,10 +86,23 @@ TRAINED_APART = (
     Entry("ded-joint-gbt-apart-resolved", "DED + road ahead, joint, on GBT, trained apart (tuned, overlaps resolved)",
           "I", "ded-joint", "ded-joint-cpu", APART, derived_from="ded-joint-gbt-apart-tuned", resolve_overlaps=True),
 )
+# the scene in the trees (issue 33): `gbt` whose trees also read each agent's leader's features and, for two
+# more rounds, the leader's future as the round before predicted it (``GBTConfig.scene_rounds``; docs/gbt.md,
+# "The scene's rounds"), and `ded-joint-gbt-apart` on those trees (``base: gbt-scene``)
+SCENE_APART = ("model.base=gbt-scene", "train.mirror_lateral=false", "model.joint.overlap_weight=50")
+SCENE_TREES = (
+    Entry("gbt-scene", "GBT reading the leader's predicted future (ours)", "I", "gbt", "gbt-cpu",
+          ("model.leader_features=true", "model.scene_rounds=2")),
+    Entry("ded-joint-gbt-scene-apart", "DED + road ahead, joint, on the scene's GBT, trained apart (ours)", "I",
+          "ded-joint", "ded-joint-cpu", SCENE_APART),
+    Entry("ded-joint-gbt-scene-apart-tuned", "DED + road ahead, joint, on the scene's GBT, trained apart "
+          "(calibration tuned on val)", "I", "ded-joint", "ded-joint-cpu", SCENE_APART,
+          derived_from="ded-joint-gbt-scene-apart"),
+)
 ENTRIES: tuple[Entry, ...] = tuple(
     Entry(a.name, a.label, "I", a.name if a.trained else None, a.preset, paper=PAPER_RMSE.get(a.name))
     for a in ARCHITECTURES.values()
-) + (TUNED,) + ON_BASES + RESOLVED + TRAINED_APART + ABLATIONS
+) + (TUNED,) + ON_BASES + RESOLVED + TRAINED_APART + SCENE_TREES + ABLATIONS
 ENTRY_NAMES = tuple(entry.name for entry in ENTRIES)
 # table II: the paper's relative FLOPs and parameters (DED = 1)
 PAPER_COMPLEXITY = {"ded": (1.0, 1.0), "pecnet": (1.07, 6.12), "mid": (5.61, 2.94)}

@@ -128,6 +128,7 @@ class LaneOrder:
         key = torch.where(present, self.scene_key + lane * self.LANE_SPACING + y_m, float("inf"))  # (B, N)
         self.key = key
         self.sorted_key, order = key.flatten().sort()  # (B N,)
+        self.order = order  # the flat agent (scene * N + index) in each sorted slot
         usable = (present & ~speed.isnan()).flatten()[order]
         zero = self.sorted_key.new_zeros(1)
         self.present_before = torch.cat([zero, present.flatten()[order].double().cumsum(0)])  # (B N + 1,)
@@ -138,20 +139,31 @@ class LaneOrder:
         self.sorted_lane_key = (self.scene_key.expand_as(key) + lane * self.LANE_SPACING).flatten()[order]
         self.sorted_lane_key = torch.where(present.flatten()[order], self.sorted_lane_key, float("nan"))
 
-    def neighbour(self, ahead: bool) -> tuple[Tensor, Tensor]:
-        """(B, N) gap (m) to the nearest agent ahead (or behind) in the same lane and that agent's
-        speed (m/s); NaN where there is none."""
+    def _nearest(self, ahead: bool) -> tuple[Tensor, Tensor]:
+        """The sorted slot of each agent's nearest agent ahead (or behind) (B N,) and whether it is one of
+        the same scene and lane (B N,) bool."""
         query = self.key.flatten()
         slot = (torch.searchsorted(self.sorted_key, query, right=True) if ahead
                 else torch.searchsorted(self.sorted_key, query, right=False) - 1)
         slot = slot.clamp(0, len(self.sorted_key) - 1)
         own_lane = (self.scene_key.expand_as(self.key) + self.lane * self.LANE_SPACING).flatten()
-        found = (self.sorted_lane_key[slot] == own_lane) & (self.sorted_key[slot] != query)
+        return slot, (self.sorted_lane_key[slot] == own_lane) & (self.sorted_key[slot] != query)
+
+    def neighbour(self, ahead: bool) -> tuple[Tensor, Tensor]:
+        """(B, N) gap (m) to the nearest agent ahead (or behind) in the same lane and that agent's
+        speed (m/s); NaN where there is none."""
+        slot, found = self._nearest(ahead)
         gap = (self.sorted_y[slot] - self.y_m.flatten()).abs()
         nan = torch.full_like(gap, float("nan"))
         shape = self.key.shape
         return (torch.where(found, gap, nan).reshape(shape),
                 torch.where(found, self.sorted_speed[slot], nan).reshape(shape))
+
+    def neighbour_index(self, ahead: bool) -> Tensor:
+        """(B, N) int64 the index (into N) of the agent ``neighbour`` measures, -1 where there is none."""
+        slot, found = self._nearest(ahead)
+        n = self.key.shape[1]
+        return torch.where(found, self.order[slot] % n, -1).reshape(self.key.shape)
 
     def binned(self, edges_m: tuple[float, ...], lane_offsets: tuple[int, ...]) -> tuple[Tensor, Tensor]:
         """Per agent, lane offset and bin ``(edges_m[k], edges_m[k + 1]]``: the number of agents (B, N, L, K)

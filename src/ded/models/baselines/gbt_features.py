@@ -38,6 +38,9 @@ The bins follow the measurement behind the model (the road-ahead issue: the mean
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
+import numpy as np
 import torch
 from torch import Tensor
 
@@ -73,6 +76,12 @@ def scene_features(batch: Batch) -> Tensor:
 
     Padding agents get NaN everywhere and are never anyone's neighbour.
     """
+    return scene_features_and_leaders(batch)[0]
+
+
+def scene_features_and_leaders(batch: Batch) -> tuple[Tensor, Tensor]:
+    """``scene_features`` and (B, N) int64 each agent's leader: the index (into N) of the agent that
+    ``leader_gap_m`` measures, -1 where there is none."""
     history, valid = batch.history.float(), batch.history_valid & batch.agent_valid[..., None]  # (B, N, 16, 2), (B, N, 16)
     nan = float("nan")
     velocity = step_velocity(history, valid, _LAST)  # (B, N, 2) m/s at f
@@ -98,7 +107,75 @@ def scene_features(batch: Batch) -> Tensor:
                        leader_gap.float(), (leader_speed - speed.double()).float(), follower_gap.float()],
                       dim=-1)  # (B, N, 9)
     features = torch.cat([own, bin_means.float()], dim=-1)  # (B, N, F)
-    return torch.where(present[..., None], features, torch.full_like(features, nan))
+    return torch.where(present[..., None], features, torch.full_like(features, nan)), road.neighbour_index(ahead=True)
 
 
-__all__ = ["FEATURE_NAMES", "NUM_FEATURES", "scene_features"]
+# ----------------------------------------------------------------- the scene's rounds (``GBTConfig.scene_rounds``)
+LEADER_FEATURE_NAMES = tuple(f"leader_{name}" for name in FEATURE_NAMES)  # the leader's own features
+FUTURE_SECONDS = (1, 2, 3, 4, 5)
+FUTURE_STEPS = tuple(round(t / STEP_DT_S) for t in FUTURE_SECONDS)  # 5, 10, .., 25
+LEADER_FUTURE_NAMES = (*(f"leader_predicted_residual_y_{t}s_m" for t in FUTURE_SECONDS),
+                       *(f"leader_gap_at_own_cv_{t}s_m" for t in FUTURE_SECONDS))
+
+
+def design_names(leader_features: bool, reads_leader_future: bool) -> tuple[str, ...]:
+    """The feature names of a round's trees: the agent's, its leader's (``leader_features``) and, from the
+    second round on, the leader's future as the round before predicted it."""
+    return (*FEATURE_NAMES, *(LEADER_FEATURE_NAMES if leader_features else ()),
+            *(LEADER_FUTURE_NAMES if reads_leader_future else ()))
+
+
+@dataclass
+class SceneRows:
+    """Every present agent of a set of scenes as one row: its features, its leader's row (-1: none) and
+    its position along the road in its scene's frame."""
+
+    features: np.ndarray  # (P, NUM_FEATURES) float64, NaN = missing
+    leader: np.ndarray  # (P,) int64 row of the leader in these rows, -1 where there is none
+    y_m: np.ndarray  # (P,) float64 position along the road at the anchor, m
+
+
+def scene_rows(batch: Batch) -> tuple[SceneRows, Tensor]:
+    """The batch's present agents as rows (scene by scene, in index order) and the (B, N) mask of them."""
+    features, leader = scene_features_and_leaders(batch)
+    present = batch.agent_valid
+    row = torch.full(present.shape, -1, dtype=torch.long)
+    row[present] = torch.arange(int(present.sum()))
+    leader_row = torch.where(leader >= 0, row.gather(1, leader.clamp(min=0)), -1)
+    return SceneRows(features[present].double().numpy(), leader_row[present].numpy(),
+                     batch.position[..., 1][present].double().numpy()), present
+
+
+def concatenated(parts: list[SceneRows]) -> SceneRows:
+    """Several ``SceneRows`` as one (the leaders' rows offset)."""
+    offsets = np.cumsum([0] + [len(p.leader) for p in parts[:-1]])
+    return SceneRows(np.concatenate([p.features for p in parts]),
+                     np.concatenate([np.where(p.leader >= 0, p.leader + o, -1) for p, o in zip(parts, offsets, strict=True)]),
+                     np.concatenate([p.y_m for p in parts]))
+
+
+def design(rows: SceneRows, leader_features: bool, leader_residual_y: np.ndarray | None) -> np.ndarray:
+    """(P, F') a round's features (``design_names``): each row's own, its leader's own, and with
+    ``leader_residual_y`` (P, 5) (every row's longitudinal residual from constant velocity at 1..5 s, as
+    the round before predicted it) the leader's residual and the gap to the leader at 1..5 s were this
+    agent to keep its speed (both agents' speed the last-step one, ``speed_m_s``). NaN where no leader."""
+    columns = [rows.features]
+    lead, has = rows.leader, rows.leader >= 0
+    if leader_features:
+        theirs = np.full_like(rows.features, np.nan)
+        theirs[has] = rows.features[lead[has]]
+        columns.append(theirs)
+    if leader_residual_y is not None:
+        t = np.asarray(FUTURE_SECONDS, dtype=np.float64)
+        speed = rows.features[:, 0]
+        future = np.full((len(lead), 2 * len(t)), np.nan)
+        residual = leader_residual_y[lead[has]]
+        leader_y = rows.y_m[lead[has], None] + speed[lead[has], None] * t + residual
+        future[has, :len(t)] = residual
+        future[has, len(t):] = leader_y - (rows.y_m[has, None] + speed[has, None] * t)
+        columns.append(future)
+    return np.hstack(columns) if len(columns) > 1 else rows.features
+
+
+__all__ = ["FEATURE_NAMES", "LEADER_FEATURE_NAMES", "LEADER_FUTURE_NAMES", "NUM_FEATURES", "SceneRows", "concatenated",
+           "design", "design_names", "scene_features", "scene_features_and_leaders", "scene_rows"]

@@ -1,7 +1,8 @@
 """DED on a base model (``DEDConfig.base``, issue 33): the network learns the residual of a fitted model's path.
 
 Ours, not in the paper. With ``base: idm`` (the whole scene rolled forward by the fitted Intelligent
-Driver Model, ``ded.models.baselines.idm``) or ``base: gbt`` (the trees), the base's most likely path of
+Driver Model, ``ded.models.baselines.idm``), ``base: gbt`` (the trees) or ``base: gbt-scene`` (the
+trees reading the scene: the leader's features and, for two rounds, its predicted future), the base's most likely path of
 every agent, relative to the agent's anchor position, takes constant velocity's place in DED:
 
 - EP's proposals and ED's samples are endpoints standardised as their residual from the base's
@@ -26,6 +27,8 @@ from ded.models.baselines.gbt import GBTConfig, GradientBoostedTrees
 from ded.models.baselines.idm import IDMConfig, IDMRollout
 from ded.units import HORIZON_S
 
+SCENE_TREES = {"leader_features": True, "scene_rounds": 2}  # ``base: gbt-scene``: the bench's `gbt-scene` row's
+
 
 def build_base(name: str) -> TrajectoryModel | None:
     """The unfitted base model of ``DEDConfig.base`` (None for ``none``)."""
@@ -35,6 +38,8 @@ def build_base(name: str) -> TrajectoryModel | None:
         return IDMRollout(IDMConfig())
     if name == "gbt":
         return GradientBoostedTrees(GBTConfig())
+    if name == "gbt-scene":
+        return GradientBoostedTrees(GBTConfig(**SCENE_TREES))
     raise ValueError(f"unknown base {name!r}")
 
 

@@ -32,7 +32,7 @@ class EndpointConfig:
 
 ATTENTIONS = ("cross", "self")
 PRIORS = ("cv", "anchored", "gated")
-BASES = ("none", "idm", "gbt")  # the base model whose most likely path the network refines (issue 33)
+BASES = ("none", "idm", "gbt", "gbt-scene")  # the base model whose most likely path the network refines (issue 33)
 
 
 @dataclass
@@ -218,8 +218,9 @@ class DEDConfig:
     # with the road context, also the context one second before the anchor (``ded.data.road``): tried on val
     road_context_last_second: bool = False
     # the base model whose most likely path the network learns the residual of: ``none`` (the paper's
-    # constant velocity), ``idm`` (the whole scene rolled forward by the fitted IDM) or ``gbt`` (the
-    # trees). The base is fitted on the train partition (its rules and spread on val) before training,
+    # constant velocity), ``idm`` (the whole scene rolled forward by the fitted IDM), ``gbt`` (the
+    # trees) or ``gbt-scene`` (the trees reading the leader's features and, for two rounds, the leader's
+    # predicted future: ``GBTConfig.leader_features``, ``scene_rounds``). The base is fitted on the train partition (its rules and spread on val) before training,
     # with its preset's settings, and travels in the checkpoint; EP's and ED's endpoints are then
     # residuals from the base's endpoint and TP's prior path is the base's path (``ded.models.ded.base``)
     base: str = "none"
