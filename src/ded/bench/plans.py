@@ -23,7 +23,8 @@ BENCH_VERSION = 2  # 2: step budgets, targets-only validation, DED's step regime
 # they existed) they are left out of the key, so that those rows stay finished
 KEYED_ONLY_OFF_DEFAULT = {("model", "base"): "none", ("model", "joint", "resolve_overlaps"): False,
                           ("model", "joint", "overlap_weight"): 0.0,
-                          ("model", "joint", "resolve_modes"): "most-likely"}
+                          ("model", "joint", "resolve_modes"): "most-likely",
+                          ("model", "leader_features"): False, ("model", "scene_rounds"): 0}
 
 
 @dataclass(frozen=True)
