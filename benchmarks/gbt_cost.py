@@ -29,7 +29,7 @@ import torch
 from ded.data.synthetic import synthetic_scene
 from ded.evaluation.complexity import latency_goal_result, measure_latency
 from ded.io import write_result_json
-from ded.models.baselines.gbt_features import scene_features
+from ded.models.baselines.gbt_features import scene_features, scene_rows
 from ded.models.checkpoint import load_model
 from ded.timing import lap, summary_ms, time_repeated
 
@@ -37,11 +37,18 @@ GOAL_MS_150 = 10.0
 
 
 def stage_times(model, batch, repeats: int) -> dict[str, float]:
-    """Median milliseconds of the feature function and of the trees over every agent of ``batch``."""
+    """Median milliseconds of the feature function and of the trees over every agent of ``batch`` (with the
+    scene's rounds, ``GBTConfig.scene_rounds``: the rows and every round's trees)."""
     features_ms, trees_ms = [], []
     with torch.inference_mode():
         for index in range(repeats + 5):
             kept_features, kept_trees = (features_ms, trees_ms) if index >= 5 else ([], [])  # 5 warm-ups
+            if model.reads_scene:  # the scene's rounds: every agent a row, each round's trees in turn
+                with lap(kept_features):
+                    rows, _ = scene_rows(batch)
+                with lap(kept_trees):
+                    model.scene_knots(rows)
+                continue
             with lap(kept_features):
                 features = scene_features(batch)[batch.agent_valid].double().numpy()
             with lap(kept_trees):

@@ -305,3 +305,10 @@ def test_the_bench_rows_on_the_scenes_trees(tiny_cache, tmp_path):
     for name in ("gbt-scene", "ded-joint-gbt-scene-apart"):
         record = json.loads((tmp_path / "b" / "results" / f"{name}.json").read_text())
         assert all(math.isfinite(v) for v in record["result"]["rmse_m"])
+
+
+def test_cost_benchmark_short_form_with_the_scenes_rounds(scene_gbt, tmp_path):
+    """benchmarks/gbt_cost.py on trees with the scene's rounds: the rows and every round's trees timed."""
+    result = short_latency_run("gbt_cost", "gbt", scene_gbt, SCENE, tmp_path)
+    assert [row["agents"] for row in result["rows"]] == [20, 150]
+    assert all(row["trees_ms"] > 0 and row["features_ms"] > 0 for row in result["rows"])
