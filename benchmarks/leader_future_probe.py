@@ -8,7 +8,8 @@ LightGBM at `gbt`'s settings), one booster per axis at 5 s, CV residuals as `gbt
 - ``+ leader, predicted``: plus the same-lane leader's residual from constant velocity at 1..5 s as
   the first trees predict it (one booster per step and axis), and the gap to it at 1..5 s were this
   agent to keep its speed: a cascade, the second trees reading the first trees' futures of the leader.
-  The first trees' train-partition predictions are cross-fitted (two folds of train scenes), so the
+  The first trees' train-partition predictions are cross-fitted (two halves of each recording in time,
+  as `gbt`'s scene rounds: scenes a few anchors apart hold the same vehicles), so the
   second trees learn from predictions as noisy as those they will see; val is predicted by first trees
   fitted on the whole train partition. ``--rounds R`` repeats it (the leader's round r-1 prediction);
 - ``+ leader, recorded`` (an oracle): the leader's recorded future instead, the most that reading the
@@ -35,7 +36,7 @@ from ded.data.batch import Batch
 from ded.data.cache import TrajectoryCache
 from ded.data.scenes import SceneDataset, scene_loader
 from ded.models.baselines.gbt import GBTConfig
-from ded.models.baselines.gbt_features import FEATURE_NAMES, scene_features_and_leaders
+from ded.models.baselines.gbt_features import FEATURE_NAMES, scene_features_and_leaders, time_halves
 from ded.models.features import last_step_velocity
 from ded.models.paths import constant_velocity_path
 from ded.provenance import provenance
@@ -74,7 +75,7 @@ def collect(cache: TrajectoryCache, partition: str, stride: int, batch_size: int
     the partition, its leader's row (-1: none), the scene's number, and its anchor position and velocity."""
     dataset = SceneDataset(cache, partition, stride=stride, max_scenes=max_scenes)
     parts: dict[str, list] = {k: [] for k in ("features", "kinematics", "residual", "target", "leader", "scene", "y",
-                                               "vy", "has")}
+                                               "vy", "has", "recording", "frame", "partition")}
     rows = scenes = 0
     for batch in scene_loader(dataset, batch_size=batch_size):
         present = batch.agent_valid
@@ -95,6 +96,9 @@ def collect(cache: TrajectoryCache, partition: str, stride: int, batch_size: int
         parts["y"].append(batch.position[..., 1][present].double().numpy())
         parts["vy"].append(velocity[..., 1][present].double().numpy())
         parts["has"].append(has[present].numpy())
+        parts["recording"].append(batch.recording[:, None].expand_as(present)[present].numpy())
+        parts["frame"].append(batch.frame[:, None].expand_as(present)[present].numpy())
+        parts["partition"].append(batch.partition[present].numpy())
         rows += int(present.sum())
         scenes += present.shape[0]
     return {k: np.concatenate(v) for k, v in parts.items()} | {"scenes": scenes}
@@ -174,6 +178,9 @@ def main(argv: list[str] | None = None) -> int:
     report: dict = {"data": str(args.data), "cache_key": cache.meta["key"], "train_scenes": train["scenes"],
                     "val_scenes": val["scenes"], "train_targets": int(tt.sum()), "val_targets": int(vt.sum()),
                     "leader_share_val": float((val["leader"][vt] >= 0).mean()),
+                    # a leader of the train partition is predicted by trees fitted on it (at nearby anchors)
+                    "leader_in_train_share_val": float((val["partition"][val["leader"][vt & (val["leader"] >= 0)]]
+                                                        == PARTITION["train"]).mean()),
                     "features": list(FEATURE_NAMES), "cv_rmse_5s_m": cv, "rows": {}}
 
     def fit_rows(x, xv, label):
@@ -204,7 +211,7 @@ def main(argv: list[str] | None = None) -> int:
         fit_rows(np.hstack([x_train, leader_columns(train, recorded(train))]),
                  np.hstack([x_val, leader_columns(val, recorded(val))]), f"{label}, + leader, recorded")
     # the cascade on the richest design: first trees' predictions of every present agent, cross-fitted on train
-    fold = train["scene"] % 2
+    fold = time_halves(train["recording"], train["frame"], tt)  # as gbt's scene rounds cross-fit
     prev_train, prev_val = None, None
     for r in range(1, args.rounds + 1):
         def design(x, rows, prev):

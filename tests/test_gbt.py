@@ -312,3 +312,16 @@ def test_cost_benchmark_short_form_with_the_scenes_rounds(scene_gbt, tmp_path):
     result = short_latency_run("gbt_cost", "gbt", scene_gbt, SCENE, tmp_path)
     assert [row["agents"] for row in result["rows"]] == [20, 150]
     assert all(row["trees_ms"] > 0 and row["features_ms"] > 0 for row in result["rows"])
+
+
+def test_the_cross_fit_halves_are_contiguous_in_time_per_recording():
+    from ded.models.baselines.gbt_features import time_halves
+
+    recording = np.array([0, 0, 0, 0, 1, 1, 1, 1, 1, 1])
+    frame = np.array([10, 40, 20, 30, 5, 6, 7, 8, 100, 200])
+    fitted = np.array([True, True, True, True, True, True, True, True, False, True])
+    half = time_halves(recording, frame, fitted)
+    assert half.tolist() == [0, 1, 0, 1, 0, 0, 1, 1, 1, 1]
+    for r in (0, 1):  # every frame of the first half comes before every frame of the second
+        mine = recording == r
+        assert frame[mine & (half == 0)].max() < frame[mine & (half == 1)].min()

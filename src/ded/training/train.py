@@ -113,8 +113,8 @@ def _check_and_seed(plan: RunPlan, hardware: Hardware, fitted: bool) -> None:
         raise DedError(f"{plan.architecture} is fitted in one pass on one process: --resume, --init-from, "
                        "--devices and --num-nodes do not apply to it; start a new run.")
     hardware.per_device_batch(cfg.batch_size)  # raises where the global batch does not divide
-    if getattr(plan.config.model, "base", "none") == "gbt" and cfg.mirror_lateral:
-        raise DedError("model.base=gbt: the trees read the road as it is (lane numbers, the side of the ramps), "
+    if (base := getattr(plan.config.model, "base", "none")) in ("gbt", "gbt-scene") and cfg.mirror_lateral:
+        raise DedError(f"model.base={base}: the trees read the road as it is (lane numbers, the side of the ramps), "
                        "which the lateral mirror reverses; train it with --set train.mirror_lateral=false.")
     if plan.resume and not last.is_file():
         raise DedError(f"{out}: nothing to resume (no lightning/last.ckpt); start without --resume.")

@@ -45,6 +45,7 @@ from ded.models.baselines.gbt_features import (
     design_names,
     scene_features,
     scene_rows,
+    time_halves,
 )
 from ded.models.baselines.gbt_text import MAX_LEAVES, check_booster_text
 from ded.models.features import last_step_velocity
@@ -53,7 +54,7 @@ from ded.units import FUTURE_POINTS, STEP_DT_S
 
 AXES = ("x", "y")  # x lateral, y longitudinal (Batch axis order)
 MAX_SCENE_ROUNDS = 4
-CROSS_FIT_FOLDS = 2  # a round's train predictions, read by the next round, are cross-fitted over scenes
+CROSS_FIT_FOLDS = 2  # a round's train predictions, read by the next round, are cross-fitted over time halves
 
 
 @dataclass
@@ -287,9 +288,9 @@ class GradientBoostedTrees(TrajectoryModel):
 
         With the scene (``leader_features``, ``scene_rounds``), every present agent is a row (a target's
         leader need not be a target): each round's trees are fitted on the train targets, and the next
-        round reads, for each train row, that round's prediction by trees fitted on the other half of the
-        train scenes (cross-fitted, so that the next round learns from predictions as far off as those it
-        will read at inference); val rows read the round's own trees."""
+        round reads, for each train row, that round's prediction by trees fitted on the other half of its
+        recording in time (``time_halves``: cross-fitted, so that the next round learns from predictions as
+        far off as those it will read at inference); val rows read the round's own trees."""
         cfg = self.config
         if self.reads_scene:
             train_rows, train = collect_scene_rows(train_batches, "train")
@@ -309,7 +310,7 @@ class GradientBoostedTrees(TrajectoryModel):
         else:
             iterations = self._fit_scene(fitter, train_rows, train, val_rows, val, log)
         names = design_names(cfg.leader_features, cfg.scene_rounds > 0)
-        return {"train_rows": int(len(train.features)), "val_rows": int(len(val.features)), "features": list(names),
+        return {"train_rows": min(len(train.features), cfg.max_train_rows), "val_rows": int(len(val.features)), "features": list(names),
                 "knot_steps": list(cfg.knot_steps), "trees": iterations, "threads": threads, "seed": seed,
                 "leader_features": cfg.leader_features, "scene_rounds": cfg.scene_rounds,
                 "val_sigma_m": self.sigma.tolist(), "val_rho": self.rho.tolist()}
@@ -320,7 +321,7 @@ class GradientBoostedTrees(TrajectoryModel):
         cfg = self.config
         fit_index = _thinned(train_rows.target, cfg.max_train_rows)  # the train targets fitted on (rows)
         val_index = np.flatnonzero(val_rows.target)
-        folds = train_rows.scene % CROSS_FIT_FOLDS
+        folds = time_halves(train_rows.rows.recording, train_rows.rows.frame, train_rows.target)
         previous_train = previous_val = None
         boosters = []
         for r in range(self.rounds):
@@ -341,8 +342,12 @@ class GradientBoostedTrees(TrajectoryModel):
             previous_train = np.full((len(folds), len(FUTURE_STEPS)), np.nan)
             for fold in range(CROSS_FIT_FOLDS):
                 half = fit_index[folds[fit_index] != fold]
-                log(f"gbt: {what}, what the next round reads of train fold {fold + 1} of {CROSS_FIT_FOLDS}: trees "
-                    f"fitted on the other folds' targets ({len(half):,} rows)")
+                if len(half) == 0:
+                    raise DedError("gbt: scene_rounds cross-fit the train rows over two halves of each recording in "
+                                   "time, and one half holds no train target; use more train scenes or "
+                                   "scene_rounds: 0.")
+                log(f"gbt: {what}, what the next round reads of each recording's {('first', 'second')[fold]} half "
+                    f"in time: trees fitted on the other half's targets ({len(half):,} rows)")
                 held = fitter.fit(x_train[half], train_rows.residual[half], x_val[val_index],
                                   val_rows.residual[val_index], names, axes=(1,), record=False)
                 rows = folds == fold
@@ -381,20 +386,18 @@ class GradientBoostedTrees(TrajectoryModel):
 
 @dataclass
 class _SceneSet:
-    """Every present agent of a partition's scenes as a row (``SceneRows``), with its CV residual, whether
-    it is a target of the partition and its scene's number."""
+    """Every present agent of a partition's scenes as a row (``SceneRows``, with its recording and anchor
+    frame), with its CV residual and whether it is a target of the partition."""
 
     rows: SceneRows
     residual: np.ndarray  # (P, 25, 2) float64 m (zeros where the agent is not a target)
     target: np.ndarray  # (P,) bool
-    scene: np.ndarray  # (P,) int64
 
 
 def collect_scene_rows(batches: Iterable[Batch], partition: str) -> tuple[_SceneSet, _Rows]:
     """Every present agent of the scenes as a row, and the partition's targets among them as ``_Rows``
     (the agents' own features and residuals)."""
-    parts, residuals, targets, scenes = [], [], [], []
-    scene_count = 0
+    parts, residuals, targets = [], [], []
     for batch in batches:
         rows, present = scene_rows(batch)
         velocity = last_step_velocity(batch.history, batch.history_valid)  # (B, N, 2)
@@ -403,13 +406,12 @@ def collect_scene_rows(batches: Iterable[Batch], partition: str) -> tuple[_Scene
         parts.append(rows)
         residuals.append(residual[present].double().numpy())
         targets.append(target[present].numpy())
-        scenes.append((torch.arange(present.shape[0])[:, None].expand_as(present) + scene_count)[present].numpy())
-        scene_count += present.shape[0]
     if not parts:
-        empty = SceneRows(np.zeros((0, NUM_FEATURES)), np.zeros(0, dtype=np.int64), np.zeros(0))
-        return (_SceneSet(empty, np.zeros((0, FUTURE_POINTS, 2)), np.zeros(0, dtype=bool), np.zeros(0, dtype=np.int64)),
+        empty = SceneRows(np.zeros((0, NUM_FEATURES)), np.zeros(0, dtype=np.int64), np.zeros(0),
+                          np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64))
+        return (_SceneSet(empty, np.zeros((0, FUTURE_POINTS, 2)), np.zeros(0, dtype=bool)),
                 _Rows(np.zeros((0, NUM_FEATURES)), np.zeros((0, FUTURE_POINTS, 2))))
-    scene_set = _SceneSet(concatenated(parts), np.concatenate(residuals), np.concatenate(targets), np.concatenate(scenes))
+    scene_set = _SceneSet(concatenated(parts), np.concatenate(residuals), np.concatenate(targets))
     return scene_set, _Rows(scene_set.rows.features[scene_set.target], scene_set.residual[scene_set.target])
 
 

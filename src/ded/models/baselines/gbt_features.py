@@ -76,12 +76,17 @@ def scene_features(batch: Batch) -> Tensor:
 
     Padding agents get NaN everywhere and are never anyone's neighbour.
     """
-    return scene_features_and_leaders(batch)[0]
+    return _features(batch, leaders=False)[0]
 
 
 def scene_features_and_leaders(batch: Batch) -> tuple[Tensor, Tensor]:
     """``scene_features`` and (B, N) int64 each agent's leader: the index (into N) of the agent that
     ``leader_gap_m`` measures, -1 where there is none."""
+    features, leader = _features(batch, leaders=True)
+    return features, leader
+
+
+def _features(batch: Batch, leaders: bool) -> tuple[Tensor, Tensor | None]:
     history, valid = batch.history.float(), batch.history_valid & batch.agent_valid[..., None]  # (B, N, 16, 2), (B, N, 16)
     nan = float("nan")
     velocity = step_velocity(history, valid, _LAST)  # (B, N, 2) m/s at f
@@ -107,7 +112,8 @@ def scene_features_and_leaders(batch: Batch) -> tuple[Tensor, Tensor]:
                        leader_gap.float(), (leader_speed - speed.double()).float(), follower_gap.float()],
                       dim=-1)  # (B, N, 9)
     features = torch.cat([own, bin_means.float()], dim=-1)  # (B, N, F)
-    return torch.where(present[..., None], features, torch.full_like(features, nan)), road.neighbour_index(ahead=True)
+    features = torch.where(present[..., None], features, torch.full_like(features, nan))
+    return features, road.neighbour_index(ahead=True) if leaders else None
 
 
 # ----------------------------------------------------------------- the scene's rounds (``GBTConfig.scene_rounds``)
@@ -133,6 +139,8 @@ class SceneRows:
     features: np.ndarray  # (P, NUM_FEATURES) float64, NaN = missing
     leader: np.ndarray  # (P,) int64 row of the leader in these rows, -1 where there is none
     y_m: np.ndarray  # (P,) float64 position along the road at the anchor, m
+    recording: np.ndarray | None = None  # (P,) int64 the scene's recording (what the cross-fitting folds by)
+    frame: np.ndarray | None = None  # (P,) int64 the scene's anchor frame
 
 
 def scene_rows(batch: Batch) -> tuple[SceneRows, Tensor]:
@@ -142,16 +150,35 @@ def scene_rows(batch: Batch) -> tuple[SceneRows, Tensor]:
     row = torch.full(present.shape, -1, dtype=torch.long)
     row[present] = torch.arange(int(present.sum()))
     leader_row = torch.where(leader >= 0, row.gather(1, leader.clamp(min=0)), -1)
+    per_scene = lambda x: x[:, None].expand_as(present)[present].numpy()  # noqa: E731
     return SceneRows(features[present].double().numpy(), leader_row[present].numpy(),
-                     batch.position[..., 1][present].double().numpy()), present
+                     batch.position[..., 1][present].double().numpy(), per_scene(batch.recording),
+                     per_scene(batch.frame)), present
 
 
 def concatenated(parts: list[SceneRows]) -> SceneRows:
     """Several ``SceneRows`` as one (the leaders' rows offset)."""
     offsets = np.cumsum([0] + [len(p.leader) for p in parts[:-1]])
+    keyed = all(p.recording is not None and p.frame is not None for p in parts)
     return SceneRows(np.concatenate([p.features for p in parts]),
                      np.concatenate([np.where(p.leader >= 0, p.leader + o, -1) for p, o in zip(parts, offsets, strict=True)]),
-                     np.concatenate([p.y_m for p in parts]))
+                     np.concatenate([p.y_m for p in parts]),
+                     np.concatenate([p.recording for p in parts]) if keyed else None,
+                     np.concatenate([p.frame for p in parts]) if keyed else None)
+
+
+def time_halves(recording: np.ndarray, frame: np.ndarray, rows: np.ndarray) -> np.ndarray:
+    """(P,) 0 or 1: each row's half of its recording in time, cut at the median anchor frame of ``rows``
+    (bool (P,), the rows fitted on) of that recording. Scenes a few anchors apart hold the same vehicles
+    with nearly the same futures, so a cross-fit by scene would predict a row with trees fitted on its own
+    vehicle at the next anchor; two contiguous halves of each recording share only the vehicles at the cut."""
+    half = np.zeros(len(frame), dtype=np.int64)
+    for r in np.unique(recording):
+        mine = recording == r
+        fitted = frame[mine & rows]
+        if len(fitted):
+            half[mine] = frame[mine] >= np.median(fitted)
+    return half
 
 
 def design(rows: SceneRows, leader_features: bool, leader_residual_y: np.ndarray | None) -> np.ndarray:
@@ -178,4 +205,4 @@ def design(rows: SceneRows, leader_features: bool, leader_residual_y: np.ndarray
 
 
 __all__ = ["FEATURE_NAMES", "LEADER_FEATURE_NAMES", "LEADER_FUTURE_NAMES", "NUM_FEATURES", "SceneRows", "concatenated",
-           "design", "design_names", "scene_features", "scene_features_and_leaders", "scene_rows"]
+           "design", "design_names", "scene_features", "scene_features_and_leaders", "scene_rows", "time_halves"]
