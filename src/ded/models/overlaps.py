@@ -58,17 +58,15 @@ def resolve_overlaps(points: Tensor, sigma: Tensor, valid: Tensor, length: Tenso
         # the pairs met in earlier rounds stay in: parted once, they must stay parted while others move
         pairs = torch.unique(torch.cat([pairs, first * n + second]))
         first, second = pairs // n, pairs % n
-        reach_y, reach_x = (half[first] + half[second])[:, None], ((width[first] + width[second]) / 2)[:, None]
+        sizes = [torch.stack([x[first], x[second]], dim=1) for x in (length, width, behind)]  # (P, 2) each
         var_first, var_second = variance[first], variance[second]  # (P, S, 2)
         var_y = var_first[..., 1] + var_second[..., 1]  # (P, S)
         var_x = var_first[..., 0] + var_second[..., 0]
         # the first agent's share of a move, per axis (P, S, 2); the second's is the rest
         shares = torch.stack([var_first[..., 0] / var_x, var_first[..., 1] / var_y], dim=-1)
         for _ in range(iterations):
-            a, b = points[first], points[second]  # (P, S, 2)
-            dy = (a[..., 1] - behind[first, None]) - (b[..., 1] - behind[second, None])  # first's centre ahead, m
-            dx = a[..., 0] - b[..., 0]
-            along, across = reach_y - dy.abs(), reach_x - dx.abs()  # overlaps, m (> 0: overlapping)
+            a = points[first]  # (P, S, 2)
+            along, across, dy, dx = box_overlaps(a, points[second], *sizes)  # dy > 0: the first's centre ahead
             meeting = (along > 0) & (across > 0)
             if not bool(meeting.any()):
                 break
@@ -101,15 +99,30 @@ def _meeting_pairs(points: Tensor, valid: Tensor, half: Tensor, behind: Tensor, 
     if pairable is not None:
         near &= pairable
     first, second = torch.nonzero(near, as_tuple=True)
-    dy = y[first] - y[second]  # (P, S)
-    along = (half[first] + half[second])[:, None] - dy.abs()
-    across = (reach_x[first] + reach_x[second])[:, None] - (x[first] - x[second]).abs()
+    sizes = [torch.stack([v[first], v[second]], dim=1) for v in (2 * half, width, behind)]  # (P, 2) each
+    along, across, _, _ = box_overlaps(points[first], points[second], *sizes)
     meeting = (along > 0) & (across > 0)
     if count_steps:
         rows = torch.nonzero(meeting, as_tuple=True)[0]
         return first[rows], second[rows]
     rows = meeting.any(dim=1)
     return first[rows], second[rows]
+
+
+def box_overlaps(first: Tensor, second: Tensor, length: Tensor, width: Tensor, behind: Tensor
+                 ) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+    """The footprint rule for P pairs at each step: how far the two boxes overlap along the road and across
+    it (P, S) m (both > 0: they meet), and the first's box centre minus the second's along and across (P, S).
+
+    first, second (P, S, 2) the two agents' points (x across, y along the road, one frame, m); length,
+    width, behind (P, 2) the two agents' lengths, widths and how far each box's centre is behind its
+    position (half the length for NGSIM's front bumper, 0 for a centre), m.
+    """
+    dy = (first[..., 1] - behind[:, :1]) - (second[..., 1] - behind[:, 1:])
+    dx = first[..., 0] - second[..., 0]
+    along = (length.sum(dim=1, keepdim=True) / 2) - dy.abs()
+    across = (width.sum(dim=1, keepdim=True) / 2) - dx.abs()
+    return along, across, dy, dx
 
 
 def overlap_depth(first: Tensor, second: Tensor, length: Tensor, width: Tensor, behind: Tensor) -> Tensor:
@@ -119,12 +132,9 @@ def overlap_depth(first: Tensor, second: Tensor, length: Tensor, width: Tensor, 
     first, second (P, S, 2) the two agents' points (x across, y along the road, one frame, m); length,
     width, behind (P, 2) the two agents' lengths, widths and how far each box's centre is behind its
     position (half the length for NGSIM's front bumper, 0 for a centre), m. The footprint rule is
-    ``resolve_overlaps``'.
+    ``box_overlaps``'.
     """
-    dy = (first[..., 1] - behind[:, :1]) - (second[..., 1] - behind[:, 1:])
-    dx = first[..., 0] - second[..., 0]
-    along = (length.sum(dim=1, keepdim=True) / 2) - dy.abs()
-    across = (width.sum(dim=1, keepdim=True) / 2) - dx.abs()
+    along, across, _, _ = box_overlaps(first, second, length, width, behind)
     return torch.minimum(along, across).clamp_min(0.0)
 
 
@@ -174,4 +184,4 @@ def resolve_scene_overlaps(prediction: Prediction, batch: Batch, agents: Tensor,
     return Prediction(trajectories, prediction.probs, prediction.sigma, prediction.rho), left
 
 
-__all__ = ["ITERATIONS", "MARGIN_M", "RESOLVE_MODES", "overlap_depth", "resolve_overlaps", "resolve_scene_overlaps"]
+__all__ = ["ITERATIONS", "MARGIN_M", "RESOLVE_MODES", "box_overlaps", "overlap_depth", "resolve_overlaps", "resolve_scene_overlaps"]
