@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -149,12 +150,17 @@ def test_a_slow_queue_ahead_makes_the_trees_brake_where_cv_does_not(queue_model)
 
 
 # ----------------------------------------------------------------------------- checkpoint
-@pytest.fixture(scope="module")
-def tiny_gbt(tiny_cache) -> GradientBoostedTrees:
-    model = GradientBoostedTrees(TINY)
+def fitted(tiny_cache, config: GBTConfig) -> GradientBoostedTrees:
+    """Trees of ``config`` fitted on the tiny cache's train scenes, early-stopped on its val (stride 5, seed 0)."""
+    model = GradientBoostedTrees(config)
     model.fit(scene_loader(SceneDataset(tiny_cache, "train", stride=5), batch_size=8),
               scene_loader(SceneDataset(tiny_cache, "val", stride=5), batch_size=8), threads=1, seed=0)
     return model
+
+
+@pytest.fixture(scope="module")
+def tiny_gbt(tiny_cache) -> GradientBoostedTrees:
+    return fitted(tiny_cache, TINY)
 
 
 def test_checkpoint_round_trip_gives_identical_predictions(tiny_cache, tiny_gbt, tmp_path):
@@ -170,9 +176,7 @@ def test_checkpoint_round_trip_gives_identical_predictions(tiny_cache, tiny_gbt,
 
 
 def test_fitting_is_deterministic_for_a_seed(tiny_cache, tiny_gbt):
-    again = GradientBoostedTrees(TINY)
-    again.fit(scene_loader(SceneDataset(tiny_cache, "train", stride=5), batch_size=8),
-              scene_loader(SceneDataset(tiny_cache, "val", stride=5), batch_size=8), threads=1, seed=0)
+    again = fitted(tiny_cache, TINY)
     assert torch.equal(again.booster_y_step25, tiny_gbt.booster_y_step25)
     assert torch.equal(again.sigma, tiny_gbt.sigma)
 
@@ -226,16 +230,12 @@ def test_cost_benchmark_short_form(tiny_gbt, tmp_path):
 
 
 # ----------------------------------------------------------------------------- the scene's rounds
-SCENE = GBTConfig(num_iterations=30, min_data_in_leaf=5, num_leaves=7, early_stopping_rounds=10,
-                  leader_features=True, scene_rounds=1)
+SCENE = replace(TINY, leader_features=True, scene_rounds=1)
 
 
 @pytest.fixture(scope="module")
 def scene_gbt(tiny_cache) -> GradientBoostedTrees:
-    model = GradientBoostedTrees(SCENE)
-    model.fit(scene_loader(SceneDataset(tiny_cache, "train", stride=5), batch_size=8),
-              scene_loader(SceneDataset(tiny_cache, "val", stride=5), batch_size=8), threads=1, seed=0)
-    return model
+    return fitted(tiny_cache, SCENE)
 
 
 def test_the_leader_columns_are_the_leaders_rows():
