@@ -147,9 +147,16 @@ def collect_rows(batches: Iterable[Batch], partition: str, max_rows: int | None 
         return _Rows(np.zeros((0, NUM_FEATURES)), np.zeros((0, FUTURE_POINTS, 2)))
     rows = _Rows(np.concatenate(features), np.concatenate(residuals))
     if max_rows is not None and len(rows.features) > max_rows:
-        pick = np.linspace(0, len(rows.features) - 1, max_rows).round().astype(np.int64)
+        pick = _evenly(len(rows.features), max_rows)
         rows = _Rows(rows.features[pick], rows.residual[pick])
     return rows
+
+
+def _evenly(count: int, max_rows: int) -> np.ndarray:
+    """Indices of at most ``max_rows`` of ``count`` rows, evenly spaced (all of them where they fit)."""
+    if count <= max_rows:
+        return np.arange(count)
+    return np.linspace(0, count - 1, max_rows).round().astype(np.int64)
 
 
 class GradientBoostedTrees(TrajectoryModel):
@@ -235,15 +242,10 @@ class GradientBoostedTrees(TrajectoryModel):
     # ----------------------------------------------------------------- inference
     def knot_residuals(self, features: np.ndarray, round_: int | None = None) -> np.ndarray:
         """(A, F) features of a round (the last by default) -> (A, K, 2) predicted CV residuals at the knot steps, m."""
-        out = np.zeros((len(features), len(self.config.knot_steps), 2))
         if len(features) == 0:
-            return out
-        threads = torch.get_num_threads()
-        per_axis = self.boosters()[self.rounds - 1 if round_ is None else round_]
-        for a, row in enumerate(per_axis):
-            for k, booster in enumerate(row):
-                out[:, k, a] = booster.predict(features, num_threads=threads)
-        return out
+            return np.zeros((0, len(self.config.knot_steps), 2))
+        return _predict(self.boosters()[self.rounds - 1 if round_ is None else round_], features,
+                        torch.get_num_threads())
 
     def future_residual_y(self, knots: np.ndarray) -> np.ndarray:
         """(A, K, 2) knot residuals -> (A, 5) the longitudinal residual at 1..5 s (the spline's), what the
@@ -418,17 +420,17 @@ def collect_scene_rows(batches: Iterable[Batch], partition: str) -> tuple[_Scene
 def _thinned(mask: np.ndarray, max_rows: int) -> np.ndarray:
     """The rows of ``mask``, evenly thinned to at most ``max_rows`` (as ``collect_rows`` thins)."""
     index = np.flatnonzero(mask)
-    if len(index) > max_rows:
-        index = index[np.linspace(0, len(index) - 1, max_rows).round().astype(np.int64)]
-    return index
+    return index[_evenly(len(index), max_rows)]
 
 
-def _predict(per_axis: list[list], features: np.ndarray) -> np.ndarray:
-    """(A, K, 2) knot residuals of fitted boosters [axis][knot] (an axis not fitted: zeros)."""
-    out = np.zeros((len(features), len(per_axis[0]) if per_axis[0] else len(per_axis[1]), 2))
+def _predict(per_axis: list[list], features: np.ndarray, threads: int | None = None) -> np.ndarray:
+    """(A, K, 2) knot residuals of fitted boosters [axis][knot] (an axis not fitted: zeros); ``threads``
+    LightGBM's (None: the boosters' own setting)."""
+    out = np.zeros((len(features), max(len(row) for row in per_axis), 2))
+    extra = {} if threads is None else {"num_threads": threads}
     for a, row in enumerate(per_axis):
         for k, booster in enumerate(row):
-            out[:, k, a] = booster.predict(features)
+            out[:, k, a] = booster.predict(features, **extra)
     return out
 
 
