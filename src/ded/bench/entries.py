@@ -13,6 +13,7 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 
 from ded.evaluation.paired import DEFAULT_RULE, VerdictRule
+from ded.models.ded.base import SCENE_TREES as SCENE_TREES_SETTINGS
 from ded.models.registry import ARCHITECTURES, SAMPLING
 from ded.training.config import TrainBudget
 
@@ -87,12 +88,12 @@ TRAINED_APART = (
           "I", "ded-joint", "ded-joint-cpu", APART, derived_from="ded-joint-gbt-apart-tuned", resolve_overlaps=True),
 )
 # the scene in the trees (issue 33): `gbt` whose trees also read each agent's leader's features and, for two
-# more rounds, the leader's future as the round before predicted it (``GBTConfig.scene_rounds``; docs/gbt.md,
-# "The scene's rounds"), and `ded-joint-gbt-apart` on those trees (``base: gbt-scene``)
+# more rounds, the leader's future as the round before predicted it (``GBTConfig.scene_rounds``; docs/joint.md,
+# "The scene in the trees"), and `ded-joint-gbt-apart` on those trees (``base: gbt-scene``, the same settings)
 SCENE_APART = ("model.base=gbt-scene", "train.mirror_lateral=false", "model.joint.overlap_weight=50")
 SCENE_TREES = (
     Entry("gbt-scene", "GBT reading the leader's predicted future (ours)", "I", "gbt", "gbt-cpu",
-          ("model.leader_features=true", "model.scene_rounds=2")),
+          tuple(f"model.{name}={str(value).lower()}" for name, value in SCENE_TREES_SETTINGS.items())),
     Entry("ded-joint-gbt-scene-apart", "DED + road ahead, joint, on the scene's GBT, trained apart (ours)", "I",
           "ded-joint", "ded-joint-cpu", SCENE_APART),
     Entry("ded-joint-gbt-scene-apart-tuned", "DED + road ahead, joint, on the scene's GBT, trained apart "

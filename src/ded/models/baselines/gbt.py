@@ -310,14 +310,14 @@ class GradientBoostedTrees(TrajectoryModel):
             iterations = fitter.iterations
             self.fit_spread(val)
         else:
-            iterations = self._fit_scene(fitter, train_rows, train, val_rows, val, log)
+            iterations = self._fit_scene(fitter, train_rows, val_rows, val, log)
         names = design_names(cfg.leader_features, cfg.scene_rounds > 0)
         return {"train_rows": min(len(train.features), cfg.max_train_rows), "val_rows": int(len(val.features)), "features": list(names),
                 "knot_steps": list(cfg.knot_steps), "trees": iterations, "threads": threads, "seed": seed,
                 "leader_features": cfg.leader_features, "scene_rounds": cfg.scene_rounds,
                 "val_sigma_m": self.sigma.tolist(), "val_rho": self.rho.tolist()}
 
-    def _fit_scene(self, fitter: _Fitter, train_rows: _SceneSet, train: _Rows, val_rows: _SceneSet, val: _Rows,
+    def _fit_scene(self, fitter: _Fitter, train_rows: _SceneSet, val_rows: _SceneSet, val: _Rows,
                    log: Callable[[str], None]) -> dict:
         """The rounds of a model that reads the scene (``fit``); returns the trees per booster."""
         cfg = self.config
